@@ -1,0 +1,254 @@
+"""The one skeleton of every DPS executable.
+
+::
+
+    def main(argv=None) -> int:
+        cfg = load_config(path, MyConfig)                  # MyConfig(NodeConfig)
+        with Node(cfg, role="vision") as node:             # session, liveliness, clock, status, signals
+            node.subscribe(node.keys.tracks, on_track, Track)
+            while not node.stop_event.is_set():
+                node.publish(node.keys.measurement(cfg.agent_id), msg)
+        return 0
+
+A :class:`Node` opens the Zenoh session, declares the process's liveliness token (others see it join and
+leave), starts the NTP clock, publishes an :class:`~common.messages.AgentStatus` every ``status_period_s``,
+turns SIGINT/SIGTERM into ``stop_event``, and decodes every subscribed payload through the validating codec:
+a bad payload is counted by reason, logged once per reason per interval, and never reaches the callback
+nor stops the subscriber.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from common import codec
+from common.bus import BusConfig, Keys, check_name, open_session
+from common.clock import ClockConfig, NtpClock
+from common.messages import AgentStatus
+
+log = logging.getLogger("dps")
+
+
+class NodeConfig(BaseModel):
+    """Settings every DPS process shares. Role-specific configs subclass it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    agent_id: str = Field(..., description="unique id of this process on the site (key chunk)")
+    site: str = Field("default", description="site namespace: every key is dps/<site>/...")
+    bus: BusConfig = Field(default_factory=BusConfig)
+    clock: ClockConfig = Field(default_factory=ClockConfig)
+    status_period_s: float = Field(1.0, gt=0.01, le=3600, description="period of the status message")
+    max_time_skew_s: float = Field(120.0, gt=0, description="refuse messages whose t is farther than this from now")
+    max_payload_bytes: int = Field(4 * 1024 * 1024, gt=0, description="refuse larger payloads before decoding")
+    log_interval_s: float = Field(10.0, gt=0, description="a rejection reason is logged at most once per interval")
+    log_level: str = Field("INFO", description="Python logging level")
+
+    @field_validator("agent_id", "site")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return check_name(v, "id")
+
+
+class _OncePerInterval:
+    """Log a message at most once per key per interval (rejections arrive in floods)."""
+
+    def __init__(self, interval_s: float):
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+
+    def __call__(self, key: str, msg: str, *args: Any) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e18) >= self.interval_s:
+            self._last[key] = now
+            log.warning(msg, *args)
+
+
+class RateMeter:
+    """Counts events per stream and reports rates over the last status period."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: Counter[str] = Counter()
+        self._t0 = time.monotonic()
+        self._rates: dict[str, float] = {}
+
+    def tick(self, stream: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[stream] += n
+
+    def roll(self) -> dict[str, float]:
+        with self._lock:
+            now = time.monotonic()
+            dt = max(now - self._t0, 1e-6)
+            self._rates = {k: v / dt for k, v in self._counts.items()}
+            self._counts.clear()
+            self._t0 = now
+            return dict(self._rates)
+
+
+class Node:
+    """A running DPS process on the bus (see the module docstring for the skeleton)."""
+
+    def __init__(
+        self,
+        cfg: NodeConfig,
+        role: str,
+        local_time: Callable[[], float] = time.time,
+        install_signals: bool = True,
+    ):
+        self.cfg = cfg
+        self.role = role
+        self.keys = Keys(cfg.site)
+        self.clock = NtpClock(cfg.clock, local_time=local_time)
+        self.limits = codec.Limits(max_payload_bytes=cfg.max_payload_bytes, max_time_skew_s=cfg.max_time_skew_s)
+        self.stop_event = threading.Event()
+        self.rates = RateMeter()
+        self.counters: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.status_extra: Callable[[], dict[str, Any]] | None = None
+        self._install_signals = install_signals
+        self._log_once = _OncePerInterval(cfg.log_interval_s)
+        self._lock = threading.Lock()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._declared: list[Any] = []
+        self.session: zenoh.Session | None = None
+        self._status_thread: threading.Thread | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------------------
+    def __enter__(self) -> Node:
+        logging.basicConfig(level=self.cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+        self.session = open_session(self.cfg.bus)
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.cfg.agent_id))
+        self.clock.start()
+        if self._install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self.stop_event.set())
+        self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
+        self._status_thread.start()
+        log.info("%s '%s' on site '%s' joined the bus (%s)", self.role, self.cfg.agent_id, self.cfg.site, self.cfg.bus.mode)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop_event.set()
+        if self._status_thread is not None:
+            self._status_thread.join(timeout=2)
+        self.clock.stop()
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        try:
+            self._token.undeclare()
+        except zenoh.ZError:
+            pass
+        if self.session is not None:
+            self.session.close()
+        log.info("%s '%s' left the bus", self.role, self.cfg.agent_id)
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Block until stopped (or ``timeout_s``); True when stopping."""
+        return self.stop_event.wait(timeout_s)
+
+    # -- publishing --------------------------------------------------------------------------------------
+    def publish(self, key: str, msg: Any) -> None:
+        """Encode and publish a message on ``key``."""
+        assert self.session is not None, "publish() outside 'with Node(...)'"
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(key)
+                    self._publishers[key] = pub
+                    self._declared.append(pub)
+        pub.put(codec.encode(msg))
+        self.rates.tick(f"pub:{type(msg).TYPE}")
+
+    # -- subscribing -------------------------------------------------------------------------------------
+    def reject(self, reason: str, detail: str, key: str = "") -> None:
+        """Count a rejected message by reason and log it once per interval."""
+        with self._lock:
+            self.rejected[reason] += 1
+        self._log_once(reason, "rejected message on %s: %s (further '%s' rejections counted, not logged)", key, detail, reason)
+
+    def subscribe(
+        self,
+        key_expr: str,
+        callback: Callable[[Any], None],
+        expected: type | tuple[type, ...] | None = None,
+    ) -> zenoh.Subscriber:
+        """Subscribe; ``callback(msg)`` receives only valid messages of the ``expected`` type(s).
+
+        Keep callbacks short (enqueue work for an owner thread): a blocking callback stalls the others.
+        """
+        assert self.session is not None, "subscribe() outside 'with Node(...)'"
+
+        def handler(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                msg = codec.decode(sample.payload.to_bytes(), expected, self.limits, now=self.clock.now())
+            except codec.MessageError as e:
+                self.reject(e.reason, str(e), key)
+                return
+            self.rates.tick(f"sub:{type(msg).TYPE}")
+            try:
+                callback(msg)
+            except Exception as e:  # a bug in one handler must not kill the subscriber
+                with self._lock:
+                    self.counters["handler_error"] += 1
+                self._log_once("handler_error", "handler for %s raised %r", key, e)
+
+        sub = self.session.declare_subscriber(key_expr, handler)
+        self._declared.append(sub)
+        return sub
+
+    def watch_liveliness(self, key_expr: str, callback: Callable[[str, bool], None]) -> Any:
+        """``callback(agent_id, alive)`` for every token matching ``key_expr`` (existing ones included)."""
+        assert self.session is not None
+
+        def handler(sample: zenoh.Sample) -> None:
+            callback(Keys.last_chunk(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(key_expr, handler, history=True)
+        self._declared.append(sub)
+        return sub
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
+
+    # -- status ------------------------------------------------------------------------------------------
+    def status(self) -> AgentStatus:
+        """The status message this process publishes."""
+        with self._lock:
+            counters, rejected = dict(self.counters), dict(self.rejected)
+        extra = self.status_extra() if self.status_extra is not None else {}
+        return AgentStatus(
+            agent=self.cfg.agent_id,
+            role=self.role,
+            t=self.clock.now(),
+            clock=self.clock.state(),
+            rates_hz=self.rates.roll(),
+            counters=counters,
+            rejected=rejected,
+            extra=extra,
+        )
+
+    def _status_loop(self) -> None:
+        key = self.keys.status(self.cfg.agent_id)
+        while not self.stop_event.wait(self.cfg.status_period_s):
+            try:
+                self.publish(key, self.status())
+            except Exception as e:  # never let status reporting kill the process
+                self._log_once("status_error", "status publication failed: %r", e)
