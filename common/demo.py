@@ -1,0 +1,233 @@
+"""``dps demo``: the whole system simulated on this machine, as separate processes over loopback Zenoh.
+
+Starts a router, the fusion server, the simulator (which starts the simulated agents), and the monitor page;
+prints what runs where; stops everything on Ctrl-C (or after ``--duration``) leaving no process behind.
+With ``--headless --duration S`` it ends with a one-line score of the fused tracks against ground truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from common.messages import GroundTruth, Track
+
+SITE = "demo"
+
+
+def _free_port(preferred: int) -> int:
+    for port in (preferred, 0):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return s.getsockname()[1]
+    raise RuntimeError("no free TCP port on 127.0.0.1")
+
+
+def _wait_tcp(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+@dataclass
+class Component:
+    """One process of the demo."""
+
+    name: str
+    module: str  # must be importable for the component to run (a part that has not landed is skipped)
+    argv: list[str]
+    config: dict[str, Any] | None = None
+    where: str = ""
+    proc: subprocess.Popen | None = field(default=None, repr=False)
+
+
+class Launcher:
+    """Starts components as process groups and stops them all (children of children included)."""
+
+    def __init__(self, workdir: Path, quiet: bool):
+        self.workdir = workdir
+        self.quiet = quiet
+        self.components: list[Component] = []
+
+    def start(self, c: Component) -> bool:
+        if importlib.util.find_spec(c.module) is None:
+            print(f"  - {c.name}: not available yet ({c.module} has not landed)", flush=True)
+            return False
+        argv = list(c.argv)
+        if c.config is not None:
+            path = self.workdir / f"{c.name}.yaml"
+            path.write_text(yaml.safe_dump(c.config, sort_keys=False))
+            argv += ["--config", str(path)]
+        log = open(self.workdir / f"{c.name}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        c.proc = subprocess.Popen(
+            [sys.executable, "-m", "common.cli", *argv],
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
+        )
+        self.components.append(c)
+        print(f"  - {c.name}: pid {c.proc.pid}{'  ' + c.where if c.where else ''}  (log {log.name})", flush=True)
+        return True
+
+    def dead(self) -> list[Component]:
+        return [c for c in self.components if c.proc is not None and c.proc.poll() is not None]
+
+    def stop_all(self, timeout_s: float = 10.0) -> None:
+        for c in reversed(self.components):
+            if c.proc is not None and c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for c in reversed(self.components):
+            if c.proc is None:
+                continue
+            try:
+                c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+            # whatever is left of the group (the simulator's agents included) is killed
+            try:
+                os.killpg(c.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            if c.proc.poll() is None:
+                c.proc.wait(5)
+
+
+class Recorder:
+    """The demo's own bus node: keeps truth and tracks for the closing score."""
+
+    def __init__(self) -> None:
+        self.truth: list[GroundTruth] = []
+        self.tracks: list[Track] = []
+        self.lock = threading.Lock()
+
+    def on_truth(self, msg: GroundTruth) -> None:
+        with self.lock:
+            self.truth.append(msg)
+
+    def on_track(self, msg: Track) -> None:
+        with self.lock:
+            self.tracks.append(msg)
+
+
+def score_line(rec: Recorder, workdir: Path) -> str:
+    """One line: GOSPA and friends when the scorer has landed, else what was seen."""
+    from common.codec import write_jsonl
+
+    with rec.lock:
+        truth, tracks = list(rec.truth), list(rec.tracks)
+    write_jsonl(workdir / "truth.jsonl", truth)
+    write_jsonl(workdir / "tracks.jsonl", tracks)
+    intruder_tracks = {t.id for t in tracks if t.entity is None}
+    base = f"truth states {len(truth)}, track states {len(tracks)}, intruder track ids {len(intruder_tracks)}"
+    if importlib.util.find_spec("fusion_server.score") is None or not truth:
+        return f"score: {base} (scorer not available)" if truth else f"score: {base} (no ground truth published)"
+    from fusion_server import score
+
+    summary = score.score_files(workdir / "truth.jsonl", workdir / "tracks.jsonl")
+    return "score: " + score.one_line(summary) + f" | {base}"
+
+
+def run(args: argparse.Namespace) -> int:
+    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-demo-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    port = _free_port(7447)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False}
+    t0 = time.time() + 3.0  # scenario start: leaves the agents time to join
+    launcher = Launcher(workdir, quiet=args.headless)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+    print(f"DPS demo: scenario '{args.scenario}' seed {args.seed}, site '{SITE}', work dir {workdir}", flush=True)
+    rc = 0
+    try:
+        launcher.start(Component("router", "common.router", ["router", "--listen", endpoint], where=endpoint))
+        if not _wait_tcp(port, 20):
+            print("the router did not start; see router.log", flush=True)
+            return 1
+        launcher.start(Component(
+            "fusion", "fusion_server.service", ["fusion", "run"],
+            config={"agent_id": "fusion", "site": SITE, "bus": bus},
+        ))
+        launcher.start(Component(
+            "sim", "agents.sim.runner",
+            ["sim", "--scenario", args.scenario, "--seed", str(args.seed), "--site", SITE, "--connect", endpoint,
+             "--t0", f"{t0:.3f}", "--record", str(workdir / "record")],
+        ))
+        if not args.headless:
+            launcher.start(Component(
+                "monitor", "fusion_server.monitor.server",
+                ["monitor", "--port", str(args.port), "--bind", args.bind],
+                config={"agent_id": "monitor", "site": SITE, "bus": bus, "scenario": args.scenario},
+                where=f"http://{args.bind}:{args.port}",
+            ))
+        from common.bus import BusConfig
+        from common.node import Node, NodeConfig
+
+        rec = Recorder()
+        cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus), log_level="WARNING")
+        with Node(cfg, role="launcher", install_signals=False) as node:
+            node.subscribe(node.keys.truth, rec.on_truth, GroundTruth)
+            node.subscribe(node.keys.tracks, rec.on_track, Track)
+            if not args.headless:
+                print(f"open http://{args.bind}:{args.port} in a browser; Ctrl-C stops everything", flush=True)
+            deadline = time.monotonic() + args.duration if args.duration else None
+            while not stop.wait(0.5):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                dead = launcher.dead()
+                if dead:
+                    for c in dead:
+                        print(f"{c.name} exited with code {c.proc.returncode}; see {workdir / (c.name + '.log')}",
+                              flush=True)
+                    rc = 1
+                    break
+        print("stopping...", flush=True)
+        launcher.stop_all()
+        if args.duration or args.headless:
+            print(score_line(rec, workdir), flush=True)
+    finally:
+        launcher.stop_all()
+    summary = {c.name: {"pid": c.proc.pid, "returncode": c.proc.returncode}
+               for c in launcher.components if c.proc is not None}
+    (workdir / "processes.json").write_text(json.dumps(summary))
+    print("all processes stopped", flush=True)
+    return rc
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run the whole system simulated on this machine", description=__doc__)
+    p.add_argument("--scenario", default="one_intruder", help="simulator scenario (see 'dps sim list')")
+    p.add_argument("--seed", type=int, default=1, help="random seed of the scenario")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--headless", action="store_true", help="no monitor page (scripted runs)")
+    p.add_argument("--port", type=int, default=8080, help="monitor port")
+    p.add_argument("--bind", default="127.0.0.1", help="monitor bind address")
+    p.add_argument("--workdir", help="where configs, logs and recordings go (default: a new temp dir)")
+    p.set_defaults(func=run)

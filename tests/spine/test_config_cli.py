@@ -1,0 +1,91 @@
+"""Config files fail at start naming file, field and reason; every subcommand has --help; sample configs load."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.cli import build_parser
+from common.config import ConfigError, load_config
+from common.node import NodeConfig
+from tests.conftest import ROOT, child_env
+
+
+def run_dps(*args: str, timeout_s: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True, text=True,
+                          env=child_env(), cwd=ROOT, timeout=timeout_s)
+
+
+@pytest.mark.parametrize(
+    "text, field, reason",
+    [
+        ("agent_id: a\nbus: {mode: banana}\n", "bus.mode", "Input should be 'peer', 'client' or 'router'"),
+        ("agent_id: a\nbus: {connect: ['127.0.0.1:7447']}\n", "bus.connect", "not a Zenoh endpoint"),
+        ("agent_id: a\nstatus_period_s: -1\n", "status_period_s", "greater than 0.01"),
+        ("agent_id: a\ncolour: red\n", "colour", "Extra inputs are not permitted"),
+        ("site: x\n", "agent_id", "Field required"),
+        ("agent_id: 'a/b'\n", "agent_id", "may only contain"),
+        ("agent_id: a\nclock: {servers: [x], samples: 0}\n", "clock.samples", "greater than or equal to 1"),
+    ],
+)
+def test_broken_config_names_file_field_and_reason(tmp_path, text, field, reason):
+    path = tmp_path / "agent.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path, NodeConfig)
+    msg = str(e.value)
+    assert str(path) in msg and f"field '{field}'" in msg and reason in msg, msg
+
+
+def test_unparseable_and_missing_files_name_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("agent_id: [unclosed\n")
+    with pytest.raises(ConfigError, match="bad.yaml.*not valid YAML"):
+        load_config(bad, NodeConfig)
+    with pytest.raises(ConfigError, match="nope.toml.*cannot read"):
+        load_config(tmp_path / "nope.toml", NodeConfig)
+    toml = tmp_path / "ok.toml"
+    toml.write_text('agent_id = "t1"\n[bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:7447"]\n')
+    assert load_config(toml, NodeConfig).bus.mode == "client"
+
+
+def test_process_with_broken_config_exits_with_the_reason(tmp_path):
+    path = tmp_path / "router.yaml"
+    path.write_text("bus: {mode: router, listen: [nowhere]}\n")
+    r = run_dps("router", "--config", str(path))
+    assert r.returncode == 2
+    assert "router.yaml" in r.stdout and "bus.listen" in r.stdout and "not a Zenoh endpoint" in r.stdout
+
+
+def _subcommands(parser) -> dict:
+    for a in parser._actions:
+        if a.__class__.__name__ == "_SubParsersAction":
+            return a.choices
+    return {}
+
+
+def test_dps_help_lists_every_subcommand_and_each_has_help(capsys):
+    top = run_dps("--help")  # the installed entry point, in its own process
+    assert top.returncode == 0
+    parser = build_parser()
+    commands = _subcommands(parser)
+    assert {"router", "demo"} <= set(commands)
+    for name, sub in commands.items():
+        assert name in top.stdout, f"'dps --help' does not list {name}"
+        for path in [[name], *([name, s] for s in _subcommands(sub))]:
+            with pytest.raises(SystemExit) as e:
+                build_parser().parse_args([*path, "--help"])
+            out = capsys.readouterr().out
+            assert e.value.code == 0 and out.startswith("usage: dps " + " ".join(path)), (path, out[:200])
+
+
+def test_every_sample_config_in_deploy_is_valid():
+    from common import deploy_check
+
+    files = sorted((ROOT / "deploy").rglob("*.yaml"))
+    assert files, "no sample configs"
+    for f in files:
+        deploy_check.validate_sample(Path(f))  # raises ConfigError naming the file
