@@ -25,6 +25,14 @@ COMMAND_MODULES = (
 )
 
 
+def module_exists(name: str) -> bool:
+    """Whether module ``name`` is installed (without importing it; a missing parent package counts as no)."""
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dps",
@@ -33,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        if importlib.util.find_spec(name) is None:
+        if not module_exists(name):
             continue  # a part that has not landed yet
         importlib.import_module(name).add_commands(sub)
     return parser

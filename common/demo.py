@@ -8,7 +8,6 @@ With ``--headless --duration S`` it ends with a one-line score of the fused trac
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import signal
@@ -24,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from common.cli import module_exists
 from common.messages import GroundTruth, Track
 
 SITE = "demo"
@@ -72,7 +72,7 @@ class Launcher:
         self.components: list[Component] = []
 
     def start(self, c: Component) -> bool:
-        if importlib.util.find_spec(c.module) is None:
+        if not module_exists(c.module):
             print(f"  - {c.name}: not available yet ({c.module} has not landed)", flush=True)
             return False
         argv = list(c.argv)
@@ -144,7 +144,7 @@ def score_line(rec: Recorder, workdir: Path) -> str:
     write_jsonl(workdir / "tracks.jsonl", tracks)
     intruder_tracks = {t.id for t in tracks if t.entity is None}
     base = f"truth states {len(truth)}, track states {len(tracks)}, intruder track ids {len(intruder_tracks)}"
-    if importlib.util.find_spec("fusion_server.score") is None or not truth:
+    if not module_exists("fusion_server.score") or not truth:
         return f"score: {base} (scorer not available)" if truth else f"score: {base} (no ground truth published)"
     from fusion_server import score
 
