@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import signal
 import time
 
@@ -56,3 +57,28 @@ def test_liveliness_appears_on_start_and_disappears_on_kill_9(router, tmp_path):
         gone = [t for t, k, alive in events if k.endswith("/agent-7") and not alive]
         assert gone, "liveliness token of the killed agent never disappeared"
         assert gone[0] - t_kill < 12.0
+
+
+def test_two_routers_join_two_machines_worth_of_agents(tmp_path):
+    """The several-machines layout: agents on router B reach agents on router A (routers connected)."""
+    from tests.conftest import free_port, spawn, wait_tcp
+
+    pa, pb = free_port(), free_port()
+    ra = spawn(["-m", "common.cli", "router", "--listen", f"tcp/127.0.0.1:{pa}"], stdout=subprocess.DEVNULL)
+    wait_tcp(pa)
+    rb = spawn(["-m", "common.cli", "router", "--listen", f"tcp/127.0.0.1:{pb}", "--connect", f"tcp/127.0.0.1:{pa}"],
+               stdout=subprocess.DEVNULL)
+    wait_tcp(pb)
+    out = tmp_path / "rx.jsonl"
+    client = lambda port: {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"]}  # noqa: E731
+    rx = start_probe(write_config(tmp_path / "rx.yaml", "rx", client(pa)), "receive", "--out", str(out))
+    tx = start_probe(write_config(tmp_path / "tx.yaml", "tx", client(pb)), "publish", "--period-s", "0.05")
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and (not out.exists() or len(out.read_text().splitlines()) < 10):
+            time.sleep(0.1)
+    finally:
+        for p in (tx, rx, rb, ra):
+            stop(p)
+    got = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(got) >= 10 and all(g["agent"] == "tx" for g in got)
