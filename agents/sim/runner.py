@@ -1,0 +1,270 @@
+"""``dps sim --scenario NAME``: run a scenario live: publish ground truth and spawn the simulated agents.
+
+The runner is the truth publisher: one bus node (role ``sim``) that publishes a
+:class:`~common.messages.GroundTruth` on ``dps/<site>/truth`` at ``truth_rate_hz``. Every simulated agent
+is a separate OS process started with ``subprocess`` (``python -m <module> --config <file>``) whose config
+is the agent's normal config with a ``source:`` section that is a :class:`~agents.sim.source.SimSourceConfig`
+(scenario, seed, the shared ``t0_unix``, speed, sensor id): each agent renders its own raw sensor stream
+in-process from the same deterministic world and runs exactly the code of a real agent.
+
+Time: scenario second ``t_s`` happens at UNIX ``t0_unix + t_s / speed`` for every process; truth messages
+carry that time and velocities in metres per *wall-clock* second (scenario velocity x speed).
+
+``--record DIR`` writes ``truth.jsonl``, ``measurements.jsonl``, ``tracks.jsonl`` and ``events.jsonl`` (JSON
+Lines of the messages) for ``dps fusion replay`` and ``dps score``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from agents.sim.scenario import Scenario, load_scenario
+from agents.sim.source import ScenarioClock, SimSourceConfig
+from agents.sim.world import World
+
+FAST_SPEED = 4.0
+TRUTH_SOURCE = "sim"
+
+#: role -> module run as ``python -m <module> --config <file>``. Roles whose module is not importable yet
+#: are skipped (with a line saying so).
+AGENT_MODULES: dict[str, str] = {
+    "vision": "agents.vision.main",
+    "acoustic": "agents.acoustic.main",
+    "robot": "agents.robot.main",
+}
+
+
+def agent_specs(sc: Scenario) -> list[tuple[str, str, str]]:
+    """(role, agent_id, sensor id) of every simulated agent of a scenario."""
+    specs = [("vision", c.id, c.id) for c in sc.sensors.cameras]
+    specs += [("acoustic", a.id, a.id) for a in sc.sensors.arrays]
+    if sc.robot is not None:
+        specs.append(("robot", sc.robot.id, sc.robot.camera_id))
+    return specs
+
+
+def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, source: SimSourceConfig,
+                 log_level: str = "INFO") -> dict[str, Any]:
+    """The config file of one simulated agent (NodeConfig fields + ``source``)."""
+    return {"agent_id": agent_id, "site": site, "bus": bus, "log_level": log_level,
+            "source": source.model_dump()}
+
+
+def _free_port(preferred: int = 7447) -> int:
+    """``preferred`` when it is free on 127.0.0.1, else any free port."""
+    for port in (preferred, 0):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return s.getsockname()[1]
+    raise RuntimeError("no free TCP port on 127.0.0.1")
+
+
+class JsonlRecorder:
+    """Appends messages to ``<dir>/<name>.jsonl`` from any thread."""
+
+    def __init__(self, out_dir: Path):
+        from common.codec import to_json_line
+
+        self._line = to_json_line
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self._files = {n: open(out_dir / f"{n}.jsonl", "a", encoding="utf-8")
+                       for n in ("truth", "measurements", "tracks", "events")}
+        self._lock = threading.Lock()
+        self.counts = {n: 0 for n in self._files}
+
+    def writer(self, name: str) -> Callable[[Any], None]:
+        def write(msg: Any) -> None:
+            line = self._line(msg)
+            with self._lock:
+                self._files[name].write(line + "\n")
+                self.counts[name] += 1
+        return write
+
+    def flush(self) -> None:
+        with self._lock:
+            for f in self._files.values():
+                f.flush()
+
+    def close(self) -> None:
+        with self._lock:
+            for f in self._files.values():
+                f.close()
+
+
+def truth_message(world: World, clock: ScenarioClock, t_s: float, with_robot: bool = True):
+    """Truth at scenario time ``t_s`` stamped in wall-clock time with wall-clock velocities.
+
+    ``with_robot=False`` leaves the robot out: when a robot agent drives it, that agent publishes its pose.
+    """
+    g = world.truth_at(t_s, t0_unix=0.0)
+    g.t = clock.unix_at(t_s)
+    if not with_robot:
+        g.objects = [o for o in g.objects if o.kind != "robot"]
+    if clock.speed != 1.0:
+        g.objects = [dataclasses.replace(o, vx_mps=o.vx_mps * clock.speed, vy_mps=o.vy_mps * clock.speed)
+                     for o in g.objects]
+    return g
+
+
+def run(args: argparse.Namespace) -> int:
+    from common.bus import BusConfig
+    from common.messages import Event, GroundTruth, Measurement, Track
+    from common.node import Node, NodeConfig
+
+    try:
+        sc = load_scenario(args.scenario)
+    except ValueError as exc:
+        print(f"dps sim: {exc}", file=sys.stderr)
+        return 2
+    world = World(sc, args.seed)
+    # agents load the same file: a shipped name stays a name, a path becomes absolute
+    scen_ref = str(Path(args.scenario).resolve()) if Path(args.scenario).suffix in (".yaml", ".yml") else sc.name
+    speed = FAST_SPEED if args.fast else args.speed
+    site = args.site or sc.site
+    listen = list(args.listen or [])
+    connect = list(args.connect or [])
+    if not connect and not listen:
+        listen = [f"tcp/127.0.0.1:{_free_port()}"]
+    bus = {"mode": "peer", "connect": connect + listen, "multicast_scouting": False}
+    t0 = args.t0 if args.t0 is not None else time.time() + args.start_delay_s
+    clock = ScenarioClock(SimSourceConfig(scenario=sc.name, sensor="-", t0_unix=t0, speed=speed))
+    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-sim-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    modules = dict(AGENT_MODULES)
+    for item in args.agent_module or []:
+        role, _, module = item.partition("=")
+        if role not in modules or not module:
+            print(f"dps sim: --agent-module {item!r}: expected ROLE=MODULE with ROLE in {sorted(modules)}",
+                  file=sys.stderr)
+            return 2
+        modules[role] = module
+    roles = set(args.agents.split(",")) if args.agents else set(modules)
+    if args.no_agents:
+        roles = set()
+
+    print(f"dps sim: scenario '{sc.name}' seed {args.seed} speed {speed:g} site '{site}' "
+          f"t0 {t0:.3f} ({sc.duration_s:g} s); bus {', '.join(bus['connect'])}; work dir {workdir}", flush=True)
+    children: list[tuple[str, subprocess.Popen]] = []
+    recorder = JsonlRecorder(Path(args.record)) if args.record else None
+    node_cfg = NodeConfig(agent_id=args.agent_id, site=site,
+                          bus=BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False),
+                          log_level=args.log_level)
+    rc = 0
+    with Node(node_cfg, role="sim") as node:
+        if recorder is not None:
+            node.subscribe(node.keys.measurements_all, recorder.writer("measurements"), Measurement)
+            node.subscribe(node.keys.tracks, recorder.writer("tracks"), Track)
+            node.subscribe(node.keys.events, recorder.writer("events"), Event)
+            record_truth = recorder.writer("truth")
+            # truth published by others (the robot agent's true pose) is recorded too; ours is written below
+            node.subscribe(node.keys.truth, lambda g: record_truth(g) if g.source != TRUTH_SOURCE else None,
+                           GroundTruth)
+        robot_agent = False
+        for role, agent_id, sensor in agent_specs(sc):
+            if role not in roles:
+                continue
+            module = modules[role]
+            if importlib.util.find_spec(module) is None:
+                print(f"  - {role} {agent_id}: skipped ({module} has not landed)", flush=True)
+                continue
+            src = SimSourceConfig(scenario=scen_ref, seed=args.seed, t0_unix=t0, speed=speed, sensor=sensor)
+            path = workdir / f"{agent_id}.yaml"
+            path.write_text(yaml.safe_dump(agent_config(role, agent_id, sensor, site, bus, src, args.log_level),
+                                           sort_keys=False))
+            logf = open(workdir / f"{agent_id}.log", "wb")
+            proc = subprocess.Popen([sys.executable, "-m", module, "--config", str(path)], stdout=logf,
+                                    stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            logf.close()  # the child keeps its own descriptor
+            children.append((agent_id, proc))
+            robot_agent = robot_agent or role == "robot"
+            print(f"  - {role} {agent_id}: pid {proc.pid} (config {path}, log {logf.name})", flush=True)
+        period = 1.0 / args.truth_rate_hz
+        node.status_extra = lambda: {"scenario": sc.name, "children": len(children)}
+        exited: set[str] = set()
+        k = max(0, int((time.time() - t0) / period))  # joining late: start at the current tick
+        while not node.stop_event.is_set():
+            t_wall = t0 + k * period
+            wait = t_wall - time.time()
+            if wait > 0 and node.wait(wait):
+                break
+            t_s = (t_wall - t0) * speed
+            if t_s > sc.duration_s:
+                if args.exit_at_end:
+                    break
+                t_s = sc.duration_s  # hold the final state until stopped
+            g = truth_message(world, clock, t_s, with_robot=not robot_agent)
+            g.t = t_wall
+            g.source = TRUTH_SOURCE
+            node.publish(node.keys.truth, g)
+            if recorder is not None:
+                recorder.writer("truth")(g)
+                if k % 10 == 0:
+                    recorder.flush()
+            for agent_id, proc in children:
+                if agent_id not in exited and proc.poll() is not None:
+                    exited.add(agent_id)
+                    print(f"  - {agent_id} exited with code {proc.returncode}; see {workdir / (agent_id + '.log')}",
+                          flush=True)
+            k += 1
+    for agent_id, proc in children:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 10.0
+    for agent_id, proc in children:
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    if recorder is not None:
+        recorder.close()
+        print(f"recorded {recorder.counts} in {args.record}", flush=True)
+    return rc
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", dest="run_scenario", metavar="NAME",
+                   help="run this scenario live (name from 'dps sim list' or a YAML path)")
+    p.add_argument("--seed", type=int, default=0, help="world and sensor-noise seed (default 0)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, help="scenario seconds per wall-clock second")
+    g.add_argument("--fast", action="store_true", help=f"run at {FAST_SPEED:g}x")
+    p.add_argument("--record", metavar="DIR", help="write truth/measurements/tracks/events JSON Lines here")
+    p.add_argument("--site", help="site namespace (default: the scenario's site)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable; default without --connect: "
+                        "tcp/127.0.0.1:7447, or a free port when that is taken)")
+    p.add_argument("--t0", type=float, default=None, metavar="UNIX_S",
+                   help="scenario start time (default: now + delay)")
+    p.add_argument("--start-delay-s", type=float, default=2.0,
+                   help="delay before the scenario starts when --t0 is not given")
+    p.add_argument("--truth-rate-hz", type=float, default=10.0, help="ground-truth publishing rate")
+    p.add_argument("--agents", metavar="ROLES",
+                   help=f"comma-separated roles to spawn (default all: {','.join(AGENT_MODULES)})")
+    p.add_argument("--no-agents", action="store_true", help="publish truth only")
+    p.add_argument("--agent-module", action="append", metavar="ROLE=MODULE",
+                   help="run MODULE for ROLE instead of the default (repeatable)")
+    p.add_argument("--exit-at-end", action="store_true",
+                   help="stop when the scenario ends (default: hold the last state until stopped)")
+    p.add_argument("--workdir", help="where agent configs and logs go (default: a new temp dir)")
+    p.add_argument("--agent-id", default="sim", help="bus id of the truth publisher")
+    p.add_argument("--log-level", default="INFO", help="log level of the spawned agents and this node")

@@ -1,0 +1,70 @@
+"""`dps sim --scenario`: truth on the bus equals the world's truth; agents get a SimSourceConfig; --record."""
+
+import subprocess
+import time
+
+import pytest
+import yaml
+
+from agents.sim.scenario import load_scenario
+from agents.sim.world import World
+from common.bus import BusConfig, open_session
+from common.codec import read_jsonl
+from common.messages import GroundTruth, Measurement
+from tests.conftest import spawn, stop
+from tests.spine._bus import Collector
+
+
+def _short_scenario(tmp_path):
+    sc = load_scenario("one_intruder").model_dump()
+    sc.update(name="short_walk", duration_s=3.0, site="simtest")
+    sc["intruders"][0]["start_s"] = 0.0
+    f = tmp_path / "short_walk.yaml"
+    f.write_text(yaml.safe_dump(sc))
+    return f
+
+
+def test_runner_publishes_world_truth_and_spawns_agents(router, tmp_path):
+    scen = _short_scenario(tmp_path)
+    rec = tmp_path / "rec"
+    speed, seed = 2.0, 5
+    session = open_session(BusConfig(**router.bus()))
+    try:
+        truth = Collector(session, "dps/simtest/truth")
+        meas = Collector(session, "dps/simtest/meas/*")
+        t0 = round(time.time() + 3.0, 3)
+        proc = spawn(["-m", "common.cli", "sim", "--scenario", str(scen), "--seed", str(seed), "--speed", str(speed),
+                      "--connect", router.endpoint, "--t0", f"{t0:.3f}", "--record", str(rec), "--exit-at-end",
+                      "--agents", "acoustic", "--agent-module", "acoustic=tests.sim.sim_probe_agent",
+                      "--workdir", str(tmp_path / "work")],
+                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            out, _ = proc.communicate(timeout=60)
+        finally:
+            stop(proc)
+        assert proc.returncode == 0, out
+        time.sleep(0.3)
+    finally:
+        session.close()
+    world = World(load_scenario(scen), seed)
+    got = [m for m in truth.messages() if isinstance(m, GroundTruth)]
+    assert len(got) >= 10, out
+    for g in got:
+        t_s = (g.t - t0) * speed
+        assert -1e-6 <= t_s <= 3.0 + 1e-6
+        want = world.truth_at(t_s)
+        for o, w in zip(sorted(g.objects, key=lambda o: o.id), sorted(want.objects, key=lambda o: o.id)):
+            assert o.id == w.id and o.kind == w.kind
+            assert (o.x_m, o.y_m) == pytest.approx((w.x_m, w.y_m), abs=1e-6)
+            assert (o.vx_mps, o.vy_mps) == pytest.approx((w.vx_mps * speed, w.vy_mps * speed), abs=1e-6)
+    # the probe agent got a SimSourceConfig with the shared t0/speed and reported the same world
+    ms = [m for m in meas.messages() if isinstance(m, Measurement)]
+    assert ms, out
+    for m in ms:
+        assert m.agent == "array1" and m.attrs["sensor_id"] == "array1"
+        p = world.people_at(m.attrs["t_s"])[0]
+        assert m.detections[0].z == pytest.approx([p.x_m, p.y_m], abs=1e-6)
+    # the recording holds the same truth and the measurements
+    rec_truth = list(read_jsonl(rec / "truth.jsonl"))
+    assert len(rec_truth) == len(got)
+    assert len(list(read_jsonl(rec / "measurements.jsonl"))) >= 1
