@@ -1,0 +1,417 @@
+"""``dps monitor``: the monitoring station web server (FastAPI + uvicorn), fed by the bus.
+
+One process: a :class:`~common.node.Node` subscribes to tracks, events, status, images, raw measurements,
+robot replies and liveliness; each Zenoh callback only hands the decoded message to the asyncio loop
+(``loop.call_soon_threadsafe``), where :class:`~fusion_server.monitor.state.MonitorState` (the one owner of
+the view) ingests it and the resulting updates are pushed to every browser over ``/ws`` at once (on change,
+no tick). HTTP:
+
+- ``GET /`` the page, ``/static/*`` its assets (all local: no CDN, no external fonts);
+- ``GET /api/state`` the full view (JSON), ``GET /api/image/<agent>/<kind>`` the latest JPEG;
+- ``GET /api/whoami`` role of the caller (``X-DPS-Token`` header or ``Authorization: Bearer``);
+- ``POST /api/robot/command`` ``{"action", "args"}``: operators only (403 otherwise); publishes a
+  :class:`~common.messages.RobotCommand` on ``dps/<site>/robot/<robot>/cmd`` and logs who sent it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import hmac
+import json
+import logging
+import math
+import signal
+import time
+import uuid
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.messages import (ROBOT_ACTIONS, AgentStatus, Event, GroundTruth, Image, Measurement, RobotCommand,
+                             RobotReply, Track)
+from common.node import Node, NodeConfig
+from fusion_server.monitor.siteplan import load_site_plan
+from fusion_server.monitor.state import MonitorState, command_text
+
+log = logging.getLogger("dps.monitor")
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+
+
+class OperatorConfig(BaseModel):
+    """One person allowed to command the robot."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(..., min_length=1, max_length=64, description="shown in the command log and events")
+    token: str = Field(..., min_length=8, description="secret sent as X-DPS-Token header / login field")
+
+
+class MonitorConfig(NodeConfig):
+    """Settings of ``dps monitor`` (plus the common bus/clock settings of every node)."""
+
+    agent_id: str = Field("monitor", description="id of the monitor on the bus")
+    bind: str = Field("127.0.0.1", description="HTTP bind address (127.0.0.1: this machine only)")
+    port: int = Field(8080, ge=0, le=65535, description="HTTP port")
+    site_plan: str | None = Field(None, description="scenario (agents/sim/scenarios/*.yaml) or site YAML with the plan")
+    robot_id: str = Field("robot", description="robot key chunk: commands go to dps/<site>/robot/<robot_id>/cmd")
+    robot_pose_agents: list[str] | None = Field(
+        None,
+        description="agents whose measurement sensor pose is the robot's own pose (default: robot_id, <robot_id>_cam)",
+    )
+    operators: list[OperatorConfig] = Field(default_factory=list, description="who may command the robot")
+    command_log: str | None = Field(None, description="JSON Lines file appended with every command and refusal")
+    trail_len: int = Field(150, ge=2, le=5000, description="points kept per track trail")
+    track_timeout_s: float = Field(10.0, gt=0, description="drop a track not updated for this long")
+    nudge_max_m: float = Field(1.0, gt=0, le=2.0, description="largest manual nudge step")
+    nudge_step_m: float = Field(0.5, gt=0, le=2.0, description="step of the nudge arrows on the page")
+    patrol_waypoints_m: list[tuple[float, float]] | None = Field(
+        None, description="patrol loop sent with 'patrol' (default: the plan's, else a loop inside the bounds)")
+
+
+# ------------------------------------------------------------------------------------------------- hub
+class Hub:
+    """Owns the state and the browser connections; every method runs on the asyncio loop thread."""
+
+    def __init__(self, state: MonitorState, extra: dict | None = None) -> None:
+        self.state = state
+        self.extra = extra or {}  # constant fields added to every snapshot (robot id, nudge step)
+        self.clients: set[asyncio.Queue] = set()
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._flush_scheduled = False
+        self.dropped_clients = 0
+
+    def from_thread(self, method: str, *args: Any) -> None:
+        """Called from a bus thread: hand the message to the loop and return at once."""
+        loop = self.loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(self.ingest, method, args)
+            except RuntimeError:  # loop closing during shutdown
+                pass
+
+    def ingest(self, method: str, args: tuple) -> None:
+        try:
+            getattr(self.state, method)(*args)
+        except Exception:  # a bad message must never stop the monitor
+            log.exception("ingest %s failed", method)
+            self.state.reject("ingest_error")
+        self.schedule_flush()
+
+    def schedule_flush(self) -> None:
+        # Coalesce the messages that arrived in the same loop turn into one batch, then push immediately.
+        if not self._flush_scheduled and self.loop is not None:
+            self._flush_scheduled = True
+            self.loop.call_soon(self.flush)
+
+    def flush(self) -> None:
+        self._flush_scheduled = False
+        updates = self.state.drain()
+        if not updates or not self.clients:
+            return
+        try:
+            body = json.dumps(updates, separators=(",", ":"), allow_nan=False)
+        except ValueError:  # a non-finite number slipped through: drop only the updates carrying one
+            good = []
+            for u in updates:
+                try:
+                    good.append(json.dumps(u, separators=(",", ":"), allow_nan=False))
+                except ValueError:
+                    self.state.reject("non_finite_view")
+            body = "[" + ",".join(good) + "]"
+        text = f'{{"type":"batch","server_t":{time.time()!r},"updates":{body}}}'
+        for q in list(self.clients):
+            try:
+                q.put_nowait(text)
+            except asyncio.QueueFull:  # a stalled browser: restart it from a snapshot
+                self.clients.discard(q)
+                self.dropped_clients += 1
+
+    def snapshot_text(self) -> str:
+        snap = dict(self.state.snapshot(), **self.extra)
+        return json.dumps({"type": "snapshot", "server_t": time.time(), "data": snap}, separators=(",", ":"))
+
+
+# ------------------------------------------------------------------------------------------------- app
+def _caller(cfg: MonitorConfig, headers: Any) -> str | None:
+    """Operator name of the request's token, or None (viewer)."""
+    tok = headers.get("x-dps-token") or ""
+    auth = headers.get("authorization") or ""
+    if not tok and auth.lower().startswith("bearer "):
+        tok = auth[7:].strip()
+    if not tok:
+        return None
+    for op in cfg.operators:
+        if hmac.compare_digest(op.token.encode(), tok.encode()):
+            return op.name
+    return None
+
+
+def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time, on_startup: Any = None):
+    """The FastAPI app. ``publish(key, msg)`` puts a message on the bus; ``on_startup(loop)`` wires it."""
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        hub.loop = asyncio.get_running_loop()
+        if on_startup is not None:
+            on_startup(hub.loop)
+        ticker = asyncio.create_task(_tick())
+        yield
+        ticker.cancel()
+
+    async def _tick() -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            hub.state.expire(time.time())
+            hub.flush()
+
+    app = FastAPI(title="DPS monitoring station", lifespan=lifespan, docs_url=None, redoc_url=None)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    cmd_key = f"dps/{cfg.site}/robot/{cfg.robot_id}/cmd"
+    events_key = f"dps/{cfg.site}/events"
+
+    def _log_command(record: dict) -> None:
+        if cfg.command_log:
+            try:
+                with open(cfg.command_log, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(record) + "\n")
+            except OSError as e:
+                log.error("command log %s: %s", cfg.command_log, e)
+
+    @app.get("/")
+    async def index() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/favicon.ico")
+    async def favicon() -> Response:
+        return Response(status_code=204)
+
+    @app.get("/api/state")
+    async def api_state() -> JSONResponse:
+        return JSONResponse(dict(hub.state.snapshot(), robot=cfg.robot_id, nudge_step_m=cfg.nudge_step_m))
+
+    @app.get("/api/whoami")
+    async def whoami(request: Request) -> dict:
+        name = _caller(cfg, request.headers)
+        return {"role": "operator" if name else "viewer", "name": name}
+
+    @app.get("/api/image/{agent}/{kind}")
+    async def image(agent: str, kind: str) -> Response:
+        data = hub.state.image_bytes.get(f"{agent}/{kind}")
+        if data is None:
+            raise HTTPException(404, f"no {kind} image from {agent}")
+        return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    @app.post("/api/robot/command")
+    async def robot_command(request: Request) -> dict:
+        who = _caller(cfg, request.headers)
+        client = request.client.host if request.client else "?"
+        try:
+            body = await request.json()
+        except (ValueError, UnicodeDecodeError):
+            body = None
+        action = body.get("action") if isinstance(body, dict) else None
+        if who is None:
+            log.warning("refused robot command %r from %s: no operator token", action, client)
+            _log_command({"t": now(), "refused": "not an operator", "action": action, "client": client})
+            raise HTTPException(403, "robot commands need an operator token (X-DPS-Token)")
+        if not isinstance(body, dict) or action not in ROBOT_ACTIONS:
+            raise HTTPException(400, f"field 'action': must be one of {list(ROBOT_ACTIONS)}")
+        args = body.get("args") or {}
+        if not isinstance(args, dict):
+            raise HTTPException(400, "field 'args': must be an object")
+        args = _check_args(action, args, hub.state, cfg)
+        rid = uuid.uuid4().hex
+        t = now()
+        # sender = this process (the robot checks it against its allowed senders); the operator is named in the
+        # command log, the monitor's log and a robot_command Event on the bus.
+        cmd = RobotCommand(request_id=rid, sender=cfg.agent_id, t=t, action=action, args=args)
+        publish(cmd_key, cmd)
+        hub.state.on_command_sent(rid, action, args, who, cfg.robot_id, t)
+        hub.flush()
+        publish(events_key, Event(t=t, kind="robot_command", track_id=args.get("track_id"),
+                                  text=command_text(who, action, args), source=cfg.agent_id,
+                                  attrs={"request_id": rid, "operator": who, "action": action, "state": "sent"}))
+        log.info("robot command %s by %s from %s: %s %s", rid, who, client, action, args)
+        _log_command({"t": t, "request_id": rid, "operator": who, "sender": cfg.agent_id, "client": client,
+                      "action": action, "args": args})
+        return {"request_id": rid, "operator": who, "sender": cfg.agent_id, "action": action, "args": args}
+
+    @app.websocket("/ws")
+    async def ws(websocket: WebSocket) -> None:
+        await websocket.accept()
+        q: asyncio.Queue = asyncio.Queue(maxsize=2000)
+        snap = hub.snapshot_text()  # then register at once: no update between the two is missed
+        hub.clients.add(q)
+        await websocket.send_text(snap)
+        try:
+            while True:
+                text = await q.get()
+                if q not in hub.clients:  # overflowed: resynchronise from a fresh snapshot
+                    while not q.empty():
+                        q.get_nowait()
+                    text = hub.snapshot_text()
+                    hub.clients.add(q)
+                await websocket.send_text(text)
+        except WebSocketDisconnect:
+            pass
+        except Exception as e:  # closed mid-send (the exception type depends on uvicorn's ws backend)
+            log.debug("browser connection ended: %r", e)
+        finally:
+            hub.clients.discard(q)
+
+    return app
+
+
+def _check_args(action: str, args: dict, state: MonitorState, cfg: MonitorConfig) -> dict:
+    """Validated command arguments (400 naming the field otherwise)."""
+    def num(name: str) -> float:
+        try:
+            v = float(args[name])
+        except (KeyError, TypeError, ValueError):
+            raise HTTPException(400, f"field 'args.{name}': a number is required for {action}") from None
+        if not math.isfinite(v):
+            raise HTTPException(400, f"field 'args.{name}': must be finite")
+        return v
+
+    if action in ("goto_track", "verify_voice"):
+        try:
+            tid = int(args["track_id"])
+        except (KeyError, TypeError, ValueError):
+            raise HTTPException(400, "field 'args.track_id': an integer track id is required") from None
+        if tid not in state.tracks:
+            raise HTTPException(409, f"field 'args.track_id': track {tid} is not on the map")
+        return {"track_id": tid}  # the robot follows the fused track itself (agents/robot/commands.py)
+    if action == "goto_point":
+        return {"x_m": num("x_m"), "y_m": num("y_m")}
+    if action == "nudge":
+        dx, dy = num("dx_m"), num("dy_m")
+        n = math.hypot(dx, dy)
+        if n > cfg.nudge_max_m:
+            dx, dy = dx * cfg.nudge_max_m / n, dy * cfg.nudge_max_m / n
+        return {"dx_m": dx, "dy_m": dy}
+    if action == "patrol":
+        pts = args.get("waypoints") or cfg.patrol_waypoints_m or state.site.get("patrol") or _default_patrol(state.site)
+        try:
+            wps = [(float(x), float(y)) for x, y in pts]
+        except (TypeError, ValueError):
+            raise HTTPException(400, "field 'args.waypoints': a list of [x_m, y_m] is required") from None
+        if not wps or not all(math.isfinite(v) for p in wps for v in p):
+            raise HTTPException(400, "field 'args.waypoints': finite [x_m, y_m] points are required")
+        return {"waypoints": [list(p) for p in wps[:200]], "loop": True}
+    return {}
+
+
+# ------------------------------------------------------------------------------------------------- main
+def _default_patrol(site: dict) -> list[tuple[float, float]]:
+    """A loop 20 % inside the site bounds (when neither the config nor the plan gives patrol points)."""
+    x0, y0, x1, y1 = site["bounds"]
+    dx, dy = 0.2 * (x1 - x0), 0.2 * (y1 - y0)
+    return [(x0 + dx, y0 + dy), (x1 - dx, y0 + dy), (x1 - dx, y1 - dy), (x0 + dx, y1 - dy)]
+
+
+def wire_bus(node: Node, hub: Hub) -> None:
+    """Subscribe the monitor to everything it shows; callbacks only hop to the loop."""
+    k = node.keys
+
+    def sub(key: str, method: str, typ: type) -> None:
+        node.subscribe(key, lambda msg: hub.from_thread(method, msg, time.time()), typ)
+
+    sub(k.tracks, "on_track", Track)
+    sub(k.events, "on_event", Event)
+    sub(k.status_all, "on_status", AgentStatus)
+    sub(k.images_all, "on_image", Image)
+    sub(k.measurements_all, "on_measurement", Measurement)
+    sub(k.robot_reply_all, "on_reply", RobotReply)
+    sub(k.truth, "on_truth", GroundTruth)
+    node.watch_liveliness(k.alive_all, lambda agent, alive: hub.from_thread("on_alive", agent, alive, time.time()))
+
+
+def bus_connected(node: Node) -> bool:
+    """True when the session sees at least one router or peer."""
+    try:
+        info = node.session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
+    except Exception:
+        return False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from fusion_server.monitor.cli import DESCRIPTION, add_arguments
+
+    p = argparse.ArgumentParser(prog="dps monitor", description=DESCRIPTION)
+    add_arguments(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from common.config import ConfigError, load_config
+
+    over: dict[str, Any] = {}
+    for name in ("port", "bind", "site_plan"):
+        if getattr(args, name, None) is not None:
+            over[name] = getattr(args, name)
+    try:
+        cfg = load_config(args.config, MonitorConfig, over)
+        if getattr(args, "connect", None):
+            cfg = cfg.model_copy(update={"bus": cfg.bus.model_copy(update={"connect": args.connect})})
+    except ConfigError as e:
+        print(f"dps monitor: {e}", flush=True)
+        return 2
+    return serve(cfg)
+
+
+def serve(cfg: MonitorConfig) -> int:
+    import uvicorn
+
+    site = load_site_plan(cfg.site_plan)
+    for w in site["warnings"]:
+        log.warning("site plan: %s", w)
+    robot_agents = tuple(cfg.robot_pose_agents if cfg.robot_pose_agents is not None
+                         else (cfg.robot_id, f"{cfg.robot_id}_cam"))
+    state = MonitorState(site=site, trail_len=cfg.trail_len, track_timeout_s=cfg.track_timeout_s,
+                         robot_agents=robot_agents)
+    hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m})
+    if not cfg.operators:
+        log.warning("no operators configured: nobody can command the robot")
+    if cfg.bind not in ("127.0.0.1", "localhost", "::1"):
+        log.warning("serving on %s: anyone who reaches this address sees the site (tokens travel in clear "
+                    "without a TLS proxy)", cfg.bind)
+    with Node(cfg, role="monitor", install_signals=False) as node:
+        node.status_extra = lambda: {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients}
+
+        def on_startup(loop: asyncio.AbstractEventLoop) -> None:
+            wire_bus(node, hub)
+
+            async def watch_bus() -> None:
+                while True:
+                    state.set_bus_connected(bus_connected(node))
+                    hub.flush()
+                    await asyncio.sleep(1.0)
+
+            loop.create_task(watch_bus())
+
+        app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup)
+        ucfg = uvicorn.Config(app, host=cfg.bind, port=cfg.port, log_level="warning", lifespan="on",
+                              ws_ping_interval=20, ws_ping_timeout=20)
+        server = uvicorn.Server(ucfg)
+        log.info("monitor on http://%s:%d site '%s' plan '%s'", cfg.bind, cfg.port, cfg.site, site["name"])
+        print(f"dps monitor: http://{cfg.bind}:{cfg.port}/ (site {cfg.site})", flush=True)
+        # uvicorn handles SIGINT/SIGTERM while serving, then restores the previous handlers and re-raises the
+        # signal: make those ours (stop the node) so the process leaves the bus cleanly and exits 0.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop_event.set())
+        server.run()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

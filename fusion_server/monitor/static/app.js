@@ -1,0 +1,515 @@
+// DPS monitoring station: plain JS + Canvas 2D, no external assets.
+// State arrives over the WebSocket /ws as a snapshot, then batches of updates (see monitor/state.py,
+// apply_update() there is the reference of applyUpdate() here). The map redraws on the next animation
+// frame after any change; display lag = draw time - capture time t of each track drawn for the first time.
+"use strict";
+
+(function () {
+  const TRAIL_MAX = 150, ROBOT_PATH_MAX = 600, LAG_KEEP = 2000;
+  const dps = (window.dps = {
+    view: null, connected: false, selected: null, role: "viewer", operator: null,
+    lags: [], draws: 0, drawnT: {}, serverOffsetS: 0, rawOn: {}, lastCommandId: null,
+    cam: { s: 40, ox: 0, oy: 0, fitted: false },
+  });
+  const $ = (id) => document.getElementById(id);
+  const canvas = $("map"), ctx = canvas.getContext("2d");
+  const nowS = () => (performance.timeOrigin + performance.now()) / 1000;
+  let dirty = false, pendingLag = new Set(), recvT = {};
+
+  // ------------------------------------------------------------------ state
+  function applyUpdate(u) {
+    const v = dps.view;
+    switch (u.type) {
+      case "track": {
+        const key = String(u.data.id), old = v.tracks[key];
+        let trail = old ? old.trail : [];
+        if (u.trail_add) {
+          trail.push(u.trail_add);
+          if (trail.length > TRAIL_MAX) trail.splice(0, trail.length - TRAIL_MAX);
+          if (u.robot) { v.robot_path.push(u.trail_add); if (v.robot_path.length > ROBOT_PATH_MAX) v.robot_path.shift(); }
+        }
+        v.tracks[key] = Object.assign({}, u.data, { trail });
+        pendingLag.add(key); recvT[key] = nowS();
+        break;
+      }
+      case "track_del":
+        delete v.tracks[String(u.id)];
+        if (u.last) { v.lost[String(u.id)] = u.last; const ks = Object.keys(v.lost); if (ks.length > 50) delete v.lost[ks[0]]; }
+        break;
+      case "meas": v.meas[u.data.agent] = u.data; renderToggles(); break;
+      case "agent": v.agents[u.data.agent] = u.data; renderAgents(); break;
+      case "event": v.events.push(u.data); if (v.events.length > 300) v.events.shift(); addEventRow(u.data); break;
+      case "image": v.images[u.data.key] = u.data; renderImage(u.data); break;
+      case "command": v.commands[u.data.request_id] = u.data; renderCommand(); break;
+      case "status": v.status = u.data; renderStatus(); break;
+      case "truth":
+        if (!v.truth[u.data.source]) $("truth-toggle").hidden = false;
+        v.truth[u.data.source] = u.data; break;
+      case "robot_pose":
+        v.robot_pose = u.data;
+        if (u.path_add) { v.robot_path.push(u.path_add); if (v.robot_path.length > ROBOT_PATH_MAX) v.robot_path.shift(); }
+        break;
+    }
+  }
+
+  function onSnapshot(data) {
+    dps.view = data;
+    for (const k in data.tracks) dps.drawnT[k] = data.tracks[k].t;  // old news: no display-lag sample
+    if (!dps.cam.fitted) fit();
+    $("site-name").textContent = data.site.name || "";
+    $("robot-id").textContent = data.robot || "";
+    renderToggles(); renderAgents(); renderStatus(); renderCommand();
+    $("truth-toggle").hidden = !Object.keys(data.truth || {}).length;
+    $("events").innerHTML = ""; data.events.forEach(addEventRow);
+    Object.values(data.images).forEach(renderImage);
+  }
+
+  // ------------------------------------------------------------------ websocket
+  function connect() {
+    const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
+    ws.onopen = () => { dps.connected = true; setText("st-ws", "page: live", "ok"); };
+    ws.onclose = () => {
+      dps.connected = false; setText("st-ws", "page: disconnected", "bad");
+      setTimeout(connect, 1000);
+    };
+    ws.onmessage = (ev) => {
+      const msg = JSON.parse(ev.data);
+      if (msg.server_t) dps.serverOffsetS = msg.server_t - Date.now() / 1000;
+      if (msg.type === "snapshot") onSnapshot(msg.data);
+      else if (msg.type === "batch" && dps.view) msg.updates.forEach(applyUpdate);
+      schedule();
+    };
+  }
+  function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(draw); } }
+
+  // ------------------------------------------------------------------ map transform
+  function resize() {
+    const r = canvas.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
+    canvas.width = Math.max(1, Math.round(r.width * dpr)); canvas.height = Math.max(1, Math.round(r.height * dpr));
+    if (!dps.cam.fitted) fit();
+    schedule();
+  }
+  function fit() {
+    if (!dps.view) return;
+    const [x0, y0, x1, y1] = dps.view.site.bounds, W = canvas.width, H = canvas.height;
+    const s = Math.min(W / ((x1 - x0) * 1.1 || 1), H / ((y1 - y0) * 1.1 || 1));
+    dps.cam = { s, ox: W / 2 - s * (x0 + x1) / 2, oy: H / 2 + s * (y0 + y1) / 2, fitted: true };
+    schedule();
+  }
+  const sx = (x) => dps.cam.ox + dps.cam.s * x;
+  const sy = (y) => dps.cam.oy - dps.cam.s * y;       // site y up, screen y down
+  const wx = (px) => (px - dps.cam.ox) / dps.cam.s;
+  const wy = (py) => (dps.cam.oy - py) / dps.cam.s;
+  dps.toScreen = (x, y) => { const dpr = window.devicePixelRatio || 1; return [sx(x) / dpr, sy(y) / dpr]; };
+
+  // ------------------------------------------------------------------ drawing
+  let frameStart = 0;
+  function draw() {
+    dirty = false; frameStart = nowS();
+    const v = dps.view, W = canvas.width, H = canvas.height, dpr = window.devicePixelRatio || 1;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = "#0e1114"; ctx.fillRect(0, 0, W, H);
+    if (!v) return;
+    drawGrid(W, H);
+    drawSite(v.site);
+    for (const agent in v.meas) if (dps.rawOn[agent]) drawMeas(v.meas[agent]);
+    if ($("show-truth").checked) for (const src in v.truth) drawTruth(v.truth[src], dpr);
+    const ghost = dps.selected == null ? null : v.lost[String(dps.selected)];
+    if (ghost && !v.tracks[String(dps.selected)]) drawLost(ghost, dpr);
+    if (v.robot_path.length > 1) polyline(v.robot_path, "rgba(120,170,255,0.55)", 2 * dpr, []);
+    const tracks = Object.values(v.tracks);
+    tracks.sort((a, b) => (a.entity === "robot") - (b.entity === "robot"));
+    for (const t of tracks) drawTrack(t, dpr);
+    if (v.robot_pose) {
+      const near = tracks.some((t) => t.entity === "robot" && Math.hypot(t.x_m - v.robot_pose.x_m, t.y_m - v.robot_pose.y_m) < 0.5);
+      drawRobotSelf(v.robot_pose, dpr, !near);
+    }
+    // display lag: capture time t -> this frame drew the track (one sample per new track message)
+    const now = nowS();
+    for (const key of pendingLag) {
+      const t = v.tracks[key];
+      if (t && dps.drawnT[key] !== t.t) {
+        dps.drawnT[key] = t.t;
+        dps.lags.push({ id: t.id, t: t.t, drawn: now, lag_ms: 1000 * (now - t.t),
+          recv_ms: recvT[key] ? 1000 * (recvT[key] - t.t) : null, draw_ms: 1000 * (nowS() - frameStart) });
+      }
+    }
+    if (dps.lags.length > LAG_KEEP) dps.lags.splice(0, dps.lags.length - LAG_KEEP);
+    pendingLag.clear();
+    dps.draws++;
+    canvas.dataset.tracks = JSON.stringify(tracks.map((t) => [t.id, +t.x_m.toFixed(3), +t.y_m.toFixed(3), t.status]));
+    canvas.dataset.draws = dps.draws;
+    if (dps.selected != null) renderSelected();
+    $("st-tracks").textContent = "tracks: " + tracks.filter((t) => t.entity !== "robot").length;
+  }
+
+  function drawGrid(W, H) {
+    const step = dps.cam.s >= 25 ? 1 : 5;
+    ctx.strokeStyle = "#1a2027"; ctx.lineWidth = 1; ctx.beginPath();
+    for (let x = Math.floor(wx(0) / step) * step; x <= wx(W); x += step) { ctx.moveTo(sx(x), 0); ctx.lineTo(sx(x), H); }
+    for (let y = Math.floor(wy(H) / step) * step; y <= wy(0); y += step) { ctx.moveTo(0, sy(y)); ctx.lineTo(W, sy(y)); }
+    ctx.stroke();
+  }
+
+  function drawSite(site) {
+    const dpr = window.devicePixelRatio || 1;
+    ctx.fillStyle = "rgba(150,120,80,0.55)"; ctx.strokeStyle = "#b89a6a"; ctx.lineWidth = 1 * dpr;
+    for (const poly of site.boxes) {
+      ctx.beginPath(); poly.forEach(([x, y], i) => (i ? ctx.lineTo(sx(x), sy(y)) : ctx.moveTo(sx(x), sy(y))));
+      ctx.closePath(); ctx.fill(); ctx.stroke();
+    }
+    ctx.strokeStyle = "#c8d0d8"; ctx.lineWidth = 3 * dpr; ctx.lineCap = "round"; ctx.beginPath();
+    for (const [x1, y1, x2, y2] of site.walls) { ctx.moveTo(sx(x1), sy(y1)); ctx.lineTo(sx(x2), sy(y2)); }
+    ctx.stroke();
+    const [bx0, by0, bx1, by1] = site.bounds, diag = Math.hypot(bx1 - bx0, by1 - by0);
+    for (const s of site.sensors) {
+      const r = s.range_m || 0.35 * diag, px = sx(s.x_m), py = sy(s.y_m);
+      const omni = s.fov_rad >= 2 * Math.PI - 1e-6;
+      if ($("show-fov").checked && s.fov_rad > 0 && !(omni && !s.range_m)) {
+        ctx.fillStyle = "rgba(90,160,255,0.07)"; ctx.strokeStyle = "rgba(90,160,255,0.35)"; ctx.lineWidth = 1 * dpr;
+        ctx.beginPath();
+        if (s.fov_rad >= 2 * Math.PI - 1e-6) ctx.arc(sx(s.x_m), sy(s.y_m), r * dps.cam.s, 0, 2 * Math.PI);
+        else {
+          ctx.moveTo(sx(s.x_m), sy(s.y_m));
+          ctx.arc(sx(s.x_m), sy(s.y_m), r * dps.cam.s, -(s.heading_rad + s.fov_rad / 2), -(s.heading_rad - s.fov_rad / 2));
+          ctx.closePath();
+        }
+        ctx.fill(); ctx.stroke();
+      }
+      ctx.fillStyle = /mic|acoustic|audio|array/.test(s.kind + s.id) ? "#e9a23b" : "#4aa3ff";
+      if (omni && !s.range_m) {  // omnidirectional sensor without a stated range: a ring says "sees all around"
+        ctx.strokeStyle = ctx.fillStyle; ctx.lineWidth = 1 * dpr; ctx.setLineDash([2 * dpr, 3 * dpr]);
+        ctx.beginPath(); ctx.arc(px, py, 16 * dpr, 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]);
+      }
+      ctx.beginPath(); ctx.rect(px - 5 * dpr, py - 5 * dpr, 10 * dpr, 10 * dpr); ctx.fill();
+      ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath(); ctx.moveTo(px, py);
+      ctx.lineTo(px + 14 * dpr * Math.cos(s.heading_rad), py - 14 * dpr * Math.sin(s.heading_rad)); ctx.stroke();
+      label(s.id, px + 8 * dpr, py + 14 * dpr, "#9fc4ff", 11);
+    }
+    if (site.home) {
+      const [hx, hy] = site.home;
+      ctx.strokeStyle = "#78aaff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath();
+      ctx.arc(sx(hx), sy(hy), 7 * dpr, 0, 2 * Math.PI); ctx.stroke(); label("home", sx(hx) + 9 * dpr, sy(hy) - 6 * dpr, "#78aaff", 11);
+    }
+  }
+
+  function ellipse(x, y, e, stroke, fill, dash) {
+    const [a, b, ang] = e;
+    ctx.beginPath(); ctx.setLineDash(dash || []);
+    ctx.ellipse(sx(x), sy(y), Math.max(a * dps.cam.s, 1), Math.max(b * dps.cam.s, 1), -ang, 0, 2 * Math.PI);
+    if (fill) { ctx.fillStyle = fill; ctx.fill(); }
+    if (stroke) { ctx.strokeStyle = stroke; ctx.stroke(); }
+    ctx.setLineDash([]);
+  }
+
+  function polyline(pts, color, width, dash) {
+    ctx.beginPath(); ctx.setLineDash(dash); ctx.strokeStyle = color; ctx.lineWidth = width;
+    pts.forEach(([x, y], i) => (i ? ctx.lineTo(sx(x), sy(y)) : ctx.moveTo(sx(x), sy(y))));
+    ctx.stroke(); ctx.setLineDash([]);
+  }
+
+  function label(text, x, y, color, sizePx) {
+    const dpr = window.devicePixelRatio || 1;
+    ctx.font = `${sizePx * dpr}px system-ui, sans-serif`; ctx.fillStyle = color; ctx.fillText(text, x, y);
+  }
+
+  function trackColour(t) {
+    if (t.entity === "robot") return "#78aaff";
+    if (t.status === "tentative") return "#9aa4ae";
+    if (t.status === "coasting") return "#d6a85a";
+    return "#ff6a5a";
+  }
+
+  function drawTrack(t, dpr) {
+    const col = trackColour(t), px = sx(t.x_m), py = sy(t.y_m), sel = dps.selected === t.id;
+    const tentative = t.status === "tentative";
+    if ($("show-trails").checked && t.entity !== "robot" && t.trail.length > 1)
+      polyline(t.trail, tentative ? "rgba(154,164,174,0.5)" : "rgba(255,106,90,0.55)", 1.5 * dpr, tentative ? [4 * dpr, 4 * dpr] : []);
+    ctx.lineWidth = (sel ? 2.5 : 1.5) * dpr;
+    ellipse(t.x_m, t.y_m, t.ellipse, col, tentative ? null : "rgba(255,106,90,0.10)", tentative ? [5 * dpr, 4 * dpr] : null);
+    if (t.entity === "robot") {
+      const h = t.heading_rad || 0, r = 11 * dpr;
+      ctx.fillStyle = col; ctx.beginPath();
+      ctx.moveTo(px + r * Math.cos(h), py - r * Math.sin(h));
+      ctx.lineTo(px + r * Math.cos(h + 2.5), py - r * Math.sin(h + 2.5));
+      ctx.lineTo(px + r * Math.cos(h - 2.5), py - r * Math.sin(h - 2.5));
+      ctx.closePath(); ctx.fill();
+    } else {
+      ctx.beginPath(); ctx.arc(px, py, 5 * dpr, 0, 2 * Math.PI);
+      if (tentative) { ctx.strokeStyle = col; ctx.stroke(); } else { ctx.fillStyle = col; ctx.fill(); }
+    }
+    if (sel) { ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath(); ctx.arc(px, py, 12 * dpr, 0, 2 * Math.PI); ctx.stroke(); }
+    let lx = px + 9 * dpr, ly = py - 8 * dpr;
+    const name = t.entity === "robot" ? `robot #${t.id}` : `#${t.id}${tentative ? "?" : ""}`;
+    label(name, lx, ly, col, 12);
+    (t.colours || []).forEach((c, i) => {
+      ctx.fillStyle = `rgb(${c[0]},${c[1]},${c[2]})`; ctx.fillRect(lx + i * 11 * dpr, ly + 4 * dpr, 10 * dpr, 8 * dpr);
+      ctx.strokeStyle = "#000"; ctx.lineWidth = 1; ctx.strokeRect(lx + i * 11 * dpr, ly + 4 * dpr, 10 * dpr, 8 * dpr);
+    });
+    if (t.speaker) {
+      const sc = typeof t.speaker_score === "number" ? ` ${t.speaker_score.toFixed(2)}` : "";
+      label(`voice: ${t.speaker}${sc}`, lx, ly + 24 * dpr, "#e9c46a", 11);
+    }
+  }
+
+  function drawLost(t, dpr) {
+    // a selected track that has ended: its trail dashed and a cross at its last position
+    if (t.trail.length > 1) polyline(t.trail, "rgba(200,200,200,0.6)", 1.5 * dpr, [4 * dpr, 4 * dpr]);
+    const px = sx(t.x_m), py = sy(t.y_m), r = 7 * dpr;
+    ctx.strokeStyle = "#ddd"; ctx.lineWidth = 2 * dpr; ctx.beginPath();
+    ctx.moveTo(px - r, py - r); ctx.lineTo(px + r, py + r); ctx.moveTo(px - r, py + r); ctx.lineTo(px + r, py - r); ctx.stroke();
+    label(`#${t.id} lost`, px + 9 * dpr, py - 8 * dpr, "#ddd", 12);
+  }
+
+  function drawTruth(g, dpr) {
+    // simulator ground truth: a thin cross per object (people green, robot blue, boxes tan)
+    const col = { person: "#7fe0a0", robot: "#9cc0ff", box: "#d8b784" };
+    for (const o of g.objects) {
+      const px = sx(o.x_m), py = sy(o.y_m), r = 6 * dpr;
+      ctx.strokeStyle = col[o.kind] || "#ccc"; ctx.lineWidth = 1 * dpr; ctx.beginPath();
+      ctx.moveTo(px - r, py - r); ctx.lineTo(px + r, py + r); ctx.moveTo(px - r, py + r); ctx.lineTo(px + r, py - r);
+      ctx.stroke(); label(o.id, px + 7 * dpr, py + 12 * dpr, col[o.kind] || "#ccc", 10);
+    }
+  }
+
+  function drawRobotSelf(p, dpr, withLabel) {
+    // the robot's own estimate (odometry corrected by fusion): an outline; the fused robot track is filled
+    const px = sx(p.x_m), py = sy(p.y_m), h = p.heading_rad, r = 12 * dpr;
+    ctx.strokeStyle = "#b9d2ff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath();
+    ctx.moveTo(px + r * Math.cos(h), py - r * Math.sin(h));
+    ctx.lineTo(px + r * Math.cos(h + 2.5), py - r * Math.sin(h + 2.5));
+    ctx.lineTo(px + r * Math.cos(h - 2.5), py - r * Math.sin(h - 2.5));
+    ctx.closePath(); ctx.stroke();
+    if (withLabel) label(`${p.agent} (self)`, px + 10 * dpr, py + 16 * dpr, "#b9d2ff", 11);
+    canvas.dataset.robotPose = JSON.stringify([+p.x_m.toFixed(3), +p.y_m.toFixed(3), +h.toFixed(3)]);
+  }
+
+  function drawMeas(m) {
+    const dpr = window.devicePixelRatio || 1, [sxm, sym, sh] = m.sensor;
+    const [bx0, by0, bx1, by1] = dps.view.site.bounds, L = 1.5 * Math.hypot(bx1 - bx0, by1 - by0);
+    for (const d of m.detections) {
+      if (d.kind === "bearing") {
+        const a = d.angle_site_rad, w = Math.min(d.sigma_rad * 1.96, 0.6);
+        ctx.fillStyle = "rgba(233,162,59,0.10)"; ctx.beginPath(); ctx.moveTo(sx(sxm), sy(sym));
+        ctx.arc(sx(sxm), sy(sym), L * dps.cam.s, -(a + w), -(a - w)); ctx.closePath(); ctx.fill();
+        ctx.strokeStyle = "rgba(233,162,59,0.85)"; ctx.lineWidth = 1.2 * dpr; ctx.beginPath();
+        ctx.moveTo(sx(sxm), sy(sym)); ctx.lineTo(sx(sxm + L * Math.cos(a)), sy(sym + L * Math.sin(a))); ctx.stroke();
+      } else {
+        ctx.lineWidth = 1 * dpr;
+        ellipse(d.x_m, d.y_m, d.ellipse, "rgba(120,220,160,0.8)", null, [3 * dpr, 3 * dpr]);
+        ctx.fillStyle = "rgb(120,220,160)"; ctx.beginPath(); ctx.arc(sx(d.x_m), sy(d.y_m), 2.5 * dpr, 0, 2 * Math.PI); ctx.fill();
+      }
+    }
+  }
+
+  // ------------------------------------------------------------------ zoom, pan, select
+  let drag = null;
+  canvas.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    const dpr = window.devicePixelRatio || 1, px = e.offsetX * dpr, py = e.offsetY * dpr;
+    const k = Math.exp(-e.deltaY * 0.0015), x = wx(px), y = wy(py);
+    dps.cam.s = Math.min(Math.max(dps.cam.s * k, 2), 2000);
+    dps.cam.ox = px - dps.cam.s * x; dps.cam.oy = py + dps.cam.s * y; schedule();
+  }, { passive: false });
+  canvas.addEventListener("mousedown", (e) => { drag = { x: e.clientX, y: e.clientY, moved: false }; });
+  window.addEventListener("mousemove", (e) => {
+    if (!drag) return;
+    const dpr = window.devicePixelRatio || 1, dx = e.clientX - drag.x, dy = e.clientY - drag.y;
+    if (Math.abs(dx) + Math.abs(dy) > 2) { drag.moved = true; canvas.classList.add("dragging"); }
+    if (drag.moved) { dps.cam.ox += dx * dpr; dps.cam.oy += dy * dpr; drag.x = e.clientX; drag.y = e.clientY; schedule(); }
+  });
+  window.addEventListener("mouseup", (e) => {
+    if (drag && !drag.moved && e.target === canvas) pick(e.offsetX, e.offsetY);
+    drag = null; canvas.classList.remove("dragging");
+  });
+  function pick(ox, oy) {
+    if (!dps.view) return;
+    const dpr = window.devicePixelRatio || 1; let best = null, bd = 18 * dpr;
+    for (const t of Object.values(dps.view.tracks)) {
+      const d = Math.hypot(sx(t.x_m) - ox * dpr, sy(t.y_m) - oy * dpr);
+      if (d < bd && t.entity !== "robot") { bd = d; best = t.id; }
+    }
+    select(best, false);
+  }
+  function select(id, centre) {
+    dps.selected = id;
+    const t = id == null ? null : dps.view.tracks[String(id)] || dps.view.lost[String(id)];
+    if (t && centre) { dps.cam.ox = canvas.width / 2 - dps.cam.s * t.x_m; dps.cam.oy = canvas.height / 2 + dps.cam.s * t.y_m; }
+    renderSelected();
+    schedule();
+  }
+  dps.select = select;
+  function renderSelected() {
+    const id = dps.selected, t = id == null || !dps.view ? null : dps.view.tracks[String(id)];
+    const lost = id == null || !dps.view ? null : dps.view.lost[String(id)];
+    let txt = "no track selected";
+    if (id != null && !t) txt = lost ? `track #${id} lost at ${lost.x_m.toFixed(2)}, ${lost.y_m.toFixed(2)} m ` +
+      `(${new Date(lost.t * 1000).toLocaleTimeString()})` : `track #${id}: no data`;
+    else if (t) {
+      const v = Math.hypot(t.vx_mps, t.vy_mps), who = t.speaker ? `, voice ${t.speaker}` : "";
+      txt = `selected #${id} (${t.status}) at ${t.x_m.toFixed(2)}, ${t.y_m.toFixed(2)} m, ${v.toFixed(2)} m/s, ` +
+        `95% ${t.ellipse[0].toFixed(2)} x ${t.ellipse[1].toFixed(2)} m${who}, from ${(t.sources || []).join("+") || "?"}`;
+    }
+    $("selected-info").textContent = txt;
+  }
+  $("fit-btn").onclick = fit;
+  $("show-trails").onchange = schedule; $("show-fov").onchange = schedule; $("show-truth").onchange = schedule;
+
+  // ------------------------------------------------------------------ panels
+  function setText(id, text, cls) { const el = $(id); el.textContent = text; el.className = cls || ""; }
+  function renderToggles() {
+    const box = $("sensor-toggles"), agents = Object.keys(dps.view.meas).sort();
+    if (box.dataset.agents === agents.join(",")) return;
+    box.dataset.agents = agents.join(","); box.innerHTML = "";
+    for (const a of agents) {
+      const l = document.createElement("label"), c = document.createElement("input");
+      c.type = "checkbox"; c.checked = !!dps.rawOn[a]; c.dataset.agent = a; c.id = "raw-" + a;
+      c.onchange = () => { dps.rawOn[a] = c.checked; schedule(); };
+      l.append(c, " " + a); box.append(l);
+    }
+  }
+  function fmtAge(s) { return s == null ? "-" : s < 10 ? s.toFixed(1) + " s" : s < 120 ? Math.round(s) + " s" : Math.round(s / 60) + " min"; }
+  function renderAgents() {
+    if (!dps.view) return;
+    const tb = document.querySelector("#agents tbody"), now = Date.now() / 1000 + dps.serverOffsetS;
+    const rows = Object.values(dps.view.agents).sort((a, b) => a.agent.localeCompare(b.agent));
+    tb.innerHTML = "";
+    for (const a of rows) {
+      const tr = document.createElement("tr"), state = a.online === false ? "offline" : a.online ? "online" : "unknown";
+      tr.className = state; tr.dataset.agent = a.agent; tr.dataset.online = String(a.online);
+      const rej = Object.entries(a.rejected || {}).filter(([, n]) => n > 0).map(([k, n]) => `${k}: ${n}`).join(", ");
+      const clock = a.clock_offset_s == null ? "-" : `${(1000 * a.clock_offset_s).toFixed(1)} ms ${a.clock_synced ? "sync" : "UNSYNCED"}`;
+      const cells = [`<span class="dot ${state}" title="${state}"></span>`, a.agent, a.role || "",
+        fmtAge(a.last_rx_t == null ? null : now - a.last_rx_t), `${a.rate_hz.toFixed(1)} Hz`, clock, rej || "0"];
+      tr.innerHTML = cells.map((c, i) => `<td>${i === 0 ? c : escapeHtml(c)}</td>`).join("");
+      tb.append(tr);
+    }
+  }
+  function escapeHtml(s) { return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]); }
+  function addEventRow(e) {
+    const li = document.createElement("li"), tm = new Date(e.t * 1000).toLocaleTimeString();
+    li.dataset.trackId = e.track_id == null ? "" : e.track_id; li.dataset.kind = e.kind;
+    li.innerHTML = `<span class="tm">${tm}</span><span class="k">${escapeHtml(e.kind)}</span>` +
+      (e.track_id == null ? "" : `#${e.track_id} `) + escapeHtml(e.text || "");
+    li.onclick = () => { if (e.track_id != null) select(e.track_id, true); };
+    const ol = $("events"); ol.prepend(li);
+    while (ol.children.length > 300) ol.lastChild.remove();
+  }
+  // One figure per (agent, kind): robot close-ups first, then camera thumbnails / foregrounds.
+  const KIND_ORDER = { closeup: 0, thumbnail: 1, foreground: 2 };
+  function renderImage(img) {
+    const box = $("images"), id = "fig-" + img.key.replace(/[^A-Za-z0-9_-]/g, "_");
+    let fig = document.getElementById(id);
+    if (!fig) {
+      fig = document.createElement("figure"); fig.id = id; fig.dataset.key = img.key; fig.dataset.kind = img.kind;
+      fig.dataset.order = (KIND_ORDER[img.kind] ?? 9) + ":" + img.key;
+      fig.innerHTML = `<img alt="${escapeHtml(img.kind)} from ${escapeHtml(img.agent)}"><figcaption></figcaption>`;
+      const after = Array.from(box.querySelectorAll("figure")).find((f) => f.dataset.order > fig.dataset.order);
+      box.insertBefore(fig, after || null);
+      const none = $("no-images"); if (none) none.remove();
+    }
+    const el = fig.querySelector("img");
+    el.src = img.url; el.dataset.seq = img.seq;
+    const score = img.score == null ? "" : ` match ${Number(img.score).toFixed(2)}`;
+    const what = img.kind === "closeup" ? "close-up" : img.kind;
+    fig.querySelector("figcaption").textContent = `${img.agent} ${what} ${new Date(img.t * 1000).toLocaleTimeString()}` +
+      `${img.track_id != null ? " #" + img.track_id : ""}${score}`;
+  }
+  function renderCommand() {
+    // the latest command sent to the robot (from any operator's browser), with its state until done/failed
+    if (!dps.view) return;
+    const cs = Object.values(dps.view.commands);
+    if (!cs.length) return;
+    const c = cs.reduce((a, b) => (b.t > a.t ? b : a));
+    const el = $("cmd-state");
+    const pct = c.state === "running" && c.progress ? ` ${(100 * c.progress).toFixed(0)} %` : "";
+    const who = c.operator && c.operator !== "?" ? ` by ${c.operator}` : "";
+    el.textContent = `${c.action}${who} (${c.request_id.slice(0, 8)}): ${c.state}${pct}${c.detail ? " - " + c.detail : ""}`;
+    el.className = "cmd-state " + c.state; el.dataset.state = c.state; el.dataset.requestId = c.request_id;
+  }
+  function pct(arr, q) { if (!arr.length) return null; const s = arr.slice().sort((a, b) => a - b); return s[Math.min(s.length - 1, Math.floor(q * s.length))]; }
+  dps.lagStats = () => { const l = dps.lags.map((x) => x.lag_ms); return { n: l.length, p50: pct(l, 0.5), p95: pct(l, 0.95) }; };
+  function renderStatus() {
+    if (!dps.view) return;
+    const s = dps.view.status;
+    setText("st-bus", s.bus_connected ? "bus: connected" : "bus: DISCONNECTED", s.bus_connected ? "ok" : "bad");
+    // fusion server health from its AgentStatus: stream rates (pub:/sub:<Type>) and any *latency* number in extra
+    const f = s.fusion || {}, rates = f.rates_hz || {}, ex = f.extra || {};
+    const rin = rates["sub:Measurement"], rout = rates["pub:Track"];
+    const parts = [];
+    if (rin != null) parts.push(`in ${Number(rin).toFixed(0)} meas/s`);
+    if (rout != null) parts.push(`out ${Number(rout).toFixed(0)} tracks/s`);
+    // fusion_server/service.py: latency_ms = {p50, p90, p99, max, n} (arrival -> publication), live_tracks, too_late
+    const lat = ex.latency_ms;
+    if (lat && typeof lat === "object" && lat.p50 != null) parts.push(`latency p50 ${lat.p50.toFixed(1)} / p99 ${lat.p99.toFixed(1)} ms`);
+    else if (typeof lat === "number") parts.push(`latency ${lat.toFixed(1)} ms`);
+    if (ex.live_tracks != null) parts.push(`${ex.live_tracks} live`);
+    if (ex.too_late) parts.push(`${ex.too_late} too late`);
+    setText("st-fusion", f.agent ? `fusion ${f.agent}: ${parts.join(", ") || "up"}` : "fusion: no status");
+    setText("st-lat", s.track_latency_ms_p50 == null ? "track latency: -" : `track in ${s.track_rate_hz.toFixed(1)} Hz, latency p50 ${s.track_latency_ms_p50.toFixed(1)} ms`);
+    const rej = Object.entries(s.rejected || {}).map(([k, n]) => `${k} ${n}`).join(", ");
+    $("st-rej").textContent = rej ? "rejected: " + rej : "";
+  }
+  setInterval(() => {
+    renderAgents();
+    const st = dps.lagStats();
+    if (st.n) setText("st-lag", `display lag p50 ${st.p50.toFixed(0)} ms, p95 ${st.p95.toFixed(0)} ms`, st.p95 <= 100 ? "ok" : "bad");
+  }, 1000);
+
+  // ------------------------------------------------------------------ login, robot commands
+  function token() { return sessionStorage.getItem("dps_token") || ""; }
+  async function whoami() {
+    const r = await fetch("/api/whoami", { headers: token() ? { "X-DPS-Token": token() } : {} });
+    const j = await r.json();
+    dps.role = j.role; dps.operator = j.name || null;
+    const b = $("role-badge"); b.textContent = j.role === "operator" ? `operator ${j.name}` : "viewer"; b.className = "badge " + j.role;
+    $("robot-panel").classList.toggle("locked", j.role !== "operator");
+    $("logout-btn").hidden = j.role !== "operator"; $("login-token").hidden = j.role === "operator"; $("login-btn").hidden = j.role === "operator";
+    return j;
+  }
+  $("login-form").onsubmit = async (e) => {
+    e.preventDefault();
+    sessionStorage.setItem("dps_token", $("login-token").value); $("login-token").value = "";
+    const j = await whoami();
+    if (j.role !== "operator") { sessionStorage.removeItem("dps_token"); showCmd("login refused: unknown token", "refused"); }
+  };
+  $("logout-btn").onclick = () => { sessionStorage.removeItem("dps_token"); whoami(); };
+  function showCmd(text, cls) { const el = $("cmd-state"); el.textContent = text; el.className = "cmd-state " + cls; el.dataset.state = cls; }
+
+  async function sendCommand(action, args) {
+    if (action === "goto_track" || action === "verify_voice") {
+      const t = dps.selected == null ? null : dps.view.tracks[String(dps.selected)];
+      if (!t) { showCmd("select a track on the map first", "error"); return; }
+      args = { track_id: t.id };
+    }
+    showCmd(`${action}: sending`, "sent");
+    let r;
+    try {
+      r = await fetch("/api/robot/command", {
+        method: "POST", headers: Object.assign({ "Content-Type": "application/json" }, token() ? { "X-DPS-Token": token() } : {}),
+        body: JSON.stringify({ action, args: args || {} }),
+      });
+    } catch (err) { showCmd(`${action}: network error`, "error"); return; }
+    const j = await r.json().catch(() => ({}));
+    if (r.status === 403) { showCmd(`${action}: refused - operator login required`, "refused"); return; }
+    if (!r.ok) { showCmd(`${action}: error ${r.status} ${j.detail || ""}`, "error"); return; }
+    dps.lastCommandId = j.request_id;
+    if (dps.view.commands[j.request_id]) renderCommand(); else showCmd(`${action} by ${j.operator}: sent`, "sent");
+  }
+  dps.sendCommand = sendCommand;
+  document.querySelectorAll("#robot-panel button[data-action]").forEach((b) => {
+    b.onclick = () => {
+      const a = b.dataset.action;
+      const st = dps.view && dps.view.nudge_step_m || 0.5;
+      sendCommand(a, a === "nudge" ? { dx_m: st * Number(b.dataset.dx), dy_m: st * Number(b.dataset.dy) } : {});
+    };
+  });
+  canvas.addEventListener("keydown", (e) => {
+    const d = { ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0] }[e.key];
+    const st = dps.view && dps.view.nudge_step_m || 0.5;
+    if (d) { e.preventDefault(); sendCommand("nudge", { dx_m: st * d[0], dy_m: st * d[1] }); }
+  });
+
+  window.addEventListener("resize", resize);
+  resize(); whoami(); connect();
+})();

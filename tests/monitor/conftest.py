@@ -1,0 +1,188 @@
+"""Fixtures of the monitor tests: a real router, the monitor as a subprocess, publishers, a headless chromium."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import ARTIFACTS, ROOT, free_port, spawn, stop, wait_tcp
+
+SITE = "montest"
+OPERATOR = {"name": "alice", "token": "op-secret-4711"}
+SCENARIO = ROOT / "agents" / "sim" / "scenarios" / "robot_pursuit.yaml"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+
+
+class Monitor:
+    def __init__(self, url: str, proc: subprocess.Popen, cfg: dict, command_log: Path):
+        self.url = url
+        self.proc = proc
+        self.cfg = cfg
+        self.command_log = command_log
+
+    def get(self, path: str, headers: dict | None = None) -> tuple[int, dict]:
+        req = urllib.request.Request(self.url + path, headers=headers or {})
+        try:
+            with urllib.request.urlopen(req, timeout=5) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def post(self, path: str, body: dict, headers: dict | None = None) -> tuple[int, dict]:
+        req = urllib.request.Request(self.url + path, data=json.dumps(body).encode(), method="POST",
+                                     headers={"Content-Type": "application/json", **(headers or {})})
+        try:
+            with urllib.request.urlopen(req, timeout=5) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def state(self) -> dict:
+        return self.get("/api/state")[1]
+
+
+def wait_until(pred, timeout_s: float = 15.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"{what} not reached within {timeout_s} s")
+
+
+@pytest.fixture(scope="module")
+def mod_router():
+    port = free_port()
+    proc = spawn(["-m", "common.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.DEVNULL)
+    wait_tcp(port)
+    yield f"tcp/127.0.0.1:{port}"
+    stop(proc)
+
+
+@pytest.fixture(scope="module")
+def monitor(mod_router, tmp_path_factory, request):
+    """The monitor process; a test module may set ``SITE_PLAN`` (a scenario path) for the map."""
+    d = tmp_path_factory.mktemp("monitor")
+    port = free_port()
+    log = d / "commands.jsonl"
+    cfg = {"agent_id": "monitor", "site": SITE, "bus": {"mode": "client", "connect": [mod_router]},
+           "site_plan": str(getattr(request.module, "SITE_PLAN", SCENARIO)), "operators": [OPERATOR], "command_log": str(log), "robot_id": "robot",
+           "status_period_s": 0.5}
+    path = d / "monitor.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = open(d / "monitor.out", "w")
+    proc = spawn(["-m", "fusion_server.monitor.server", "--config", str(path), "--port", str(port)],
+                 stdout=out, stderr=subprocess.STDOUT)
+    wait_tcp(port, 30)
+    m = Monitor(f"http://127.0.0.1:{port}", proc, cfg, log)
+    wait_until(lambda: m.get("/api/state")[0] == 200, 20, "monitor HTTP")
+    yield m
+    stop(proc)
+    out.close()
+
+
+class Publishers:
+    def __init__(self, endpoint: str, workdir: Path):
+        self.endpoint = endpoint
+        self.workdir = workdir
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, agent: str, *args: str) -> subprocess.Popen:
+        p = spawn(["tests/monitor/publisher.py", "--connect", self.endpoint, "--site", SITE, "--agent", agent, *args],
+                  stdout=subprocess.DEVNULL, stderr=open(self.workdir / f"{agent}.err", "w"))
+        self.procs.append(p)
+        return p
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                stop(p)
+
+
+@pytest.fixture(scope="module")
+def publishers(mod_router, tmp_path_factory):
+    pubs = Publishers(mod_router, tmp_path_factory.mktemp("pubs"))
+    yield pubs
+    pubs.stop_all()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    exe = shutil.which("chromium")
+    if exe is None:
+        pytest.fail("Debian chromium is not installed (apt-get install chromium)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, monitor):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860})
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(monitor.url + "/")
+    pg.wait_for_function("window.dps && window.dps.view !== null && window.dps.connected")
+    yield pg
+    ctx.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+class BusWatcher:
+    """Test-side Zenoh client collecting decoded messages on a key (a real session on the test router)."""
+
+    def __init__(self, endpoint: str, key: str):
+        from common import codec
+        from common.bus import BusConfig, open_session
+
+        self.session = open_session(BusConfig(mode="client", connect=[endpoint]))
+        self.items: list = []
+        self.lock = threading.Lock()
+
+        def handler(sample) -> None:
+            msg = codec.decode(sample.payload.to_bytes(), limits=codec.FILE_LIMITS)
+            with self.lock:
+                self.items.append(msg)
+
+        self.sub = self.session.declare_subscriber(key, handler)
+
+    def messages(self) -> list:
+        with self.lock:
+            return list(self.items)
+
+    def put(self, key: str, msg) -> None:
+        from common import codec
+
+        self.session.put(key, codec.encode(msg))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def cmd_watcher(mod_router):
+    w = BusWatcher(mod_router, f"dps/{SITE}/robot/*/cmd")
+    time.sleep(0.3)  # subscription reaches the router
+    yield w
+    w.close()
+
+
+def artifact(name: str) -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return ARTIFACTS / name
