@@ -1,0 +1,423 @@
+"""The mobile robot agent process (002 Sec. 6): drive, pose, behaviours, commands, recognition, voice.
+
+::
+
+    dps robot run --config robot.yaml
+
+One owner thread (the control loop, ``control_rate_hz``) holds all robot state: it drains the inbox filled by the
+bus callbacks (fused tracks, commands), corrects the pose with the robot's own fused track, steps the behaviour
+and the drive, and publishes at ``publish_rate_hz``: the pose as a ``Measurement`` (one ``position`` detection,
+``entity="robot"``, covariance growing with the distance since the last correction), and - simulator only - the
+robot's TRUE pose as ``GroundTruth`` (``TruthObject`` kind ``robot``) so the simulated static cameras can draw
+it. Replies to commands go to ``robot/<id>/reply`` and a ``robot_command`` event to ``events``.
+
+A perception worker thread renders the robot camera (simulator), learns the colour background of the site
+(outside the image regions of the known people), recognises the followed track's person by colour (``Image``
+kind ``closeup`` + ``recognition`` event) and runs voice verifications (``voice_verification`` event on the
+track). Results come back through a queue.
+
+Simulator speed ``source.speed = k``: the drive advances ``k`` scenario seconds per wall second, like the
+people; speeds and limits are per scenario second, message times and timeouts stay on the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import sys
+import threading
+import time
+
+import numpy as np
+from pydantic import Field
+
+from agents.robot.behaviours import BehaviourConfig, Behaviours, TrackView, predict_track_xy
+from agents.robot.commands import BehaviourExecutor, CommandConfig, CommandHandler, ReplyState
+from agents.robot.drive import DriveConfig, SimHolonomicDrive
+from agents.robot.planner import PathPlanner, PlannerConfig
+from agents.robot.pose import PoseConfig, PoseEstimator
+from agents.robot.recognition import (ColourBackground, RecognitionConfig, closeup_jpeg, encode_jpeg,
+                                      people_exclusion_mask, recognise, upright_crop)
+from agents.robot.voice import VoiceConfig, VoiceVerifier
+from agents.sim.source import ScenarioClock, SimSourceConfig
+from common.config import load_config
+from common.messages import (Detection, Event, GroundTruth, Image, Measurement, Pose2D, RobotCommand, RobotReply,
+                             Track, TruthObject)
+from common.node import Node, NodeConfig
+
+log = logging.getLogger("dps.robot")
+
+
+class RobotConfig(NodeConfig):
+    """Configuration of one robot agent (``agent_id`` is also the robot id of the command keys)."""
+
+    source: SimSourceConfig = Field(description="simulated world the robot lives in (sensor = robot camera id)")
+    drive: DriveConfig = Field(default_factory=DriveConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    behaviour: BehaviourConfig = Field(default_factory=BehaviourConfig)
+    pose: PoseConfig = Field(default_factory=PoseConfig)
+    commands: CommandConfig = Field(default_factory=CommandConfig)
+    recognition: RecognitionConfig = Field(default_factory=RecognitionConfig)
+    voice: VoiceConfig = Field(default_factory=VoiceConfig)
+    control_rate_hz: float = Field(20.0, ge=2, le=200, description="control loop rate")
+    publish_rate_hz: float = Field(10.0, gt=0, le=100, description="pose measurement and truth rate")
+    robot_entity: str = Field("robot", min_length=1, description="entity of this robot's own fused track")
+    camera_period_s: float = Field(1.0, gt=0, description="robot camera frame period for recognition")
+    recognition_range_m: float = Field(3.5, gt=0, description="recognise only when the target is this close")
+    background_frames: int = Field(3, ge=1, le=50, description="frames of the site for the colour model")
+    learn_delay_s: float = Field(2.0, ge=0, description="learn the colours only after fused data has arrived for "
+                                 "this long (so the people on site have tracks to exclude)")
+    map_check_period_s: float = Field(1.0, gt=0, description="how often the site map is checked for moved boxes")
+    closeup_period_s: float = Field(3.0, gt=0, description="at most one close-up per track per this period")
+
+
+
+def track_view(tr: Track, received_s: float) -> TrackView:
+    """The behaviour's view of a fused track; its data time is the last measurement update when given."""
+    t_upd = tr.attrs.get("t_last_update") if isinstance(tr.attrs, dict) else None
+    data_s = float(t_upd) if isinstance(t_upd, (int, float)) and math.isfinite(t_upd) else float(tr.t)
+    return TrackView(id=int(tr.id), t_s=float(tr.t), x=np.asarray(tr.x, dtype=float), status=tr.status,
+                     received_s=received_s, entity=tr.entity, attrs=dict(tr.attrs), data_s=data_s)
+
+
+class RobotAgent:
+    """All robot state, owned by the control loop thread (see the module docstring)."""
+
+    def __init__(self, cfg: RobotConfig, node: Node, world):
+        from agents.robot.sim_io import SimSenses, boxes_key, site_from_world
+
+        self.cfg, self.node = cfg, node
+        self.world = world
+        self.sclock = ScenarioClock(cfg.source, node.clock.now())
+        self.senses = SimSenses(self.world)
+        self._site_from_world, self._boxes_key = site_from_world, boxes_key
+        home = self.world.robot.home
+        start = np.array([home.x_m, home.y_m, home.heading_rad])
+        now = node.clock.now()
+        t_s = self.sclock.scenario_time(now)
+        self._boxes = boxes_key(self.world, t_s)
+        self.drive = SimHolonomicDrive(cfg.drive, start)
+        self.pose = PoseEstimator(start, now, cfg.pose)
+        self.beh = Behaviours(PathPlanner(site_from_world(self.world, t_s), cfg.planner), cfg.behaviour,
+                              home_xy=(home.x_m, home.y_m))
+        self.voice = VoiceVerifier(cfg.voice)
+        self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice)
+        self.handler = CommandHandler(self.executor, cfg.commands)
+        self.inbox: queue.Queue = queue.Queue()
+        self.jobs: queue.Queue = queue.Queue()
+        self.results: queue.Queue = queue.Queue()
+        self.background = ColourBackground(cfg.recognition)
+        self.seq = 0
+        # a simulator running at speed k: the robot's physics advance k scenario seconds per wall second, like
+        # the people; speeds and limits are per scenario second, message times and timeouts wall-clock
+        self.time_scale = float(cfg.source.speed)
+        self._camera_busy = False
+        self._last_camera_s = -math.inf
+        self._last_map_s = now
+        self._target_colours: dict[int, list] = {}
+        self._last_recognition: dict[int, tuple[float, bool | None]] = {}
+        self._first_fused_s: float | None = None
+
+    # ------------------------------------------------------------------ bus callbacks (other threads)
+    def on_track(self, tr: Track) -> None:
+        self.inbox.put(("track", tr, self.node.clock.now()))
+
+    def on_command(self, cmd: RobotCommand) -> None:
+        self.inbox.put(("cmd", cmd, self.node.clock.now()))
+
+    # ------------------------------------------------------------------ control loop
+    def _is_self(self, tr: Track) -> bool:
+        return tr.entity in (self.cfg.robot_entity, self.cfg.agent_id)
+
+    def _drain_inbox(self, now: float) -> None:
+        while True:
+            try:
+                kind, msg, rx = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "track":
+                if self._is_self(msg):
+                    if msg.status != "deleted" and not self.pose.on_fused_position(msg.t, msg.x[:2], msg.P[:2, :2]):
+                        self.node.count("pose_correction_rejected")
+                    self.beh.on_track(track_view(msg, rx))  # refreshes the fused-data clock; never a target
+                else:
+                    self.beh.on_track(track_view(msg, rx))
+                    if "colours" in msg.attrs:
+                        self._target_colours[int(msg.id)] = msg.attrs["colours"]
+            else:
+                self._command(msg, now)
+
+    def _command(self, cmd: RobotCommand, now: float) -> None:
+        dups = self.handler.duplicates
+        replies = self.handler.handle(cmd.request_id, cmd.sender, cmd.action, cmd.args)
+        for r in replies:
+            self._send(r, now)
+        first = replies[0]
+        if self.handler.duplicates == dups:  # a repeated request id is answered, not announced again
+            tid = cmd.args.get("track_id") if isinstance(cmd.args, dict) else None
+            self.node.publish(self.node.keys.events, Event(
+                t=now, kind="robot_command", track_id=tid if isinstance(tid, int) else None,
+                text=f"{cmd.action} from {cmd.sender}: {first.state} ({first.detail})",
+                attrs={"request_id": cmd.request_id, "action": cmd.action, "state": first.state},
+                source=self.cfg.agent_id))
+
+    def _send(self, r: ReplyState, now: float) -> None:
+        self.node.publish(self.node.keys.robot_reply(self.cfg.agent_id), RobotReply(
+            request_id=r.request_id, t=now, state=r.state, detail=r.detail, progress=r.progress,
+            robot=self.cfg.agent_id))
+        self.node.count(f"reply_{r.state}")
+
+    def _check_map(self, now: float, t_s: float) -> None:
+        if now - self._last_map_s < self.cfg.map_check_period_s:
+            return
+        self._last_map_s = now
+        key = self._boxes_key(self.world, t_s)
+        if key != self._boxes:
+            self._boxes = key
+            self.beh.planner.set_site(self._site_from_world(self.world, t_s))
+            self.node.count("map_updates")
+
+    def step(self, now: float, dt_s: float) -> None:
+        """One control step at local NTP time ``now``."""
+        t_s = self.sclock.scenario_time(now)
+        self._drain_inbox(now)
+        self._drain_results(now)
+        self._check_map(now, t_s)
+        self.pose.on_odometry(now, self.drive.odometry())
+        speed = float(np.hypot(*self.drive.velocity()[:2]))
+        cmd, estop = self.beh.step(now, self.pose.pose(), speed)
+        if estop:
+            self.drive.emergency_stop()
+        elif self.drive.estopped:
+            self.drive.release()
+        self.drive.command_velocity(*cmd)
+        self.drive.step(dt_s * self.time_scale)
+        st = self.beh.status
+        r = self.handler.poll_mission(st.mission, st.state, st.progress, st.detail, now)
+        if r is not None:
+            self._send(r, now)
+        self._maybe_camera(now, t_s)
+
+    def publish_pose(self, now: float) -> None:
+        """Pose measurement (entity robot) and, in the simulator, the true pose as ground truth."""
+        x = self.pose.pose()
+        self.seq += 1
+        det = Detection("position", x[:2].copy(), self.pose.position_cov(),
+                        {"distance_since_fix_m": round(self.pose.distance_since_fix_m, 3),
+                         "heading_rad": float(x[2])}, entity=self.cfg.robot_entity)
+        self.node.publish(self.node.keys.measurement(self.cfg.agent_id), Measurement(
+            agent=self.cfg.agent_id, seq=self.seq, t=now, sensor=Pose2D(float(x[0]), float(x[1]), float(x[2])),
+            detections=[det], attrs={"role": "robot", "mode": self.beh.status.mode},
+            sensor_cov=self.pose.pose_cov()))
+        tp, tv = self.drive.true_pose(), self.drive.true_velocity_site() * self.time_scale
+        rid = self.world.robot.id
+        self.node.publish(self.node.keys.truth, GroundTruth(t=now, objects=[TruthObject(
+            id=rid, kind="robot", x_m=float(tp[0]), y_m=float(tp[1]), vx_mps=float(tv[0]), vy_mps=float(tv[1]),
+            attrs={"heading_rad": float(tp[2]), "radius_m": self.world.robot.radius_m})], source=self.cfg.agent_id))
+
+    # ------------------------------------------------------------------ perception (worker thread)
+    def _maybe_camera(self, now: float, t_s: float) -> None:
+        if self._camera_busy or now - self._last_camera_s < self.cfg.camera_period_s:
+            return
+        intruders = [tv for tv in self.beh.tracks.values() if tv.entity is None]
+        target = None
+        if self.beh.status.mode == "goto_track" and self.beh.target_track_id in self.beh.tracks:
+            tv = self.beh.tracks[self.beh.target_track_id]
+            d = float(np.hypot(*(tv.x[:2] - self.pose.pose()[:2])))
+            colours = self._target_colours.get(tv.id)
+            if d <= self.cfg.recognition_range_m and colours is not None:
+                target = (tv.id, colours)
+        if self._first_fused_s is None and self.beh.last_fused_s is not None:
+            self._first_fused_s = now
+        learn = (self.background.frames < self.cfg.background_frames and self._first_fused_s is not None
+                 and now - self._first_fused_s >= self.cfg.learn_delay_s)
+        if target is None and not learn:
+            return
+        self._last_camera_s = now
+        self._camera_busy = True
+        people = [tuple(predict_track_xy(tv, now, 1.0)) for tv in intruders]
+        self.jobs.put(("camera", t_s, now, self.drive.true_pose(), target, learn, people))
+
+    def _start_voice(self, args, request_id: str) -> None:
+        tv = self.beh.tracks[args.track_id]
+        now = self.node.clock.now()
+        self.jobs.put(("voice", request_id, args.track_id, args.prompt, tv.x[:2].copy(),
+                       self.sclock.scenario_time(now), self.drive.true_pose()))
+
+    def worker(self) -> None:
+        """Perception jobs: camera frames (learn / recognise) and voice verifications."""
+        while not self.node.stop_event.is_set():
+            try:
+                job = self.jobs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                if job[0] == "camera":
+                    self._camera_job(*job[1:])
+                else:
+                    self._voice_job(*job[1:])
+            except Exception as e:  # a perception failure must not stop the robot
+                log.exception("perception job %s failed", job[0])
+                self.results.put(("error", job, repr(e)))
+            finally:
+                if job[0] == "camera":
+                    self._camera_busy = False
+
+    def _camera_job(self, t_s, now, true_pose, target, learn, people) -> None:
+        from agents.vision.omnicam import valid_pixel_mask
+        frame = self.senses.frame(t_s, true_pose)
+        cam = self.senses.cam
+        valid = valid_pixel_mask(cam)
+        if learn:
+            # learn the site's colours outside the regions where the known people may be (estimated pose)
+            est = self.pose.pose()
+            keep = valid & ~people_exclusion_mask(cam.with_pose(est[0], est[1], est[2]), people)
+            if keep.mean() > 0.3:
+                self.background.learn(frame, keep)
+            if target is None:
+                return
+        if self.background.frames == 0:
+            return
+        tid, colours = target
+        rec = recognise(frame, self.background, (cam.cx, cam.cy), np.asarray(colours), valid, self.cfg.recognition)
+        self.results.put(("recognition", now, tid, rec, frame))
+
+    def _voice_job(self, request_id, track_id, prompt, track_xy, t_s, true_pose) -> None:
+        wav = self.voice.prompt(prompt)
+        person, _ = self.senses.people_near(track_xy, t_s)
+        vc = self.senses.voice_of(person.id) if person is not None else None
+        if vc is None:
+            res = self.voice.identify(None, self.voice.cfg.rate_hz)
+            res.attrs["reason"] = "no reply" if person is not None else "nobody at the track position"
+        else:
+            dist = math.hypot(person.x_m - true_pose[0], person.y_m - true_pose[1])
+            audio = self.voice.simulated_reply(vc.text, vc.voice, vc.level_db, dist)
+            res = self.voice.identify(audio, self.voice.cfg.rate_hz)
+            res.attrs["distance_m"] = round(dist, 2)
+        res.attrs["prompt_wav"] = str(wav) if wav else ""
+        self.results.put(("voice", request_id, track_id, res))
+
+    def _drain_results(self, now: float) -> None:
+        while True:
+            try:
+                item = self.results.get_nowait()
+            except queue.Empty:
+                return
+            kind = item[0]
+            if kind == "recognition":
+                _, t_cap, tid, rec, frame = item
+                self._publish_recognition(t_cap, tid, rec, frame)
+            elif kind == "voice":
+                _, rid, tid, res = item
+                self.node.publish(self.node.keys.events, Event(
+                    t=now, kind="voice_verification", track_id=tid, text=res.verdict,
+                    attrs={"speaker": res.speaker, "best": res.best, "score": res.score,
+                           "threshold": res.threshold, **res.attrs}, source=self.cfg.agent_id))
+                r = self.handler.report(rid, "done", res.verdict, 1.0, now)
+                if r is not None:
+                    self._send(r, now)
+            elif kind == "error":
+                job = item[1]
+                self.node.count(f"{job[0]}_errors")
+                if job[0] == "voice":
+                    r = self.handler.report(job[1], "failed", f"voice verification failed: {item[2]}", 0.0, now)
+                    if r is not None:
+                        self._send(r, now)
+
+    def _publish_recognition(self, t_cap: float, tid: int, rec, frame) -> None:
+        last_t, last_ok = self._last_recognition.get(tid, (-math.inf, None))
+        ok = rec.best is not None
+        if ok == last_ok and t_cap - last_t < self.cfg.closeup_period_s:
+            return  # same outcome as a moment ago: do not flood the monitor
+        self._last_recognition[tid] = (t_cap, ok)
+        if not ok:
+            self.node.publish(self.node.keys.events, Event(
+                t=t_cap, kind="recognition", track_id=tid, text=f"track {tid} not recognised by the robot",
+                attrs={"score": 0.0, "candidates": len(rec.candidates),
+                       "distances_de": [round(d, 1) for d in rec.distances_de]}, source=self.cfg.agent_id))
+            return
+        blob = rec.candidates[rec.best]
+        cam = self.senses.cam
+        try:
+            jpeg, w, h = encode_jpeg(upright_crop(frame, blob, (cam.cx, cam.cy),
+                                                  self.cfg.recognition.closeup_margin_px), self.cfg.recognition)
+        except ValueError:
+            jpeg, w, h = closeup_jpeg(frame, blob.bbox_px, self.cfg.recognition)
+        attrs = {"score": round(rec.score, 3), "track_id": tid, "delta_e": round(rec.distances_de[rec.best], 2),
+                 "colours": blob.colours_rgb.tolist(), "candidates": len(rec.candidates)}
+        self.node.publish(self.node.keys.image(self.cfg.agent_id), Image(
+            agent=self.cfg.agent_id, t=t_cap, kind="closeup", jpeg=jpeg, width=w, height=h, attrs=attrs))
+        self.node.publish(self.node.keys.events, Event(
+            t=t_cap, kind="recognition", track_id=tid, text=f"track {tid} recognised (score {rec.score:.2f})",
+            attrs=attrs, source=self.cfg.agent_id))
+
+    def status_extra(self) -> dict:
+        st = self.beh.status
+        x = self.pose.pose()
+        return {"mode": st.mode, "state": st.state, "progress": round(st.progress, 3), "detail": st.detail,
+                "pose": [round(float(v), 3) for v in x], "estop": self.beh.estopped,
+                "pose_corrections": self.pose.corrections, "pose_rejected": self.pose.rejected,
+                "background_frames": self.background.frames}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dps robot run", description="Run the mobile robot agent.")
+    p.add_argument("--config", required=True, help="robot agent config (YAML/TOML, RobotConfig)")
+    args = p.parse_args(argv)
+    return run(load_config(args.config, RobotConfig))
+
+
+def load_world(cfg: RobotConfig):
+    """The simulated world of ``cfg.source``; ValueError naming the field when unusable."""
+    from agents.sim.scenario import ScenarioError
+    from agents.sim.world import World
+    try:
+        world = World(cfg.source.scenario, cfg.source.seed)
+    except ScenarioError as e:
+        raise ValueError(f"source.scenario: {e}") from None
+    if world.robot is None:
+        raise ValueError(f"source.scenario: scenario {world.scenario.name!r} has no robot")
+    if cfg.source.sensor != world.robot.camera_id:
+        raise ValueError(f"source.sensor: {cfg.source.sensor!r} is not the robot camera "
+                         f"({world.robot.camera_id!r}) of scenario {world.scenario.name!r}")
+    return world
+
+
+def run(cfg: RobotConfig) -> int:
+    try:
+        world = load_world(cfg)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    with Node(cfg, role="robot") as node:
+        agent = RobotAgent(cfg, node, world)
+        node.status_extra = agent.status_extra
+        node.subscribe(node.keys.tracks, agent.on_track, Track)
+        node.subscribe(node.keys.robot_cmd(cfg.agent_id), agent.on_command, RobotCommand)
+        worker = threading.Thread(target=agent.worker, name="perception", daemon=True)
+        worker.start()
+        period = 1.0 / cfg.control_rate_hz
+        pub_period = 1.0 / cfg.publish_rate_hz
+        t_prev = time.monotonic()
+        next_pub = t_prev
+        print("ready", flush=True)
+        while not node.stop_event.is_set():
+            t_mono = time.monotonic()
+            dt = min(max(t_mono - t_prev, 1e-3), 5 * period)
+            t_prev = t_mono
+            now = node.clock.now()
+            agent.step(now, dt)
+            if t_mono >= next_pub:
+                agent.publish_pose(now)
+                next_pub += pub_period
+                if next_pub < t_mono:
+                    next_pub = t_mono + pub_period
+            node.wait(max(0.0, period - (time.monotonic() - t_mono)))
+        worker.join(timeout=5)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
