@@ -11,7 +11,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,30 +24,9 @@ import yaml
 
 from common.cli import module_exists
 from common.messages import GroundTruth, Track
+from common.net import free_port, wait_tcp
 
 SITE = "demo"
-
-
-def _free_port(preferred: int) -> int:
-    for port in (preferred, 0):
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return s.getsockname()[1]
-    raise RuntimeError("no free TCP port on 127.0.0.1")
-
-
-def _wait_tcp(port: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return True
-        except OSError:
-            time.sleep(0.05)
-    return False
 
 
 @dataclass
@@ -155,7 +133,7 @@ def score_line(rec: Recorder, workdir: Path) -> str:
 def run(args: argparse.Namespace) -> int:
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
-    port = _free_port(7447)
+    port = free_port(7447)
     endpoint = f"tcp/127.0.0.1:{port}"
     bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False}
     t0 = time.time() + 3.0  # scenario start: leaves the agents time to join
@@ -168,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     rc = 0
     try:
         launcher.start(Component("router", "common.router", ["router", "--listen", endpoint], where=endpoint))
-        if not _wait_tcp(port, 20):
+        if not wait_tcp(port, 20):
             print("the router did not start; see router.log", flush=True)
             return 1
         launcher.start(Component(

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
+
 import os
 import signal
-import socket
+
 import subprocess
 import sys
 import tempfile
@@ -35,6 +35,8 @@ import yaml
 from agents.sim.scenario import Scenario, load_scenario
 from agents.sim.source import ScenarioClock, SimSourceConfig
 from agents.sim.world import World
+from common.cli import module_exists
+from common.net import free_port
 
 FAST_SPEED = 4.0
 TRUTH_SOURCE = "sim"
@@ -62,18 +64,6 @@ def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, so
     """The config file of one simulated agent (NodeConfig fields + ``source``)."""
     return {"agent_id": agent_id, "site": site, "bus": bus, "log_level": log_level,
             "source": source.model_dump()}
-
-
-def _free_port(preferred: int = 7447) -> int:
-    """``preferred`` when it is free on 127.0.0.1, else any free port."""
-    for port in (preferred, 0):
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return s.getsockname()[1]
-    raise RuntimeError("no free TCP port on 127.0.0.1")
 
 
 class JsonlRecorder:
@@ -141,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     listen = list(args.listen or [])
     connect = list(args.connect or [])
     if not connect and not listen:
-        listen = [f"tcp/127.0.0.1:{_free_port()}"]
+        listen = [f"tcp/127.0.0.1:{free_port()}"]
     bus = {"mode": "peer", "connect": connect + listen, "multicast_scouting": False}
     t0 = args.t0 if args.t0 is not None else time.time() + args.start_delay_s
     clock = ScenarioClock(SimSourceConfig(scenario=sc.name, sensor="-", t0_unix=t0, speed=speed))
@@ -181,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
             if role not in roles:
                 continue
             module = modules[role]
-            if importlib.util.find_spec(module) is None:
+            if not module_exists(module):
                 print(f"  - {role} {agent_id}: skipped ({module} has not landed)", flush=True)
                 continue
             src = SimSourceConfig(scenario=scen_ref, seed=args.seed, t0_unix=t0, speed=speed, sensor=sensor)
