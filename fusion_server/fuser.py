@@ -1,0 +1,185 @@
+"""The fusion owner: validation -> exact out-of-order window -> tracker core -> Track/Event messages.
+
+One instance is owned by one thread (the service's owner thread, or the offline replay loop). Bad input
+never raises: it is counted in :attr:`Fuser.rejected` by reason and the rest keeps being processed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.messages import Event, Measurement, Track
+from fusion_server import measurement_models as mm
+from fusion_server.oosm import DUPLICATE, TOO_LATE, ReorderingWindow
+from fusion_server.tracker import Scan, TrackerCore, TrackerState, TrackMeta
+from fusion_server.tracker_config import TrackerConfig
+
+
+@dataclass
+class IngestResult:
+    """What one measurement did: its class (in_order, late, too_late, duplicate, rejected), the ids of
+    tracks whose state changed, ids deleted, and new events."""
+
+    status: str
+    changed: list[int] = field(default_factory=list)
+    deleted: list[Track] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    reason: str = ""
+
+
+def scan_from_measurement(meas: Measurement, rejected: Counter) -> Scan:
+    """Validate a Measurement into a :class:`Scan`; bad detections are dropped and counted by reason.
+    Raises :class:`measurement_models.Rejected` when the measurement itself is unusable."""
+    if not isinstance(meas, Measurement):
+        raise mm.Rejected("unexpected_type", "", type(meas).__name__)
+    if not isinstance(meas.agent, str) or not meas.agent:
+        raise mm.Rejected("bad_value", "agent", "empty or not a string")
+    if isinstance(meas.seq, bool) or not isinstance(meas.seq, int):
+        raise mm.Rejected("wrong_type", "seq")
+    if isinstance(meas.t, bool) or not isinstance(meas.t, (int, float)):
+        raise mm.Rejected("wrong_type", "t")
+    if not math.isfinite(meas.t):
+        raise mm.Rejected("non_finite", "t")
+    if not isinstance(meas.detections, list):
+        raise mm.Rejected("wrong_type", "detections")
+    sensor, cov = mm.prepare_sensor(meas)
+    groups = mm.prepare_detections(meas.detections, sensor, cov, rejected)
+    plain = [g for g in groups if g.entity is None]
+    return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None])
+
+
+def track_message(m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: str | None = None) -> Track:
+    """Build the Track message of one track row."""
+    attrs: dict = {"n_updates": m.n_updates, "t_start": m.t_start, "t_last_update": m.t_last,
+                   "kinds": sorted(m.kinds), "born": list(m.birth), "last_meas": list(m.last)}
+    if m.colours is not None:
+        attrs["colours"] = [[int(round(min(255.0, max(0.0, v)))) for v in c] for c in m.colours]
+    if m.speakers:
+        label, score, n, _ = max(m.speakers, key=lambda s: s[3])
+        attrs["speaker"], attrs["speaker_score"], attrs["speaker_count"] = label, score, n
+    return Track(
+        id=m.id, t=t, x=x.copy(), P=P.copy(), status=status or m.status, sources=sorted(m.sources),
+        attrs=attrs, entity=m.entity,
+    )
+
+
+class Fuser:
+    """Owner of the tracker state. ``ingest(meas)`` per arrival; ``tracks()`` for the live picture."""
+
+    def __init__(self, cfg: TrackerConfig | None = None, max_future_s: float = 5.0):
+        self.cfg = cfg or TrackerConfig()
+        self.core = TrackerCore(self.cfg)
+        self.window = ReorderingWindow(TrackerState(), self.core.step, self.cfg.window_s, self.cfg.checkpoint_period_s)
+        self.max_future_s = max_future_s
+        self.rejected: Counter = Counter()
+        self.accepted = 0
+        self._emitted: dict[int, set[str]] = {}  # track id -> event kinds already published
+        self._deleted_ids: dict[int, float] = {}  # track id -> time its deletion was published
+        self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}
+        self._n_ingest = 0
+
+    @property
+    def too_late(self) -> int:
+        return self.window.counters[TOO_LATE]
+
+    @property
+    def t(self) -> float:
+        """Tracker clock: the newest measurement time processed (s)."""
+        return self.window.state.t
+
+    def ingest(self, meas: Measurement, now: float | None = None) -> IngestResult:
+        """Process one arriving measurement. ``now`` (UNIX s) enables the future-time check."""
+        return self.ingest_many([meas], now)
+
+    def ingest_many(self, measurements: list[Measurement], now: float | None = None) -> IngestResult:
+        """Process measurements that arrived together (at most one rollback). The result merges them:
+        ``status`` is the class of the last one (or "batch" for several)."""
+        scans, last_status, reason = [], "rejected", ""
+        for meas in measurements:
+            try:
+                scan = scan_from_measurement(meas, self.rejected)
+            except mm.Rejected as e:
+                self.rejected[e.reason] += 1
+                last_status, reason = "rejected", e.reason
+                continue
+            except (AttributeError, TypeError, ValueError):
+                self.rejected["malformed"] += 1
+                last_status, reason = "rejected", "malformed"
+                continue
+            if now is not None and scan.t > now + self.max_future_s:
+                self.rejected["time_out_of_range"] += 1
+                last_status, reason = "rejected", "time_out_of_range"
+                continue
+            scans.append(scan)
+        if not scans:
+            return IngestResult(last_status, reason=reason)
+        live_before = {m.id for m in self.window.state.meta}
+        kinds = self.window.push_many([((s.t, s.agent, s.seq), s) for s in scans])
+        for kind in kinds:
+            if kind in (TOO_LATE, DUPLICATE):
+                self.rejected[kind] += 1
+            else:
+                self.accepted += 1
+        if len(measurements) == 1:
+            last_status = kinds[0]
+            reason = kinds[0] if kinds[0] in (TOO_LATE, DUPLICATE) else ""
+        else:
+            last_status = "batch"
+        if all(k in (TOO_LATE, DUPLICATE) for k in kinds):
+            return IngestResult(last_status, reason=reason)
+        st = self.window.state
+        res = IngestResult(last_status, reason=reason)
+        for ev_kind, tid, t, text in st.log:
+            done = self._emitted.setdefault(tid, set())
+            if ev_kind not in done:
+                done.add(ev_kind)
+                res.events.append(Event(t=t, kind=ev_kind, track_id=tid, text=text, source="fusion"))
+        live = {m.id: i for i, m in enumerate(st.meta)}
+        for m, x, P, t in st.deleted:
+            if m.id not in live and m.id not in self._deleted_ids:
+                self._deleted_ids[m.id] = t
+                res.deleted.append(track_message(m, x, P, t, status="deleted"))
+        for tid in sorted(live_before - live.keys() - self._deleted_ids.keys()):  # vanished in a re-run
+            self._deleted_ids[tid] = st.t
+            if tid in self._last:
+                m, x, P, t = self._last[tid]
+                res.deleted.append(track_message(m, x, P, t, status="deleted"))
+        for tid in self._deleted_ids.keys() & live.keys():  # a re-run revived a deleted track
+            del self._deleted_ids[tid]
+        for tr in res.deleted:
+            self._last.pop(tr.id, None)
+        res.changed = sorted(i for i in st.changed if i in live)
+        for tid in res.changed:
+            i = live[tid]
+            self._last[tid] = (st.meta[i], st.X[i].copy(), st.P[i].copy(), st.t)
+        st.log, st.changed, st.deleted = [], set(), []
+        self._n_ingest += 1
+        if self._n_ingest % 256 == 0:  # bounded memory: forget what can no longer be re-run
+            old = self.window.horizon_t() - self.cfg.window_s
+            self.core.forget_births_before(old)
+            gone = [i for i, t in self._deleted_ids.items() if t < old]
+            for i in gone:
+                del self._deleted_ids[i]
+                self._emitted.pop(i, None)
+        return res
+
+    def track_messages(self, ids: list[int] | None = None) -> list[Track]:
+        """Track messages of the live tracks (all, or those in ``ids``) at the tracker clock."""
+        st = self.window.state
+        want = None if ids is None else set(ids)
+        return [
+            track_message(m, st.X[i], st.P[i], st.t)
+            for i, m in enumerate(st.meta)
+            if want is None or m.id in want
+        ]
+
+    def counters(self) -> dict[str, int]:
+        c = dict(self.window.counters)
+        c["accepted"] = self.accepted
+        c["live_tracks"] = len(self.window.state.meta)
+        c["buffered_scans"] = len(self.window)
+        return c

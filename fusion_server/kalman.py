@@ -1,0 +1,91 @@
+"""Pure Kalman filter steps on numpy arrays (single state and batched), Joseph form, NIS/NEES.
+
+Shapes: x (n,), P (n, n), z (d,), R (d, d), H (d, n). Batched variants carry a leading axis K.
+002 Sec. 5 ("a modified Kalman filter to fuse the measurements coming from different sensors").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    e = _EYES.get(n)
+    if e is None:
+        e = _EYES[n] = np.eye(n)
+        e.setflags(write=False)
+    return e
+
+
+def predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Prediction. x (n,), P (n, n), F (n, n), Q (n, n) -> (x', P')."""
+    x = F @ x  # x = F x
+    P = F @ P @ F.T + Q  # P = F P F' + Q
+    return x, P
+
+
+def update(
+    x: np.ndarray, P: np.ndarray, nu: np.ndarray, H: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joseph-form update given the innovation ``nu = z - h(x)`` (so EKF and angle wrapping live outside).
+
+    x (n,), P (n, n), nu (d,), H (d, n), R (d, d) -> (x+, P+).
+    """
+    S = H @ P @ H.T + R  # S = H P H' + R
+    K = np.linalg.solve(S, H @ P).T  # K = P H' S^-1   (S, P symmetric)
+    x = x + K @ nu  # x = x + K nu
+    IKH = np.eye(P.shape[0]) - K @ H
+    P = IKH @ P @ IKH.T + K @ R @ K.T  # P = (I - K H) P (I - K H)' + K R K'
+    return x, 0.5 * (P + P.T)
+
+
+def update_batch(
+    X: np.ndarray, P: np.ndarray, nu: np.ndarray, H: np.ndarray, R: np.ndarray, S: np.ndarray | None = None,
+    H_rows: slice | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joseph-form update of K independent (state, measurement) pairs.
+
+    X (K, n), P (K, n, n), nu (K, d), H (K, d, n), R (K, d, d), optional S (K, d, d) -> (X+, P+).
+    ``H_rows``: when H is rows of the identity (e.g. position), the slice of state components it picks;
+    products with H are then slices (same result, fewer operations).
+    """
+    if H_rows is not None:
+        PHt = P[:, :, H_rows]  # P H'
+    else:
+        PHt = P @ np.swapaxes(H, 1, 2)  # (K, n, d)
+    if S is None:
+        S = (PHt[:, H_rows, :] if H_rows is not None else H @ PHt) + R  # S = H P H' + R
+    if S.shape[1] == 2:  # closed-form inverse of 2 x 2
+        a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        det = a * c - b * b
+        Si = np.empty_like(S)
+        Si[:, 0, 0], Si[:, 1, 1] = c / det, a / det
+        Si[:, 0, 1] = Si[:, 1, 0] = -b / det
+        Kg = PHt @ Si  # K = P H' S^-1
+    elif S.shape[1] == 1:
+        Kg = PHt / S[:, 0:1, 0:1]  # K = P H' S^-1
+    else:
+        Kg = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, 1, 2)), 1, 2)  # K = P H' S^-1
+    Xn = X + np.einsum("knd,kd->kn", Kg, nu)  # x = x + K nu
+    if H_rows is not None:
+        KH = np.zeros(P.shape)
+        KH[:, :, H_rows] = Kg
+        IKH = _eye(P.shape[1]) - KH  # I - K H
+    else:
+        IKH = _eye(P.shape[1]) - Kg @ H  # I - K H
+    Pn = IKH @ P @ np.swapaxes(IKH, 1, 2) + Kg @ R @ np.swapaxes(Kg, 1, 2)  # Joseph form
+    return Xn, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+
+
+def nis(nu: np.ndarray, S: np.ndarray) -> float:
+    """Normalised innovation squared ``nu' S^-1 nu``. nu (d,), S (d, d)."""
+    return float(nu @ np.linalg.solve(S, nu))
+
+
+def nees(x_true: np.ndarray, x: np.ndarray, P: np.ndarray) -> float:
+    """Normalised estimation error squared ``e' P^-1 e``, ``e = x_true - x``. Shapes (n,), (n,), (n, n)."""
+    e = np.asarray(x_true, dtype=float) - x
+    return float(e @ np.linalg.solve(P, e))

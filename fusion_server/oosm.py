@@ -1,0 +1,137 @@
+"""Exact out-of-sequence processing: a time-sorted history window with state checkpoints.
+
+002 Sec. 5: measurements "can arrive in the wrong time order, since they can be reordered thanks to the
+time-stamp". We make that exact. Items (one sensor scan each) are keyed by ``(t, agent, seq)``; the filter
+state is advanced by ``step(state, item)`` strictly in key order. When an item arrives whose key is behind
+the newest processed key, the state is restored from the last checkpoint before it and every buffered item
+after that checkpoint is re-run in key order, so the final state is *the same computation* as in-order
+processing (bit-identical, including association and initiation decisions of a multi-target tracker).
+
+An item older than ``window_s`` behind the newest time is rejected as too late: counted, state untouched.
+Cost: a late item re-runs the items since its checkpoint; checkpoints every ``checkpoint_period_s``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from typing import Any, Protocol
+
+
+class Clonable(Protocol):
+    def clone(self) -> Clonable: ...
+
+
+IN_ORDER, LATE, TOO_LATE, DUPLICATE = "in_order", "late", "too_late", "duplicate"
+_BASE_KEY: tuple = (-math.inf,)
+
+
+class ReorderingWindow:
+    """Holds the state, the time-sorted window of items and the checkpoints (one owner thread).
+
+    ``step(state, item)`` mutates ``state`` in place; ``state.clone()`` returns an independent copy.
+    """
+
+    def __init__(
+        self,
+        state: Clonable,
+        step: Callable[[Any, Any], None],
+        window_s: float = 3.0,
+        checkpoint_period_s: float = 0.25,
+    ):
+        if not (window_s > 0 and checkpoint_period_s > 0):
+            raise ValueError("window_s and checkpoint_period_s must be > 0")
+        self.state = state
+        self.step = step
+        self.window_s = float(window_s)
+        self.checkpoint_period_s = float(checkpoint_period_s)
+        self._keys: list[tuple] = []  # sorted keys of buffered items
+        self._items: list[Any] = []
+        self._ck_keys: list[tuple] = [_BASE_KEY]
+        self._ck_states: list[Clonable] = [state.clone()]
+        self._last_key: tuple = _BASE_KEY
+        self._last_ck_t = -math.inf
+        self.counters = {IN_ORDER: 0, LATE: 0, TOO_LATE: 0, DUPLICATE: 0, "rollbacks": 0, "replayed": 0}
+
+    @property
+    def newest_t(self) -> float:
+        return self._last_key[0]
+
+    def horizon_t(self) -> float:
+        """Items with t below this are too late."""
+        return self.newest_t - self.window_s
+
+    def classify(self, key: tuple) -> str:
+        if key[0] < self.horizon_t():
+            return TOO_LATE
+        i = bisect.bisect_left(self._keys, key)
+        if i < len(self._keys) and self._keys[i] == key:
+            return DUPLICATE
+        return IN_ORDER if key > self._last_key else LATE
+
+    def push(self, key: tuple, item: Any) -> str:
+        """Insert one item and bring the state up to date. Returns its class (in_order, late, ...)."""
+        return self.push_many([(key, item)])[0]
+
+    def push_many(self, items: list[tuple[tuple, Any]]) -> list[str]:
+        """Insert several items, then bring the state up to date with at most one rollback.
+
+        Same final state as pushing them one by one when none is too late (the window is a function of
+        the set of items; the horizon only moves after the batch).
+        Returns the class of each item.
+        """
+        kinds = []
+        earliest = None
+        for key, item in items:
+            kind = self.classify(key)
+            self.counters[kind] += 1
+            kinds.append(kind)
+            if kind in (TOO_LATE, DUPLICATE):
+                continue
+            i = bisect.bisect_left(self._keys, key)
+            self._keys.insert(i, key)
+            self._items.insert(i, item)
+            if earliest is None or key < earliest:
+                earliest = key
+        if earliest is None:
+            return kinds
+        if earliest > self._last_key:
+            self._run(bisect.bisect_left(self._keys, earliest))
+        else:
+            c = bisect.bisect_left(self._ck_keys, earliest) - 1  # last checkpoint strictly before
+            ck_key = self._ck_keys[c]
+            self.state = self._ck_states[c].clone()
+            del self._ck_keys[c + 1 :], self._ck_states[c + 1 :]
+            self._last_ck_t = ck_key[0]
+            self.counters["rollbacks"] += 1
+            start = bisect.bisect_right(self._keys, ck_key)
+            n_new = sum(k not in (TOO_LATE, DUPLICATE) for k in kinds)
+            self.counters["replayed"] += len(self._keys) - start - n_new
+            self._run(start)
+        self._prune()
+        return kinds
+
+    def _run(self, start: int) -> None:
+        for j in range(start, len(self._keys)):
+            key = self._keys[j]
+            self.step(self.state, self._items[j])
+            self._last_key = key
+            if key[0] >= self._last_ck_t + self.checkpoint_period_s:
+                self._ck_keys.append(key)
+                self._ck_states.append(self.state.clone())
+                self._last_ck_t = key[0]
+
+    def _prune(self) -> None:
+        """Keep the last checkpoint before the horizon as the base; drop what is older."""
+        h = self.horizon_t()
+        c = bisect.bisect_left(self._ck_keys, (h,)) - 1
+        if c > 0:
+            del self._ck_keys[:c], self._ck_states[:c]
+        base = self._ck_keys[0]
+        n = bisect.bisect_right(self._keys, base)
+        if n:
+            del self._keys[:n], self._items[:n]
+
+    def __len__(self) -> int:
+        return len(self._keys)

@@ -1,0 +1,160 @@
+"""The fusion server process: ``dps fusion run --config FILE``.
+
+Skeleton (STYLE.md): ``main(argv)`` -> load config -> ``with Node`` -> subscribe ``dps/<site>/meas/*``
+-> one owner thread (this loop) for the tracker state -> clean exit on SIGINT/SIGTERM. Subscriber callbacks
+only stamp the arrival time and enqueue. The owner drains the queue, ingests each measurement (exact
+out-of-order handling), then publishes at once the tracks that changed and any deletions (low latency), and
+every live track at ``publish_rate_hz``; events go on the events key. The status message carries rates,
+arrival-to-publication latency percentiles, rejected measurements by reason and the too-late count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import sys
+import time
+from collections import Counter, deque
+
+import numpy as np
+from pydantic import Field
+
+from common.config import ConfigError, load_config
+from common.messages import Measurement
+from common.node import Node, NodeConfig
+from fusion_server.fuser import Fuser
+from fusion_server.tracker_config import TrackerConfig
+
+log = logging.getLogger("dps.fusion")
+
+
+class FusionConfig(NodeConfig):
+    """Fusion server settings (NodeConfig + tracker + publication). Every field has a default but agent_id."""
+
+    tracker: TrackerConfig = Field(default_factory=TrackerConfig, description="tracker parameters")
+    publish_rate_hz: float = Field(10.0, ge=0, le=1000, description="periodic publication of all tracks, Hz (0 = off)")
+    publish_on_change: bool = Field(True, description="publish a track right after the update that changed it")
+    max_future_s: float = Field(5.0, gt=0, description="refuse measurements stamped farther than this in the future, s")
+    queue_max: int = Field(100_000, ge=1, description="max measurements waiting for the owner thread")
+    max_batch: int = Field(1000, ge=1, description="max measurements ingested before publishing")
+    latency_samples: int = Field(5000, ge=10, description="arrival-to-publication latencies kept for percentiles")
+    gil_switch_interval_s: float = Field(
+        0.0005, gt=0, le=0.1, description="Python thread switch interval (short = the owner thread waits less)"
+    )
+
+
+class FusionServer:
+    """The owner of one :class:`Fuser` on a :class:`Node` (used by :func:`main`, testable in-process)."""
+
+    def __init__(self, cfg: FusionConfig, node: Node):
+        self.cfg = cfg
+        self.node = node
+        self.fuser = Fuser(cfg.tracker, max_future_s=cfg.max_future_s)
+        self.inbox: queue.Queue = queue.Queue(maxsize=cfg.queue_max)
+        self.latencies_s: deque = deque(maxlen=cfg.latency_samples)
+        self._reported: Counter = Counter()
+        self._snapshot: dict = {}
+        self._next_tick = time.monotonic()
+
+    # -- subscriber side (zenoh threads): enqueue only -------------------------------------------------
+    def on_measurement(self, msg: Measurement) -> None:
+        try:
+            self.inbox.put_nowait((time.perf_counter(), msg))
+        except queue.Full:
+            self.node.reject("queue_full", "fusion inbox full, measurement dropped")
+
+    # -- owner thread ----------------------------------------------------------------------------------
+    def run(self) -> None:
+        node = self.node
+        node.status_extra = lambda: self._snapshot
+        period = 1.0 / self.cfg.publish_rate_hz if self.cfg.publish_rate_hz > 0 else None
+        last_snapshot = 0.0
+        while not node.stop_event.is_set():
+            timeout = 0.1 if period is None else max(0.0, min(0.1, self._next_tick - time.monotonic()))
+            try:
+                first = self.inbox.get(timeout=timeout)
+            except queue.Empty:
+                first = None
+            if first is not None:
+                batch = [first]
+                while len(batch) < self.cfg.max_batch:
+                    try:
+                        batch.append(self.inbox.get_nowait())
+                    except queue.Empty:
+                        break
+                self._process(batch)
+            now_m = time.monotonic()
+            if period is not None and now_m >= self._next_tick:
+                for tr in self.fuser.track_messages():
+                    node.publish(node.keys.tracks, tr)
+                self._next_tick = max(self._next_tick + period, now_m)
+            if now_m - last_snapshot >= 0.25:
+                self._snapshot = self.status_extra()
+                last_snapshot = now_m
+
+    def _process(self, batch: list) -> None:
+        node, f = self.node, self.fuser
+        changed: set[int] = set()
+        deleted, events = [], []
+        r = f.ingest_many([msg for _, msg in batch], now=node.clock.now())  # one rollback at most
+        changed.update(r.changed)
+        deleted += r.deleted
+        events += r.events
+        node.rates.tick("fusion:ingested", len(batch))
+        for reason, n in f.rejected.items():  # mirror fusion-level rejections into the node's status
+            for _ in range(n - self._reported[reason]):
+                node.reject(reason, f"fusion rejected a measurement or detection: {reason}")
+            self._reported[reason] = n
+        if self.cfg.publish_on_change:
+            gone = {t.id for t in deleted}
+            for tr in f.track_messages(sorted(changed - gone)):
+                node.publish(node.keys.tracks, tr)
+        for tr in deleted:
+            node.publish(node.keys.tracks, tr)
+        for ev in events:
+            node.publish(node.keys.events, ev)
+        t_pub = time.perf_counter()
+        self.latencies_s.extend(t_pub - t_arr for t_arr, _ in batch)
+
+    def status_extra(self) -> dict:
+        lat = np.array(self.latencies_s) if self.latencies_s else None
+        c = self.fuser.counters()
+        return {
+            "live_tracks": c["live_tracks"],
+            "too_late": c["too_late"],
+            "late": c["late"],
+            "in_order": c["in_order"],
+            "rollbacks": c["rollbacks"],
+            "replayed_scans": c["replayed"],
+            "accepted": c["accepted"],
+            "fusion_rejected": dict(self.fuser.rejected),
+            "queue_depth": self.inbox.qsize(),
+            "latency_ms": {} if lat is None else {
+                "p50": float(np.percentile(lat, 50) * 1e3), "p90": float(np.percentile(lat, 90) * 1e3),
+                "p99": float(np.percentile(lat, 99) * 1e3), "max": float(lat.max() * 1e3), "n": int(len(lat)),
+            },
+            "tracker_t": self.fuser.t if np.isfinite(self.fuser.t) else None,
+        }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dps fusion run", description="Run the DPS fusion server.")
+    p.add_argument("--config", required=True, help="FusionConfig file (YAML/JSON/TOML)")
+    args = p.parse_args(argv)
+    try:
+        cfg = load_config(args.config, FusionConfig)
+    except ConfigError as e:
+        print(f"dps fusion run: {e}", file=sys.stderr)
+        return 2
+    sys.setswitchinterval(cfg.gil_switch_interval_s)
+    with Node(cfg, role="fusion") as node:
+        server = FusionServer(cfg, node)
+        node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement)
+        log.info("fusion server '%s' tracking site '%s'", cfg.agent_id, cfg.site)
+        server.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
