@@ -99,7 +99,7 @@ def test_example_config_loads_and_cli_help(tmp_path):
     from common.config import load_config
     from fusion_server.service import FusionConfig
 
-    cfg = load_config(ROOT / "fusion_server" / "fusion.example.yaml", FusionConfig)
+    cfg = load_config(ROOT / "deploy" / "fusion.yaml", FusionConfig)
     assert cfg.tracker.window_s == 3.0 and cfg.publish_rate_hz == 10.0
     minimal = tmp_path / "fusion.yaml"
     minimal.write_text("agent_id: fusion\nsite: s1\n")

@@ -65,6 +65,6 @@ def test_example_config_loads():
     from common.config import load_config
     from fusion_server.monitor.server import MonitorConfig
 
-    cfg = load_config(ROOT / "fusion_server" / "monitor" / "monitor.example.yaml", MonitorConfig)
+    cfg = load_config(ROOT / "deploy" / "monitor.yaml", MonitorConfig)
     assert cfg.bind == "127.0.0.1" and cfg.operators[0].name == "alice"
     assert load_site_plan(ROOT / cfg.site_plan)["warnings"] == []

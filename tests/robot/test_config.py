@@ -9,7 +9,7 @@ from agents.robot.main import RobotConfig
 from common.config import load_config
 from tests.conftest import ROOT, child_env
 
-EXAMPLE = ROOT / "agents" / "robot" / "robot.example.yaml"
+EXAMPLE = ROOT / "deploy" / "robot.yaml"
 
 
 def test_example_config_validates():

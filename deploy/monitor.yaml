@@ -1,4 +1,4 @@
-# dps monitor --config fusion_server/monitor/monitor.example.yaml
+# dps monitor --config deploy/monitor.yaml
 # Every field: fusion_server/monitor/server.py MonitorConfig (plus the NodeConfig fields of common/node.py).
 agent_id: monitor                 # bus id; the robot accepts commands from the senders it allows (default monitor)
 site: lab                         # dps/<site>/...

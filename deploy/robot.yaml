@@ -1,4 +1,4 @@
-# Robot agent config (RobotConfig): dps robot run --config agents/robot/robot.example.yaml
+# Robot agent config (RobotConfig): dps robot run --config deploy/robot.yaml
 agent_id: robot            # also the robot id of dps/<site>/robot/<id>/cmd and /reply
 site: lab
 bus: {mode: peer, connect: ["tcp/127.0.0.1:7447"], multicast_scouting: false}
