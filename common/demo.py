@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import os
 import signal
 import subprocess
@@ -58,7 +59,7 @@ class Launcher:
             path = self.workdir / f"{c.name}.yaml"
             path.write_text(yaml.safe_dump(c.config, sort_keys=False))
             argv += ["--config", str(path)]
-        log = open(self.workdir / f"{c.name}.log", "wb")
+        log = open(self.workdir / f"{c.name}.log", "ab")  # a restarted component appends
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         c.proc = subprocess.Popen(
             [sys.executable, "-m", "common.cli", *argv],
@@ -130,6 +131,15 @@ def score_line(rec: Recorder, workdir: Path) -> str:
     return "score: " + score.one_line(summary) + f" | {base}"
 
 
+def _scenario_file(name: str) -> str | None:
+    """The scenario file the monitor draws the site plan from (None until the simulator has landed)."""
+    if not module_exists("agents.sim.scenario"):
+        return None
+    from agents.sim.scenario import scenario_path
+
+    return str(scenario_path(name))
+
+
 def run(args: argparse.Namespace) -> int:
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
@@ -137,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False}
     t0 = time.time() + 3.0  # scenario start: leaves the agents time to join
+    token = secrets.token_urlsafe(12)  # the demo's operator token, printed below
     launcher = Launcher(workdir, quiet=args.headless)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -151,18 +162,25 @@ def run(args: argparse.Namespace) -> int:
             return 1
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
-            config={"agent_id": "fusion", "site": SITE, "bus": bus},
+            config={"agent_id": "fusion", "site": SITE, "bus": bus, "tracker": {"motion": "imm"}},
         ))
-        launcher.start(Component(
-            "sim", "agents.sim.runner",
-            ["sim", "--scenario", args.scenario, "--seed", str(args.seed), "--site", SITE, "--connect", endpoint,
-             "--t0", f"{t0:.3f}", "--record", str(workdir / "record")],
-        ))
+        def sim(t0_s: float, round_no: int) -> Component:
+            # The scenario runs to its end, then the demo starts it again (a fresh intruder) until stopped.
+            return Component(
+                "sim", "agents.sim.runner",
+                ["sim", "--scenario", args.scenario, "--seed", str(args.seed + round_no), "--site", SITE,
+                 "--connect", endpoint, "--t0", f"{t0_s:.3f}", "--exit-at-end",
+                 "--record", str(workdir / "record" / f"round-{round_no}")],
+            )
+
+        round_no = 0
+        launcher.start(sim(t0, round_no))
         if not args.headless:
             launcher.start(Component(
                 "monitor", "fusion_server.monitor.server",
                 ["monitor", "--port", str(args.port), "--bind", args.bind],
-                config={"agent_id": "monitor", "site": SITE, "bus": bus, "scenario": args.scenario},
+                config={"agent_id": "monitor", "site": SITE, "bus": bus, "site_plan": _scenario_file(args.scenario),
+                        "operators": [{"name": "demo", "token": token}]},
                 where=f"http://{args.bind}:{args.port}",
             ))
         from common.bus import BusConfig
@@ -174,12 +192,20 @@ def run(args: argparse.Namespace) -> int:
             node.subscribe(node.keys.truth, rec.on_truth, GroundTruth)
             node.subscribe(node.keys.tracks, rec.on_track, Track)
             if not args.headless:
-                print(f"open http://{args.bind}:{args.port} in a browser; Ctrl-C stops everything", flush=True)
+                print(f"open http://{args.bind}:{args.port} in a browser (operator token: {token}); "
+                      "Ctrl-C stops everything", flush=True)
             deadline = time.monotonic() + args.duration if args.duration else None
             while not stop.wait(0.5):
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 dead = launcher.dead()
+                ended = [c for c in dead if c.name == "sim" and c.proc.returncode == 0]
+                for c in ended:
+                    launcher.components.remove(c)
+                    round_no += 1
+                    print(f"scenario ended; starting it again (round {round_no})", flush=True)
+                    launcher.start(sim(time.time() + 3.0, round_no))
+                dead = [c for c in dead if c not in ended]
                 if dead:
                     for c in dead:
                         print(f"{c.name} exited with code {c.proc.returncode}; see {workdir / (c.name + '.log')}",
