@@ -1,0 +1,184 @@
+"""The static vision agent process (002 section 3): ``dps vision run --config VISION.yaml``.
+
+source -> historical background -> blobs -> floor detections -> one ``Measurement`` per frame with
+detections on ``dps/<site>/meas/<agent>`` (capture time NTP-corrected, sensor pose from the
+calibration), plus a low-rate JPEG monitor feed - frame | foreground | historical background side by
+side, the paper's SVA window (002 Fig. 5) - as an ``Image`` (kind "thumbnail") on
+``dps/<site>/image/<agent>``.
+
+Config (YAML)::
+
+    agent_id: vision1
+    site: lab
+    bus: {mode: peer, connect: [tcp/127.0.0.1:7447]}
+    calibration: calib.yaml          # or omit with a sim source: the scenario's camera is used
+    source: {type: sim, scenario: one_intruder, sensor: cam1, seed: 0}
+    # source: {type: video, path: run.avi, fps: 15}
+    # source: {type: live, device: 0}     or  {type: live, device: rtsp://cam/stream}
+    detect: {background: {alpha: 0.005, c: 3.0}}
+    monitor_period_s: 1.0
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from typing import Annotated, Union
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from agents.sim.source import SimSourceConfig
+from agents.vision.calibration import CalibrationError, load_camera
+from agents.vision.detect import DetectConfig, FrameResult, VisionDetector, label_known_entities
+from agents.vision.omnicam import OmniCameraModel
+from agents.vision.sources import LiveSourceConfig, SourceError, VideoSourceConfig, open_source
+from common.config import ConfigError, load_config
+from common.messages import Image, Track
+from common.node import Node, NodeConfig
+
+log = logging.getLogger("dps.vision")
+
+
+class VisionAgentConfig(NodeConfig):
+    """Static vision agent: source, calibration, detector and monitor-feed settings."""
+
+    source: Annotated[
+        Union[SimSourceConfig, VideoSourceConfig, LiveSourceConfig], Field(discriminator="type")
+    ]
+    calibration: str | None = Field(
+        None, description="calibration YAML (dps vision calibrate); None = the sim scenario's camera"
+    )
+    detect: DetectConfig = Field(default_factory=DetectConfig)
+    monitor_period_s: float = Field(1.0, ge=0, description="period of the JPEG monitor feed, s (0 = off)")
+    monitor_width_px: int = Field(960, ge=64, le=4096, description="width of the monitor image, px")
+    monitor_jpeg_quality: int = Field(70, ge=10, le=100, description="JPEG quality of the monitor feed")
+    max_frame_errors: int = Field(50, ge=1, description="consecutive unreadable frames before giving up")
+    entity_radius_m: float = Field(0.3, ge=0, description="body radius of known entities (robot), m")
+    entity_gate: float = Field(9.21, gt=0, description="chi2(2) gate for labelling a known entity")
+    entity_max_age_s: float = Field(2.0, gt=0, description="ignore known-entity tracks older than this, s")
+
+
+def monitor_image(frame: np.ndarray, result: FrameResult, history_u8: np.ndarray, width_px: int) -> np.ndarray:
+    """The SVA window (002 Fig. 5): frame with foot markers | foreground | historical background.
+
+    frame (H, W, 3) BGR uint8; result.foreground (H, W) uint8; history_u8 (H, W) uint8.
+    Returns (h, width_px, 3) BGR uint8.
+    """
+    vis = frame.copy()
+    for b in result.blobs:
+        u, v = (int(round(c)) for c in b.foot_px)
+        cv2.circle(vis, (u, v), 5, (0, 255, 255), 2)
+        x, y, w, h = b.bbox_px
+        cv2.rectangle(vis, (x, y), (x + w, y + h), (0, 200, 0), 1)
+    fg = cv2.cvtColor(result.foreground, cv2.COLOR_GRAY2BGR)
+    hist = cv2.cvtColor(history_u8, cv2.COLOR_GRAY2BGR)
+    row = np.hstack([vis, fg, hist])
+    scale = width_px / row.shape[1]
+    return cv2.resize(row, (width_px, max(1, int(round(row.shape[0] * scale)))), interpolation=cv2.INTER_AREA)
+
+
+def resolve_camera(cfg: VisionAgentConfig) -> OmniCameraModel:
+    if cfg.calibration:
+        return load_camera(cfg.calibration)
+    if isinstance(cfg.source, SimSourceConfig):
+        from agents.sim.world import World
+
+        return World(cfg.source.scenario, seed=cfg.source.seed).scenario.camera(cfg.source.sensor).model
+    raise CalibrationError("calibration: required for video and live sources")
+
+
+def run(cfg: VisionAgentConfig, node: Node) -> int:
+    """The agent loop inside an open Node; returns the exit code."""
+    cam = resolve_camera(cfg)
+    src = open_source(cfg.source, now=node.clock.now)
+    det = VisionDetector(cam, cfg.detect)
+    key_meas = node.keys.measurement(cfg.agent_id)
+    key_img = node.keys.image(cfg.agent_id)
+    known: dict[str, Track] = {}  # latest fused track of each known entity (the robot)
+
+    def on_track(tr: Track) -> None:
+        if tr.entity is not None:
+            if tr.status == "deleted":
+                known.pop(tr.entity, None)
+            else:
+                known[tr.entity] = tr
+
+    node.subscribe(node.keys.tracks, on_track, Track)
+    seq = 0
+    errors = 0
+    last_monitor = -1e18
+    node.status_extra = lambda: {"frames": det.n_frames, "camera": {"x_m": cam.x_m, "y_m": cam.y_m}}
+    try:
+        while not node.stop_event.is_set():
+            item = src.read()
+            if item is None:
+                if isinstance(cfg.source, LiveSourceConfig):
+                    errors += 1
+                    node.count("frame_errors")
+                    if errors >= cfg.max_frame_errors:
+                        log.error("source: %d consecutive unreadable frames, stopping", errors)
+                        return 1
+                    node.wait(0.05)
+                    continue
+                log.info("source ended after %d frames", det.n_frames)
+                break
+            errors = 0
+            frame, t_capture = item
+            try:
+                res = det.process(frame)
+            except (ValueError, cv2.error) as exc:
+                node.count("bad_frames")
+                log.warning("frame rejected: %s", exc)
+                continue
+            node.count("frames")
+            if res.detections and known:
+                ent = {}
+                for name, tr in list(known.items()):
+                    dt = float(t_capture) - tr.t
+                    if abs(dt) <= cfg.entity_max_age_s:
+                        # constant-velocity prediction of the entity's track to the capture time
+                        ent[name] = (tr.x[:2] + dt * tr.x[2:4], tr.P[:2, :2] + dt * dt * tr.P[2:4, 2:4])
+                node.count("entity_detections", label_known_entities(
+                    res.detections, ent, cfg.entity_radius_m, cfg.entity_gate))
+            if res.detections:
+                node.publish(key_meas, det.measurement(cfg.agent_id, seq, t_capture, res))
+                seq += 1
+                node.count("detections", len(res.detections))
+            now = time.monotonic()
+            if cfg.monitor_period_s > 0 and now - last_monitor >= cfg.monitor_period_s and det.background.history is not None:
+                last_monitor = now
+                img = monitor_image(frame, res, det.background.background_image(), cfg.monitor_width_px)
+                ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.monitor_jpeg_quality])
+                if ok:
+                    node.publish(key_img, Image(
+                        agent=cfg.agent_id, t=float(t_capture), kind="thumbnail", jpeg=jpg.tobytes(),
+                        width=int(img.shape[1]), height=int(img.shape[0]),
+                        attrs={"view": "sva", "panels": ["frame", "foreground", "history"],
+                               "n_blobs": len(res.blobs)},
+                    ))
+    finally:
+        src.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="dps vision run", description=__doc__.split("\n")[0])
+    ap.add_argument("--config", required=True, help="VisionAgentConfig YAML")
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config, VisionAgentConfig)
+    except ConfigError as exc:
+        print(exc)
+        return 2
+    try:
+        with Node(cfg, role="vision") as node:
+            return run(cfg, node)
+    except (CalibrationError, SourceError) as exc:
+        print(f"dps vision run: {exc}")
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
