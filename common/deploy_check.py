@@ -15,7 +15,7 @@ MODELS = {
     "router": "common.router:RouterConfig",
     "fusion": "fusion_server.service:FusionConfig",
     "monitor": "fusion_server.monitor.server:MonitorConfig",
-    "vision": "agents.vision.main:VisionConfig",
+    "vision": "agents.vision.main:VisionAgentConfig",
     "acoustic": "agents.acoustic.main:AcousticConfig",
     "robot": "agents.robot.main:RobotConfig",
     "node": "common.node:NodeConfig",

@@ -35,7 +35,7 @@ from agents.vision.detect import DetectConfig, FrameResult, VisionDetector, labe
 from agents.vision.omnicam import OmniCameraModel
 from agents.vision.sources import LiveSourceConfig, SourceError, VideoSourceConfig, open_source
 from common.config import ConfigError, load_config
-from common.messages import Image, Track
+from common.messages import GroundTruth, Image, Track
 from common.node import Node, NodeConfig
 
 log = logging.getLogger("dps.vision")
@@ -58,6 +58,7 @@ class VisionAgentConfig(NodeConfig):
     entity_radius_m: float = Field(0.3, ge=0, description="body radius of known entities (robot), m")
     entity_gate: float = Field(9.21, gt=0, description="chi2(2) gate for labelling a known entity")
     entity_max_age_s: float = Field(2.0, gt=0, description="ignore known-entity tracks older than this, s")
+    sim_robot_id: str = Field("robot", description="simulator only: id of the robot whose true pose the camera renders")
 
 
 def monitor_image(frame: np.ndarray, result: FrameResult, history_u8: np.ndarray, width_px: int) -> np.ndarray:
@@ -92,7 +93,15 @@ def resolve_camera(cfg: VisionAgentConfig) -> OmniCameraModel:
 def run(cfg: VisionAgentConfig, node: Node) -> int:
     """The agent loop inside an open Node; returns the exit code."""
     cam = resolve_camera(cfg)
-    src = open_source(cfg.source, now=node.clock.now)
+    robot_pose = None
+    if isinstance(cfg.source, SimSourceConfig):
+        # The simulated camera sees the robot where the robot agent has driven it (its true pose on the truth key).
+        from agents.sim.source import LiveRobotPose
+
+        follower = LiveRobotPose(cfg.sim_robot_id)
+        node.subscribe(node.keys.truth, follower.on_truth, GroundTruth)
+        robot_pose = follower.pose
+    src = open_source(cfg.source, now=node.clock.now, robot_pose=robot_pose)
     det = VisionDetector(cam, cfg.detect)
     key_meas = node.keys.measurement(cfg.agent_id)
     key_img = node.keys.image(cfg.agent_id)

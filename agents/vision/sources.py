@@ -70,7 +70,10 @@ class SimFrameSource:
         realtime: bool = True,
         now: Callable[[], float] = time.time,
         noise: bool = True,
+        robot_pose: Callable[[], object] | None = None,
     ) -> None:
+        """``robot_pose``: the live robot's true pose (``LiveRobotPose.pose``) in a run where the robot agent
+        drives the simulated robot; None renders the robot at its scripted/home pose."""
         from agents.sim.camera_render import render_frame
         from agents.sim.world import World
 
@@ -87,6 +90,7 @@ class SimFrameSource:
         self.realtime = realtime
         self.noise = noise
         self._now = now
+        self._robot_pose = robot_pose
         self.index = 0
         self.last_mask: np.ndarray | None = None  # ground-truth person mask of the last frame
 
@@ -99,7 +103,9 @@ class SimFrameSource:
             wait = t_unix - self._now()
             if wait > 0:
                 time.sleep(wait)
-        bgr, mask = self._render(self.world, self.config.sensor, t_s, frame_index=self.index, noise=self.noise)
+        pose = self._robot_pose() if self._robot_pose is not None else None
+        bgr, mask = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=self.index,
+                                 noise=self.noise)
         self.last_mask = mask
         self.index += 1
         return bgr, t_unix
@@ -197,10 +203,11 @@ class LiveSource:
         self._cap.release()
 
 
-def open_source(config: SourceConfig, now: Callable[[], float] = time.time, realtime: bool = True) -> FrameSource:
-    """The source a config describes (sim / video / live)."""
+def open_source(config: SourceConfig, now: Callable[[], float] = time.time, realtime: bool = True,
+                robot_pose: Callable[[], object] | None = None) -> FrameSource:
+    """The source a config describes (sim / video / live); ``robot_pose`` only concerns the simulator."""
     if isinstance(config, SimSourceConfig):
-        return SimFrameSource(config, realtime=realtime, now=now)
+        return SimFrameSource(config, realtime=realtime, now=now, robot_pose=robot_pose)
     if isinstance(config, VideoSourceConfig):
         return VideoFileSource(config, now=now)
     if isinstance(config, LiveSourceConfig):
