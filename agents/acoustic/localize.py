@@ -1,0 +1,360 @@
+"""The static acoustic agent's localization chain, block in -> fixes out (002 section 4.1).
+
+block (n_mics, n) -> frames -> adaptive activity -> frame strategy (first / max-energy / average /
+every) -> MCSP cross-spectra (002 Eq. 4-5) -> direction pass: quarter-circle chords all around
+the ring, steered sum of their GCCs (no front/back ambiguity; skipped when a recent fix gives the
+direction) -> the 16 microphones facing it -> pairs (default all 120 pairs of the 16; the paper's
+Table 1 configurations 1-8 selectable) -> steered search, then each pair's peak picked near its
+predicted lag with sub-sample interpolation -> Gauss-Newton on the hyperbolae in (bearing, inverse
+range, common delay scale) -> Fisher covariance with the delay scale marginalised -> 'position'
+when the range is observable, else 'bearing'. Method 'nn' replaces the geometric estimate with the
+network on the paper's 8 delays and uses the network's validated error statistics.
+
+Why all pairs by default: in reverberant simulations the 8 disjoint pairs of Table 1 leave about
+2-4 degrees of bearing error at RT60 0.6 s (they see each microphone once); all pairs of the same
+16 microphones bring it to SRP-PHAT's level (tests/benchmarks/bench_acoustic.py, column ours-8).
+
+``Localizer`` is the thin stateful wrapper (noise floor, frame remainder, pending window, last
+bearing); ``localize_frames`` is the pure per-localization function.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agents.acoustic import covariance as cov
+from agents.acoustic.activity import NoiseFloor, frame_energy_db
+from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_sensor, rotation, sensor_to_site,
+                                   site_to_sensor)
+from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
+from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steered_response
+from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
+
+
+class LocalizerConfig(BaseModel):
+    """Localization settings (002 4.1). Defaults: the paper's best speech settings."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: Literal["geometric", "nn"] = Field("geometric", description="position estimator")
+    nn_model: str | None = Field(None, description="model file (.npz) for method 'nn'")
+    rho: float = Field(1.0, ge=0.0, le=1.0, description="MCSP exponent (002 Eq. 5); the paper found 0.5 best with 8 pairs, 1 (PHAT) is best with all pairs in reverberant simulations")
+    frame_len: int = Field(1024, ge=64, le=16384, description="frame length (samples)")
+    hop: int | None = Field(None, ge=16, le=16384, description="frame hop (samples); default frame_len")
+    band_low_hz: float = Field(150.0, ge=0.0, description="GCC band lower edge (Hz)")
+    band_high_hz: float = Field(7500.0, gt=0.0, description="GCC band upper edge (Hz)")
+    frame_strategy: Literal["first", "max_energy", "average", "every"] = Field(
+        "average", description="002 4.1: first detected frame / max-energy frame / average / every frame"
+    )
+    average_spectrum: bool = Field(True, description="'average': weight the frame-averaged cross-spectrum")
+    window_s: float = Field(0.5, gt=0.0, le=10.0, description="max duration of one localization window (s)")
+    pair_config: int = Field(0, ge=0, le=8, description="002 Table 1 configuration 1-8, or 0 = all 120 "
+                             "pairs of the 16 (default: 8 pairs leave ~2.5 deg of reverberation bias)")
+    steered_search: bool = Field(True, description="pick each pair's peak near the lags of the best "
+                                 "steered hypothesis (sum of the 8 GCCs) instead of its global maximum")
+    pick_halfwidth_samples: float = Field(1.0, gt=0.0, description="search half-width around the steered lag")
+    hint_max_age_s: float = Field(0.6, ge=0.0, description="a fix younger than this selects the next 16 mics "
+                                  "directly (0 = always search all around)")
+    reselect_by_bearing: bool = Field(True, description="re-centre the 16 mics on the first bearing")
+    threshold_db: float = Field(5.0, gt=0.0, description="activity threshold above the noise floor (dB)")
+    min_peak: float = Field(0.15, ge=0.0, le=1.0, description="reject pairs' mean GCC peak below this")
+    tdoa_sigma_floor_samples: float = Field(0.05, gt=0.0, description="TDOA std floor per pair (samples); the fit residual sets the std above it")
+    delay_scale_std: float = Field(0.1, ge=0.0, le=0.5, description="prior std of a common delay scale "
+                                   "(unknown elevation, reverberation pull); 0 = none")
+    max_tdoa_sigma_samples: float = Field(0.6, gt=0.0, description="drop fixes whose pair delays disagree "
+                                          "more than this (rms residual, samples): reverberant tails")
+    variance_inflation: float = Field(1.0, gt=0.0, le=100.0, description="multiplies the Fisher covariance "
+                                      "(calibration against simulator truth)")
+    bearing_floor_deg: float = Field(0.25, ge=0.0, le=30.0, description="bearing std added in quadrature: "
+                                     "reverberation bias common to all pairs, invisible in the residuals")
+    max_rel_range_std: float = Field(0.15, gt=0.0, description="publish 'position' if sigma_r/r below")
+    range_min_m: float = Field(0.5, gt=0.0, description="lower bound on source range (m)")
+    range_max_m: float = Field(15.0, gt=0.0, description="upper bound on source range (m)")
+    source_height_m: float = Field(1.5, ge=0.0, le=5.0, description="assumed emitter height, speech (m)")
+    impulsive_height_m: float = Field(0.0, ge=0.0, le=5.0, description="assumed height of impulsive sounds, footsteps (m)")
+    impulsive_max_frames: int = Field(0, ge=0, description="segments of at most this many active frames are impulsive; 0 = off")
+
+
+@dataclass
+class Fix:
+    """One localization. kind 'position': z=[x_m, y_m] site frame, R 2x2 m^2; kind 'bearing':
+    z=[angle_rad] sensor frame (CCW from heading, wrapped), R 1x1 rad^2."""
+
+    t: float
+    kind: str
+    z: np.ndarray
+    R: np.ndarray
+    attrs: dict = field(default_factory=dict)
+
+
+_THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
+_RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
+
+
+_TAU_CACHE: dict = {}
+
+
+@functools.lru_cache(maxsize=8)
+def _ring_pairs(n_mics: int) -> np.ndarray:
+    """(n_mics, 2) pairs (k, k + n/4): quarter-circle chords in every orientation."""
+    k = np.arange(n_mics)
+    return np.stack([k, (k + n_mics // 4) % n_mics], axis=1)
+
+
+def _steering_lags(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float) -> np.ndarray:
+    """Predicted pair lags (samples) on the (theta, rho) hypothesis grid, cached per selection."""
+    key = (array.n_mics, array.diameter_m, array.sample_rate_hz, array.sound_speed_mps,
+           tuple(int(i) for i in selected), pair_config, round(dz, 3),
+           None if array.positions_m is None else tuple(array.positions_m))
+    tau = _TAU_CACHE.get(key)
+    if tau is None:
+        mics = mic_positions_sensor(array)
+        pr = _ring_pairs(array.n_mics) if pair_config == -1 else pair_indices(selected, pair_config)
+        tau = tdoa_polar_s(_THETA_GRID[:, None], _RHO_GRID[None, :], mics[pr[:, 0]], mics[pr[:, 1]],
+                           array.sound_speed_mps, dz) * array.sample_rate_hz
+        if len(_TAU_CACHE) > 256:
+            _TAU_CACHE.clear()
+        _TAU_CACHE[key] = tau
+    return tau
+
+
+def _wrap(a: float) -> float:
+    return float(np.angle(np.exp(1j * a)))
+
+
+def localize_frames(
+    frames: np.ndarray,
+    array: ArrayConfig,
+    cfg: LocalizerConfig,
+    t: float,
+    nn_model=None,
+    source_height_m: float | None = None,
+    feature_pair_config: int | None = None,
+    theta_hint_rad: float | None = None,
+) -> Fix | None:
+    """Localize one source from (k, n_mics, N) microphone-ordered frames (k > 1 averages).
+
+    Returns a Fix stamped ``t`` or None when the pairs are incoherent (GCC peak below min_peak).
+    feature_pair_config: also return the network input (8 delays of that Table 1 configuration,
+    s) in ``attrs['nn_delays']`` (training data generation). theta_hint_rad: a recent bearing
+    (sensor frame) of the same segment; selects the 16 mics directly (skips the ring pass).
+    """
+    fs = float(array.sample_rate_hz)
+    c = array.sound_speed_mps
+    h = cfg.source_height_m if source_height_m is None else source_height_m
+    dz = h - array.height_m
+    mics = mic_positions_sensor(array)
+    params = MCSPParams(cfg.rho, frames.shape[-1], (cfg.band_low_hz, cfg.band_high_hz),
+                        average_spectrum=cfg.average_spectrum)
+    energy = np.mean(frames.astype(np.float64) ** 2, axis=(0, 2))
+    selected = select_facing_energy(energy, array.n_mics // 2)
+    X, nfft = spectra(frames.astype(np.float32))
+    sigma0 = cfg.tdoa_sigma_floor_samples / fs
+    # passes: 'ring' = quarter-circle chords all around the ring (every orientation, no side
+    # ambiguity) find the direction; 'near' = the configured pairs of the 16 facing it, searched
+    # +-20 deg around it; 'full' = the configured pairs, full-circle search (no re-selection, or
+    # a recent bearing given as hint selects the 16)
+    if not cfg.reselect_by_bearing:
+        passes = ["full"]
+    elif theta_hint_rad is not None:
+        selected = select_facing_bearing(mic_angles_rad(array), theta_hint_rad, array.n_mics // 2)
+        passes = ["full"]
+    else:
+        passes = ["ring", "near"]
+    fit = delays = peak = pairs = None
+    ring_theta = 0.0
+    for kind in passes:
+        pcfg = -1 if kind == "ring" else cfg.pair_config
+        pairs = _ring_pairs(array.n_mics) if kind == "ring" else pair_indices(selected, pcfg)
+        ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
+        lim = pair_max_delay_samples(mics, pairs, fs, c)
+        cc, lags, lim_m = mcsp_gcc(X, nfft, pairs, lim, fs, params, average=True)
+        cc = cc[0]
+        theta0 = None
+        if cfg.steered_search:
+            # hypotheses (theta, rho): the sum of the pairs' GCC at their predicted lags
+            tau = _steering_lags(array, selected, pcfg, dz)
+            idx = np.arange(len(_THETA_GRID))
+            if kind == "near":
+                idx = np.flatnonzero(np.abs(np.angle(np.exp(1j * (_THETA_GRID - ring_theta)))) <= np.deg2rad(20.0))
+            score = steered_response(cc, lags, tau[idx])
+            it, ir = np.unravel_index(int(np.argmax(score)), score.shape)
+            it = int(idx[it])
+            theta0 = float(_THETA_GRID[it])
+            delays, peak = pick_delays(cc, lags, lim_m, fs, tau[it, ir], cfg.pick_halfwidth_samples)
+        else:
+            delays, peak = pick_delays(cc, lags, lim_m, fs)
+        if kind == "ring" and theta0 is not None:  # the steered bearing is enough to pick the 16
+            ring_theta = theta0
+            selected = select_facing_bearing(mic_angles_rad(array), ring_theta, array.n_mics // 2)
+            continue
+        fit = solve_polar(delays, sigma0, ma, mb, c, cfg.range_min_m, cfg.range_max_m, theta0, dz_m=dz,
+                          scale_std=cfg.delay_scale_std)
+        if kind == "ring":
+            ring_theta = fit.theta_rad
+            selected = select_facing_bearing(mic_angles_rad(array), ring_theta, array.n_mics // 2)
+    mean_peak = float(np.mean(peak))
+    if mean_peak < cfg.min_peak:
+        return None
+    rms_resid_samples = float(np.sqrt(np.mean(fit.residual_s**2))) * fs
+    if rms_resid_samples > cfg.max_tdoa_sigma_samples:
+        return None
+    ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
+    sigma_s = cov.tdoa_sigma_s(fit.residual_s, cfg.tdoa_sigma_floor_samples / fs)
+    theta, rho = fit.theta_rad, fit.rho_inv_m
+    nn_cfg = nn_model.pair_config if nn_model is not None else feature_pair_config
+    nn_delays = None
+    if nn_cfg is not None:
+        # the paper's 8 delays for the network, picked near the lags of the geometric solution
+        pr = pair_indices(selected, nn_cfg)
+        lim8 = pair_max_delay_samples(mics, pr, fs, c)
+        cc8, lags8, lim8m = mcsp_gcc(X, nfft, pr, lim8, fs, params, average=True)
+        pred = tdoa_polar_s(theta, rho, mics[pr[:, 0]], mics[pr[:, 1]], c, dz) * fit.scale * fs
+        nn_delays, _ = pick_delays(cc8[0], lags8, lim8m, fs, pred, cfg.pick_halfwidth_samples)
+    method = "geometric"
+    P_nn = None
+    if cfg.method == "nn" and nn_model is not None:
+        xy = rotation(nn_model.arc_rotation_rad(selected, array)) @ nn_model.predict(nn_delays)
+        r = float(np.clip(np.hypot(*xy), cfg.range_min_m, cfg.range_max_m))
+        theta, rho = float(np.arctan2(xy[1], xy[0])), 1.0 / r
+        # the network's validated error statistics, in (theta, rho); d rho = -rho * (dr / r)
+        P_nn = np.diag([nn_model.sigma_bearing_rad**2, (rho * nn_model.sigma_range_rel) ** 2])
+        method = "nn"
+    J = jacobian_polar(theta, rho, ma, mb, c, dz)
+    if cfg.delay_scale_std > 0:
+        J = np.c_[J * fit.scale, tdoa_polar_s(theta, rho, ma, mb, c, dz)]
+    # pairs sharing microphones are not independent: the 16 signals carry 15 delays' worth
+    n_eff = min(len(pairs), len(np.unique(pairs)) - 1) / cfg.variance_inflation
+    I = cov.fisher_information(J, np.full(len(pairs), sigma_s)) * (n_eff / len(pairs))
+    P_polar = cov.polar_covariance(I, 1.0 / cfg.range_max_m, 1.0 / cfg.range_min_m, cfg.delay_scale_std)
+    if P_nn is not None:  # bearing: the better of geometry and network; range: the network's
+        P_polar = np.diag([min(P_polar[0, 0], P_nn[0, 0]) + 0.0, P_nn[1, 1]])
+    P_polar = P_polar + np.diag([np.deg2rad(cfg.bearing_floor_deg) ** 2, 0.0])
+    attrs = {
+        "energy_db": float(10 * np.log10(energy.mean() + 1e-20)),
+        "gcc_peak": round(mean_peak, 4),
+        "tdoa_sigma_samples": round(sigma_s * fs, 4),
+        "range_m": round(1.0 / rho, 3),
+        "delay_scale": round(fit.scale, 4),
+        "bearing_std_rad": float(np.sqrt(P_polar[0, 0])),
+        "method": method,
+        "n_frames": int(frames.shape[0]),
+        "arc_start": int(selected[0]),
+    }
+    if nn_delays is not None and feature_pair_config is not None:
+        attrs["nn_delays"] = nn_delays
+    at_bound = not (1.1 * cfg.range_min_m < 1.0 / rho < 0.9 * cfg.range_max_m)
+    if not at_bound and cov.range_observable(rho, P_polar, cfg.max_rel_range_std):
+        P_xy = cov.polar_to_xy_cov(theta, rho, P_polar)
+        xy = np.array([np.cos(theta), np.sin(theta)]) / rho
+        z = sensor_to_site(xy, array)
+        return Fix(t, "position", np.asarray(z, dtype=np.float64), cov.rotate_cov(P_xy, array.heading_rad), attrs)
+    return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
+
+
+class Localizer:
+    """Streaming localization: feed blocks in capture order, get fixes (state across blocks)."""
+
+    def __init__(self, array: ArrayConfig, cfg: LocalizerConfig | None = None, nn_model=None):
+        self.array = array
+        self.cfg = cfg or LocalizerConfig()
+        if self.cfg.method == "nn" and nn_model is None:
+            if not self.cfg.nn_model:
+                raise ValueError("nn_model: method 'nn' needs a model file (dps acoustic train)")
+            from agents.acoustic.nn import load_model
+
+            nn_model = load_model(self.cfg.nn_model, array)
+        self.nn_model = nn_model
+        self.fs = float(array.sample_rate_hz)
+        self.N = self.cfg.frame_len
+        self.hop = self.cfg.hop or self.N
+        self.floor = NoiseFloor(threshold_db=self.cfg.threshold_db, frame_s=self.hop / self.fs)
+        self._buf = np.zeros((array.n_mics, 0), dtype=np.float32)
+        self._buf_t: float | None = None
+        self._pending: list[tuple[float, float, np.ndarray]] = []
+        self._pend_seg = -1
+        self._win_t0 = 0.0
+        self._last_t = -np.inf
+        self._last_bearing = 0.0
+        self.frames_seen = 0
+        self.frames_active = 0
+        self.fixes = 0
+        self.rejected = 0
+
+    def _emit(self, items) -> Fix | None:
+        frames = np.stack([f for _, _, f in items])
+        t = items[0][0]
+        hint = self._last_bearing if t - self._last_t <= self.cfg.hint_max_age_s else None
+        fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint)
+        if fix is None:
+            self.rejected += 1
+        else:
+            self.fixes += 1
+            self._last_t = t
+            self._last_bearing = float(fix.z[0]) if fix.kind == "bearing" else float(
+                np.arctan2(*(site_to_sensor(fix.z, self.array))[::-1]))
+        return fix
+
+    def _flush(self) -> list[Fix]:
+        out: list[Fix] = []
+        p, self._pending = self._pending, []
+        if not p:
+            return out
+        s = self.cfg.frame_strategy
+        if s == "max_energy":
+            out.append(self._emit([max(p, key=lambda it: it[1])]))
+        elif s == "average":
+            out.append(self._emit(p))
+        return [f for f in out if f is not None]
+
+    def process(self, block: np.ndarray, t_capture: float) -> list[Fix]:
+        """block: (n_mics, n) microphone-ordered float; t_capture: time of its first sample (s)."""
+        if block.ndim != 2 or block.shape[0] != self.array.n_mics:
+            raise ValueError(f"block: shape {block.shape}, expected ({self.array.n_mics}, n)")
+        if self._buf_t is None or self._buf.shape[1] == 0:
+            self._buf_t = t_capture - self._buf.shape[1] / self.fs
+        self._buf = np.concatenate([self._buf, block.astype(np.float32)], axis=1)
+        n_frames = max(0, (self._buf.shape[1] - self.N) // self.hop + 1)
+        out: list[Fix] = []
+        if n_frames == 0:
+            return out
+        idx = np.arange(self.N)[None, :] + self.hop * np.arange(n_frames)[:, None]
+        frames = np.transpose(self._buf[:, idx], (1, 0, 2))
+        e_db = frame_energy_db(frames)
+        active, seg, is_open = self.floor.update(e_db)
+        self.frames_seen += n_frames
+        s = self.cfg.frame_strategy
+        for i in range(n_frames):
+            t_i = self._buf_t + (i * self.hop) / self.fs
+            if not active[i]:
+                if not is_open[i] and self._pending:
+                    out += self._flush()
+                continue
+            self.frames_active += 1
+            new_window = seg[i] != self._pend_seg or t_i - self._win_t0 >= self.cfg.window_s
+            if new_window:
+                out += self._flush()
+                self._pend_seg, self._win_t0 = int(seg[i]), t_i
+                if s == "first":
+                    f = self._emit([(t_i, e_db[i], frames[i])])
+                    if f is not None:
+                        out.append(f)
+            if s == "every":
+                f = self._emit([(t_i, e_db[i], frames[i])])
+                if f is not None:
+                    out.append(f)
+            elif s in ("max_energy", "average"):
+                self._pending.append((t_i, float(e_db[i]), frames[i].copy()))
+        consumed = n_frames * self.hop
+        self._buf = self._buf[:, consumed:]
+        self._buf_t += consumed / self.fs
+        return out
+
+    def finish(self) -> list[Fix]:
+        """Flush the pending window at end of stream."""
+        return self._flush()

@@ -1,0 +1,101 @@
+"""Simulator acoustics (issue 4): anechoic delays equal 002 Eq. 6, RT60 as designed, determinism, cache."""
+
+import numpy as np
+import pytest
+
+from agents.acoustic.array import ArrayConfig, mic_positions_site
+from agents.acoustic.geometric import tdoa_eq6_samples
+from agents.sim.acoustics import (BlockRenderer, DiffuseNoise, Emission, RoomAcoustics, spl_to_pa)
+
+FS = 16000
+
+
+def _mics(arr):
+    return np.c_[mic_positions_site(arr), np.full(arr.n_mics, arr.height_m)]
+
+
+def _render(mics, sig, src_xy, z, room=None, noise_db=None, seed=0, n_blocks=None):
+    em = Emission("s", "speech", 0.05, sig, lambda t: np.asarray(src_xy), z, static=True)
+    r = BlockRenderer(mics, FS, [em], room, noise_spl_db=noise_db, seed=seed)
+    n_blocks = n_blocks or (len(sig) // 1024 + 3)
+    return np.concatenate([r.render(1024) for _ in range(n_blocks)], axis=1)
+
+
+@pytest.mark.parametrize("src", [(4.2, 3.1), (0.9, 1.2), (2.6, 4.4)])
+def test_anechoic_delay_equals_eq6_within_one_sample(src):
+    arr = ArrayConfig(x_m=2.5, y_m=2.0, heading_rad=0.4, height_m=1.2)
+    mics = _mics(arr)
+    rng = np.random.default_rng(3)
+    sig = rng.standard_normal(8000).astype(np.float32)
+    x = _render(mics, sig, src, 1.2)  # same height: 2-D geometry of Eq. 6 is exact
+    for a, b in [(0, 16), (3, 11), (7, 8), (20, 30)]:
+        # plain time-domain cross-correlation (independent of the MCSP code)
+        xa, xb = x[a].astype(np.float64), x[b].astype(np.float64)
+        cc = np.correlate(xa, xb, mode="full")
+        lag = int(np.argmax(cc)) - (len(xb) - 1)  # xa(t) ~ xb(t - lag)
+        eq6 = tdoa_eq6_samples(np.asarray(src) - [arr.x_m, arr.y_m], mics[[a], :2] - [arr.x_m, arr.y_m],
+                               mics[[b], :2] - [arr.x_m, arr.y_m], 343.0, FS)[0]
+        assert abs(lag - eq6) <= 1
+
+
+def test_anechoic_level_is_one_over_distance():
+    arr = ArrayConfig(x_m=1.0, y_m=1.0)
+    mics = _mics(arr)
+    sig = (np.random.default_rng(0).standard_normal(16000) * spl_to_pa(70)).astype(np.float32)
+    x = _render(mics, sig, (3.0, 1.0), 1.2)
+    d = np.linalg.norm(mics[0] - [3.0, 1.0, 1.2])
+    rms = np.sqrt(np.mean(x[0, 2000:15000].astype(np.float64) ** 2))
+    assert rms == pytest.approx(spl_to_pa(70) / d, rel=0.05)
+
+
+@pytest.mark.parametrize("rt60", [0.25, 0.5])
+def test_rt60_measured_on_rendered_rir(rt60, tmp_path, monkeypatch):
+    import pyroomacoustics as pra
+
+    monkeypatch.setenv("DPS_CACHE_DIR", str(tmp_path))
+    arr = ArrayConfig(n_mics=8, x_m=2.0, y_m=1.5, diameter_m=0.3)
+    mics = _mics(arr)
+    room = RoomAcoustics((5.0, 4.0, 2.7), rt60, mics, FS, max_order_cap=12)
+    src = np.array([3.8, 2.9, 1.6])
+    h = room.reflections_at(src[:2], src[2], exact=True)[0].astype(np.float64)
+    d = np.linalg.norm(mics[0] - src)
+    h[int(round(d / 343.0 * FS))] += 1.0 / d  # add the direct path
+    meas = pra.experimental.measure_rt60(h, FS, decay_db=30)
+    assert meas == pytest.approx(rt60, rel=0.12)
+    # inverse Sabine alone overshoots: the corrected absorption is larger
+    alpha_sabine, _ = pra.inverse_sabine(rt60, [5.0, 4.0, 2.7])
+    assert room.absorption > alpha_sabine
+
+
+def test_grid_cache_round_trip_and_interpolation(tmp_path, monkeypatch):
+    monkeypatch.setenv("DPS_CACHE_DIR", str(tmp_path))
+    arr = ArrayConfig(n_mics=4, x_m=1.5, y_m=1.5, diameter_m=0.3)
+    mics = _mics(arr)
+    room = RoomAcoustics((3.0, 3.0, 2.5), 0.2, mics, FS, grid_spacing_m=1.0, max_order_cap=6, quiet=True)
+    xs, ys, H = room.grid(1.6)  # grids exist at 0.1 + 0.5 k m
+    files = list((tmp_path / "rir").glob("*.npy"))
+    assert len(files) == 1
+    room2 = RoomAcoustics((3.0, 3.0, 2.5), 0.2, mics, FS, grid_spacing_m=1.0, max_order_cap=6, quiet=True)
+    h_grid = room2.reflections_at(np.array([xs[1], ys[0]]), 1.55)  # nearest grid height: 1.6
+    h_exact = room2.reflections_at(np.array([xs[1], ys[0]]), 1.6, exact=True)
+    assert np.allclose(h_grid, h_exact, atol=2e-3 * np.abs(h_exact).max())  # float16 storage
+    other = RoomAcoustics((3.0, 3.0, 2.5), 0.3, mics, FS, grid_spacing_m=1.0, max_order_cap=6, quiet=True)
+    assert other.grid_key(1.6) != room.grid_key(1.6)
+
+
+def test_same_seed_same_signals_diffuse_noise_level():
+    arr = ArrayConfig(n_mics=8)
+    mics = _mics(arr)
+    sig = np.random.default_rng(1).standard_normal(4000).astype(np.float32)
+    a = _render(mics, sig, (2.0, 1.0), 1.5, noise_db=40.0, seed=7, n_blocks=6)
+    b = _render(mics, sig, (2.0, 1.0), 1.5, noise_db=40.0, seed=7, n_blocks=6)
+    c = _render(mics, sig, (2.0, 1.0), 1.5, noise_db=40.0, seed=8, n_blocks=6)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    n = DiffuseNoise(mics, FS, spl_to_pa(50.0), seed=2)
+    x = np.concatenate([n.block(1024) for _ in range(40)], axis=1).astype(np.float64)
+    assert np.sqrt(np.mean(x**2)) == pytest.approx(spl_to_pa(50.0), rel=0.1)
+    # diffuse field: neighbours are more coherent than opposite microphones (low band)
+    X = np.fft.rfft(x.reshape(8, -1, 1024), axis=-1)[..., 3:20]
+    def coh(i, j):
+        return np.abs((X[i] * np.conj(X[j])).mean()) / np.sqrt((np.abs(X[i]) ** 2).mean() * (np.abs(X[j]) ** 2).mean())
+    assert coh(0, 1) > coh(0, 4) + 0.1
