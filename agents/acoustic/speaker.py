@@ -1,0 +1,387 @@
+"""HMM speaker identification with open-set rejection (002 sec. 4.3).
+
+Each enrolled speaker is a GMM-HMM (hmmlearn ``GMMHMM``, diagonal covariances) trained on the MFCC
+features (:mod:`agents.acoustic.speaker_features`) of five acquisitions, as in the paper. A background
+model (one-state GMM-HMM, the "UBM") is trained on all enrolled speakers pooled.
+
+Identification of an utterance with features ``X (T, D)``:
+
+* per-frame log-likelihood of every speaker model, ``s_k = log p(X | lambda_k) / T``;
+* best speaker ``k* = argmax_k s_k`` (closed set);
+* open-set score ``llr = s_k* - log p(X | UBM) / T`` (nats per frame); the voice is ``unknown`` when
+  ``llr < threshold``.
+
+The threshold is calibrated on the enrollment data alone (:func:`calibrate`): genuine trials are
+leave-one-utterance-out (a speaker model retrained without the held-out utterance), impostor trials
+are leave-one-speaker-out (a speaker's utterances scored against the other speakers and a background
+model trained without them, i.e. exactly the situation of an unknown voice).
+With a single enrolled speaker there is no background; the score is then ``s_k*`` itself and the
+threshold comes from the genuine trials only (weaker rejection).
+
+Enrollment copies each utterance with white noise at ``augment_snr_db`` (multi-condition training)
+so that models trained on clean acquisitions still match noisier ones.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agents.acoustic.speaker_features import FeatureConfig, features
+
+UNKNOWN = "unknown"
+
+
+class ModelConfig(BaseModel):
+    """Speaker HMM settings; stored in the speaker database."""
+    model_config = ConfigDict(extra="forbid")
+    n_states: int = Field(3, ge=1, le=16, description="HMM states per speaker model")
+    n_mix: int = Field(8, ge=1, le=64, description="Gaussian mixtures per state")
+    n_iter: int = Field(10, ge=1, le=500, description="Baum-Welch iterations")
+    loo_iter: int = Field(4, ge=1, le=100, description="Baum-Welch iterations of the leave-one-out "
+                          "calibration models (warm-started from the full model)")
+    ubm_mix: int = Field(16, ge=1, le=256, description="mixtures of the background model")
+    ubm_iter: int = Field(20, ge=1, le=500, description="Baum-Welch iterations of the background model")
+    augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0],
+                                        description="extra noisy copies of each enrollment utterance (dB SNR)")
+    min_utterances: int = Field(3, ge=1, description="enrollment needs at least this many utterances")
+    open_set_fa: float = Field(0.05, gt=0, lt=0.5, description="target false-acceptance rate of unknown "
+                               "voices on the calibration (leave-one-speaker-out) trials")
+    seed: int = Field(0, description="random seed for training and augmentation")
+
+
+@dataclass
+class Utterance:
+    """Features of one enrollment acquisition: ``copies[0]`` clean, then the noisy copies ``(T, D)``."""
+    copies: list[np.ndarray]
+
+
+@dataclass
+class Identification:
+    """Result of :func:`identify`. ``score`` is the open-set score of the best speaker."""
+    name: str                     # best speaker, or "unknown"
+    best: str | None              # best speaker even when rejected
+    score: float                  # nats per frame (llr, or per-frame log-likelihood without background)
+    threshold: float
+    scores: dict[str, float] = field(default_factory=dict)   # per-speaker open-set scores
+    n_frames: int = 0
+
+
+def _gmmhmm_class():
+    """hmmlearn's GMMHMM without its k-means initialisation (we set all parameters before fit)."""
+    global _GMMHMM
+    if _GMMHMM is None:
+        from hmmlearn.hmm import GMMHMM
+
+        class PresetGMMHMM(GMMHMM):
+            def _init(self, X, lengths=None):
+                super(GMMHMM, self)._init(X, lengths)   # BaseHMM: n_features, nothing to initialise
+                self._init_covar_priors()
+                self._fix_priors_shape()
+
+        _GMMHMM = PresetGMMHMM
+    return _GMMHMM
+
+
+_GMMHMM = None
+
+
+def _quiet_fit(model, X, lengths):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(X, lengths)
+    return model
+
+
+def _kmeans(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 8) -> np.ndarray:
+    """Plain Lloyd k-means ``(k, D)`` centres (k-means++ seeding) on at most 3000 frames."""
+    if X.shape[0] > 3000:
+        X = X[rng.choice(X.shape[0], 3000, replace=False)]
+    C = [X[rng.integers(X.shape[0])]]
+    d2 = np.sum((X - C[0]) ** 2, axis=1)
+    for _ in range(1, k):
+        C.append(X[rng.choice(X.shape[0], p=d2 / d2.sum()) if d2.sum() > 0 else rng.integers(X.shape[0])])
+        d2 = np.minimum(d2, np.sum((X - C[-1]) ** 2, axis=1))
+    C = np.array(C)
+    for _ in range(n_iter):
+        lab = np.argmin(((X[:, None, :] - C[None]) ** 2).sum(-1), axis=1)
+        for j in range(k):
+            if np.any(lab == j):
+                C[j] = X[lab == j].mean(axis=0)
+    return C
+
+
+def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, seed: int, init=None):
+    """GMM-HMM (diagonal) trained by Baum-Welch on a list of ``(T_i, D)`` feature sequences.
+
+    Initialisation: ``init`` (a trained GMMHMM, warm start) or k-means centres of all frames split
+    over the states in order of their first coefficient (c0 ~ loudness), uniform weights, global
+    variances, ergodic transitions with self-loop 0.8.
+    """
+    GMMHMM = _gmmhmm_class()
+    X = np.vstack(seqs)
+    if init is not None:
+        S, K = init.n_components, init.n_mix
+    else:
+        S = n_states
+        K = max(1, min(n_mix, X.shape[0] // (20 * n_states)))   # few frames -> fewer mixtures
+    m = GMMHMM(n_components=S, n_mix=K, covariance_type="diag", n_iter=n_iter, random_state=seed,
+               min_covar=1e-3, init_params="")
+    if init is not None:
+        m.startprob_, m.transmat_ = init.startprob_.copy(), init.transmat_.copy()
+        m.weights_, m.means_, m.covars_ = init.weights_.copy(), init.means_.copy(), init.covars_.copy()
+    else:
+        rng = np.random.default_rng(seed)
+        C = _kmeans(X, S * K, rng)
+        C = C[np.argsort(C[:, 0])]
+        m.startprob_ = np.full(S, 1.0 / S)
+        m.transmat_ = np.full((S, S), 0.2 / max(1, S - 1)) if S > 1 else np.ones((1, 1))
+        if S > 1:
+            np.fill_diagonal(m.transmat_, 0.8)
+        m.weights_ = np.full((S, K), 1.0 / K)
+        m.means_ = C.reshape(S, K, -1)
+        m.covars_ = np.broadcast_to(np.maximum(X.var(axis=0), 1e-3), (S, K, X.shape[1])).copy()
+    return _quiet_fit(m, X, [len(s) for s in seqs])
+
+
+def speaker_model(utts: list[Utterance], cfg: ModelConfig, init=None):
+    """The HMM of one speaker from its enrollment utterances (all copies); warm start from ``init``."""
+    seqs = [c for u in utts for c in u.copies]
+    return train_hmm(seqs, cfg.n_states, cfg.n_mix, cfg.loo_iter if init is not None else cfg.n_iter,
+                     cfg.seed, init)
+
+
+def background_model(all_utts: list[list[Utterance]], cfg: ModelConfig):
+    """One-state GMM-HMM on the pooled enrollment data of several speakers (the UBM).
+
+    A one-state HMM is a GMM, so it is fitted with scikit-learn's (vectorised) EM and wrapped as a
+    GMMHMM with the same parameters.
+    """
+    from sklearn.mixture import GaussianMixture
+    X = np.vstack([c for utts in all_utts for u in utts for c in u.copies])
+    K = max(1, min(cfg.ubm_mix, X.shape[0] // 20))
+    g = GaussianMixture(K, covariance_type="diag", max_iter=cfg.ubm_iter, reg_covar=1e-3,
+                        random_state=cfg.seed, init_params="k-means++")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g.fit(X)
+    m = _gmmhmm_class()(n_components=1, n_mix=K, covariance_type="diag", min_covar=1e-3, init_params="")
+    m.startprob_, m.transmat_ = np.ones(1), np.ones((1, 1))
+    m.weights_, m.means_, m.covars_ = g.weights_[None].copy(), g.means_[None].copy(), g.covariances_[None].copy()
+    m.n_features = X.shape[1]
+    return m
+
+
+def frame_loglik(model, X: np.ndarray) -> float:
+    """Per-frame log-likelihood ``log p(X | model) / T`` (nats/frame)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return float(model.score(X)) / max(1, X.shape[0])
+
+
+def enrollment_features(signals: list[tuple[np.ndarray, int]], fcfg: FeatureConfig,
+                        cfg: ModelConfig, name: str = "") -> list[Utterance]:
+    """Features of each enrollment acquisition ``(x (N,), fs_hz)`` plus its noisy copies.
+
+    Noise is white Gaussian at ``cfg.augment_snr_db`` relative to the speech-frame power of the
+    utterance, seeded by (cfg.seed, name, index) so enrollment is reproducible.
+    """
+    out = []
+    for i, (x, fs) in enumerate(signals):
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 2:
+            x = x.mean(axis=1)
+        copies = [features(x, fs, fcfg)]
+        p = _speech_power(x, fs)
+        rng = np.random.default_rng([cfg.seed, i, *name.encode()])
+        for snr_db in cfg.augment_snr_db:
+            noisy = x + rng.standard_normal(x.size) * np.sqrt(p / 10 ** (snr_db / 10))
+            copies.append(features(noisy, fs, fcfg))
+        out.append(Utterance(copies))
+    return out
+
+
+def _speech_power(x: np.ndarray, fs_hz: int, frame_s: float = 0.02) -> float:
+    """Mean power over frames within 30 dB of the loudest (the speech level)."""
+    n = max(1, int(frame_s * fs_hz))
+    k = max(1, x.size // n)
+    e = np.mean(np.resize(x, k * n).reshape(k, n) ** 2, axis=1)
+    return float(np.mean(e[e >= np.max(e) * 1e-3])) if np.max(e) > 0 else 0.0
+
+
+# ------------------------------------------------------------------------------- decisions
+def open_set_scores(models: dict, ubm, X: np.ndarray) -> dict[str, float]:
+    """Per-speaker open-set scores (nats/frame): ``s_k - s_ubm``, or ``s_k`` without background."""
+    u = frame_loglik(ubm, X) if ubm is not None else 0.0
+    return {name: frame_loglik(m, X) - u for name, m in models.items()}
+
+
+def decide(scores: dict[str, float], threshold: float, n_frames: int = 0) -> Identification:
+    """Best speaker, rejected as ``unknown`` below ``threshold``."""
+    if not scores:
+        raise ValueError("no speaker models to score against")
+    best = max(scores, key=scores.get)
+    s = scores[best]
+    return Identification(best if s >= threshold else UNKNOWN, best, s, threshold, dict(scores), n_frames)
+
+
+def identify_features(models: dict, ubm, threshold: float, X: np.ndarray) -> Identification:
+    return decide(open_set_scores(models, ubm, X), threshold, X.shape[0])
+
+
+def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, fa_target: float = 0.05) -> float:
+    """Decision threshold from calibration scores.
+
+    With impostor trials: the larger of the equal-error point (midway between the classes if they
+    are separable) and the ``1 - fa_target`` quantile of the impostor scores. The operating point is
+    set from the impostor side because the leave-one-out genuine scores are pessimistic (models
+    from one utterance less) while leave-one-speaker-out impostors are a faithful simulation of an
+    unknown voice. Without impostor trials: 0.5 nat/frame below the lowest genuine score.
+    """
+    g = np.sort(np.asarray(genuine, dtype=float))
+    i = np.sort(np.asarray(impostor, dtype=float))
+    if g.size == 0:
+        raise ValueError("no genuine calibration scores")
+    if i.size == 0:
+        return float(g[0] - 0.5)
+    t = float(0.5 * (g[0] + i[-1])) if g[0] > i[-1] else eer(g, i)[1]
+    if i.size >= 10:
+        t = max(t, float(np.quantile(i, 1.0 - fa_target)))
+    return t
+
+
+def eer(genuine: np.ndarray, impostor: np.ndarray) -> tuple[float, float]:
+    """Equal error rate and its threshold: ``FR(t) = P(g < t)`` meets ``FA(t) = P(i >= t)``."""
+    g = np.asarray(genuine, dtype=float)
+    i = np.asarray(impostor, dtype=float)
+    cand = np.unique(np.concatenate([g, i]))
+    cand = np.concatenate([cand, [cand[-1] + 1e-9]])
+    fr = np.array([np.mean(g < t) for t in cand])
+    fa = np.array([np.mean(i >= t) for t in cand])
+    k = int(np.argmin(np.abs(fr - fa) + 1e-6 * (fr + fa)))
+    return float(0.5 * (fr[k] + fa[k])), float(cand[k])
+
+
+def loo_logliks(utts: list[Utterance], cfg: ModelConfig, full_model=None) -> list[float]:
+    """Leave-one-utterance-out per-frame log-likelihoods of one speaker, ``(n_utt,)``.
+
+    For each enrollment utterance, a model is trained on the other utterances (all copies; warm
+    start from ``full_model`` if given) and scores the held-out clean copy. Depends on this speaker
+    only, so it is computed once at enrollment and stored.
+    """
+    out = []
+    for j, u in enumerate(utts):
+        if len(utts) < 2:
+            break
+        m = speaker_model([v for k, v in enumerate(utts) if k != j], cfg, init=full_model)
+        out.append(frame_loglik(m, u.copies[0]))
+    return out
+
+
+def calibrate(db_utts: dict[str, list[Utterance]], models: dict, loo: dict[str, list[float]],
+              cfg: ModelConfig):
+    """Open-set calibration on enrollment data: ``(genuine (G,), impostor (I,), threshold, ubm)``.
+
+    Genuine trial: the leave-one-out log-likelihood of a held-out enrollment utterance (``loo``)
+    minus its background log-likelihood (pessimistic: models from one utterance less).
+    Impostor trial, leave-one-speaker-out: each enrollment utterance of a speaker scored against the
+    *other* speakers' models and a background trained without that speaker (clean copies), i.e.
+    exactly the situation of an unknown voice in a database one speaker smaller. With two speakers
+    the background of both is used (optimistic); with one there are no impostor trials and the
+    scores are plain log-likelihoods.
+    """
+    names = sorted(db_utts)
+    ubm = background_model([db_utts[n] for n in names], cfg) if len(names) >= 2 else None
+    genuine, impostor = [], []
+    for n in names:
+        for u, ll in zip(db_utts[n], loo.get(n, [])):
+            genuine.append(ll - (frame_loglik(ubm, u.copies[0]) if ubm is not None else 0.0))
+        if ubm is None:
+            continue
+        others = {k: v for k, v in models.items() if k != n}
+        if len(names) >= 3:
+            ubm_n = background_model([[Utterance(u.copies[:1]) for u in db_utts[k]]
+                                      for k in names if k != n], cfg)
+        else:
+            ubm_n = ubm
+        for u in db_utts[n]:
+            impostor.append(max(open_set_scores(others, ubm_n, u.copies[0]).values()))
+    g, i = np.array(genuine), np.array(impostor)
+    return g, i, (choose_threshold(g, i, cfg.open_set_fa) if g.size else float("-inf")), ubm
+
+
+# ------------------------------------------------------------------------------- streaming
+class SpeakerStream:
+    """Identify the talker of one beamformed stream over a sliding window.
+
+    ``push(pcm)`` appends mono samples at ``fs_hz``; every ``hop_s`` of new audio, once ``window_s``
+    seconds are buffered, the last window is identified (None if it holds too little speech). State:
+    the sample buffer and the latest result.
+    """
+
+    def __init__(self, identifier, fs_hz: int, window_s: float = 3.0, hop_s: float = 1.0):
+        self.identifier, self.fs_hz = identifier, int(fs_hz)
+        self.window_n, self.hop_n = int(window_s * fs_hz), int(hop_s * fs_hz)
+        self._buf = np.zeros(0)
+        self._since = 0
+        self.last: Identification | None = None
+
+    def push(self, pcm: np.ndarray) -> Identification | None:
+        """Add samples; return a new :class:`Identification` when one was computed, else None."""
+        x = np.asarray(pcm, dtype=float).reshape(-1)
+        self._buf = np.concatenate([self._buf, x])[-self.window_n:]
+        self._since += x.size
+        if self._buf.size < self.window_n or self._since < self.hop_n:
+            return None
+        self._since = 0
+        try:
+            self.last = self.identifier(self._buf, self.fs_hz)
+        except ValueError:          # silence / too little speech in the window
+            return None
+        return self.last
+
+
+@dataclass
+class ListenResult:
+    """One block through :class:`TrackListener`: beamformed PCM and, when a window completed, a label."""
+    pcm: np.ndarray                          # (K,) float mono samples at fs_hz (K varies per block)
+    identification: Identification | None   # new decision, or None
+
+
+class TrackListener:
+    """Beamform the array toward a moving track and identify its talker (002 sec. 4.2-4.3).
+
+    Per track: an MVDR :class:`agents.acoustic.mvdr.StreamingBeamformer` steered at the track position
+    on every block, a noise covariance accumulated from blocks the caller marks as target-silent
+    (or set with :meth:`set_noise_covariance`), and a :class:`SpeakerStream` over the output.
+
+    ``identify`` is ``SpeakerDB(...).load().identify`` (any ``(x, fs) -> Identification``), or None to
+    only beamform.
+    """
+
+    def __init__(self, mic_xy: np.ndarray, fs_hz: int, identify=None, window_s: float = 3.0,
+                 hop_s: float = 1.0, loading: float | None = None, n_fft: int | None = None, hop: int | None = None):
+        from agents.acoustic.mvdr import DEFAULT_HOP, DEFAULT_LOADING, DEFAULT_N_FFT, StreamingBeamformer
+        n_fft, hop = n_fft or DEFAULT_N_FFT, hop or DEFAULT_HOP
+        loading = DEFAULT_LOADING if loading is None else loading
+        self.beam = StreamingBeamformer(mic_xy, fs_hz, n_fft=n_fft, hop=hop, loading=loading)
+        self.fs_hz = int(fs_hz)
+        self.stream = SpeakerStream(identify, fs_hz, window_s, hop_s) if identify is not None else None
+
+    def set_noise_covariance(self, Rn: np.ndarray) -> None:
+        """Use a known noise/interference covariance ``(F, M, M)`` (e.g. from the localizer)."""
+        self.beam.Rn = np.asarray(Rn, dtype=complex)
+        self.beam.n_noise_frames = float("inf")
+
+    def process(self, block: np.ndarray, src_xy, target_silent: bool = False) -> ListenResult:
+        """Feed ``(M, L)`` samples with the track position ``src_xy`` (m, site frame) at that time.
+
+        target_silent: the block holds no target speech (its frames update the noise covariance).
+        """
+        self.beam.steer(np.asarray(src_xy, dtype=float), "mvdr")
+        y = self.beam.process(block, target_silent=target_silent)
+        ident = self.stream.push(y) if (self.stream is not None and y.size) else None
+        return ListenResult(y, ident)

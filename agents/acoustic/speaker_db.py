@@ -1,0 +1,267 @@
+"""Speaker database directory: enrolled HMMs, their enrollment features and metadata (002 sec. 4.3).
+
+Layout of ``DIR`` (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers``)::
+
+    meta.json               format, version, feature + model settings, threshold, calibration,
+                            speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
+    models/<name>.npz       GMM-HMM parameters (startprob, transmat, weights, means, covars)
+    models/_background.npz  background model (two or more speakers)
+    features/<name>.npz     enrollment features (u<i>_c<j>: utterance i, copy j), for recalibration
+
+Models are stored as arrays, never pickles. Any missing or unreadable piece raises
+:class:`SpeakerDBError` naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from agents.acoustic import speaker as spk
+from agents.acoustic.speaker_features import FeatureConfig, features
+
+DB_FORMAT = "dps-speaker-db"
+DB_VERSION = 1
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+BACKGROUND = "_background"
+
+
+def _pydantic_msg(e: Exception) -> str:
+    """One line per pydantic error: ``field: reason``."""
+    errs = getattr(e, "errors", None)
+    if callable(errs):
+        return "; ".join(f"{'.'.join(map(str, d.get('loc', ())))}: {d.get('msg')}" for d in errs())
+    return str(e)
+
+
+class SpeakerDBError(Exception):
+    """The speaker database is missing, empty or corrupt (message names the file)."""
+
+
+def default_db_dir() -> Path:
+    env = os.environ.get("DPS_SPEAKER_DB")
+    return Path(env) if env else Path.home() / ".local" / "share" / "dps" / "speakers"
+
+
+def _save_hmm(path: Path, m) -> None:
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, startprob=m.startprob_, transmat=m.transmat_, weights=m.weights_, means=m.means_,
+             covars=m.covars_)
+    tmp.replace(path)
+
+
+def _load_hmm(path: Path):
+    from hmmlearn.hmm import GMMHMM
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            p = {k: np.asarray(z[k], dtype=float) for k in ("startprob", "transmat", "weights", "means", "covars")}
+    except FileNotFoundError:
+        raise SpeakerDBError(f"{path}: model file missing") from None
+    except Exception as e:  # noqa: BLE001 - any decoding problem is a corrupt file
+        raise SpeakerDBError(f"{path}: unreadable model ({type(e).__name__}: {e})") from None
+    S, K, D = p["means"].shape if p["means"].ndim == 3 else (0, 0, 0)
+    ok = (S > 0 and p["startprob"].shape == (S,) and p["transmat"].shape == (S, S)
+          and p["weights"].shape == (S, K) and p["covars"].shape == (S, K, D)
+          and all(np.isfinite(v).all() for v in p.values()) and np.all(p["covars"] > 0))
+    if not ok:
+        raise SpeakerDBError(f"{path}: model arrays have inconsistent shapes or invalid values")
+    m = GMMHMM(n_components=S, n_mix=K, covariance_type="diag")
+    m.startprob_, m.transmat_, m.weights_, m.means_, m.covars_ = (
+        p["startprob"], p["transmat"], p["weights"], p["means"], p["covars"])
+    m.n_features = D
+    return m
+
+
+class SpeakerDB:
+    """A speaker database directory. State: metadata, models and features loaded from ``root``."""
+
+    def __init__(self, root: str | Path | None = None, model_cfg: spk.ModelConfig | None = None,
+                 feature_cfg: FeatureConfig | None = None):
+        """root: the directory; model_cfg / feature_cfg: settings of a NEW database (an existing
+        database keeps the settings stored in its meta.json)."""
+        self.root = Path(root) if root is not None else default_db_dir()
+        self._new_model_cfg = model_cfg or spk.ModelConfig()
+        self._new_feature_cfg = feature_cfg or FeatureConfig()
+        self.meta: dict = {}
+        self.models: dict = {}
+        self.background = None
+
+    # ----------------------------------------------------------------------------- load / save
+    @property
+    def meta_path(self) -> Path:
+        return self.root / "meta.json"
+
+    def exists(self) -> bool:
+        return self.meta_path.exists()
+
+    def load(self, require_speakers: bool = True) -> SpeakerDB:
+        """Read metadata and models. Raises SpeakerDBError if missing, empty or corrupt."""
+        if not self.meta_path.exists():
+            if require_speakers:
+                raise SpeakerDBError(f"{self.root}: no speaker database here (no meta.json); "
+                                     f"enroll a speaker first with 'dps speaker enroll NAME FILE...'")
+            self.meta = self._new_meta()
+            return self
+        try:
+            meta = json.loads(self.meta_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise SpeakerDBError(f"{self.meta_path}: corrupt metadata ({e})") from None
+        if not isinstance(meta, dict) or meta.get("format") != DB_FORMAT:
+            raise SpeakerDBError(f"{self.meta_path}: not a DPS speaker database (field 'format')")
+        if meta.get("version") != DB_VERSION:
+            raise SpeakerDBError(f"{self.meta_path}: unsupported version {meta.get('version')!r} "
+                                 f"(field 'version', expected {DB_VERSION})")
+        try:
+            FeatureConfig.model_validate(meta.get("features"))
+            spk.ModelConfig.model_validate(meta.get("model"))
+        except Exception as e:  # noqa: BLE001
+            raise SpeakerDBError(f"{self.meta_path}: invalid settings ({_pydantic_msg(e)})") from None
+        if not isinstance(meta.get("speakers"), dict):
+            raise SpeakerDBError(f"{self.meta_path}: field 'speakers' missing or not an object")
+        if not isinstance(meta.get("threshold"), (int, float)):
+            raise SpeakerDBError(f"{self.meta_path}: field 'threshold' missing or not a number")
+        self.meta = meta
+        if require_speakers and not meta["speakers"]:
+            raise SpeakerDBError(f"{self.root}: speaker database is empty; enroll a speaker first")
+        self.models = {n: _load_hmm(self.root / "models" / f"{n}.npz") for n in meta["speakers"]}
+        self.background = (_load_hmm(self.root / "models" / f"{BACKGROUND}.npz")
+                           if len(self.models) >= 2 else None)
+        return self
+
+    def _new_meta(self) -> dict:
+        return {"format": DB_FORMAT, "version": DB_VERSION, "features": self._new_feature_cfg.model_dump(),
+                "model": self._new_model_cfg.model_dump(), "threshold": float("-inf"), "calibration": {},
+                "speakers": {}}
+
+    @property
+    def feature_cfg(self) -> FeatureConfig:
+        return FeatureConfig.model_validate(self.meta["features"])
+
+    @property
+    def model_cfg(self) -> spk.ModelConfig:
+        return spk.ModelConfig.model_validate(self.meta["model"])
+
+    @property
+    def threshold(self) -> float:
+        return float(self.meta["threshold"])
+
+    def names(self) -> list[str]:
+        return sorted(self.meta.get("speakers", {}))
+
+    def _load_features(self, name: str) -> list[spk.Utterance]:
+        path = self.root / "features" / f"{name}.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                keys = sorted(z.files, key=lambda k: tuple(int(v) for v in re.findall(r"\d+", k)))
+                utts: dict[int, list] = {}
+                for k in keys:
+                    i, _ = (int(v) for v in re.findall(r"\d+", k))
+                    utts.setdefault(i, []).append(np.asarray(z[k], dtype=float))
+        except FileNotFoundError:
+            raise SpeakerDBError(f"{path}: enrollment features missing") from None
+        except Exception as e:  # noqa: BLE001
+            raise SpeakerDBError(f"{path}: unreadable features ({type(e).__name__}: {e})") from None
+        return [spk.Utterance(utts[i]) for i in sorted(utts)]
+
+    def _write(self, new_feats: dict[str, list[spk.Utterance]], removed: list[str]) -> None:
+        """Retrain the background, recalibrate and write everything (atomically per file)."""
+        names = sorted(self.meta["speakers"])
+        cfg = self.model_cfg
+        all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
+        for n, utts in new_feats.items():
+            self.models[n] = spk.speaker_model(utts, cfg)
+            self.meta["speakers"][n]["loo_loglik"] = [
+                round(v, 5) for v in spk.loo_logliks(utts, cfg, full_model=self.models[n])]
+        for n in removed:
+            self.models.pop(n, None)
+        self.background = None
+        if names:
+            loo = {n: self.meta["speakers"][n].get("loo_loglik") or [] for n in names}
+            g, i, thr, self.background = spk.calibrate(all_feats, {n: self.models[n] for n in names}, loo, cfg)
+            self.meta["threshold"] = thr
+            self.meta["calibration"] = {
+                "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
+                "eer": spk.eer(g, i)[0] if g.size and i.size else None,
+                "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
+            }
+        else:
+            self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
+        (self.root / "models").mkdir(parents=True, exist_ok=True)
+        (self.root / "features").mkdir(parents=True, exist_ok=True)
+        for n, utts in new_feats.items():
+            tmp = self.root / "features" / f"{n}.tmp.npz"
+            np.savez(tmp, **{f"u{i}_c{j}": c.astype(np.float32) for i, u in enumerate(utts)
+                             for j, c in enumerate(u.copies)})
+            tmp.replace(self.root / "features" / f"{n}.npz")
+            _save_hmm(self.root / "models" / f"{n}.npz", self.models[n])
+        if self.background is not None:
+            _save_hmm(self.root / "models" / f"{BACKGROUND}.npz", self.background)
+        for n in removed:
+            for p in (self.root / "models" / f"{n}.npz", self.root / "features" / f"{n}.npz"):
+                p.unlink(missing_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".meta", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(self.meta, f, indent=2, allow_nan=True)
+        os.replace(tmp, self.meta_path)
+
+    # ------------------------------------------------------------------------------- actions
+    def enroll(self, name: str, signals: list[tuple[np.ndarray, int]], sources: list[str] | None = None) -> dict:
+        """Enroll (or re-enroll) ``name`` from acquisitions ``[(x (N,), fs_hz), ...]``; returns its metadata."""
+        if not NAME_RE.match(name or "") or name == spk.UNKNOWN or name.startswith("_"):
+            raise ValueError(f"speaker name {name!r} invalid: use letters, digits, '_', '-', '.' "
+                             f"(not 'unknown', not starting with '_')")
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.load(require_speakers=False)
+        cfg = self.model_cfg
+        if len(signals) < cfg.min_utterances:
+            raise ValueError(f"enrollment of {name!r} needs at least {cfg.min_utterances} utterances "
+                             f"(the paper uses five), got {len(signals)}")
+        utts = []
+        for k, (x, fs) in enumerate(signals):
+            src = sources[k] if sources else f"#{k}"
+            try:
+                utts += spk.enrollment_features([(x, fs)], self.feature_cfg, cfg, f"{name}/{k}")
+            except ValueError as e:
+                raise ValueError(f"enrollment utterance {src}: {e}") from None
+        self.meta["speakers"][name] = {
+            "enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "n_utterances": len(utts), "n_frames": int(sum(u.copies[0].shape[0] for u in utts)),
+            "sources": list(sources or []),
+            "loo_loglik": None,
+        }
+        self._write({name: utts}, [])
+        return self.meta["speakers"][name]
+
+    def recalibrate(self) -> float:
+        """Retrain the background and recompute the threshold from the stored features."""
+        self.load()
+        self._write({}, [])
+        return self.threshold
+
+    def remove(self, name: str) -> None:
+        self.load(require_speakers=False)
+        if name not in self.meta["speakers"]:
+            raise SpeakerDBError(f"{self.root}: no speaker named {name!r} (have: {', '.join(self.names()) or 'none'})")
+        del self.meta["speakers"][name]
+        self._write({}, [name])
+        if not self.meta["speakers"]:
+            (self.root / "models" / f"{BACKGROUND}.npz").unlink(missing_ok=True)
+
+    def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> spk.Identification:
+        """Identify a mono utterance; ``name`` is ``unknown`` below the calibrated threshold."""
+        if not self.models:
+            self.load()
+        X = features(x, fs_hz, self.feature_cfg)
+        thr = self.threshold if threshold is None else float(threshold)
+        return spk.identify_features(self.models, self.background, thr, X)
+
+    def destroy(self) -> None:
+        """Delete the whole database directory (tests, tools)."""
+        shutil.rmtree(self.root, ignore_errors=True)

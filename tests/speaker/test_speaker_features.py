@@ -1,0 +1,73 @@
+"""MFCC / delta / pitch features against closed-form truth and scipy."""
+
+import numpy as np
+import pytest
+from scipy.fft import dct
+
+from agents.acoustic import speaker_features as SF
+
+FS = 16000
+
+
+def test_mel_scale_roundtrip_and_reference_points():
+    f = np.array([0.0, 700.0, 1000.0, 4000.0])
+    np.testing.assert_allclose(SF.mel_to_hz(SF.hz_to_mel(f)), f, atol=1e-9)
+    assert SF.hz_to_mel(1000.0) == pytest.approx(999.99, abs=0.1)     # HTK: 1000 Hz ~ 1000 mel
+
+
+def test_mel_filterbank_triangles():
+    fb = SF.mel_filterbank(26, 512, FS, 100.0, 7600.0)
+    assert fb.shape == (26, 257)
+    assert np.all(fb >= 0) and np.all(fb.max(axis=1) > 0.8) and np.all(fb <= 1.0 + 1e-12)
+    peaks = np.argmax(fb, axis=1) * FS / 512
+    assert np.all(np.diff(SF.hz_to_mel(peaks)) > 0)                   # ordered in frequency
+    f = np.fft.rfftfreq(512, 1 / FS)
+    inner = (f >= peaks[0]) & (f <= peaks[-1])
+    np.testing.assert_allclose(fb[:, inner].sum(axis=0), 1.0, atol=1e-9)   # adjacent triangles sum to 1
+    assert fb[:, f < 100].sum() == 0 and fb[:, f > 7600].sum() == 0
+
+
+def test_mfcc_is_dct_of_log_mel_energies():
+    cfg = SF.FeatureConfig(lifter=0, preemph=0.0)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(FS // 2)
+    C, e_db = SF.mfcc(x, cfg)
+    frame = x[160 * 7:160 * 7 + 400] * np.hamming(400)
+    P = np.abs(np.fft.rfft(frame, 512)) ** 2 / 512
+    fb = SF.mel_filterbank(26, 512, FS, 100.0, 7600.0)
+    ref = dct(np.log(fb @ P + 1e-12), type=2, norm="ortho")[:13]
+    np.testing.assert_allclose(C[7], ref, atol=1e-9)
+    assert e_db[7] == pytest.approx(10 * np.log10(np.sum(x[1120:1520] ** 2)), abs=1e-9)
+
+
+def test_deltas_of_a_ramp_are_its_slope():
+    C = np.outer(np.arange(50.0), [1.0, -2.0, 0.5])
+    D = SF.deltas(C, 2)
+    np.testing.assert_allclose(D[2:-2], np.broadcast_to([1.0, -2.0, 0.5], (46, 3)), atol=1e-12)
+
+
+@pytest.mark.parametrize("f0", [85.0, 137.0, 220.0, 310.0])
+def test_pitch_track_of_a_harmonic_signal(f0):
+    t = np.arange(FS) / FS
+    x = sum(np.sin(2 * np.pi * k * f0 * t + k) / k for k in range(1, 8))
+    f, v = SF.pitch_track(x, SF.FeatureConfig())
+    assert np.median(f) == pytest.approx(f0, rel=0.01)
+    assert np.median(v) > 0.9
+
+
+def test_pitch_track_of_noise_is_unvoiced():
+    x = np.random.default_rng(1).standard_normal(FS)
+    _, v = SF.pitch_track(x, SF.FeatureConfig())
+    assert np.mean(v >= SF.FeatureConfig().voicing_min) < 0.1
+
+
+def test_features_shape_and_silence_error():
+    t = np.arange(FS) / FS
+    x = np.sin(2 * np.pi * 120 * t) * (1 + 0.5 * np.sin(2 * np.pi * 3 * t)) + 0.01 * np.sin(2 * np.pi * 1000 * t)
+    X = SF.features(x, FS)
+    assert X.shape[1] == 3 * 13 + 2 and X.shape[0] > 50 and np.isfinite(X).all()
+    X2 = SF.features(np.stack([x, x], axis=1), FS)          # stereo file: channels averaged
+    np.testing.assert_allclose(X2, X, atol=1e-9)
+    for bad in (np.zeros(FS), np.zeros(100)):
+        with pytest.raises(ValueError, match="speech frames"):
+            SF.features(bad, FS)
