@@ -52,8 +52,10 @@ def scan_from_measurement(meas: Measurement, rejected: Counter) -> Scan:
     return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None])
 
 
-def track_message(m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: str | None = None) -> Track:
-    """Build the Track message of one track row."""
+def track_message(
+    m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: str | None = None, copy: bool = True
+) -> Track:
+    """Build the Track message of one track row (``copy=False``: x, P are already the message's own)."""
     attrs: dict = {"n_updates": m.n_updates, "t_start": m.t_start, "t_last_update": m.t_last,
                    "kinds": sorted(m.kinds), "born": list(m.birth), "last_meas": list(m.last)}
     if m.colours is not None:
@@ -61,10 +63,9 @@ def track_message(m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: 
     if m.speakers:
         label, score, n, _ = max(m.speakers, key=lambda s: s[3])
         attrs["speaker"], attrs["speaker_score"], attrs["speaker_count"] = label, score, n
-    return Track(
-        id=m.id, t=t, x=x.copy(), P=P.copy(), status=status or m.status, sources=sorted(m.sources),
-        attrs=attrs, entity=m.entity,
-    )
+    if copy:
+        x, P = x.copy(), P.copy()
+    return Track(m.id, t, x, P, status or m.status, sorted(m.sources), attrs, m.entity)
 
 
 class Fuser:
@@ -79,7 +80,7 @@ class Fuser:
         self.accepted = 0
         self._emitted: dict[int, set[str]] = {}  # track id -> event kinds already published
         self._deleted_ids: dict[int, float] = {}  # track id -> time its deletion was published
-        self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}
+        self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}  # last published state
         self._n_ingest = 0
 
     @property
@@ -153,9 +154,11 @@ class Fuser:
         for tr in res.deleted:
             self._last.pop(tr.id, None)
         res.changed = sorted(i for i in st.changed if i in live)
-        for tid in res.changed:
-            i = live[tid]
-            self._last[tid] = (st.meta[i], st.X[i].copy(), st.P[i].copy(), st.t)
+        if res.changed:
+            rows = [live[tid] for tid in res.changed]
+            Xc, Pc = st.X[rows], st.P[rows]  # one gather, then a small own copy per track (bounded memory)
+            for k, tid in enumerate(res.changed):
+                self._last[tid] = (st.meta[rows[k]], Xc[k].copy(), Pc[k].copy(), st.t)
         st.log, st.changed, st.deleted = [], set(), []
         self._n_ingest += 1
         if self._n_ingest % 256 == 0:  # bounded memory: forget what can no longer be re-run
@@ -167,15 +170,23 @@ class Fuser:
                 self._emitted.pop(i, None)
         return res
 
+    def live_ids(self) -> list[int]:
+        """Ids of the live tracks, in row order."""
+        return [m.id for m in self.window.state.meta]
+
     def track_messages(self, ids: list[int] | None = None) -> list[Track]:
         """Track messages of the live tracks (all, or those in ``ids``) at the tracker clock."""
         st = self.window.state
-        want = None if ids is None else set(ids)
-        return [
-            track_message(m, st.X[i], st.P[i], st.t)
-            for i, m in enumerate(st.meta)
-            if want is None or m.id in want
-        ]
+        meta = st.meta
+        if ids is None:
+            rows = list(range(len(meta)))
+        else:
+            want = set(ids)
+            rows = [i for i, m in enumerate(meta) if m.id in want]
+        if not rows:
+            return []
+        X, P = st.X[rows], st.P[rows]  # copies: the messages own them
+        return [track_message(meta[i], X[k], P[k], st.t, copy=False) for k, i in enumerate(rows)]
 
     def counters(self) -> dict[str, int]:
         c = dict(self.window.counters)

@@ -80,6 +80,34 @@ def update_batch(
     return Xn, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
 
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+
+def update_position_batch(
+    X: np.ndarray, P: np.ndarray, Z: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joseph-form update of K pairs with a site-frame position measurement (H = [I 0], 002 Sec. 5).
+
+    X (K, 4), P (K, 4, 4), Z (K, 2) m, R (K, 2, 2) m^2 -> (X+, P+). The same Joseph form as
+    :func:`update_batch`, with the products by H written as slices ((K, 4, 2) x (K, 2, .) products
+    instead of 4 x 4 ones)::
+
+        A = (I - K H) P = P - K P[0:2, :],   P+ = A (I - K H)' + K R K' = A + (K R - A[:, 0:2]) K'
+    """
+    C = P[:, :, 0:2]  # P H'  (K, 4, 2)
+    S = C[:, 0:2, :] + R  # S = H P H' + R
+    Sf = S.reshape(-1, 4)
+    det = Sf[:, 0] * Sf[:, 3] - Sf[:, 1] * Sf[:, 2]
+    adj = S[:, ::-1, ::-1] * _ADJ_SIGN  # [[d, -c], [-b, a]]: the adjugate of the symmetric S = [[a, b], [c, d]]
+    Kg = (C @ adj) / det[:, None, None]  # K = P H' S^-1   (K, 4, 2)
+    Kt = np.swapaxes(Kg, 1, 2)
+    nu = Z - X[:, 0:2]  # nu = z - H x
+    Xn = X + (Kg @ nu[:, :, None])[:, :, 0]  # x = x + K nu
+    A = P - Kg @ P[:, 0:2, :]  # (I - K H) P
+    Pn = A + (Kg @ R - A[:, :, 0:2]) @ Kt  # Joseph form
+    return Xn, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+
+
 def nis(nu: np.ndarray, S: np.ndarray) -> float:
     """Normalised innovation squared ``nu' S^-1 nu``. nu (d,), S (d, d)."""
     return float(nu @ np.linalg.solve(S, nu))

@@ -47,9 +47,18 @@ class Group:
     attrs: list = field(default_factory=list)  # M dicts
     sensor: tuple = (0.0, 0.0, 0.0)  # (x_m, y_m, heading_rad)
     entity: str | None = None  # set for a known-entity detection (then M == 1)
+    _rows: tuple | None = field(default=None, repr=False, compare=False)  # cache of rows()
 
     def __len__(self) -> int:
         return len(self.Z)
+
+    def rows(self) -> tuple[np.ndarray, ...]:
+        """2-d kinds: (z0, z1, R00, R01, R11), each (1, M), for gating on (N, M) arrays (cached: a scan is
+        gated again in every re-run)."""
+        if self._rows is None:
+            Z, R = self.Z, self.R
+            self._rows = tuple(np.ascontiguousarray(a)[None] for a in (Z[:, 0], Z[:, 1], R[:, 0, 0], R[:, 0, 1], R[:, 1, 1]))
+        return self._rows
 
 
 class PositionModel:
@@ -148,15 +157,18 @@ class RelposModel:
 MODELS: dict[str, object] = {"position": PositionModel(), "bearing": BearingModel(), "relpos": RelposModel()}
 
 
-def _bad_rows(Z: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Reason per row ('' = good) for stacked Z (M, d), R (M, d, d): non_finite, not_spd, bad_value."""
+def _bad_rows(Z: np.ndarray, R: np.ndarray) -> np.ndarray | None:
+    """Reason per row ('' = good) for stacked Z (M, d), R (M, d, d): non_finite, not_spd, bad_value.
+    Returns None when every row is good (the common case, checked without building the reasons)."""
     M, d = Z.shape
-    reason = np.full(M, "", dtype=object)
-    finite = np.isfinite(Z).all(axis=1) & np.isfinite(R).reshape(M, -1).all(axis=1)
-    Rs = np.where(finite[:, None, None], R, 1.0)
+    if d <= 2 and M <= 64:
+        return _bad_rows_small(Z, R)
+    finite = np.isfinite(Z).all(axis=1) & np.isfinite(R.reshape(M, -1)).all(axis=1)
+    all_finite = bool(finite.all())
+    Rs = R if all_finite else np.where(finite[:, None, None], R, 1.0)
     if d == 1:
         lo = hi = Rs[:, 0, 0]
-        sym = np.ones(M, dtype=bool)
+        sym = True
     elif d == 2:
         a, b, b2, c = Rs[:, 0, 0], Rs[:, 0, 1], Rs[:, 1, 0], Rs[:, 1, 1]
         sym = np.abs(b - b2) <= 1e-9 * np.maximum(np.maximum(np.abs(a), np.abs(c)), 1e-300)
@@ -167,11 +179,59 @@ def _bad_rows(Z: np.ndarray, R: np.ndarray) -> np.ndarray:
         w = np.linalg.eigvalsh(0.5 * (Rs + np.swapaxes(Rs, 1, 2)))
         lo, hi = w[:, 0], w[:, -1]
     spd = sym & (lo > 0.0)
-    plausible = (lo >= MIN_R_EIG) & (hi <= MAX_R_EIG) & (np.abs(np.where(finite[:, None], Z, 0.0)).max(axis=1) <= MAX_ABS_Z)
+    zmax = np.abs(Z if all_finite else np.where(finite[:, None], Z, 0.0)).max(axis=1)
+    plausible = (lo >= MIN_R_EIG) & (hi <= MAX_R_EIG) & (zmax <= MAX_ABS_Z)
+    if all_finite and bool((spd & plausible).all()):
+        return None
+    spd, plausible = np.broadcast_to(spd, (M,)), np.broadcast_to(plausible, (M,))
+    reason = np.full(M, "", dtype=object)
     reason[finite & ~plausible] = "bad_value"
     reason[finite & ~spd] = "not_spd"
     reason[~finite] = "non_finite"
     return reason
+
+
+def _R_reason(r: list) -> str:
+    """The R part of :func:`_bad_rows` in plain floats: r (d*d,) row-major, d in (1, 2)."""
+    if not math.isfinite(sum(r)) and not all(map(math.isfinite, r)):  # a finite sum => all finite
+        return "non_finite"
+    if len(r) == 1:
+        lo = hi = r[0]
+    else:
+        a, b, b2, c = r
+        if not abs(b - b2) <= 1e-9 * max(abs(a), abs(c), 1e-300):
+            return "not_spd"
+        m, h = 0.5 * (a + c), math.sqrt(0.25 * (a - c) ** 2 + b * b)
+        lo, hi = m - h, m + h
+    if not lo > 0.0:
+        return "not_spd"
+    if not (lo >= MIN_R_EIG and hi <= MAX_R_EIG):
+        return "bad_value"
+    return ""
+
+
+def _bad_rows_small(Z: np.ndarray, R: np.ndarray) -> np.ndarray | None:
+    """:func:`_bad_rows` for a few rows of dimension 1 or 2, in plain floats (no per-call numpy overhead);
+    each distinct R is checked once (a sensor usually sends one R for all its detections)."""
+    M = len(Z)
+    seen: dict[tuple, str] = {}
+    reasons = []
+    for z, r in zip(Z.tolist(), R.reshape(M, -1).tolist()):
+        key = tuple(r)
+        rr = seen.get(key)
+        if rr is None:
+            rr = seen[key] = _R_reason(r)
+        if not math.isfinite(sum(z)) and not all(map(math.isfinite, z)):
+            reasons.append("non_finite")
+        elif rr:
+            reasons.append(rr)
+        elif max(map(abs, z)) > MAX_ABS_Z:
+            reasons.append("bad_value")
+        else:
+            reasons.append("")
+    if not any(reasons):
+        return None
+    return np.array(reasons, dtype=object)
 
 
 def prepare_detections(dets: list, sensor: tuple, sensor_cov: np.ndarray | None, counts) -> list[Group]:
@@ -183,13 +243,15 @@ def prepare_detections(dets: list, sensor: tuple, sensor_cov: np.ndarray | None,
     group per known-entity detection.
     """
     by_kind: dict[str, list] = {}
+    ndarray = np.ndarray
     for det in dets:
-        model = MODELS.get(getattr(det, "kind", None))
+        kind = getattr(det, "kind", None)
+        model = MODELS.get(kind)
         if model is None:
             counts["unknown_kind"] += 1
             continue
         z, R = getattr(det, "z", None), getattr(det, "R", None)
-        if not (isinstance(z, np.ndarray) and isinstance(R, np.ndarray)):
+        if not (isinstance(z, ndarray) and isinstance(R, ndarray)):
             try:
                 z, R = np.asarray(z, dtype=float), np.asarray(R, dtype=float)
             except (TypeError, ValueError):
@@ -202,24 +264,32 @@ def prepare_detections(dets: list, sensor: tuple, sensor_cov: np.ndarray | None,
         if z.dtype.kind not in "fiu" or R.dtype.kind not in "fiu":
             counts["wrong_type"] += 1
             continue
-        by_kind.setdefault(det.kind, []).append(det)
+        ds = by_kind.get(kind)
+        if ds is None:
+            by_kind[kind] = [det]
+        else:
+            ds.append(det)
     groups: list[Group] = []
     entity_groups: list[Group] = []
     for kind, ds in by_kind.items():
-        Z = np.array([d.z for d in ds], dtype=float)
-        R = np.array([d.R for d in ds], dtype=float)
+        dim = MODELS[kind].dim
+        Z = np.concatenate([d.z for d in ds], dtype=float).reshape(len(ds), dim)  # shapes checked above
+        R = np.concatenate([d.R for d in ds], dtype=float).reshape(len(ds), dim, dim)
         reason = _bad_rows(Z, R)
-        good = reason == ""
-        for r in reason[~good]:
-            counts[r] += 1
-        if not good.any():
-            continue
-        if not good.all():
+        if reason is not None:
+            good = reason == ""
+            for r in reason[~good]:
+                counts[r] += 1
+            if not good.any():
+                continue
             ds = [d for d, g in zip(ds, good) if g]
             Z, R = Z[good], R[good]
         kind2, Z, R = MODELS[kind].prepare(Z, R, sensor, sensor_cov)
         attrs = [d.attrs if isinstance(d.attrs, dict) else {} for d in ds]
-        ent = [d.entity if isinstance(getattr(d, "entity", None), str) and d.entity else None for d in ds]
+        ent = [e if isinstance(e, str) and e else None for e in (getattr(d, "entity", None) for d in ds)]
+        if not any(ent):
+            groups.append(Group(kind2, Z, R, attrs, sensor))
+            continue
         plain = [j for j, e in enumerate(ent) if e is None]
         if len(plain) == len(ds):
             groups.append(Group(kind2, Z, R, attrs, sensor))

@@ -4,14 +4,17 @@ Skeleton (STYLE.md): ``main(argv)`` -> load config -> ``with Node`` -> subscribe
 -> one owner thread (this loop) for the tracker state -> clean exit on SIGINT/SIGTERM. Subscriber callbacks
 only stamp the arrival time and enqueue. The owner drains the queue, ingests each measurement (exact
 out-of-order handling), then publishes at once the tracks that changed and any deletions (low latency), and
-every live track at ``publish_rate_hz``; events go on the events key. The status message carries rates,
+every live track not already published within the last period at ``publish_rate_hz``; events go on the
+events key. The status percentiles are computed every 0.25 s, not per message. The status message carries rates,
 arrival-to-publication latency percentiles, rejected measurements by reason and the too-late count.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
+import math
 import queue
 import sys
 import time
@@ -56,6 +59,7 @@ class FusionServer:
         self._reported: Counter = Counter()
         self._snapshot: dict = {}
         self._next_tick = time.monotonic()
+        self._published: dict[int, float] = {}  # track id -> monotonic time of its last publication
 
     # -- subscriber side (zenoh threads): enqueue only -------------------------------------------------
     def on_measurement(self, msg: Measurement) -> None:
@@ -86,8 +90,13 @@ class FusionServer:
                 self._process(batch)
             now_m = time.monotonic()
             if period is not None and now_m >= self._next_tick:
-                for tr in self.fuser.track_messages():
+                # every live track at least once per period: those not published on change since
+                stale = now_m - 0.9 * period
+                pub = self._published
+                due = [i for i in self.fuser.live_ids() if pub.get(i, -math.inf) <= stale]
+                for tr in self.fuser.track_messages(due) if due else ():
                     node.publish(node.keys.tracks, tr)
+                    pub[tr.id] = now_m
                 self._next_tick = max(self._next_tick + period, now_m)
             if now_m - last_snapshot >= 0.25:
                 self._snapshot = self.status_extra()
@@ -108,10 +117,15 @@ class FusionServer:
             self._reported[reason] = n
         if self.cfg.publish_on_change:
             gone = {t.id for t in deleted}
-            for tr in f.track_messages(sorted(changed - gone)):
-                node.publish(node.keys.tracks, tr)
+            todo = sorted(changed - gone)
+            if todo:
+                now_m = time.monotonic()
+                for tr in f.track_messages(todo):
+                    node.publish(node.keys.tracks, tr)
+                    self._published[tr.id] = now_m
         for tr in deleted:
             node.publish(node.keys.tracks, tr)
+            self._published.pop(tr.id, None)
         for ev in events:
             node.publish(node.keys.events, ev)
         t_pub = time.perf_counter()
@@ -130,10 +144,10 @@ class FusionServer:
             "accepted": c["accepted"],
             "fusion_rejected": dict(self.fuser.rejected),
             "queue_depth": self.inbox.qsize(),
-            "latency_ms": {} if lat is None else {
-                "p50": float(np.percentile(lat, 50) * 1e3), "p90": float(np.percentile(lat, 90) * 1e3),
-                "p99": float(np.percentile(lat, 99) * 1e3), "max": float(lat.max() * 1e3), "n": int(len(lat)),
-            },
+            "latency_ms": {} if lat is None else dict(
+                zip(("p50", "p90", "p99", "max"), (float(v) * 1e3 for v in np.percentile(lat, [50, 90, 99, 100]))),
+                n=len(lat),
+            ),
             "tracker_t": self.fuser.t if np.isfinite(self.fuser.t) else None,
         }
 
@@ -151,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     with Node(cfg, role="fusion") as node:
         server = FusionServer(cfg, node)
         node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement)
+        gc.collect()
+        gc.freeze()  # start-up objects (modules, bus, config) leave the collector's generations: shorter pauses
         log.info("fusion server '%s' tracking site '%s'", cfg.agent_id, cfg.site)
         server.run()
     return 0

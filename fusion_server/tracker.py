@@ -29,7 +29,7 @@ from scipy.stats import chi2
 
 from fusion_server import measurement_models as mm
 from fusion_server.imm import combine_batch, imm_predict_batch, imm_update_batch, transition_matrix
-from fusion_server.kalman import update_batch
+from fusion_server.kalman import update_batch, update_position_batch
 from fusion_server.measurement_models import Group
 from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
 from fusion_server.tracker_config import TrackerConfig
@@ -100,7 +100,7 @@ class TrackerState:
     def clone(self) -> TrackerState:
         imm = (None, None, None) if self.mu is None else (self.Xm.copy(), self.Pm.copy(), self.mu.copy())
         return TrackerState(
-            self.t, self.t_prev, self.X.copy(), self.P.copy(), [m.clone() for m in self.meta], *imm, self.pool,
+            self.t, self.t_prev, self.X.copy(), self.P.copy(), list(map(TrackMeta.clone, self.meta)), *imm, self.pool,
             [], set(), [],
         )
 
@@ -143,6 +143,18 @@ class TrackerCore:
         # A detection this close to any track (in its innovation metric) never starts a new track.
         self.gamma_merge = float(chi2.ppf(cfg.merge_probability, 4))
         self.gamma_init = {k: float(chi2.ppf(cfg.init_exclusion_probability, m.dim)) for k, m in mm.MODELS.items()}
+        self._cv: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # dt -> (F', kron(F, F)', Q)
+
+    def _cv_matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F', (F kron F)', Q) of CV over ``dt`` s, cached: a re-run meets the same intervals again.
+        With P flattened row-major, vec(F P F') = (F kron F) vec(P): one (N, 16) x (16, 16) product."""
+        v = self._cv.get(dt)
+        if v is None:
+            if len(self._cv) >= 4096:
+                self._cv.clear()
+            F = cv_F(dt)
+            v = self._cv[dt] = (F.T.copy(), np.kron(F, F).T.copy(), cv_Q(dt, self.cfg.q_m2ps3))
+        return v
 
     # ------------------------------------------------------------------------------------------ IMM
     def _imm_predict(self, st: TrackerState, dt: float) -> None:
@@ -177,9 +189,10 @@ class TrackerCore:
         dt = scan.t - st.t
         if st.meta and dt > 0:
             if self.mu0 is None:
-                F, Q = cv_F(dt), cv_Q(dt, cfg.q_m2ps3)
-                st.X = st.X @ F.T  # x = F x
-                st.P = F @ st.P @ F.T + Q  # P = F P F' + Q
+                Ft, FFt, Q = self._cv_matrices(dt)
+                n = len(st.meta)
+                st.X = st.X @ Ft  # x = F x
+                st.P = (st.P.reshape(n, 16) @ FFt).reshape(n, 4, 4) + Q  # P = F P F' + Q
             else:
                 self._imm_predict(st, dt)
         if not math.isfinite(st.t_prev):
@@ -223,29 +236,30 @@ class TrackerCore:
         gamma = self.gamma[kind]
         Z, Rm = g.Z, g.R
         M = len(Z)
-        assigned_det = np.zeros(M, dtype=bool)
-        gated_any = np.zeros(M, dtype=bool)
+        assigned: list[int] = []  # detections given to a track
+        gated_any = None  # (M,) detections inside some track's init-exclusion gate
         meta = st.meta
         if any(m.entity is not None for m in meta):
             r = np.array([i for i, m in enumerate(meta) if m.entity is None], dtype=int)
             Xr, Pr = st.X[r], st.P[r]
         else:
-            r = np.arange(len(meta))
+            r = None  # all rows
             Xr, Pr = st.X, st.P
-        if len(r):
+        if len(Xr):
             zhat, H = model.predict(Xr, g.sensor)  # (N, d), (N, d, 4)
             sel = getattr(model, "H_rows", None)  # linear model picking state components: skip products
             if sel is not None and model.dim == 2:
                 # position fast path on (N, M) component arrays: S = P[sel, sel] + R, never built whole
                 i0, i1 = sel.start, sel.start + 1
-                sa = Pr[:, i0, i0][:, None] + Rm[None, :, 0, 0]
-                sb = Pr[:, i0, i1][:, None] + Rm[None, :, 0, 1]
-                sc = Pr[:, i1, i1][:, None] + Rm[None, :, 1, 1]
-                n0 = Z[None, :, 0] - zhat[:, 0:1]
-                n1 = Z[None, :, 1] - zhat[:, 1:2]
+                z0, z1, r00, r01, r11 = g.rows()  # (1, M) each, computed once per scan (re-runs reuse them)
+                sa = Pr[:, i0, i0, None] + r00
+                sb = Pr[:, i0, i1, None] + r01
+                sc = Pr[:, i1, i1, None] + r11
+                n0 = z0 - Xr[:, i0, None]  # nu = z - H x
+                n1 = z1 - Xr[:, i1, None]
                 det = sa * sc - sb * sb  # det S
                 d2 = (n0 * (sc * n0 - 2.0 * sb * n1) + sa * n1 * n1) / det  # nu' S^-1 nu
-                logdet = np.log(det)
+                logdet = None  # ln det S, computed only if the assignment needs solving
                 S = nu = None
             else:
                 if sel is not None:
@@ -267,36 +281,50 @@ class TrackerCore:
             gate = d2 <= gamma
             near = d2 <= self.gamma_init[kind]
             gated_any = near.any(axis=0)
-            if gate.any():
+            ti, di = np.nonzero(gate)  # row-major: sorted by track row, like linear_sum_assignment
+            tl, dl = ti.tolist(), di.tolist()
+            if tl:
                 # One GNN assignment. Costs d^2 + ln det S inside the gate, _BIG outside; tentative tracks
                 # pay _TENTATIVE per assignment, so the optimum first maximises gated pairs, then prefers
                 # established tracks, then the likelihood. (Bounded so sums never mix the three levels.)
-                if len(r) == len(meta):
-                    tent = np.fromiter((m.status == "tentative" for m in meta), bool, len(meta))
-                else:
-                    tent = np.fromiter((meta[i].status == "tentative" for i in r.tolist()), bool, len(r))
-                cost = np.where(gate, d2 + logdet + _TENTATIVE * tent[:, None], _BIG)
-                ti, di = linear_sum_assignment(cost)
-                ok = gate[ti, di]
-                ti, di = ti[ok], di[ok]
+                if len(set(tl)) != len(tl) or len(set(dl)) != len(dl):
+                    # Conflicts: solve. (Without conflicts the gated pairs are a matching, and every optimum
+                    # of the cost below contains all of them and no other gated pair: the same answer.)
+                    rows = meta if r is None else [meta[i] for i in r.tolist()]
+                    tent = np.array([_TENTATIVE if m.status == "tentative" else 0.0 for m in rows])
+                    if logdet is None:
+                        logdet = np.log(det)
+                    cost = np.where(gate, d2 + logdet + tent[:, None], _BIG)
+                    ti, di = linear_sum_assignment(cost)
+                    ok = gate[ti, di]
+                    ti, di = ti[ok], di[ok]
                 if len(ti):
-                    tr = r[ti]
+                    tr = ti if r is None else r[ti]
                     if self.mu0 is None:
-                        if S is None:  # position fast path: pair quantities only
-                            Pt = Pr[ti]
-                            nu_p = Z[di] - zhat[ti]
-                            S_p = Pt[:, sel, sel] + Rm[di]  # S = H P H' + R
+                        if S is None and sel == slice(0, 2):  # position fast path: pair quantities only
+                            Xn, Pn = update_position_batch(Xr[ti], Pr[ti], Z[di], Rm[di])
                         else:
-                            Pt, nu_p, S_p = Pr[ti], nu[ti, di], S[ti, di]
-                        Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
+                            if S is None:
+                                Pt = Pr[ti]
+                                nu_p = Z[di] - zhat[ti]
+                                S_p = Pt[:, sel, sel] + Rm[di]  # S = H P H' + R
+                            else:
+                                Pt, nu_p, S_p = Pr[ti], nu[ti, di], S[ti, di]
+                            Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
                         st.X[tr], st.P[tr] = Xn, Pn
                     else:
                         self._imm_update(st, tr, model, g.sensor, Z[di], Rm[di])
-                    assigned_det[di] = True
-                    for row, j in zip(tr.tolist(), di.tolist()):
-                        self._record(st, row, scan, g, j)
-                        updated.add(row)
-        new = np.flatnonzero(~assigned_det & ~gated_any)
+                    assigned = di.tolist()
+                    rows_u = tr.tolist()
+                    self._record_many(st, rows_u, scan, g, assigned)
+                    updated.update(rows_u)
+        if gated_any is None:
+            new = np.arange(M)
+        else:
+            new = np.flatnonzero(~gated_any)
+            if assigned and len(new):
+                a = set(assigned)
+                new = np.array([j for j in new.tolist() if j not in a], dtype=int)
         if len(new):
             if hasattr(model, "initiate_batch"):
                 self._initiate_batch(st, scan, g, new)
@@ -356,17 +384,18 @@ class TrackerCore:
         js = js[:room]
         Xn, Pn = mm.MODELS[g.kind].initiate_batch(g.Z[js], g.R[js], self.cfg.init_speed_sigma_mps)
         st.append_rows(Xn, Pn, self.mu0)
-        srcs, kinds = frozenset((scan.agent,)), frozenset((g.kind,))
+        t, agent, kind = scan.t, scan.agent, g.kind
+        srcs, kinds, last = frozenset((agent,)), frozenset((kind,)), (agent, scan.seq)
+        text = f"started from {agent} ({kind})"
         for j in js.tolist():
-            birth = (scan.t, scan.agent, scan.seq, g.kind, j)
+            birth = (t, agent, scan.seq, kind, j)
             tid = self.track_id(birth)
-            meta = TrackMeta(tid, "tentative", None, scan.t, scan.t, sources=srcs, kinds=kinds, birth=birth,
-                             last=(scan.agent, scan.seq))
+            meta = TrackMeta(tid, "tentative", None, t, t, sources=srcs, kinds=kinds, birth=birth, last=last)
             st.meta.append(meta)
             if g.attrs[j]:
                 _accumulate(meta, g.attrs[j])
             st.changed.add(tid)
-            st.log.append(("track_started", tid, scan.t, f"track {tid} started from {scan.agent} ({g.kind})"))
+            st.log.append(("track_started", tid, t, f"track {tid} {text}"))
 
     def _add(self, st, x, P, scan, g: Group, j: int, status="tentative", extra_source=None) -> None:
         birth = ("entity", g.entity) if g.entity else (scan.t, scan.agent, scan.seq, g.kind, j)
@@ -382,12 +411,35 @@ class TrackerCore:
         if status == "confirmed":
             st.log.append(("track_confirmed", tid, scan.t, f"track {tid} ({g.entity or 'target'}) confirmed"))
 
+    def _record_many(self, st: TrackerState, rows: list, scan: Scan, g: Group, js: list) -> None:
+        """:meth:`_record` of several (row, detection) pairs, with the per-scan lookups hoisted."""
+        t, agent, kind = scan.t, scan.agent, g.kind
+        last = (agent, scan.seq)
+        kq = self.cfg.quality_min_updates
+        meta, attrs, changed = st.meta, g.attrs, st.changed
+        for row, j in zip(rows, js):
+            if attrs[j]:
+                self._record(st, row, scan, g, j)
+                continue
+            m = meta[row]
+            m.t_last = t
+            m.last = last
+            if kq:
+                m.recent = (m.recent + (t,))[-kq:]
+            m.n_updates += 1
+            if agent not in m.sources:
+                m.sources = m.sources | {agent}
+            if kind not in m.kinds:
+                m.kinds = m.kinds | {kind}
+            changed.add(m.id)
+
     def _record(self, st: TrackerState, row: int, scan: Scan, g: Group, j: int) -> None:
         m = st.meta[row]
         m.t_last = scan.t
         m.last = (scan.agent, scan.seq)
-        if self.cfg.quality_min_updates:
-            m.recent = (m.recent + (scan.t,))[-self.cfg.quality_min_updates :]
+        kq = self.cfg.quality_min_updates
+        if kq:
+            m.recent = (m.recent + (scan.t,))[-kq:]
         m.n_updates += 1
         if scan.agent not in m.sources:
             m.sources = m.sources | {scan.agent}
@@ -419,29 +471,34 @@ class TrackerCore:
         mask_c = (1 << cfg.confirm_n) - 1
         kq = cfg.quality_min_updates
         keep = []
+        var = (st.P[:, 0, 0] + st.P[:, 1, 1]).tolist()  # var(x) + var(y) per row
+        vmax = cfg.max_position_var_m2
+        opportunity = bool(scan.groups)
+        confirm_m, confirm_n = cfg.confirm_m, cfg.confirm_n
+        t_del, t_coast, t_tent, t_ent = cfg.delete_after_s, cfg.coast_after_s, cfg.tentative_delete_after_s, cfg.entity_delete_after_s
+        wq = cfg.quality_window_s
         for row, m in enumerate(st.meta):
+            status = m.status
             if m.entity is not None:
-                dead = t - m.t_last > cfg.entity_delete_after_s
-            elif m.status == "tentative":
-                if m.t_start < t and scan.groups:
+                dead = t - m.t_last > t_ent
+            elif status == "tentative":
+                if opportunity and m.t_start < t:
                     m.hits = ((m.hits << 1) | (row in updated)) & mask_c
                     m.n_opp += 1
-                if m.hits.bit_count() >= cfg.confirm_m:
+                if m.hits.bit_count() >= confirm_m:
                     m.status = "confirmed"
                     st.changed.add(m.id)
                     st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
-                dead = (m.n_opp >= cfg.confirm_n and m.status == "tentative") or t - m.t_last > cfg.tentative_delete_after_s
+                dead = (m.n_opp >= confirm_n and m.status == "tentative") or t - m.t_last > t_tent
             else:
                 age = t - m.t_last
-                dead = age > cfg.delete_after_s or (
-                    kq > 0 and len(m.recent) >= kq and t - m.recent[0] > cfg.quality_window_s
-                )
+                dead = age > t_del or (kq > 0 and len(m.recent) >= kq and t - m.recent[0] > wq)
                 if not dead:
-                    status = "coasting" if age > cfg.coast_after_s else "confirmed"
-                    if status != m.status:
-                        m.status = status
+                    new_status = "coasting" if age > t_coast else "confirmed"
+                    if new_status != status:
+                        m.status = new_status
                         st.changed.add(m.id)
-            if not dead and st.P[row, 0, 0] + st.P[row, 1, 1] > cfg.max_position_var_m2:
+            if not dead and var[row] > vmax:
                 dead = True
             if dead:
                 st.deleted.append((m, st.X[row].copy(), st.P[row].copy(), t))
@@ -460,22 +517,30 @@ class TrackerCore:
         idx = [i for i, m in enumerate(st.meta) if m.entity is None and m.status != "tentative"]
         if len(idx) < 2:
             return
-        r = np.array(idx)
-        X, P = st.X[r], st.P[r]
-        dxy = X[None, :, 0:2] - X[:, None, 0:2]  # (n, n, 2)
-        near = np.abs(dxy).sum(axis=2) < 3.0  # cheap prefilter, metres
-        iu = np.nonzero(np.triu(near, 1))
-        if not len(iu[0]):
+        xy = st.X[:, 0:2].tolist()
+        vxy = np.stack([st.P[:, 0, 0], st.P[:, 1, 1]], axis=1).tolist()
+        # Cheap prefilters in plain floats: L1 distance < 3 m, and a necessary condition of the test,
+        # D_i^2 <= d^2 S_ii for each component (Cauchy-Schwarz; 1 % margin so rounding never drops a pair).
+        g = 1.01 * self.gamma_merge
+        pairs = []
+        for k, a in enumerate(idx):
+            (xa, ya), (va, wa) = xy[a], vxy[a]
+            for b in idx[k + 1 :]:
+                dx, dy = xy[b][0] - xa, xy[b][1] - ya
+                if abs(dx) + abs(dy) < 3.0 and dx * dx <= g * (va + vxy[b][0]) and dy * dy <= g * (wa + vxy[b][1]):
+                    pairs.append((a, b))
+        if not pairs:
             return
-        D = X[iu[1]] - X[iu[0]]  # (pairs, 4)
-        S = P[iu[0]] + P[iu[1]]
+        i0, i1 = np.array(pairs).T
+        D = st.X[i1] - st.X[i0]  # (pairs, 4)
+        S = st.P[i0] + st.P[i1]
         d2 = np.einsum("ki,ki->k", D, np.linalg.solve(S, D[..., None])[..., 0])
         close = np.flatnonzero(d2 < self.gamma_merge)
         if not len(close):
             return
         drop = set()
         for k in close.tolist():
-            a, b = st.meta[idx[iu[0][k]]], st.meta[idx[iu[1][k]]]
+            a, b = st.meta[pairs[k][0]], st.meta[pairs[k][1]]
             if a.id in drop or b.id in drop:
                 continue
             younger = b if (b.t_start, b.id) > (a.t_start, a.id) else a

@@ -50,7 +50,9 @@ class TrackerConfig(BaseModel):
     max_pool: int = Field(64, ge=1, description="max bearings waiting for a partner")
     identify_score: float = Field(0.8, description="speaker score at which an 'identified' event fires")
     window_s: float = Field(3.0, gt=0, description="out-of-sequence history window, s (older = too late)")
-    checkpoint_period_s: float = Field(0.1, gt=0, description="state checkpoint period inside the window, s")
+    checkpoint_period_s: float = Field(
+        0.02, gt=0, description="state checkpoint period inside the window, s (a late scan re-runs from the last one before it)"
+    )
 
     @model_validator(mode="after")
     def _m_le_n(self) -> "TrackerConfig":

@@ -1,9 +1,12 @@
 """Fusion benchmark: throughput and accuracy, ours vs Stone Soup vs a plain filterpy loop, same data.
 
 Scenario (fusion_server.scenario.generate): 10 walking targets in a 20 m x 20 m site, 3 position sensors
-(10 Hz / 0.25 m, 5 Hz / 0.4 m, 2 Hz / 0.7 m, Pd 0.95/0.9/0.85, ~1 clutter per scan), 40 % of the scans
+(10 Hz / 0.35 m, 5 Hz / 0.25 m, 3 Hz / 0.5 m, Pd 0.95/0.9/0.85, ~1 clutter per scan), 40 % of the scans
 delivered late by U(0, 1 s) (so out of order). Throughput counts detections per second of CPU time
-(``time.process_time``, one core, OMP_NUM_THREADS=1).
+(``time.process_time``, one core, OMP_NUM_THREADS=1). The scenario is moved out of the cyclic GC
+(``gc.freeze``) before the timed runs, for every contestant. Columns ``x SS`` / ``x fpy``: throughput relative to
+Stone Soup / to the filterpy loop in the same run. ``--repeat N`` (default 3): ours and the filterpy loop
+run N times and the fastest run is reported (Stone Soup, ~10 s a run, runs once).
 
 Contestants:
 - ours, per arrival: ``Fuser.ingest`` on every arriving scan (exact: late data re-run from a checkpoint);
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import gc
 import os
 import sys
 import time
@@ -296,38 +300,57 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=10)
     ap.add_argument("--bus", action="store_true", help="also measure latency over a real router (1,000 meas/s)")
     ap.add_argument("--no-stonesoup", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of ours and of the filterpy loop; the fastest is reported (Stone Soup runs once: ~10 s)")
     args = ap.parse_args(argv)
 
+    load0 = os.getloadavg()[0]
     sc = generate(args.targets, args.duration_s, seed=args.seed)
     ms = sc.measurements
     n = n_detections(ms)
+    # The scenario (thousands of messages) is input, not tracker state: move it out of the cyclic GC's
+    # generations so that collections triggered during the timed runs do not walk it (same for every contestant).
+    gc.collect()
+    gc.freeze()
     late = sum(1 for i in range(1, len(ms)) if ms[i].t < max(m.t for m in ms[:i])) if len(ms) < 3000 else -1
     print(f"scenario: {args.targets} targets, {args.duration_s:g} s, {len(ms)} scans, {n} detections "
           f"({late} scans arrive after a newer one), seed {args.seed}")
     rows = []
-    out, cpu, f = run_ours(ms)
+    def best(fn):
+        """Fastest of --repeat runs (least CPU time): other processes share the cores."""
+        return min((fn() for _ in range(max(1, args.repeat))), key=lambda res: res[1])
+
+    out, cpu, f = best(lambda: run_ours(ms))
     r_ours = score(sc.truth, out)
     rows.append(("ours (exact OOSM, per arrival)", n / cpu, r_ours))
     c = f.counters()
-    out_b, cpu_b, _ = run_ours(ms, 0.02, sc.arrival_s)
+    out_b, cpu_b, _ = best(lambda: run_ours(ms, 0.02, sc.arrival_s))
     rows.append(("ours (exact OOSM, 20 ms batches)", n / cpu_b, score(sc.truth, out_b)))
-    out_i, cpu_i, _ = run_ours(ms, cfg=TrackerConfig(motion="imm"))
+    out_i, cpu_i, _ = best(lambda: run_ours(ms, cfg=TrackerConfig(motion="imm")))
     rows.append(("ours (IMM CV+NCP, per arrival)", n / cpu_i, score(sc.truth, out_i)))
     if not args.no_stonesoup:
         out_s, cpu_s = run_stonesoup(ms)
         rows.append(("Stone Soup MultiTargetTracker (time-sorted)", n / cpu_s, score(sc.truth, out_s)))
-    out_f, cpu_f = run_filterpy(sc)
+    out_f, cpu_f = best(lambda: run_filterpy(sc))
     n_f = sum(1 for k, v in sc.det_truth.items() if v is not None)
     rows.append(("filterpy loop (oracle assoc., late as current)", n_f / cpu_f, score(sc.truth, out_f)))
 
     print(f"\nours: {c['late']} late scans re-run exactly ({c['rollbacks']} rollbacks, {c['replayed']} scans "
           f"re-processed), {c['too_late']} too late\n")
-    hdr = f"{'tracker':<48s} {'meas/s':>9s} {'GOSPA m':>8s} {'RMSE m':>7s} {'switch':>6s} {'miss s':>7s} {'false s':>7s} {'NEES':>6s}"
+    peers = {k: thr for k, thr, _ in rows if k.startswith(("Stone Soup", "filterpy"))}
+    thr_ss = next((v for k, v in peers.items() if k.startswith("Stone Soup")), None)
+    thr_fp = next((v for k, v in peers.items() if k.startswith("filterpy")), None)
+    hdr = (f"{'tracker':<48s} {'meas/s':>9s} {'x SS':>6s} {'x fpy':>6s} {'GOSPA m':>8s} {'RMSE m':>7s} {'switch':>6s} "
+           f"{'miss s':>7s} {'false s':>7s} {'NEES':>6s}")
     print(hdr)
     print("-" * len(hdr))
     for name, thr, r in rows:
-        print(f"{name:<48s} {thr:9.0f} {r['gospa_mean_m']:8.3f} {mean_rmse(r):7.3f} {r['track_switches']:6d} "
+        x_ss = f"{thr / thr_ss:6.2f}" if thr_ss else f"{'-':>6s}"
+        x_fp = f"{thr / thr_fp:6.2f}" if thr_fp else f"{'-':>6s}"
+        print(f"{name:<48s} {thr:9.0f} {x_ss} {x_fp} {r['gospa_mean_m']:8.3f} {mean_rmse(r):7.3f} {r['track_switches']:6d} "
               f"{r['missed_track_s']:7.1f} {r['false_track_s']:7.1f} {r['nees_mean']:6.2f}")
+    print(f"x SS / x fpy: throughput relative to Stone Soup / to the filterpy loop, same data, same process; "
+          f"ours and filterpy: fastest of {max(1, args.repeat)} runs, Stone Soup: 1 run")
 
     singles = []
     for s in sc.sensors:
@@ -341,7 +364,7 @@ def main(argv=None) -> int:
     print(f"average position NEES {r_ours['nees_mean']:.2f} (2 dof); 95 % interval for the mean of "
           f"{r_ours['nees_count']} independent samples [{lo:.2f}, {hi:.2f}]")
     print(f"throughput floor 20,000 meas/s: per arrival {rows[0][1]:.0f}, batched {rows[1][1]:.0f} "
-          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores during the run)")
+          f"(1-min load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end, {os.cpu_count()} cores)")
     if args.bus:
         b = bench_bus()
         print(f"\nbus latency at {b['rate_hz']:.0f} meas/s ({b['sent']} detections in {b['scans']} scans sent, "

@@ -70,3 +70,26 @@ def test_validation_counts_each_bad_detection_once():
     kinds = {g.kind: g for g in groups}
     assert len(kinds["position"]) == 1 and len(kinds["bearing"]) == 1
     assert kinds["bearing"].Z[0, 0] == pytest.approx(4.0 - 2 * math.pi)  # wrapped on the way in
+
+
+@pytest.mark.parametrize("d", [1, 2])
+def test_small_batch_validation_equals_array_validation(d):
+    """The plain-float path for a few rows gives the reasons of the numpy path (used for many rows)."""
+    from fusion_server.measurement_models import _bad_rows
+
+    rng = np.random.default_rng(d)
+    M = 80  # > 64: numpy path
+    Z = rng.normal(size=(M, d)) * 10
+    B = rng.normal(size=(M, d, d))
+    R = B @ np.swapaxes(B, 1, 2) + 0.01 * np.eye(d)
+    Z[3, 0], R[5, 0, 0], Z[7, -1] = np.nan, np.inf, 1e7  # non_finite, non_finite, bad_value
+    R[9] = -R[9]  # not_spd
+    R[11] *= 1e13  # bad_value (eigenvalue too large)
+    if d == 2:
+        R[13, 0, 1] += 1.0  # not symmetric
+    full = _bad_rows(Z, R)
+    assert set(full) == {"", "non_finite", "not_spd", "bad_value"}
+    for lo in range(0, M, 16):  # <= 64 rows: plain-float path
+        small = _bad_rows(Z[lo : lo + 16], R[lo : lo + 16])
+        want = full[lo : lo + 16]
+        assert (small is None and (want == "").all()) or list(small) == list(want)

@@ -5,7 +5,7 @@ import pytest
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
-from fusion_server.kalman import nees, nis, predict, update, update_batch
+from fusion_server.kalman import nees, nis, predict, update, update_batch, update_position_batch
 from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
 
 # our order [x, y, vx, vy]; filterpy's block order [x, vx, y, vy]
@@ -87,3 +87,21 @@ def test_update_batch_selected_rows_equals_dense_H():
     Xs, Ps = update_batch(X, P, nu, H, R, H_rows=slice(0, 2))
     np.testing.assert_allclose(Xs, Xa, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(Ps, Pa, rtol=1e-12, atol=1e-13)
+
+
+def test_update_position_batch_matches_single_joseph_updates():
+    rng = np.random.default_rng(11)
+    K = 7
+    X = rng.normal(size=(K, 4))
+    A = rng.normal(size=(K, 4, 4))
+    P = A @ np.swapaxes(A, 1, 2) + np.eye(4)
+    B = rng.normal(size=(K, 2, 2))
+    R = B @ np.swapaxes(B, 1, 2) + 0.1 * np.eye(2)
+    Z = rng.normal(size=(K, 2))
+    H = np.eye(4)[0:2]
+    Xb, Pb = update_position_batch(X, P, Z, R)
+    for k in range(K):
+        xs, Ps = update(X[k], P[k], Z[k] - H @ X[k], H, R[k])
+        np.testing.assert_allclose(Xb[k], xs, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(Pb[k], Ps, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(Pb, np.swapaxes(Pb, 1, 2))

@@ -187,3 +187,58 @@ def test_many_walkers_fused_beats_best_single_sensor():
     )
     assert np.mean(list(fused["rmse_m"].values())) <= 0.9 * best_single
     assert fused["gospa_mean_m"] < 1.0
+
+
+def test_gated_pairs_forming_a_matching_are_what_linear_sum_assignment_picks():
+    """The tracker skips linear_sum_assignment when the gated pairs already form a matching; scipy must
+    pick exactly those pairs (and in the same row order) on the tracker's cost."""
+    from scipy.optimize import linear_sum_assignment
+
+    from fusion_server.tracker import _BIG, _TENTATIVE
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        N, M = rng.integers(1, 15, size=2)
+        k = int(rng.integers(0, min(N, M) + 1))
+        rows, cols = rng.choice(N, k, replace=False), rng.choice(M, k, replace=False)
+        gate = np.zeros((N, M), bool)
+        gate[rows, cols] = True
+        d2 = rng.uniform(0, 9.2, (N, M))
+        logdet = rng.uniform(-10, 3, (N, M))
+        tent = np.where(rng.random(N) < 0.3, _TENTATIVE, 0.0)
+        ti, di = linear_sum_assignment(np.where(gate, d2 + logdet + tent[:, None], _BIG))
+        ok = gate[ti, di]
+        want_t, want_d = np.nonzero(gate)
+        np.testing.assert_array_equal(ti[ok], want_t)
+        np.testing.assert_array_equal(di[ok], want_d)
+
+
+def test_duplicate_merge_prefilter_keeps_every_pair_the_full_test_accepts():
+    """The plain-float prefilter of _merge_duplicates (D_i^2 <= d^2 S_ii) never drops a pair that the full
+    4-dof chi-square test accepts: merges equal those of the test over all pairs closer than 3 m (L1)."""
+    from fusion_server.tracker import TrackerCore, TrackerState, TrackMeta
+
+    core = TrackerCore(TrackerConfig())
+    rng = np.random.default_rng(9)
+    n_merged = 0
+    for trial in range(60):
+        n = 8
+        X = np.column_stack([rng.uniform(0, 3, (n, 2)), rng.normal(0, 0.3, (n, 2))])
+        A = rng.normal(size=(n, 4, 4)) * rng.uniform(0.05, 0.6)
+        P = A @ np.swapaxes(A, 1, 2) + 0.01 * np.eye(4)
+        meta = [TrackMeta(i + 1, "confirmed", None, float(i), float(i)) for i in range(n)]
+        st = TrackerState(t=10.0, X=X.copy(), P=P.copy(), meta=meta)
+        core._merge_duplicates(st)
+        dropped = {m.id for m, *_ in st.deleted}
+        # reference: the test on every pair within 3 m (L1), older keeps, in pair order
+        want = set()
+        for a in range(n):
+            for b in range(a + 1, n):
+                D = X[b] - X[a]
+                if np.abs(D[:2]).sum() >= 3.0:
+                    continue
+                if D @ np.linalg.solve(P[a] + P[b], D) < core.gamma_merge and a + 1 not in want and b + 1 not in want:
+                    want.add(b + 1)  # b is younger (later t_start)
+        assert dropped == want
+        n_merged += len(want)
+    assert n_merged > 10  # the scenario does exercise merging
