@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
+import shutil
+import socket
 import os
 import signal
 import subprocess
@@ -36,9 +38,10 @@ class Component:
 
     name: str
     module: str  # must be importable for the component to run (a part that has not landed is skipped)
-    argv: list[str]
+    argv: list[str]  # arguments of 'dps', or the whole command line when ``external``
     config: dict[str, Any] | None = None
     where: str = ""
+    external: bool = False
     proc: subprocess.Popen | None = field(default=None, repr=False)
 
 
@@ -51,7 +54,7 @@ class Launcher:
         self.components: list[Component] = []
 
     def start(self, c: Component) -> bool:
-        if not module_exists(c.module):
+        if not c.external and not module_exists(c.module):
             print(f"  - {c.name}: not available yet ({c.module} has not landed)", flush=True)
             return False
         argv = list(c.argv)
@@ -62,7 +65,7 @@ class Launcher:
         log = open(self.workdir / f"{c.name}.log", "ab")  # a restarted component appends
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         c.proc = subprocess.Popen(
-            [sys.executable, "-m", "common.cli", *argv],
+            argv if c.external else [sys.executable, "-m", "common.cli", *argv],
             stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
         )
         self.components.append(c)
@@ -131,6 +134,23 @@ def score_line(rec: Recorder, workdir: Path) -> str:
     return "score: " + score.one_line(summary) + f" | {base}"
 
 
+def _chronyd(workdir: Path) -> tuple[Component, str] | None:
+    """A local NTP server (Debian's chronyd, no root needed) so the demo's clocks really synchronise."""
+    exe = shutil.which("chronyd") or ("/usr/sbin/chronyd" if Path("/usr/sbin/chronyd").exists() else None)
+    if exe is None:
+        return None
+    port = free_port(0, socket.SOCK_DGRAM)
+    ntp_dir = workdir / "ntp"
+    ntp_dir.mkdir(exist_ok=True)
+    os.chmod(ntp_dir, 0o777)  # chronyd drops to 'nobody'
+    conf = ntp_dir / "chrony.conf"
+    conf.write_text(f"port {port}\nbindaddress 127.0.0.1\ncmdport 0\nlocal stratum 8\nallow 127.0.0.1\n"
+                    f"driftfile {ntp_dir}/drift\npidfile {ntp_dir}/chronyd.pid\n")
+    server = f"127.0.0.1:{port}"
+    cmd = [exe, "-d", "-x", "-U", "-u", "nobody", "-f", str(conf)]
+    return Component("ntp", "", cmd, where=f"NTP {server}", external=True), server
+
+
 def _scenario_file(name: str) -> str | None:
     """The scenario file the monitor draws the site plan from (None until the simulator has landed)."""
     if not module_exists("agents.sim.scenario"):
@@ -160,16 +180,23 @@ def run(args: argparse.Namespace) -> int:
         if not wait_tcp(port, 20):
             print("the router did not start; see router.log", flush=True)
             return 1
+        ntp = _chronyd(workdir)
+        clock: dict[str, Any] = {}
+        if ntp is not None and launcher.start(ntp[0]):
+            clock = {"servers": [ntp[1]], "interval_s": 16.0, "retry_s": 2.0}
+        else:
+            print("  - ntp: chronyd not installed, clocks stay unsynchronised (apt-get install chrony)", flush=True)
+        ntp_args = [a for server in clock.get("servers", []) for a in ("--ntp", server)]
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
-            config={"agent_id": "fusion", "site": SITE, "bus": bus, "tracker": {"motion": "imm"}},
+            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock, "tracker": {"motion": "imm"}},
         ))
         def sim(t0_s: float, round_no: int) -> Component:
             # The scenario runs to its end, then the demo starts it again (a fresh intruder) until stopped.
             return Component(
                 "sim", "agents.sim.runner",
                 ["sim", "--scenario", args.scenario, "--seed", str(args.seed + round_no), "--site", SITE,
-                 "--connect", endpoint, "--t0", f"{t0_s:.3f}", "--exit-at-end",
+                 "--connect", endpoint, "--t0", f"{t0_s:.3f}", "--exit-at-end", *ntp_args,
                  "--record", str(workdir / "record" / f"round-{round_no}")],
             )
 
@@ -179,15 +206,18 @@ def run(args: argparse.Namespace) -> int:
             launcher.start(Component(
                 "monitor", "fusion_server.monitor.server",
                 ["monitor", "--port", str(args.port), "--bind", args.bind],
-                config={"agent_id": "monitor", "site": SITE, "bus": bus, "site_plan": _scenario_file(args.scenario),
+                config={"agent_id": "monitor", "site": SITE, "bus": bus, "clock": clock,
+                        "site_plan": _scenario_file(args.scenario),
                         "operators": [{"name": "demo", "token": token}]},
                 where=f"http://{args.bind}:{args.port}",
             ))
         from common.bus import BusConfig
+        from common.clock import ClockConfig
         from common.node import Node, NodeConfig
 
         rec = Recorder()
-        cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus), log_level="WARNING")
+        cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus), clock=ClockConfig(**clock),
+                         log_level="WARNING")
         with Node(cfg, role="launcher", install_signals=False) as node:
             node.subscribe(node.keys.truth, rec.on_truth, GroundTruth)
             node.subscribe(node.keys.tracks, rec.on_track, Track)

@@ -6,10 +6,10 @@ import socket
 import time
 
 
-def free_port(preferred: int = 0) -> int:
-    """``preferred`` when it is free on 127.0.0.1, else any free TCP port."""
+def free_port(preferred: int = 0, kind: int = socket.SOCK_STREAM) -> int:
+    """``preferred`` when it is free on 127.0.0.1, else any free port (TCP, or UDP with ``SOCK_DGRAM``)."""
     for port in dict.fromkeys((preferred, 0)):
-        with socket.socket() as s:
+        with socket.socket(socket.AF_INET, kind) as s:
             try:
                 s.bind(("127.0.0.1", port))
             except OSError:

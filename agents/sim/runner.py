@@ -36,6 +36,7 @@ from agents.sim.scenario import Scenario, load_scenario
 from agents.sim.source import ScenarioClock, SimSourceConfig
 from agents.sim.world import World
 from common.cli import module_exists
+from common.clock import ClockConfig
 from common.net import free_port
 
 FAST_SPEED = 4.0
@@ -60,10 +61,12 @@ def agent_specs(sc: Scenario) -> list[tuple[str, str, str]]:
 
 
 def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, source: SimSourceConfig,
-                 log_level: str = "INFO") -> dict[str, Any]:
+                 log_level: str = "INFO", ntp_servers: list[str] | None = None) -> dict[str, Any]:
     """The config file of one simulated agent (NodeConfig fields + ``source``)."""
-    return {"agent_id": agent_id, "site": site, "bus": bus, "log_level": log_level,
-            "source": source.model_dump()}
+    cfg = {"agent_id": agent_id, "site": site, "bus": bus, "log_level": log_level, "source": source.model_dump()}
+    if ntp_servers:
+        cfg["clock"] = {"servers": list(ntp_servers)}
+    return cfg
 
 
 class JsonlRecorder:
@@ -155,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     recorder = JsonlRecorder(Path(args.record)) if args.record else None
     node_cfg = NodeConfig(agent_id=args.agent_id, site=site,
                           bus=BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False),
-                          log_level=args.log_level)
+                          clock=ClockConfig(servers=args.ntp or []), log_level=args.log_level)
     rc = 0
     with Node(node_cfg, role="sim") as node:
         if recorder is not None:
@@ -176,8 +179,8 @@ def run(args: argparse.Namespace) -> int:
                 continue
             src = SimSourceConfig(scenario=scen_ref, seed=args.seed, t0_unix=t0, speed=speed, sensor=sensor)
             path = workdir / f"{agent_id}.yaml"
-            path.write_text(yaml.safe_dump(agent_config(role, agent_id, sensor, site, bus, src, args.log_level),
-                                           sort_keys=False))
+            path.write_text(yaml.safe_dump(
+                agent_config(role, agent_id, sensor, site, bus, src, args.log_level, args.ntp), sort_keys=False))
             logf = open(workdir / f"{agent_id}.log", "wb")
             proc = subprocess.Popen([sys.executable, "-m", module, "--config", str(path)], stdout=logf,
                                     stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -247,6 +250,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="scenario start time (default: now + delay)")
     p.add_argument("--start-delay-s", type=float, default=2.0,
                    help="delay before the scenario starts when --t0 is not given")
+    p.add_argument("--ntp", action="append", metavar="HOST:PORT",
+                   help="NTP server the spawned agents sync with (repeatable; default: none, unsynchronised)")
     p.add_argument("--truth-rate-hz", type=float, default=10.0, help="ground-truth publishing rate")
     p.add_argument("--agents", metavar="ROLES",
                    help=f"comma-separated roles to spawn (default all: {','.join(AGENT_MODULES)})")
