@@ -144,12 +144,13 @@ class Fuser:
             if m.id not in live and m.id not in self._deleted_ids:
                 self._deleted_ids[m.id] = t
                 res.deleted.append(track_message(m, x, P, t, status="deleted"))
-        for tid in sorted(live_before - live.keys() - self._deleted_ids.keys()):  # vanished in a re-run
+        deleted_ids = self._deleted_ids  # (iterate over the few live ids, never over this long dict)
+        for tid in sorted(i for i in live_before if i not in live and i not in deleted_ids):  # vanished in a re-run
             self._deleted_ids[tid] = st.t
             if tid in self._last:
                 m, x, P, t = self._last[tid]
                 res.deleted.append(track_message(m, x, P, t, status="deleted"))
-        for tid in self._deleted_ids.keys() & live.keys():  # a re-run revived a deleted track
+        for tid in [i for i in live if i in deleted_ids]:  # a re-run revived a deleted track
             del self._deleted_ids[tid]
         for tr in res.deleted:
             self._last.pop(tr.id, None)

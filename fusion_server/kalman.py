@@ -100,12 +100,12 @@ def update_position_batch(
     det = Sf[:, 0] * Sf[:, 3] - Sf[:, 1] * Sf[:, 2]
     adj = S[:, ::-1, ::-1] * _ADJ_SIGN  # [[d, -c], [-b, a]]: the adjugate of the symmetric S = [[a, b], [c, d]]
     Kg = (C @ adj) / det[:, None, None]  # K = P H' S^-1   (K, 4, 2)
-    Kt = np.swapaxes(Kg, 1, 2)
+    Kt = Kg.transpose(0, 2, 1)
     nu = Z - X[:, 0:2]  # nu = z - H x
     Xn = X + (Kg @ nu[:, :, None])[:, :, 0]  # x = x + K nu
     A = P - Kg @ P[:, 0:2, :]  # (I - K H) P
     Pn = A + (Kg @ R - A[:, :, 0:2]) @ Kt  # Joseph form
-    return Xn, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+    return Xn, 0.5 * (Pn + Pn.transpose(0, 2, 1))
 
 
 def nis(nu: np.ndarray, S: np.ndarray) -> float:

@@ -214,6 +214,10 @@ def _bad_rows_small(Z: np.ndarray, R: np.ndarray) -> np.ndarray | None:
     """:func:`_bad_rows` for a few rows of dimension 1 or 2, in plain floats (no per-call numpy overhead);
     each distinct R is checked once (a sensor usually sends one R for all its detections)."""
     M = len(Z)
+    zf = Z.ravel().tolist()
+    if math.isfinite(sum(zf)) and max(map(abs, zf), default=0.0) <= MAX_ABS_Z:  # every z good (common case):
+        if not any(map(_R_reason, set(map(tuple, R.reshape(M, -1).tolist())))):  # each distinct R once
+            return None
     seen: dict[tuple, str] = {}
     reasons = []
     for z, r in zip(Z.tolist(), R.reshape(M, -1).tolist()):

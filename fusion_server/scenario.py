@@ -78,6 +78,31 @@ def walk_paths(
     return t, pos
 
 
+def cv_paths(
+    n_targets: int, duration_s: float, rng: np.random.Generator, q_m2ps3: float, speed_sigma_mps: float,
+    site_m=(20.0, 20.0), dt_s: float = 0.005,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fine-grid paths drawn from the tracker's own motion model: constant velocity with *continuous*
+    white-noise acceleration of PSD ``q_m2ps3`` (m^2/s^3) per axis, sampled exactly on the grid
+    (x_{k+1} = F x_k + w_k, w_k ~ N(0, Q(dt)), 002 Sec. 5 motion model); start uniform in the site, start
+    velocity N(0, speed_sigma_mps^2) per axis (the tracker's initiation prior). No walls: targets may leave
+    the site. Returns (t (K,), pos (n, K, 2)); between grid points the piecewise-linear interpolation is off
+    by ~sqrt(q) dt^1.5 (< 1e-3 m at dt = 5 ms), negligible against sensor noise."""
+    from fusion_server.motion import cv_Q
+
+    K = int(round(duration_s / dt_s)) + 1
+    t = np.arange(K) * dt_s
+    Q1 = cv_Q(dt_s, q_m2ps3)[np.ix_([0, 2], [0, 2])]  # one axis: (position, velocity)
+    L = np.linalg.cholesky(Q1)
+    w = rng.standard_normal((n_targets, K - 1, 2, 2)) @ L.T  # (n, K-1, axis, [pos, vel])
+    p0 = rng.random((n_targets, 2)) * np.array(site_m)
+    v0 = rng.normal(0.0, speed_sigma_mps, (n_targets, 2))
+    v = np.concatenate([v0[:, None], v0[:, None] + np.cumsum(w[..., 1], axis=1)], axis=1)  # (n, K, 2)
+    dp = dt_s * v[:, :-1] + w[..., 0]  # p_{k+1} = p_k + dt v_k + w_pos
+    pos = np.concatenate([p0[:, None], p0[:, None] + np.cumsum(dp, axis=1)], axis=1)
+    return t, pos
+
+
 def _interp(t_grid: np.ndarray, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Position (n, 2) and velocity (n, 2) at time t of piecewise-linear paths."""
     dt = t_grid[1] - t_grid[0]

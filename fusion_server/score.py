@@ -14,7 +14,13 @@ correspondence of the previous time is kept while their distance stays below ``c
 optimally; a truth object matched to a different track id than its last one is a switch. (The per-time
 optimal GOSPA assignment alone would count a "switch" whenever two correct tracks pass within noise of
 each other.) RMSE and NEES use the GOSPA assignment. NEES is position-only (2 dof) with ``P``
-propagated by F over the age (process noise over < max_age_s neglected).
+propagated by F over the age, plus the CV process noise ``q a^3 / 3`` per axis when ``q_m2ps3`` is given
+(neglected otherwise).
+
+NEES consistency (:func:`nees_interval_over_runs`): the samples along one run are correlated in time (a
+track's error persists over many truth times), so the chi-square interval of the mean of all samples
+treated as independent is far too narrow. The per-run averages of independent seeded runs are independent;
+their spread gives the 95 % acceptance interval of the overall mean around the expected ``dof``.
 """
 
 from __future__ import annotations
@@ -49,6 +55,27 @@ def gospa(X: np.ndarray, Y: np.ndarray, c: float = 2.0, p: float = 2.0) -> dict:
     return {"distance": dist, "localisation": loc, "missed": missed, "false": false, "pairs": pairs}
 
 
+def nees_interval_over_runs(run_means, dof: int = 2, level: float = 0.95) -> dict:
+    """Consistency of the average NEES over independent runs (e.g. seeds).
+
+    run_means: per-run average NEES (R,), R >= 2. Returns dict: mean (of the run averages), lo, hi (the
+    ``level`` acceptance interval ``dof +- t_{R-1} s / sqrt(R)`` of the mean under "E[NEES] = dof", with s
+    the between-run standard deviation: a one-sample t test), inside (bool), runs, se.
+    """
+    from scipy.stats import t as student_t
+
+    v = np.asarray(run_means, dtype=float)
+    v = v[np.isfinite(v)]
+    R = len(v)
+    if R < 2:
+        return {"mean": float(v.mean()) if R else math.nan, "lo": math.nan, "hi": math.nan, "inside": False,
+                "runs": R, "se": math.nan}
+    se = float(v.std(ddof=1) / math.sqrt(R))
+    h = float(student_t.ppf(0.5 + level / 2.0, R - 1)) * se
+    m = float(v.mean())
+    return {"mean": m, "lo": dof - h, "hi": dof + h, "inside": bool(dof - h <= m <= dof + h), "runs": R, "se": se}
+
+
 def _mot_pairs(objs, live, X, Y, c, last_id) -> list[tuple[int, int]]:
     """CLEAR-MOT correspondences: keep last pairs still closer than c, assign the rest optimally."""
     pairs = []
@@ -72,6 +99,7 @@ def _mot_pairs(objs, live, X, Y, c, last_id) -> list[tuple[int, int]]:
 def score(
     truth: Iterable[GroundTruth], tracks: Iterable[Track], c: float = 2.0, p: float = 2.0,
     max_age_s: float = 1.0, truth_kinds: tuple[str, ...] = ("person",), include_entities: bool = False,
+    q_m2ps3: float = 0.0,
 ) -> dict:
     """Score published tracks against ground truth. Returns a JSON-friendly dict (see module doc)."""
     truth = sorted(truth, key=lambda g: g.t)
@@ -118,6 +146,8 @@ def score(
             sq_err.setdefault(oid, []).append(float(e @ e))
             a = ages[j]
             Pp = tr.P[0:2, 0:2] + a * (tr.P[0:2, 2:4] + tr.P[2:4, 0:2]) + a * a * tr.P[2:4, 2:4]
+            if q_m2ps3:
+                Pp = Pp + np.eye(2) * (q_m2ps3 * a**3 / 3.0)  # position block of Q(a), CV model
             try:
                 nees_vals.append(float(e @ np.linalg.solve(Pp, e)))
             except np.linalg.LinAlgError:

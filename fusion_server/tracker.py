@@ -21,7 +21,6 @@ sensors are the geometry's ambiguity and are not resolved here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -30,99 +29,17 @@ from scipy.stats import chi2
 from fusion_server import measurement_models as mm
 from fusion_server.imm import combine_batch, imm_predict_batch, imm_update_batch, transition_matrix
 from fusion_server.kalman import update_batch, update_position_batch
+from fusion_server.maintenance import maintain, merge_duplicates
 from fusion_server.measurement_models import Group
 from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
+from fusion_server.track_state import Scan, TrackerState, TrackMeta, accumulate
 from fusion_server.tracker_config import TrackerConfig
 from fusion_server.triangulation import Pending, triangulate, triangulation_cov
 
 _BIG = 1e9  # cost of a pair outside the gate
 _TENTATIVE = 1e4  # extra cost of giving a detection to a tentative track (>> |d^2 + ln det S|)
 
-
-@dataclass(slots=True)
-class TrackMeta:
-    """Bookkeeping of one track (all fields replaced, never mutated in place, so clones can share them)."""
-
-    id: int
-    status: str  # tentative | confirmed | coasting
-    entity: str | None
-    t_start: float
-    t_last: float
-    n_updates: int = 1
-    hits: int = 1  # bit k set = hit k opportunities ago (bit 0 newest); tentative: the initiating hit
-    n_opp: int = 0  # opportunities seen while tentative
-    recent: tuple = ()  # times of the last quality_min_updates updates
-    sources: frozenset = frozenset()
-    colours: tuple | None = None  # ((r, g, b), (r, g, b), (r, g, b)) running means
-    n_colours: int = 0
-    speakers: tuple = ()  # ((label, best_score, count, score_sum), ...)
-    kinds: frozenset = frozenset()
-    birth: tuple = ()  # (t, agent, seq, kind, index) of the detection that started it, or ("entity", name)
-    last: tuple = ()  # (agent, seq) of the last measurement that updated it
-
-    def clone(self) -> TrackMeta:
-        return TrackMeta(
-            self.id, self.status, self.entity, self.t_start, self.t_last, self.n_updates, self.hits, self.n_opp,
-            self.recent, self.sources, self.colours, self.n_colours, self.speakers, self.kinds, self.birth, self.last,
-        )
-
-
-@dataclass(slots=True)
-class Scan:
-    """One validated Measurement ready for the tracker."""
-
-    t: float
-    agent: str
-    seq: int
-    groups: list  # list[Group] of unknown-target detections, one per kind
-    entity_groups: list  # list[Group] of known-entity detections (one detection each)
-
-
-@dataclass
-class TrackerState:
-    """Everything the window checkpoints. X (N, 4), P (N, 4, 4) rows aligned with ``meta``."""
-
-    t: float = -math.inf
-    t_prev: float = -math.inf  # time of the previous step (merge schedule)
-    X: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
-    meta: list = field(default_factory=list)
-    # IMM only (motion == "imm"): per-model states and mode probabilities; X, P hold the combination
-    Xm: np.ndarray | None = None  # (N, r, 4)
-    Pm: np.ndarray | None = None  # (N, r, 4, 4)
-    mu: np.ndarray | None = None  # (N, r)
-    pool: tuple = ()  # Pending bearings
-    # Per-step outputs (reset by the owner after each push; not semantically state but cloned cheaply)
-    log: list = field(default_factory=list)  # (kind, track_id, t, text) events in processing order
-    changed: set = field(default_factory=set)  # ids updated since the owner last cleared it
-    deleted: list = field(default_factory=list)  # (meta, x, P, t) of deleted tracks
-
-    def clone(self) -> TrackerState:
-        imm = (None, None, None) if self.mu is None else (self.Xm.copy(), self.Pm.copy(), self.mu.copy())
-        return TrackerState(
-            self.t, self.t_prev, self.X.copy(), self.P.copy(), list(map(TrackMeta.clone, self.meta)), *imm, self.pool,
-            [], set(), [],
-        )
-
-    def append_rows(self, X: np.ndarray, P: np.ndarray, mu0: np.ndarray | None) -> None:
-        """Add tracks: X (k, 4), P (k, 4, 4); with IMM every model starts from (X, P) with probabilities mu0."""
-        self.X = np.concatenate([self.X, X])
-        self.P = np.concatenate([self.P, P])
-        if mu0 is not None:
-            r = len(mu0)
-            Xm, Pm = np.repeat(X[:, None], r, axis=1), np.repeat(P[:, None], r, axis=1)
-            mu = np.tile(mu0, (len(X), 1))
-            if self.mu is None:
-                self.Xm, self.Pm, self.mu = Xm, Pm, mu
-            else:
-                self.Xm, self.Pm = np.concatenate([self.Xm, Xm]), np.concatenate([self.Pm, Pm])
-                self.mu = np.concatenate([self.mu, mu])
-
-    def keep_rows(self, k: np.ndarray) -> None:
-        self.X, self.P = self.X[k], self.P[k]
-        if self.mu is not None:
-            self.Xm, self.Pm, self.mu = self.Xm[k], self.Pm[k], self.mu[k]
-        self.meta = [self.meta[i] for i in k.tolist()]
+__all__ = ["Scan", "TrackMeta", "TrackerCore", "TrackerState"]
 
 
 class TrackerCore:
@@ -203,9 +120,9 @@ class TrackerCore:
             self._update_entity(st, scan, g, updated)
         for g in scan.groups:
             self._associate(st, scan, g, updated)
-        self._maintain(st, scan, updated)
+        maintain(cfg, st, scan, updated)
         if len(st.meta) > 1 and math.floor(scan.t / cfg.merge_period_s) != math.floor(st.t_prev / cfg.merge_period_s):
-            self._merge_duplicates(st)
+            merge_duplicates(st, self.gamma_merge)
         st.t_prev = scan.t
 
     # ------------------------------------------------------------------------------------- entities
@@ -281,7 +198,7 @@ class TrackerCore:
             gate = d2 <= gamma
             near = d2 <= self.gamma_init[kind]
             gated_any = near.any(axis=0)
-            ti, di = np.nonzero(gate)  # row-major: sorted by track row, like linear_sum_assignment
+            ti, di = gate.nonzero()  # row-major: sorted by track row, like linear_sum_assignment
             tl, dl = ti.tolist(), di.tolist()
             if tl:
                 # One GNN assignment. Costs d^2 + ln det S inside the gate, _BIG outside; tentative tracks
@@ -321,10 +238,10 @@ class TrackerCore:
         if gated_any is None:
             new = np.arange(M)
         else:
-            new = np.flatnonzero(~gated_any)
-            if assigned and len(new):
-                a = set(assigned)
-                new = np.array([j for j in new.tolist() if j not in a], dtype=int)
+            free = ~gated_any  # outside every track's init-exclusion gate ...
+            if assigned:
+                free[assigned] = False  # ... and not given to a track
+            new = free.nonzero()[0]
         if len(new):
             if hasattr(model, "initiate_batch"):
                 self._initiate_batch(st, scan, g, new)
@@ -393,7 +310,7 @@ class TrackerCore:
             meta = TrackMeta(tid, "tentative", None, t, t, sources=srcs, kinds=kinds, birth=birth, last=last)
             st.meta.append(meta)
             if g.attrs[j]:
-                _accumulate(meta, g.attrs[j])
+                accumulate(meta, g.attrs[j])
             st.changed.add(tid)
             st.log.append(("track_started", tid, t, f"track {tid} {text}"))
 
@@ -405,7 +322,7 @@ class TrackerCore:
         meta = TrackMeta(tid, status, g.entity, scan.t, scan.t, sources=srcs, kinds=frozenset((g.kind,)), birth=birth,
                          last=(scan.agent, scan.seq))
         st.meta.append(meta)
-        _accumulate(meta, g.attrs[j])
+        accumulate(meta, g.attrs[j])
         st.changed.add(tid)
         st.log.append(("track_started", tid, scan.t, f"track {tid} started from {scan.agent} ({g.kind})"))
         if status == "confirmed":
@@ -449,138 +366,12 @@ class TrackerCore:
         if attrs:
             thr = self.cfg.identify_score
             was = max((s[1] for s in m.speakers), default=-math.inf)
-            _accumulate(m, attrs)
+            accumulate(m, attrs)
             best = max(m.speakers, key=lambda s: s[3], default=None)  # most evidence
             if best is not None and was < thr <= max(s[1] for s in m.speakers):
                 st.log.append(("identified", m.id, scan.t, f"track {m.id} identified as {best[0]}"))
         st.changed.add(m.id)
 
-    # ---------------------------------------------------------------------------------- maintenance
-    def _maintain(self, st: TrackerState, scan: Scan, updated: set) -> None:
-        """Confirmation, coasting and deletion.
-
-        Tentative: M-of-N over the scans that carried detections (every sensor is assumed to cover the
-        site and to report all it sees in one Measurement; a sensor reporting one object per message
-        would starve tentative tracks); deleted after N such scans without M hits, or
-        ``tentative_delete_after_s`` without update. Established: coasting after
-        ``coast_after_s`` without update, deleted after ``delete_after_s``, or when fewer than
-        ``quality_min_updates`` updates fell in the last ``quality_window_s`` (tracks kept alive by clutter).
-        """
-        cfg = self.cfg
-        t = scan.t
-        mask_c = (1 << cfg.confirm_n) - 1
-        kq = cfg.quality_min_updates
-        keep = []
-        var = (st.P[:, 0, 0] + st.P[:, 1, 1]).tolist()  # var(x) + var(y) per row
-        vmax = cfg.max_position_var_m2
-        opportunity = bool(scan.groups)
-        confirm_m, confirm_n = cfg.confirm_m, cfg.confirm_n
-        t_del, t_coast, t_tent, t_ent = cfg.delete_after_s, cfg.coast_after_s, cfg.tentative_delete_after_s, cfg.entity_delete_after_s
-        wq = cfg.quality_window_s
-        for row, m in enumerate(st.meta):
-            status = m.status
-            if m.entity is not None:
-                dead = t - m.t_last > t_ent
-            elif status == "tentative":
-                if opportunity and m.t_start < t:
-                    m.hits = ((m.hits << 1) | (row in updated)) & mask_c
-                    m.n_opp += 1
-                if m.hits.bit_count() >= confirm_m:
-                    m.status = "confirmed"
-                    st.changed.add(m.id)
-                    st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
-                dead = (m.n_opp >= confirm_n and m.status == "tentative") or t - m.t_last > t_tent
-            else:
-                age = t - m.t_last
-                dead = age > t_del or (kq > 0 and len(m.recent) >= kq and t - m.recent[0] > wq)
-                if not dead:
-                    new_status = "coasting" if age > t_coast else "confirmed"
-                    if new_status != status:
-                        m.status = new_status
-                        st.changed.add(m.id)
-            if not dead and var[row] > vmax:
-                dead = True
-            if dead:
-                st.deleted.append((m, st.X[row].copy(), st.P[row].copy(), t))
-                if m.status != "tentative" or m.entity is not None:
-                    st.log.append(("track_lost", m.id, t, f"track {m.id} lost"))
-            else:
-                keep.append(row)
-        if len(keep) != len(st.meta):
-            st.keep_rows(np.array(keep, dtype=int))
-
-
     def _merge_duplicates(self, st: TrackerState) -> None:
-        """Delete the younger of two established intruder tracks that estimate the same target: position
-        and velocity difference inside the ``merge_probability`` chi-square gate of their summed covariance
-        (4 dof; the estimates' correlation is ignored, which makes the test stricter)."""
-        idx = [i for i, m in enumerate(st.meta) if m.entity is None and m.status != "tentative"]
-        if len(idx) < 2:
-            return
-        xy = st.X[:, 0:2].tolist()
-        vxy = np.stack([st.P[:, 0, 0], st.P[:, 1, 1]], axis=1).tolist()
-        # Cheap prefilters in plain floats: L1 distance < 3 m, and a necessary condition of the test,
-        # D_i^2 <= d^2 S_ii for each component (Cauchy-Schwarz; 1 % margin so rounding never drops a pair).
-        g = 1.01 * self.gamma_merge
-        pairs = []
-        for k, a in enumerate(idx):
-            (xa, ya), (va, wa) = xy[a], vxy[a]
-            for b in idx[k + 1 :]:
-                dx, dy = xy[b][0] - xa, xy[b][1] - ya
-                if abs(dx) + abs(dy) < 3.0 and dx * dx <= g * (va + vxy[b][0]) and dy * dy <= g * (wa + vxy[b][1]):
-                    pairs.append((a, b))
-        if not pairs:
-            return
-        i0, i1 = np.array(pairs).T
-        D = st.X[i1] - st.X[i0]  # (pairs, 4)
-        S = st.P[i0] + st.P[i1]
-        d2 = np.einsum("ki,ki->k", D, np.linalg.solve(S, D[..., None])[..., 0])
-        close = np.flatnonzero(d2 < self.gamma_merge)
-        if not len(close):
-            return
-        drop = set()
-        for k in close.tolist():
-            a, b = st.meta[pairs[k][0]], st.meta[pairs[k][1]]
-            if a.id in drop or b.id in drop:
-                continue
-            younger = b if (b.t_start, b.id) > (a.t_start, a.id) else a
-            older = a if younger is b else b
-            older.sources = older.sources | younger.sources
-            drop.add(younger.id)
-        keep = []
-        for row, m in enumerate(st.meta):
-            if m.id in drop:
-                st.deleted.append((m, st.X[row].copy(), st.P[row].copy(), st.t))
-                st.log.append(("track_lost", m.id, st.t, f"track {m.id} merged into a duplicate"))
-            else:
-                keep.append(row)
-        st.keep_rows(np.array(keep, dtype=int))
-
-
-def _accumulate(m: TrackMeta, attrs: dict) -> None:
-    """Fold detection attributes into the track: running mean of the three principal colours (slot-wise);
-    per speaker label the best score, the count and the sum of scores (the label with the largest sum is
-    the track's speaker)."""
-    cols = attrs.get("colours")
-    if cols is not None:
-        try:
-            c = tuple(tuple(float(v) for v in col[:3]) for col in cols[:3])
-            if len(c) == 3 and all(len(v) == 3 and all(math.isfinite(u) for u in v) for v in c):
-                n = m.n_colours + 1
-                if m.colours is None:
-                    m.colours = c
-                else:
-                    m.colours = tuple(
-                        tuple(o + (u - o) / n for o, u in zip(old, new)) for old, new in zip(m.colours, c)
-                    )
-                m.n_colours = n
-        except (TypeError, ValueError):
-            pass
-    spk = attrs.get("speaker")
-    if isinstance(spk, str) and spk:
-        score = attrs.get("speaker_score", 0.0)
-        score = float(score) if isinstance(score, (int, float)) and math.isfinite(score) else 0.0
-        d = {s[0]: s[1:] for s in m.speakers}
-        best, n, total = d.get(spk, (-math.inf, 0, 0.0))
-        d[spk] = (max(best, score), n + 1, total + score)
-        m.speakers = tuple(sorted((k, *v) for k, v in d.items()))
+        """:func:`fusion_server.maintenance.merge_duplicates` with this tracker's gate."""
+        merge_duplicates(st, self.gamma_merge)

@@ -21,7 +21,14 @@ Contestants:
   scans in arrival order, late data applied as if current (the robot_localization default).
 
 Accuracy with our scorer (GOSPA checked against Stone Soup's GOSPAMetric in tests/fusion): GOSPA mean,
-mean RMSE, track switches, average position NEES; fused RMSE vs the best single sensor alone (ours).
+mean RMSE, track switches, average position NEES (one run, P propagated with the CV Q over the track's age);
+fused RMSE vs the best single sensor alone (ours).
+
+NEES consistency (``--nees-seeds N``, default 5): per-run average NEES of ours over N independent seeds and the
+95 % interval of their mean from the between-run spread (fusion_server.score.nees_interval_over_runs; samples
+along one run are correlated, so the chi-square interval of all samples as if independent is far too narrow),
+(a) on truth drawn from the tracker's own CV continuous white-noise model (scenario.cv_paths, same q in generator
+and tracker: here a NEES outside the interval means a wrong P), (b) on the walkers (not CV: reported only).
 
     python tests/benchmarks/bench_fusion.py [--duration-s 30] [--seed 1] [--bus]
 
@@ -199,11 +206,34 @@ def mean_rmse(res) -> float:
     return float(np.mean(v)) if v else float("nan")
 
 
-def nees_interval(res) -> tuple[float, float]:
-    """95 % interval of the mean of K independent chi2(2) samples (samples in time are correlated, so the
-    true interval is wider; we print it as the usual yardstick)."""
-    k = max(res["nees_count"], 1)
-    return chi2.ppf(0.025, 2 * k) / k, chi2.ppf(0.975, 2 * k) / k
+def nees_over_seeds(seeds, duration_s: float, consistent: bool) -> tuple[list[float], dict]:
+    """Per-run average position NEES of ours (per arrival) over independent seeded runs, and the 95 %
+    acceptance interval of their mean (fusion_server.score.nees_interval_over_runs: between-run spread,
+    because samples along one run are correlated).
+
+    consistent=True: truth drawn from the tracker's own model (CV, continuous white-noise acceleration,
+    q = CV_Q_M2PS3 for generator and tracker, start velocity from the initiation prior, 40 m site), same
+    sensors / clutter / late delivery. consistent=False: the benchmark's walkers (10 targets, 20 m site) with
+    the default tracker."""
+    from fusion_server.scenario import cv_paths
+    from fusion_server.score import nees_interval_over_runs
+
+    means = []
+    for seed in seeds:
+        if consistent:
+            cfg = TrackerConfig(q_m2ps3=CV_Q_M2PS3)
+            paths = cv_paths(10, duration_s, np.random.default_rng(1000 + seed), CV_Q_M2PS3,
+                             cfg.init_speed_sigma_mps, site_m=(40.0, 40.0))
+            sc = generate(duration_s=duration_s, seed=seed, paths=paths, site_m=(40.0, 40.0))
+        else:
+            cfg = TrackerConfig()
+            sc = generate(10, duration_s, seed=seed)
+        out, _, _ = run_ours(sc.measurements, cfg=cfg)
+        means.append(score(sc.truth, out, q_m2ps3=cfg.q_m2ps3)["nees_mean"])
+    return means, nees_interval_over_runs(means, dof=2)
+
+
+CV_Q_M2PS3 = 0.1  # the CV-consistent NEES scenario (tests/fusion/test_fusion_nees.py uses the same)
 
 
 def bench_bus(duration_s: float = 8.0, rate_hz: float = 1000.0) -> dict:
@@ -300,6 +330,7 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=10)
     ap.add_argument("--bus", action="store_true", help="also measure latency over a real router (1,000 meas/s)")
     ap.add_argument("--no-stonesoup", action="store_true")
+    ap.add_argument("--nees-seeds", type=int, default=5, help="independent seeded runs for the NEES intervals")
     ap.add_argument("--repeat", type=int, default=3,
                     help="runs of ours and of the filterpy loop; the fastest is reported (Stone Soup runs once: ~10 s)")
     args = ap.parse_args(argv)
@@ -321,19 +352,19 @@ def main(argv=None) -> int:
         return min((fn() for _ in range(max(1, args.repeat))), key=lambda res: res[1])
 
     out, cpu, f = best(lambda: run_ours(ms))
-    r_ours = score(sc.truth, out)
+    r_ours = score(sc.truth, out, q_m2ps3=Q)
     rows.append(("ours (exact OOSM, per arrival)", n / cpu, r_ours))
     c = f.counters()
     out_b, cpu_b, _ = best(lambda: run_ours(ms, 0.02, sc.arrival_s))
-    rows.append(("ours (exact OOSM, 20 ms batches)", n / cpu_b, score(sc.truth, out_b)))
+    rows.append(("ours (exact OOSM, 20 ms batches)", n / cpu_b, score(sc.truth, out_b, q_m2ps3=Q)))
     out_i, cpu_i, _ = best(lambda: run_ours(ms, cfg=TrackerConfig(motion="imm")))
-    rows.append(("ours (IMM CV+NCP, per arrival)", n / cpu_i, score(sc.truth, out_i)))
+    rows.append(("ours (IMM CV+NCP, per arrival)", n / cpu_i, score(sc.truth, out_i, q_m2ps3=Q)))
     if not args.no_stonesoup:
         out_s, cpu_s = run_stonesoup(ms)
-        rows.append(("Stone Soup MultiTargetTracker (time-sorted)", n / cpu_s, score(sc.truth, out_s)))
+        rows.append(("Stone Soup MultiTargetTracker (time-sorted)", n / cpu_s, score(sc.truth, out_s, q_m2ps3=Q)))
     out_f, cpu_f = best(lambda: run_filterpy(sc))
     n_f = sum(1 for k, v in sc.det_truth.items() if v is not None)
-    rows.append(("filterpy loop (oracle assoc., late as current)", n_f / cpu_f, score(sc.truth, out_f)))
+    rows.append(("filterpy loop (oracle assoc., late as current)", n_f / cpu_f, score(sc.truth, out_f, q_m2ps3=Q)))
 
     print(f"\nours: {c['late']} late scans re-run exactly ({c['rollbacks']} rollbacks, {c['replayed']} scans "
           f"re-processed), {c['too_late']} too late\n")
@@ -360,9 +391,20 @@ def main(argv=None) -> int:
     print("\nsingle sensor alone (ours): " + ", ".join(f"{a} RMSE {v:.3f} m" for a, v in singles))
     ratio = mean_rmse(r_ours) / best[1]
     print(f"fused RMSE / best single ({best[0]}) = {ratio:.2f}   (target <= 0.90)")
-    lo, hi = nees_interval(r_ours)
-    print(f"average position NEES {r_ours['nees_mean']:.2f} (2 dof); 95 % interval for the mean of "
-          f"{r_ours['nees_count']} independent samples [{lo:.2f}, {hi:.2f}]")
+    seeds = list(range(args.seed, args.seed + args.nees_seeds))
+    print(f"\naverage position NEES (2 dof) of ours, per-run averages over seeds {seeds[0]}..{seeds[-1]}; "
+          f"95 % interval of the mean from the between-run spread (samples within a run are correlated):")
+    for label, consistent, dur in (("CV-consistent truth (q 0.1 m^2/s^3 = tracker q, 40 m site), 20 s", True, 20.0),
+                                   (f"walkers (tracker q {Q:g}; truth is not CV: see below), {args.duration_s:g} s",
+                                    False, args.duration_s)):
+        means, iv = nees_over_seeds(seeds, dur, consistent)
+        verdict = "inside" if iv["inside"] else ("below: conservative" if iv["mean"] < iv["lo"] else "above: optimistic")
+        print(f"  {label:<62s} mean {iv['mean']:.3f}  interval [{iv['lo']:.3f}, {iv['hi']:.3f}]  {verdict}   "
+              f"runs: {', '.join(f'{v:.3f}' for v in means)}")
+    print("  walkers are not the tracker's model: constant 1.3 m/s with a Brownian heading (0.6 rad/sqrt(s)) and\n"
+          "  steering back from the walls, so their acceleration is lateral only (PSD v^2 0.36 = 0.61 m^2/s^3 across\n"
+          f"  the path, 0 along it) against the model's isotropic {Q:g}: too loose along, too tight across; the\n"
+          "  2-dof average mixes both, so it is reported, not a test of P (the CV-consistent row is the test).")
     print(f"throughput floor 20,000 meas/s: per arrival {rows[0][1]:.0f}, batched {rows[1][1]:.0f} "
           f"(1-min load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at end, {os.cpu_count()} cores)")
     if args.bus:
