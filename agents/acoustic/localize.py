@@ -15,7 +15,9 @@ Why all pairs by default: in reverberant simulations the 8 disjoint pairs of Tab
 16 microphones bring it to SRP-PHAT's level (tests/benchmarks/bench_acoustic.py, column ours-8).
 
 ``Localizer`` is the thin stateful wrapper (noise floor, frame remainder, pending window, last
-bearing); ``localize_frames`` is the pure per-localization function.
+bearing); ``localize_frames`` is the pure per-localization function. The Localizer stamps each fix
+with the time its averaged bearing belongs to and adds the source's bearing motion over the window
+to R (agents/acoustic/timing.py); blocks after a gap in capture time restart the framing.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_se
 from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
 from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steered_response
 from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
+from agents.acoustic.timing import add_bearing_var, bearing_rate, motion_bearing_var, window_time
 
 
 class LocalizerConfig(BaseModel):
@@ -76,6 +79,17 @@ class LocalizerConfig(BaseModel):
     range_min_m: float = Field(0.5, gt=0.0, description="lower bound on source range (m)")
     range_max_m: float = Field(15.0, gt=0.0, description="upper bound on source range (m)")
     source_height_m: float = Field(1.5, ge=0.0, le=5.0, description="assumed emitter height, speech (m)")
+    rate_max_age_s: float = Field(1.0, ge=0.0, description="a fix younger than this gives the bearing rate "
+                                  "for the motion term of the next one (timing.py)")
+    bearing_rate_prior_dps: float = Field(10.0, ge=0.0, description="bearing rate assumed without a recent fix "
+                                          "(deg/s): a walker at 1.3 m/s, 4-7 m away")
+    max_block_gap_s: float = Field(0.005, gt=0.0, description="a block whose capture time is off the "
+                                   "buffered stream's end by more than this restarts framing (s)")
+    stamp_sigma_s: float = Field(0.015, ge=0.0, le=1.0, description="std of the stamp against the emission "
+                                 "time: propagation r/c (3-15 ms in a room) and onset picking (s)")
+    motion_spread_factor: float = Field(1.0, ge=0.0, le=3.0, description="bearing std from motion = factor "
+                                        "x rate x time spread of the window (1: the bearings mixed in the window)")
+    max_bearing_rate_dps: float = Field(90.0, gt=0.0, description="cap on the measured bearing rate (deg/s)")
     impulsive_height_m: float = Field(0.0, ge=0.0, le=5.0, description="assumed height of impulsive sounds, footsteps (m)")
     impulsive_max_frames: int = Field(0, ge=0, description="segments of at most this many active frames are impulsive; 0 = off")
 
@@ -257,6 +271,13 @@ def localize_frames(
     return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
 
 
+def _fix_bearing(fix: Fix, array: ArrayConfig) -> float:
+    """Sensor-frame bearing (rad) of a fix of either kind."""
+    if fix.kind == "bearing":
+        return float(fix.z[0])
+    return float(np.arctan2(*(site_to_sensor(fix.z, array))[::-1]))
+
+
 class Localizer:
     """Streaming localization: feed blocks in capture order, get fixes (state across blocks)."""
 
@@ -276,6 +297,7 @@ class Localizer:
         self.floor = NoiseFloor(threshold_db=self.cfg.threshold_db, frame_s=self.hop / self.fs)
         self._buf = np.zeros((array.n_mics, 0), dtype=np.float32)
         self._buf_t: float | None = None
+        self._end_t = 0.0  # capture time expected for the next block
         self._pending: list[tuple[float, float, np.ndarray]] = []
         self._pend_seg = -1
         self._win_t0 = 0.0
@@ -285,19 +307,31 @@ class Localizer:
         self.frames_active = 0
         self.fixes = 0
         self.rejected = 0
+        self.gaps = 0
 
     def _emit(self, items) -> Fix | None:
         frames = np.stack([f for _, _, f in items])
-        t = items[0][0]
+        t, sigma_t = window_time(np.array([t for t, _, _ in items]), frames, self.fs,
+                                 (self.cfg.band_low_hz, self.cfg.band_high_hz), self.cfg.rho)
         hint = self._last_bearing if t - self._last_t <= self.cfg.hint_max_age_s else None
         fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint)
         if fix is None:
             self.rejected += 1
+            return None
+        self.fixes += 1
+        theta = _fix_bearing(fix, self.array)
+        c = self.cfg
+        if t - self._last_t <= c.rate_max_age_s:
+            rate = bearing_rate(theta, t, self._last_bearing, self._last_t, np.deg2rad(c.max_bearing_rate_dps))
         else:
-            self.fixes += 1
-            self._last_t = t
-            self._last_bearing = float(fix.z[0]) if fix.kind == "bearing" else float(
-                np.arctan2(*(site_to_sensor(fix.z, self.array))[::-1]))
+            rate = np.deg2rad(c.bearing_rate_prior_dps)
+        var = motion_bearing_var(c.motion_spread_factor * rate, float(np.hypot(sigma_t, c.stamp_sigma_s)))
+        fix.R = add_bearing_var(fix.kind, fix.z, fix.R, np.array([self.array.x_m, self.array.y_m]), var)
+        fix.attrs["t_spread_s"] = round(sigma_t, 4)
+        fix.attrs["bearing_rate_dps"] = round(float(np.rad2deg(rate)), 2)
+        fix.attrs["bearing_std_rad"] = float(np.sqrt(fix.attrs["bearing_std_rad"] ** 2 + var))
+        self._last_t = t
+        self._last_bearing = theta
         return fix
 
     def _flush(self) -> list[Fix]:
@@ -316,11 +350,18 @@ class Localizer:
         """block: (n_mics, n) microphone-ordered float; t_capture: time of its first sample (s)."""
         if block.ndim != 2 or block.shape[0] != self.array.n_mics:
             raise ValueError(f"block: shape {block.shape}, expected ({self.array.n_mics}, n)")
-        if self._buf_t is None or self._buf.shape[1] == 0:
-            self._buf_t = t_capture - self._buf.shape[1] / self.fs
-        self._buf = np.concatenate([self._buf, block.astype(np.float32)], axis=1)
-        n_frames = max(0, (self._buf.shape[1] - self.N) // self.hop + 1)
         out: list[Fix] = []
+        if self._buf_t is not None and abs(t_capture - self._end_t) > self.cfg.max_block_gap_s:
+            # dropped or late audio (overloaded source, clock step): no frame or window spans it
+            self.gaps += 1
+            out += self._flush()
+            self._pend_seg = -1
+            self._buf = self._buf[:, :0]
+        if self._buf_t is None or self._buf.shape[1] == 0:
+            self._buf_t = t_capture
+        self._buf = np.concatenate([self._buf, block.astype(np.float32)], axis=1)
+        self._end_t = t_capture + block.shape[1] / self.fs
+        n_frames = max(0, (self._buf.shape[1] - self.N) // self.hop + 1)
         if n_frames == 0:
             return out
         idx = np.arange(self.N)[None, :] + self.hop * np.arange(n_frames)[:, None]

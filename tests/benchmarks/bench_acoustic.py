@@ -1,6 +1,7 @@
 """Acoustic localization benchmark (issue 5) and simulator rendering speed (issue 4).
 
     OMP_NUM_THREADS=1 python tests/benchmarks/bench_acoustic.py [--quick] [--nn] [--scenes N]
+    OMP_NUM_THREADS=1 python tests/benchmarks/bench_acoustic.py --fusion [--seeds 0,1,2]
 
 Rendered scenes (shoebox 8 x 6 x 2.8 m, array at (3.0, 2.5), RT60 0.2/0.4/0.6 s, diffuse noise at
 SNR 20/10/5 dB measured on the reverberant source at the microphones, speech and footsteps,
@@ -14,6 +15,14 @@ Reported: bearing error mean / p90 (deg), position error of published 'position'
 the range estimate of every fix (m), NEES of what we publish, and CPU real-time factor on one core
 (32 channels, 16 kHz; process time, so a loaded machine does not distort it) vs pra SRP.
 Also: render time per scenario second for the shipped scenarios (agents/sim/acoustics.py).
+
+--fusion: two arrays through the fusion server. Scenario two_arrays (arrays 4.5 m apart, one
+walker talking every 7 s and stepping, RT60 0.45 s, SNR 25 dB); each array's measurements from the
+live agent's path (agents/acoustic/simrun.py: sim source -> Localizer -> Measurements), merged
+in time order, replayed through fusion_server.replay (default TrackerConfig), scored against the
+World's truth at 10 Hz: mean position error of the fused track at truth times where a confirmed
+track is within 2 m (coverage shown), the fusion scorer's RMSE and track NEES, and side by side the
+filter-free baseline (intersection of near-simultaneous bearing pairs of the two arrays).
 """
 
 from __future__ import annotations
@@ -164,13 +173,39 @@ def render_speed(scenarios, seconds: float):
     return rows
 
 
+def fusion_table(seeds: list[int]) -> int:
+    import tempfile
+
+    from agents.acoustic.simrun import two_array_fusion
+
+    print("two arrays through the fusion server (scenario two_arrays):")
+    print(f"{'seed':>4} {'meas':>5} | {'fused mean':>10} {'median':>7} {'p90':>6} {'covered':>9} {'RMSE':>6} "
+          f"{'trk NEES':>8} | {'pair-triangulation mean':>23} {'n':>4}")
+    means = []
+    with tempfile.TemporaryDirectory() as td:
+        for seed in seeds:
+            r = two_array_fusion("two_arrays", seed, Path(td) / f"s{seed}")
+            f, sc, tri = r["fused"], r["score"], r["triangulation"]
+            means.append(f["mean_m"])
+            print(f"{seed:>4} {r['n_measurements']:>5} | {f['mean_m']:10.3f} {f['median_m']:7.3f} {f['p90_m']:6.3f} "
+                  f"{f['covered']:>4}/{f['n']:<4} {sc['rmse_m'].get('p1', float('nan')):6.3f} {sc['nees_mean']:8.2f} | "
+                  f"{tri['mean_m']:23.3f} {tri['n']:>4}")
+    m = float(np.mean(means))
+    print(f"fused-track mean position error over seeds: {m:.3f} m (floor <= 0.15)  {'PASS' if m <= 0.15 else 'FAIL'}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 scenes per condition, 4 conditions, short render check")
     ap.add_argument("--scenes", type=int, default=None, help="source positions per condition")
     ap.add_argument("--nn", default=None, metavar="MODEL.npz", help="also evaluate a trained NN model (dps acoustic train)")
     ap.add_argument("--no-render", action="store_true", help="skip the scenario render-speed table")
+    ap.add_argument("--fusion", action="store_true", help="only the two-array fusion table (scenario two_arrays)")
+    ap.add_argument("--seeds", default="0,1,2", help="--fusion: comma-separated world seeds")
     args = ap.parse_args(argv)
+    if args.fusion:
+        return fusion_table([int(v) for v in args.seeds.split(",")])
     n_sc = args.scenes or (2 if args.quick else 6)
     conds = [(rt, snr, k) for rt in (0.2, 0.4, 0.6) for snr in (20, 10, 5) for k in ("speech", "footsteps")]
     if args.quick:
