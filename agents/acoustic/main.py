@@ -11,7 +11,8 @@ Config (``AcousticAgentConfig``, a NodeConfig):
     localizer: {method: geometric, frame_strategy: average, window_s: 0.5}
 
 Every localization window becomes one Measurement on ``dps/<site>/meas/<agent_id>`` stamped with the
-capture time of its first frame, NTP-corrected (local-clock sources). The status carries block,
+capture time the window's bearing belongs to (its in-band power-weighted mean time, timing.py),
+NTP-corrected (local-clock sources); a moving source's spread over the window is in R. The status carries block,
 frame and measurement rates and the localizer counters.
 """
 
@@ -27,6 +28,7 @@ from pydantic import Field
 from agents.acoustic.array import ArrayConfig
 from agents.acoustic.localize import Localizer, LocalizerConfig
 from agents.acoustic.sources import DeviceSourceConfig, FileSourceConfig, SourceError
+from agents.acoustic.track_audio import TrackAudioConfig, open_track_audio, publish_block
 from agents.sim.source import SimSourceConfig
 from common.node import NodeConfig
 
@@ -42,6 +44,9 @@ class AcousticAgentConfig(NodeConfig):
     array: ArrayConfig | None = Field(None, description="array geometry/pose (file and device sources)")
     localizer: LocalizerConfig = Field(default_factory=LocalizerConfig)
     block_len: int = Field(1024, ge=256, le=65536, description="samples per source block")
+    beamform: bool = Field(True, description="MVDR beams toward the fused tracks, AudioChunks on the audio key")
+    speaker_db: str | None = Field(None, description="speaker database directory (None = no identification)")
+    track_audio: TrackAudioConfig = Field(default_factory=TrackAudioConfig)
 
 
 def open_source(cfg: AcousticAgentConfig):
@@ -79,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         source, local_clock = open_source(cfg)
         array = source.array
         loc = Localizer(array, cfg.localizer)
+        ta = open_track_audio(cfg, array)  # None when beamform is off
     except (SourceError, ValueError) as exc:
         print(f"acoustic agent {cfg.agent_id}: {exc}", file=sys.stderr)
         return 2
@@ -87,7 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         node.status_extra = lambda: {
             "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
             "frames_active": loc.frames_active, "fixes": loc.fixes, "incoherent": loc.rejected,
+            **({"track_audio": dict(ta.counters)} if ta is not None else {}),
         }
+        if ta is not None:
+            from common.messages import Track
+
+            node.subscribe(node.keys.tracks, ta.update_track, Track)
         key = node.keys.measurement(cfg.agent_id)
         while not node.stop_event.is_set():
             try:
@@ -105,14 +116,21 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as exc:
                 node.reject("bad_block", str(exc))
                 continue
+            if ta is not None:
+                publish_block(ta, node, x, t_cap)
             for f in fixes:
                 seq += 1
-                node.publish(key, fix_to_measurement(f, array, cfg.agent_id, seq))
+                m = fix_to_measurement(f, array, cfg.agent_id, seq)
+                if ta is not None:
+                    ta.attach(m)
+                node.publish(key, m)
                 node.rates.tick("measurements")
         for f in loc.finish():
             seq += 1
             node.publish(key, fix_to_measurement(f, array, cfg.agent_id, seq))
         source.close()
+        if ta is not None:
+            ta.close()
     return 0
 
 

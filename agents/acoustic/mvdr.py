@@ -136,16 +136,44 @@ def mvdr_weights(Rn: np.ndarray, d: np.ndarray, loading: float = DEFAULT_LOADING
     F, M = d.shape
     if Rn.shape != (F, M, M):
         raise ValueError(f"Rn has shape {Rn.shape}, expected {(F, M, M)} to match d")
+    R, power = _loaded(Rn, loading)
+    Rinv_d = np.linalg.solve(R, d[:, :, None])[:, :, 0]             # R^-1 d
+    return _normalise(Rinv_d, d, power)
+
+
+def _loaded(Rn: np.ndarray, loading: float) -> tuple[np.ndarray, np.ndarray]:
+    """``R = Rn + loading tr(Rn)/M I`` ``(F, M, M)`` and the mean noise power per bin ``(F,)``."""
+    M = Rn.shape[-1]
     power = np.real(np.trace(Rn, axis1=1, axis2=2)) / M           # (F,)
     eps = np.finfo(float).tiny
-    R = Rn + (loading * power + eps)[:, None, None] * np.eye(M)[None]
-    Rinv_d = np.linalg.solve(R, d[:, :, None])[:, :, 0]             # R^-1 d
+    return Rn + (loading * power + eps)[:, None, None] * np.eye(M)[None], power
+
+
+def _normalise(Rinv_d: np.ndarray, d: np.ndarray, power: np.ndarray) -> np.ndarray:
+    """``w = R^-1 d / (d^H R^-1 d)``; delay-and-sum in bins without noise power or non-finite weights."""
     denom = np.einsum("fm,fm->f", d.conj(), Rinv_d)                 # d^H R^-1 d
-    w = Rinv_d / denom[:, None]
+    with np.errstate(all="ignore"):
+        w = Rinv_d / denom[:, None]
     bad = ~np.isfinite(w).all(axis=1) | (power <= 0)
     if np.any(bad):
         w[bad] = das_weights(d[bad])
     return w
+
+
+def loaded_inverse(Rn: np.ndarray, loading: float = DEFAULT_LOADING) -> tuple[np.ndarray, np.ndarray]:
+    """``(R^-1 (F, M, M), power (F,))`` of the loaded covariance of :func:`mvdr_weights`, to steer
+    many times with one inversion (:func:`mvdr_weights_inv`)."""
+    R, power = _loaded(np.asarray(Rn, dtype=complex), loading)
+    try:
+        return np.linalg.inv(R), power
+    except np.linalg.LinAlgError:
+        return np.full_like(R, np.nan), power
+
+
+def mvdr_weights_inv(Rinv: np.ndarray, power: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """MVDR weights (002 Eq. 7) from a precomputed :func:`loaded_inverse`; equals :func:`mvdr_weights`."""
+    d = np.asarray(d, dtype=complex)
+    return _normalise(np.einsum("fmn,fn->fm", Rinv, d), d, power)
 
 
 # ----------------------------------------------------------------------------------- covariance
@@ -271,9 +299,22 @@ class StreamingBeamformer:
         self.w = np.zeros((self.n_fft // 2 + 1, M), dtype=complex)
         self.w[:, 0] = 1.0                                   # reference mic until steered
         self.d: np.ndarray | None = None
-        self.Rn = np.zeros((self.n_fft // 2 + 1, M, M), dtype=complex)
+        self._Rn = np.zeros((self.n_fft // 2 + 1, M, M), dtype=complex)
+        self._Rinv = None                                    # cached loaded inverse of Rn
+        self._steered_since_update = False
         self.n_noise_frames = 0.0
         self.reset()
+
+    @property
+    def Rn(self) -> np.ndarray:
+        """Noise/interference covariance ``(F, M, M)`` (setting it invalidates the cached inverse)."""
+        return self._Rn
+
+    @Rn.setter
+    def Rn(self, value: np.ndarray) -> None:
+        self._Rn = np.asarray(value, dtype=complex)
+        self._Rinv = None
+        self._steered_since_update = False
 
     def reset(self) -> None:
         """Forget the signal history (not the weights or noise covariance)."""
@@ -295,7 +336,13 @@ class StreamingBeamformer:
         if method == "das" or self.n_noise_frames == 0:
             self.w = das_weights(self.d)
         else:
-            self.w = mvdr_weights(self.Rn, self.d, self.loading)
+            if self._Rinv is None and not self._steered_since_update:
+                self.w = mvdr_weights(self._Rn, self.d, self.loading)   # Rn still changing: one solve
+            else:                                         # Rn settled: invert once, then matvecs
+                if self._Rinv is None:
+                    self._Rinv = loaded_inverse(self._Rn, self.loading)
+                self.w = mvdr_weights_inv(*self._Rinv, self.d)
+            self._steered_since_update = True
 
     def process(self, block: np.ndarray, target_silent: bool = False) -> np.ndarray:
         """Feed ``(M, L)`` samples; return the completed output samples ``(K,)``."""
@@ -338,7 +385,8 @@ class StreamingBeamformer:
     def _accumulate_noise(self, Y: np.ndarray) -> None:
         """Exponentially weighted mean of ``Y Y^H`` over target-silent frames (``forget`` per frame)."""
         T = Y.shape[2]
-        R = np.einsum("mft,nft->fmn", Y, Y.conj()) / T
+        Yf = Y.transpose(1, 0, 2)                                             # (F, M, T)
+        R = Yf @ Yf.conj().transpose(0, 2, 1) / T
         a = self.forget ** T if self.n_noise_frames else 0.0
         self.Rn = a * self.Rn + (1.0 - a) * R
         self.n_noise_frames = a * self.n_noise_frames + T

@@ -371,17 +371,26 @@ class TrackListener:
         self.fs_hz = int(fs_hz)
         self.stream = SpeakerStream(identify, fs_hz, window_s, hop_s) if identify is not None else None
 
+    def reset(self) -> None:
+        """Forget the signal history (e.g. after dropped audio); keep weights, noise covariance, label."""
+        self.beam.reset()
+        if self.stream is not None:
+            self.stream._buf = np.zeros(0)
+            self.stream._since = 0
+
     def set_noise_covariance(self, Rn: np.ndarray) -> None:
         """Use a known noise/interference covariance ``(F, M, M)`` (e.g. from the localizer)."""
         self.beam.Rn = np.asarray(Rn, dtype=complex)
         self.beam.n_noise_frames = float("inf")
 
-    def process(self, block: np.ndarray, src_xy, target_silent: bool = False) -> ListenResult:
+    def process(self, block: np.ndarray, src_xy, target_silent: bool = False, steer: bool = True) -> ListenResult:
         """Feed ``(M, L)`` samples with the track position ``src_xy`` (m, site frame) at that time.
 
         target_silent: the block holds no target speech (its frames update the noise covariance).
+        steer: recompute the weights for ``src_xy`` (False keeps the previous beam, to save CPU).
         """
-        self.beam.steer(np.asarray(src_xy, dtype=float), "mvdr")
+        if steer or self.beam.d is None:
+            self.beam.steer(np.asarray(src_xy, dtype=float), "mvdr")
         y = self.beam.process(block, target_silent=target_silent)
         ident = self.stream.push(y) if (self.stream is not None and y.size) else None
         return ListenResult(y, ident)

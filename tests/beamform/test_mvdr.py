@@ -179,3 +179,17 @@ def test_bad_shapes_raise_clear_errors():
         B.beamform_to_point(np.zeros((4, 1000)), FS, mic, (1.0, 1.0), method="music")
     with pytest.raises(ValueError, match="block"):
         B.StreamingBeamformer(mic, FS).process(np.zeros((3, 10)))
+
+
+def test_cached_inverse_weights_equal_direct_solve():
+    """mvdr_weights_inv (one inversion, many steerings) == mvdr_weights (a solve per steering)."""
+    rng = np.random.default_rng(7)
+    F, M, T = 33, 8, 50
+    Y = rng.standard_normal((F, M, T)) + 1j * rng.standard_normal((F, M, T))
+    Rn = Y @ Y.conj().transpose(0, 2, 1) / T
+    Rn[0] = 0.0                                        # a bin without noise power -> delay-and-sum
+    d = np.exp(1j * rng.uniform(-np.pi, np.pi, (F, M)))
+    w_ref = B.mvdr_weights(Rn, d, 0.1)
+    w = B.mvdr_weights_inv(*B.loaded_inverse(Rn, 0.1), d)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(w[0], B.das_weights(d[:1])[0], rtol=1e-12)
