@@ -20,9 +20,14 @@ def write_config(path: Path, agent_id: str, bus: dict, **extra) -> Path:
     return path
 
 
+#: every probe started by a test; tests/spine/conftest.py stops what a failing test left running
+STARTED: list[subprocess.Popen] = []
+
+
 def start_probe(cfg: Path, mode: str, *args: str) -> subprocess.Popen:
     proc = spawn(["-m", "tests.spine.probe_agent", "--config", str(cfg), "--mode", mode, *args],
                  stdout=subprocess.PIPE, text=True)
+    STARTED.append(proc)
     line = proc.stdout.readline()
     assert line.strip() == "ready", f"probe did not start: {line!r}"
     return proc

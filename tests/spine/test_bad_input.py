@@ -55,8 +55,8 @@ def bad_payloads() -> list[tuple[str, bytes]]:
 def test_every_bad_payload_is_counted_by_reason_and_good_ones_all_arrive(router, tmp_path):
     out = tmp_path / "rx.jsonl"
     cfg = write_config(tmp_path / "rx.yaml", "rx", router.bus(), status_period_s=0.2)
+    bad = bad_payloads()  # before the receiver starts, so a failure here leaves no process behind
     rx = start_probe(cfg, "receive", "--out", str(out))
-    bad = bad_payloads()
     try:
         with bus_session(router) as s:
             status = Collector(s, "dps/test/status/rx")
