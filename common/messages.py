@@ -13,7 +13,6 @@ Conventions (documented in full in ``common/PROTOCOL.md``):
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -81,13 +80,6 @@ class Track:
     sources: list[str] = field(default_factory=list)
     attrs: dict[str, Any] = field(default_factory=dict)
     entity: str | None = None
-
-
-@dataclass
-class RejectCounts:
-    """Helper view: rejected messages by reason (also carried as a plain dict in AgentStatus)."""
-
-    counts: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -211,7 +203,3 @@ MESSAGE_TYPES: dict[str, type] = {
     for cls in (Measurement, Track, AgentStatus, Event, RobotCommand, RobotReply, GroundTruth, Image, AudioChunk)
 }
 
-
-def is_message(obj: Any) -> bool:
-    """True when ``obj`` is an instance of a top-level message type."""
-    return dataclasses.is_dataclass(obj) and type(obj).__name__ in MESSAGE_TYPES
