@@ -203,13 +203,16 @@ def run(args: argparse.Namespace) -> int:
         round_no = 0
         launcher.start(sim(t0, round_no))
         if not args.headless:
+            web_port = free_port(args.port)
+            if web_port != args.port:
+                print(f"  (port {args.port} is busy: the monitor uses {web_port})", flush=True)
             launcher.start(Component(
                 "monitor", "fusion_server.monitor.server",
-                ["monitor", "--port", str(args.port), "--bind", args.bind],
+                ["monitor", "--port", str(web_port), "--bind", args.bind],
                 config={"agent_id": "monitor", "site": SITE, "bus": bus, "clock": clock,
                         "site_plan": _scenario_file(args.scenario),
                         "operators": [{"name": "demo", "token": token}]},
-                where=f"http://{args.bind}:{args.port}",
+                where=f"http://{args.bind}:{web_port}",
             ))
         from common.bus import BusConfig
         from common.clock import ClockConfig
@@ -222,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
             node.subscribe(node.keys.truth, rec.on_truth, GroundTruth)
             node.subscribe(node.keys.tracks, rec.on_track, Track)
             if not args.headless:
-                print(f"open http://{args.bind}:{args.port} in a browser (operator token: {token}); "
+                print(f"open http://{args.bind}:{web_port} in a browser (operator token: {token}); "
                       "Ctrl-C stops everything", flush=True)
             deadline = time.monotonic() + args.duration if args.duration else None
             while not stop.wait(0.5):
