@@ -80,6 +80,36 @@ def update_batch(
     return Xn, 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
 
 
+def update_iterated_batch(
+    X: np.ndarray, P: np.ndarray, Z: np.ndarray, R: np.ndarray, h, residual, n_iter: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iterated EKF update of K pairs (Gauss-Newton on the MAP cost; Bell & Cathey 1993), 002 Sec. 5.
+
+    X (K, n), P (K, n, n) prior; Z (K, d), R (K, d, d); ``h(X) -> (zhat (K, d), H (K, d, n))`` the
+    measurement function and its Jacobian; ``residual(z, zhat)`` (angles wrapped). Iterates::
+
+        nu_i = r(z, h(x_i)) - H_i (x0 - x_i),   x_{i+1} = x0 + K_i nu_i,   K_i = P H_i' (H_i P H_i' + R)^-1
+
+    ``n_iter`` linearisations (1 = the plain EKF); P+ in Joseph form at the last linearisation point.
+    For a nonlinear h (a bearing at short range, where the prior spread is comparable to the range) the
+    EKF's single linearisation at the prior overshoots / mis-rotates the update; re-linearising at the
+    updated state removes that first-order error. Rows whose iterate turns non-finite keep the EKF result.
+    """
+    zhat, H = h(X)
+    nu0 = residual(Z, zhat)
+    Xi, Pi = update_batch(X, P, nu0, H, R)
+    X_ekf, P_ekf = Xi, Pi
+    for _ in range(n_iter - 1):
+        zhat, H = h(Xi)
+        nu = residual(Z, zhat) + np.einsum("kdn,kn->kd", H, Xi - X)  # r(z, h(x_i)) - H_i (x0 - x_i)
+        Xi, Pi = update_batch(X, P, nu, H, R)
+    bad = ~(np.isfinite(Xi).all(axis=1) & np.isfinite(Pi).all(axis=(1, 2)))
+    if bad.any():
+        Xi, Pi = Xi.copy(), Pi.copy()
+        Xi[bad], Pi[bad] = X_ekf[bad], P_ekf[bad]
+    return Xi, Pi
+
+
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 

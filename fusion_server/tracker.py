@@ -28,7 +28,7 @@ from scipy.stats import chi2
 
 from fusion_server import measurement_models as mm
 from fusion_server.imm import combine_batch, imm_predict_batch, imm_update_batch, transition_matrix
-from fusion_server.kalman import update_batch, update_position_batch
+from fusion_server.kalman import update_batch, update_iterated_batch, update_position_batch
 from fusion_server.maintenance import maintain, merge_duplicates
 from fusion_server.measurement_models import Group
 from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
@@ -227,7 +227,13 @@ class TrackerCore:
                                 S_p = Pt[:, sel, sel] + Rm[di]  # S = H P H' + R
                             else:
                                 Pt, nu_p, S_p = Pr[ti], nu[ti, di], S[ti, di]
-                            Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
+                            if H is not None and kind == "bearing" and self.cfg.bearing_update_iterations > 1:
+                                # iterated EKF (re-linearised at the updated state); gating used the prior
+                                Xn, Pn = update_iterated_batch(
+                                    Xr[ti], Pt, Z[di], Rm[di], lambda X_: model.predict(X_, g.sensor),
+                                    model.residual, self.cfg.bearing_update_iterations)
+                            else:
+                                Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
                         st.X[tr], st.P[tr] = Xn, Pn
                     else:
                         self._imm_update(st, tr, model, g.sensor, Z[di], Rm[di])

@@ -42,6 +42,10 @@ class TrackerConfig(BaseModel):
     init_speed_sigma_mps: float = Field(1.5, gt=0, description="prior std of each velocity component, m/s")
     max_position_var_m2: float = Field(8.0, gt=0, description="delete a track whose var(x)+var(y) exceeds this")
     max_tracks: int = Field(1000, ge=1, description="cap on live tracks (initiation stops beyond it)")
+    bearing_update_iterations: int = Field(
+        3, ge=1, le=20,
+        description="linearisations of the bearing EKF update (1 = plain EKF; > 1 = iterated EKF, re-linearised at the updated state)",
+    )
     bearing_initiation: bool = Field(True, description="start tracks from two bearings of different sensors")
     bearing_pair_window_s: float = Field(0.5, gt=0, description="max time between paired bearings, s")
     min_baseline_m: float = Field(0.5, gt=0, description="min distance between paired bearing sensors, m")

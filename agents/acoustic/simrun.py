@@ -120,9 +120,10 @@ def pair_triangulation_error(measurements, world, t0_unix: float = 0.0, max_dt_s
 
 
 def two_array_fusion(scenario: str, seed: int, out_dir, arrays: tuple[str, ...] = ("array1", "array2"),
-                     t0_unix: float = 1.8e9, cfg: LocalizerConfig | None = None) -> dict:
+                     t0_unix: float = 1.8e9, cfg: LocalizerConfig | None = None, tracker_cfg=None) -> dict:
     """Arrays' measurements -> measurements.jsonl -> fusion replay -> tracks.jsonl, truth.jsonl in
-    out_dir; returns fused_track_error, the fusion scorer's result and the triangulation baseline."""
+    out_dir; returns fused_track_error, the fusion scorer's result and the triangulation baseline.
+    tracker_cfg: fusion_server TrackerConfig of the replay (default: TrackerConfig())."""
     from pathlib import Path
 
     from agents.sim.offline import write_truth
@@ -140,7 +141,7 @@ def two_array_fusion(scenario: str, seed: int, out_dir, arrays: tuple[str, ...] 
     write_jsonl(out / "measurements.jsonl", ms)
     world = World(scenario, seed)
     write_truth(world, out / "truth.jsonl", world.duration_s, 10.0, t0_unix)
-    summary = replay_file(out / "measurements.jsonl", out / "tracks.jsonl")
+    summary = replay_file(out / "measurements.jsonl", out / "tracks.jsonl", cfg=tracker_cfg)
     return {
         "n_measurements": len(ms),
         "fused": fused_track_error(read_jsonl(out / "truth.jsonl"), read_jsonl(out / "tracks.jsonl")),
