@@ -51,6 +51,15 @@ class Monitor:
         return self.get("/api/state")[1]
 
 
+def start_fusion(router_endpoint: str, workdir: Path) -> subprocess.Popen:
+    """The real fusion server (``dps fusion run``) as a client of the test router."""
+    cfg = workdir / "fusion.yaml"
+    cfg.write_text(yaml.safe_dump({"agent_id": "fusion", "site": SITE, "status_period_s": 0.5,
+                                   "bus": {"mode": "client", "connect": [router_endpoint]}}))
+    return spawn(["-m", "common.cli", "fusion", "run", "--config", str(cfg)],
+                 stdout=open(workdir / "fusion.out", "w"), stderr=subprocess.STDOUT)
+
+
 def wait_until(pred, timeout_s: float = 15.0, what: str = "condition"):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

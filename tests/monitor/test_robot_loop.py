@@ -13,10 +13,9 @@ import math
 import subprocess
 
 import pytest
-import yaml
 
 from tests.conftest import spawn, stop
-from tests.monitor.conftest import OPERATOR, SITE, artifact, wait_until
+from tests.monitor.conftest import OPERATOR, SITE, artifact, start_fusion, wait_until
 from tests.monitor.publisher import circle_xy
 
 PERSON_XY = circle_xy(0, 0.0)[:2]  # target 0 of the publisher, held at its t = 0 point (--still)
@@ -24,13 +23,8 @@ PERSON_XY = circle_xy(0, 0.0)[:2]  # target 0 of the publisher, held at its t = 
 
 @pytest.fixture(scope="module")
 def world(mod_router, monitor, publishers, tmp_path_factory):
-    pytest.importorskip("agents.robot.main")
     wd = tmp_path_factory.mktemp("world")
-    fcfg = wd / "fusion.yaml"
-    fcfg.write_text(yaml.safe_dump({"agent_id": "fusion", "site": SITE, "status_period_s": 0.5,
-                                    "bus": {"mode": "client", "connect": [mod_router]}}))
-    fusion = spawn(["-m", "common.cli", "fusion", "run", "--config", str(fcfg)],
-                   stdout=open(wd / "fusion.out", "w"), stderr=subprocess.STDOUT)
+    fusion = start_fusion(mod_router, wd)
     sim = spawn(["-m", "common.cli", "sim", "--scenario", "robot_pursuit", "--site", SITE, "--connect", mod_router,
                  "--agents", "robot", "--workdir", str(wd / "sim"), "--start-delay-s", "0.5"],
                 stdout=open(wd / "sim.out", "w"), stderr=subprocess.STDOUT)

@@ -14,23 +14,17 @@ import subprocess
 import time
 
 import pytest
-import yaml
 
 from tests.conftest import ROOT, spawn, stop
-from tests.monitor.conftest import SITE, artifact
+from tests.monitor.conftest import SITE, artifact, start_fusion
 
 SITE_PLAN = ROOT / "agents" / "sim" / "scenarios" / "one_intruder.yaml"
 
 
 @pytest.fixture(scope="module")
 def scenario(mod_router, monitor, tmp_path_factory):
-    pytest.importorskip("agents.vision.main")
     wd = tmp_path_factory.mktemp("scenario")
-    fcfg = wd / "fusion.yaml"
-    fcfg.write_text(yaml.safe_dump({"agent_id": "fusion", "site": SITE, "status_period_s": 0.5,
-                                    "bus": {"mode": "client", "connect": [mod_router]}}))
-    fusion = spawn(["-m", "common.cli", "fusion", "run", "--config", str(fcfg)],
-                   stdout=open(wd / "fusion.out", "w"), stderr=subprocess.STDOUT)
+    fusion = start_fusion(mod_router, wd)
     t0 = time.time() + 2.0
     sim = spawn(["-m", "common.cli", "sim", "--scenario", "one_intruder", "--site", SITE, "--connect", mod_router,
                  "--agents", "vision", "--workdir", str(wd / "sim"), "--t0", repr(t0), "--seed", "0"],
