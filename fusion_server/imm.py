@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from fusion_server.kalman import update_batch
+from fusion_server.kalman import update_batch, update_iterated_batch
 from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
 
 
@@ -133,9 +133,12 @@ def imm_predict_batch(mu, Xm, Pm, Pi, models):
     return cbar, Xn, Pn
 
 
-def imm_update_batch(mu, Xm, Pm, model, sensor, Z, R):
+def imm_update_batch(mu, Xm, Pm, model, sensor, Z, R, n_iter: int = 1):
     """Update every mode of k tracks with one detection each (Z (k, d), R (k, d, d)) through a
-    ``fusion_server.measurement_models`` model; mode probabilities reweighted by N(nu; 0, S)."""
+    ``fusion_server.measurement_models`` model; mode probabilities reweighted by N(nu; 0, S).
+
+    n_iter > 1: each mode's state update is the iterated EKF (:func:`fusion_server.kalman.update_iterated_batch`,
+    re-linearised at the updated state); the mode likelihoods stay those of the prior linearisation."""
     k, r = mu.shape
     Xs, Ps = Xm.reshape(k * r, -1), Pm.reshape(k * r, Pm.shape[2], Pm.shape[3])
     Zr, Rr = np.repeat(Z, r, axis=0), np.repeat(R, r, axis=0)
@@ -145,7 +148,10 @@ def imm_update_batch(mu, Xm, Pm, model, sensor, Z, R):
     H = None if H is None else np.asarray(H)
     HPHt = Ps[:, sel, sel] if sel is not None else H @ Ps @ np.swapaxes(H, 1, 2)
     S = HPHt + Rr  # S = H P H' + R
-    Xn, Pn = update_batch(Xs, Ps, nu, H, Rr, S, sel)
+    if n_iter > 1 and H is not None:
+        Xn, Pn = update_iterated_batch(Xs, Ps, Zr, Rr, lambda X_: model.predict(X_, sensor), model.residual, n_iter)
+    else:
+        Xn, Pn = update_batch(Xs, Ps, nu, H, Rr, S, sel)
     d2 = np.einsum("ki,ki->k", nu, np.linalg.solve(S, nu[..., None])[..., 0])
     L = np.exp(-0.5 * d2) / np.sqrt((2 * np.pi) ** Z.shape[1] * np.linalg.det(S))  # N(nu; 0, S)
     c = mu * L.reshape(k, r)

@@ -82,8 +82,9 @@ class TrackerCore:
         st.mu, st.Xm, st.Pm = imm_predict_batch(st.mu, st.Xm, st.Pm, Pi, models)
         st.X, st.P = combine_batch(st.mu, st.Xm, st.Pm)
 
-    def _imm_update(self, st: TrackerState, rows: np.ndarray, model, sensor, Z: np.ndarray, R: np.ndarray) -> None:
-        mu, Xm, Pm = imm_update_batch(st.mu[rows], st.Xm[rows], st.Pm[rows], model, sensor, Z, R)
+    def _imm_update(self, st: TrackerState, rows: np.ndarray, model, sensor, Z: np.ndarray, R: np.ndarray,
+                    n_iter: int = 1) -> None:
+        mu, Xm, Pm = imm_update_batch(st.mu[rows], st.Xm[rows], st.Pm[rows], model, sensor, Z, R, n_iter)
         st.mu[rows], st.Xm[rows], st.Pm[rows] = mu, Xm, Pm
         st.X[rows], st.P[rows] = combine_batch(mu, Xm, Pm)
 
@@ -236,7 +237,8 @@ class TrackerCore:
                                 Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
                         st.X[tr], st.P[tr] = Xn, Pn
                     else:
-                        self._imm_update(st, tr, model, g.sensor, Z[di], Rm[di])
+                        self._imm_update(st, tr, model, g.sensor, Z[di], Rm[di],
+                                         self.cfg.bearing_update_iterations if kind == "bearing" else 1)
                     assigned = di.tolist()
                     rows_u = tr.tolist()
                     self._record_many(st, rows_u, scan, g, assigned)

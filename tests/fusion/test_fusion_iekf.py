@@ -92,3 +92,33 @@ def test_config_bounds_and_default():
     assert TrackerConfig().bearing_update_iterations == 3
     with pytest.raises(ValidationError, match="bearing_update_iterations"):
         TrackerConfig(bearing_update_iterations=0)
+
+
+def test_imm_modes_use_the_iterated_update():
+    """Inside the IMM (fusion_server.imm.imm_update_batch) every mode's bearing update with many
+    linearisations reaches that mode's own MAP (scipy minimiser), and one linearisation is the EKF;
+    mode probabilities stay a distribution."""
+    from fusion_server.imm import imm_update_batch
+
+    rng = np.random.default_rng(3)
+    r = np.deg2rad(1.0) ** 2
+    x0a, Pa = _prior(rng, range_m=1.2)
+    x0b, Pb = _prior(rng, range_m=1.2)
+    x0b[:2] = x0a[:2] + 0.1
+    Xm, Pm = np.stack([x0a, x0b])[None], np.stack([Pa, Pb])[None]
+    mu = np.array([[0.3, 0.7]])
+    truth = x0a + np.array([0.15, -0.1, 0.0, 0.0])
+    z = np.array([[wrap_angle(np.arctan2(truth[1] - SENSOR[1], truth[0] - SENSOR[0]) - SENSOR[2])]])
+    R = np.array([[[r]]])
+    mu10, X10, P10 = imm_update_batch(mu, Xm, Pm, BEARING, SENSOR, z, R, n_iter=10)
+    for j, (x0, P) in enumerate(((x0a, Pa), (x0b, Pb))):
+        assert np.allclose(X10[0, j], _map(x0, P, z[0, 0], r), atol=1e-4)
+        assert np.all(np.linalg.eigvalsh(P10[0, j]) > 0)
+    mu1, X1, _ = imm_update_batch(mu, Xm, Pm, BEARING, SENSOR, z, R, n_iter=1)
+    for j, (x0, P) in enumerate(((x0a, Pa), (x0b, Pb))):
+        zhat, H = _h(x0[None])
+        Xe, _ = update_batch(x0[None], P[None], BEARING.residual(z, zhat), H, R)
+        np.testing.assert_allclose(X1[0, j], Xe[0], atol=1e-12)
+    assert not np.allclose(X10, X1, atol=1e-3)   # the re-linearisation changed something at 1.2 m
+    np.testing.assert_allclose(mu10, mu1, atol=1e-12)     # likelihoods from the prior linearisation
+    assert abs(mu10.sum() - 1.0) < 1e-12
