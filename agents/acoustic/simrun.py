@@ -42,13 +42,16 @@ def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float
     return [fix_to_measurement(f, src.array, agent or array_id, k + 1) for k, f in enumerate(fixes)]
 
 
-def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0) -> dict:
+def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0,
+                      sensors_xy=None, band_m: tuple[float, float] = (1.5, 4.0)) -> dict:
     """Position error of fused tracks against ground truth, per truth time and person.
 
     truth: GroundTruth messages; tracks: Track messages (published states). At each truth time the
     latest confirmed/coasting state of every track (no older than max_age_s) is predicted to that
     time; the error of a person is the distance to the nearest (<= gate_m counts as covered).
-    Returns {"mean_m", "median_m", "p90_m", "covered", "n"} (errors in m).
+    Returns {"mean_m", "median_m", "p90_m", "covered", "n"} (errors in m). With ``sensors_xy``
+    ((S, 2) m, the arrays), also "band_mean_m", "band_covered", "band_n": the same over the truth
+    samples where the person is within ``band_m`` (m) of every sensor (issue 5's 1.5-4 m range).
     """
     import numpy as np
 
@@ -56,6 +59,8 @@ def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0
     tracks = sorted(tracks, key=lambda t: t.t)
     latest: dict = {}
     k, errs, n = 0, [], 0
+    band_errs, band_n = [], 0
+    S = None if sensors_xy is None else np.asarray(sensors_xy, dtype=float).reshape(-1, 2)
     for g in truth:
         while k < len(tracks) and tracks[k].t <= g.t:
             tr = tracks[k]
@@ -70,14 +75,25 @@ def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0
             if o.kind != "person":
                 continue
             n += 1
+            in_band = False
+            if S is not None:
+                r_m = np.hypot(S[:, 0] - o.x_m, S[:, 1] - o.y_m)
+                in_band = bool(np.all(r_m >= band_m[0]) and np.all(r_m <= band_m[1]))
+            band_n += in_band
             if live:
                 e = min(float(np.hypot(*(tr.x[:2] + (g.t - tr.t) * tr.x[2:4] - [o.x_m, o.y_m]))) for tr in live)
                 if e <= gate_m:
                     errs.append(e)
+                    if in_band:
+                        band_errs.append(e)
     e = np.array(errs)
     nan = float("nan")
-    return {"mean_m": float(e.mean()) if len(e) else nan, "median_m": float(np.median(e)) if len(e) else nan,
-            "p90_m": float(np.percentile(e, 90)) if len(e) else nan, "covered": len(e), "n": n}
+    out = {"mean_m": float(e.mean()) if len(e) else nan, "median_m": float(np.median(e)) if len(e) else nan,
+           "p90_m": float(np.percentile(e, 90)) if len(e) else nan, "covered": len(e), "n": n}
+    if S is not None:
+        out.update(band_mean_m=float(np.mean(band_errs)) if band_errs else nan, band_covered=len(band_errs),
+                   band_n=band_n)
+    return out
 
 
 def pair_triangulation_error(measurements, world, t0_unix: float = 0.0, max_dt_s: float = 0.3,
@@ -142,9 +158,11 @@ def two_array_fusion(scenario: str, seed: int, out_dir, arrays: tuple[str, ...] 
     world = World(scenario, seed)
     write_truth(world, out / "truth.jsonl", world.duration_s, 10.0, t0_unix)
     summary = replay_file(out / "measurements.jsonl", out / "tracks.jsonl", cfg=tracker_cfg)
+    sensors = [(a.x_m, a.y_m) for a in world.scenario.sensors.arrays if a.id in arrays]
     return {
         "n_measurements": len(ms),
-        "fused": fused_track_error(read_jsonl(out / "truth.jsonl"), read_jsonl(out / "tracks.jsonl")),
+        "fused": fused_track_error(read_jsonl(out / "truth.jsonl"), read_jsonl(out / "tracks.jsonl"),
+                                   sensors_xy=sensors),
         "score": score_files(str(out / "truth.jsonl"), str(out / "tracks.jsonl")),
         "triangulation": pair_triangulation_error(ms, world, t0_unix),
         "replay": summary,

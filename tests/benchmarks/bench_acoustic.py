@@ -173,28 +173,36 @@ def render_speed(scenarios, seconds: float):
     return rows
 
 
-def fusion_table(seeds: list[int], bearing_iterations: int | None = None) -> int:
+def fusion_table(seeds: list[int], bearing_iterations: int | None = None, motion: str = "cv") -> int:
     import tempfile
 
     from agents.acoustic.simrun import two_array_fusion
     from fusion_server.tracker_config import TrackerConfig
 
-    tcfg = TrackerConfig() if bearing_iterations is None else TrackerConfig(bearing_update_iterations=bearing_iterations)
-    print(f"two arrays through the fusion server (scenario two_arrays; bearing update: "
+    kw = {"motion": motion}
+    if bearing_iterations is not None:
+        kw["bearing_update_iterations"] = bearing_iterations
+    tcfg = TrackerConfig(**kw)
+    print(f"two arrays through the fusion server (scenario two_arrays; motion {tcfg.motion}; bearing update: "
           f"{'EKF' if tcfg.bearing_update_iterations == 1 else f'iterated EKF, {tcfg.bearing_update_iterations} linearisations'}):")
-    print(f"{'seed':>4} {'meas':>5} | {'fused mean':>10} {'median':>7} {'p90':>6} {'covered':>9} {'RMSE':>6} "
-          f"{'trk NEES':>8} | {'pair-triangulation mean':>23} {'n':>4}")
-    means = []
+    print("  fused = at every 10 Hz truth time with a confirmed track within 2 m; 1.5-4 m = the same, restricted to "
+          "the times the walker is 1.5-4 m from both arrays")
+    print(f"{'seed':>4} {'meas':>5} | {'fused mean':>10} {'median':>7} {'p90':>6} {'covered':>9} {'1.5-4 m':>7} {'covered':>9} "
+          f"{'RMSE':>6} {'trk NEES':>8} | {'pair-triangulation mean':>23} {'n':>4}")
+    means, band = [], []
     with tempfile.TemporaryDirectory() as td:
         for seed in seeds:
             r = two_array_fusion("two_arrays", seed, Path(td) / f"s{seed}", tracker_cfg=tcfg)
             f, sc, tri = r["fused"], r["score"], r["triangulation"]
             means.append(f["mean_m"])
+            band.append(f["band_mean_m"])
             print(f"{seed:>4} {r['n_measurements']:>5} | {f['mean_m']:10.3f} {f['median_m']:7.3f} {f['p90_m']:6.3f} "
-                  f"{f['covered']:>4}/{f['n']:<4} {sc['rmse_m'].get('p1', float('nan')):6.3f} {sc['nees_mean']:8.2f} | "
-                  f"{tri['mean_m']:23.3f} {tri['n']:>4}")
-    m = float(np.mean(means))
+                  f"{f['covered']:>4}/{f['n']:<4} {f['band_mean_m']:7.3f} {f['band_covered']:>4}/{f['band_n']:<4} "
+                  f"{sc['rmse_m'].get('p1', float('nan')):6.3f} {sc['nees_mean']:8.2f} | "
+                  f"{tri['mean_m']:23.3f} {tri['n']:>4}", flush=True)
+    m, mb = float(np.mean(means)), float(np.nanmean(band))
     print(f"fused-track mean position error over seeds: {m:.3f} m (floor <= 0.15)  {'PASS' if m <= 0.15 else 'FAIL'}")
+    print(f"  restricted to 1.5-4 m from both arrays: {mb:.3f} m  {'PASS' if mb <= 0.15 else 'FAIL'}")
     return 0
 
 
@@ -206,11 +214,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-render", action="store_true", help="skip the scenario render-speed table")
     ap.add_argument("--fusion", action="store_true", help="only the two-array fusion table (scenario two_arrays)")
     ap.add_argument("--seeds", default="0,1,2", help="--fusion: comma-separated world seeds")
+    ap.add_argument("--motion", choices=("cv", "imm"), default="cv",
+                    help="--fusion: tracker motion model (the demo runs imm)")
     ap.add_argument("--bearing-iterations", type=int, default=None, metavar="N",
                     help="--fusion: TrackerConfig.bearing_update_iterations (1 = plain EKF; default: the tracker's)")
     args = ap.parse_args(argv)
     if args.fusion:
-        return fusion_table([int(v) for v in args.seeds.split(",")], args.bearing_iterations)
+        return fusion_table([int(v) for v in args.seeds.split(",")], args.bearing_iterations, args.motion)
     n_sc = args.scenes or (2 if args.quick else 6)
     conds = [(rt, snr, k) for rt in (0.2, 0.4, 0.6) for snr in (20, 10, 5) for k in ("speech", "footsteps")]
     if args.quick:
