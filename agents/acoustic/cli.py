@@ -1,4 +1,5 @@
-"""``dps acoustic``: locate (offline, WAV -> JSON Lines measurements), train (the NN), run (agent)."""
+"""``dps acoustic``: locate (offline, WAV -> JSON Lines measurements), train (the NN), run (agent),
+record (tracks' beamformed audio from the bus -> WAV)."""
 
 from __future__ import annotations
 
@@ -166,6 +167,10 @@ def add_commands(subparsers) -> None:
                         description="The static acoustic agent process: source -> localization -> bus.")
     ru.add_argument("--config", required=True, metavar="F.yaml", help="AcousticAgentConfig YAML")
     ru.set_defaults(func=cmd_run)
+
+    from agents.acoustic import record_cli
+
+    record_cli.add_commands(sub)
 
     try:
         have_bf = importlib.util.find_spec("agents.acoustic.beamform_cli") is not None

@@ -8,9 +8,16 @@ no tick). HTTP:
 
 - ``GET /`` the page, ``/static/*`` its assets (all local: no CDN, no external fonts);
 - ``GET /api/state`` the full view (JSON), ``GET /api/image/<agent>/<kind>`` the latest JPEG;
+- ``GET /api/tracks/<id>/audio.wav`` the track's recent beamformed audio (last ``audio_ring_s``) as a WAV;
 - ``GET /api/whoami`` role of the caller (``X-DPS-Token`` header or ``Authorization: Bearer``);
 - ``POST /api/robot/command`` ``{"action", "args"}``: operators only (403 otherwise); publishes a
   :class:`~common.messages.RobotCommand` on ``dps/<site>/robot/<robot>/cmd`` and logs who sent it.
+
+WebSocket ``/ws``: server -> page text frames are the snapshot and the update batches; binary frames are audio
+chunks (:func:`~fusion_server.monitor.audio.audio_frame`), sent only to a page that asked with the text message
+``{"type": "listen", "track_id": 7, "on": true, "agent": null}`` (any role: listening is not a command); the
+server answers ``{"type": "listen", "track_id", "agent", "on", "ok", "detail"}`` and sends ``on: false`` by
+itself when the track is deleted.
 """
 
 from __future__ import annotations
@@ -33,9 +40,10 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.messages import (ROBOT_ACTIONS, AgentStatus, Event, GroundTruth, Image, Measurement, RobotCommand,
-                             RobotReply, Track)
+from common.messages import (ROBOT_ACTIONS, AgentStatus, AudioChunk, Event, GroundTruth, Image, Measurement,
+                             RobotCommand, RobotReply, Track)
 from common.node import Node, NodeConfig
+from fusion_server.monitor.audio import Listeners, wav_download
 from fusion_server.monitor.siteplan import load_site_plan
 from fusion_server.monitor.state import MonitorState, command_text
 
@@ -72,6 +80,7 @@ class MonitorConfig(NodeConfig):
     nudge_step_m: float = Field(0.5, gt=0, le=2.0, description="step of the nudge arrows on the page")
     patrol_waypoints_m: list[tuple[float, float]] | None = Field(
         None, description="patrol loop sent with 'patrol' (default: the plan's, else a loop inside the bounds)")
+    audio_ring_s: float = Field(30.0, gt=0, le=600, description="recent audio kept per track for the WAV download (s)")
 
 
 # ------------------------------------------------------------------------------------------------- hub
@@ -85,6 +94,7 @@ class Hub:
         self.loop: asyncio.AbstractEventLoop | None = None
         self._flush_scheduled = False
         self.dropped_clients = 0
+        self.listeners = Listeners(self._send)  # which page listens to which track's audio
 
     def from_thread(self, method: str, *args: Any) -> None:
         """Called from a bus thread: hand the message to the loop and return at once."""
@@ -97,7 +107,9 @@ class Hub:
 
     def ingest(self, method: str, args: tuple) -> None:
         try:
-            getattr(self.state, method)(*args)
+            out = getattr(self.state, method)(*args)
+            if method == "on_audio" and out is not None:
+                self.listeners.forward(*out, self.clients)
         except Exception:  # a bad message must never stop the monitor
             log.exception("ingest %s failed", method)
             self.state.reject("ingest_error")
@@ -109,9 +121,18 @@ class Hub:
             self._flush_scheduled = True
             self.loop.call_soon(self.flush)
 
+    def _send(self, q: asyncio.Queue, item: str | bytes) -> None:
+        try:
+            q.put_nowait(item)
+        except asyncio.QueueFull:  # a stalled browser: restart it from a snapshot
+            self.clients.discard(q)
+            self.dropped_clients += 1
+
     def flush(self) -> None:
         self._flush_scheduled = False
         updates = self.state.drain()
+        if self.listeners.by_client and updates:
+            self.listeners.stop_deleted(updates)
         if not updates or not self.clients:
             return
         try:
@@ -126,11 +147,7 @@ class Hub:
             body = "[" + ",".join(good) + "]"
         text = f'{{"type":"batch","server_t":{time.time()!r},"updates":{body}}}'
         for q in list(self.clients):
-            try:
-                q.put_nowait(text)
-            except asyncio.QueueFull:  # a stalled browser: restart it from a snapshot
-                self.clients.discard(q)
-                self.dropped_clients += 1
+            self._send(q, text)
 
     def snapshot_text(self) -> str:
         snap = dict(self.state.snapshot(), **self.extra)
@@ -206,6 +223,17 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
             raise HTTPException(404, f"no {kind} image from {agent}")
         return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
 
+    @app.get("/api/tracks/{track_id}/audio.wav")
+    async def track_audio_wav(track_id: int, agent: str | None = None, seconds: float | None = None) -> Response:
+        """The recent audio of a track (stream of ``agent``, default the one heard last) as 16-bit mono WAV."""
+        try:
+            data, headers = wav_download(hub.state.audio, track_id, agent, seconds)
+        except LookupError as e:
+            raise HTTPException(404, str(e)) from None
+        except ValueError as e:
+            raise HTTPException(400, str(e)) from None
+        return Response(data, media_type="audio/wav", headers=headers)
+
     @app.post("/api/robot/command")
     async def robot_command(request: Request) -> dict:
         who = _caller(cfg, request.headers)
@@ -248,21 +276,45 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         snap = hub.snapshot_text()  # then register at once: no update between the two is missed
         hub.clients.add(q)
         await websocket.send_text(snap)
-        try:
+
+        async def sender() -> None:
             while True:
-                text = await q.get()
+                item = await q.get()
                 if q not in hub.clients:  # overflowed: resynchronise from a fresh snapshot
                     while not q.empty():
                         q.get_nowait()
-                    text = hub.snapshot_text()
+                    item = hub.snapshot_text()
                     hub.clients.add(q)
-                await websocket.send_text(text)
-        except WebSocketDisconnect:
-            pass
-        except Exception as e:  # closed mid-send (the exception type depends on uvicorn's ws backend)
-            log.debug("browser connection ended: %r", e)
+                if isinstance(item, bytes):
+                    await websocket.send_bytes(item)
+                else:
+                    await websocket.send_text(item)
+
+        async def receiver() -> None:
+            while True:
+                m = await websocket.receive()
+                if m.get("type") == "websocket.disconnect":
+                    return
+                text = m.get("text")
+                if text is None or len(text) > 4096:
+                    hub.state.reject("ws_bad_message")
+                    continue
+                if not hub.listeners.on_message(q, text, hub.state.audio):
+                    hub.state.reject("ws_bad_message")
+
+        tasks = [asyncio.create_task(sender()), asyncio.create_task(receiver())]
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                exc = task.exception()
+                if exc is not None and not isinstance(exc, WebSocketDisconnect):
+                    # closed mid-send (the exception type depends on uvicorn's ws backend)
+                    log.debug("browser connection ended: %r", exc)
         finally:
+            for task in tasks:
+                task.cancel()
             hub.clients.discard(q)
+            hub.listeners.by_client.pop(q, None)
 
     return app
 
@@ -328,6 +380,7 @@ def wire_bus(node: Node, hub: Hub) -> None:
     sub(k.measurements_all, "on_measurement", Measurement)
     sub(k.robot_reply_all, "on_reply", RobotReply)
     sub(k.truth, "on_truth", GroundTruth)
+    sub(k.audio_all, "on_audio", AudioChunk)
     node.watch_liveliness(k.alive_all, lambda agent, alive: hub.from_thread("on_alive", agent, alive, time.time()))
 
 
@@ -374,7 +427,7 @@ def serve(cfg: MonitorConfig) -> int:
     robot_agents = tuple(cfg.robot_pose_agents if cfg.robot_pose_agents is not None
                          else (cfg.robot_id, f"{cfg.robot_id}_cam"))
     state = MonitorState(site=site, trail_len=cfg.trail_len, track_timeout_s=cfg.track_timeout_s,
-                         robot_agents=robot_agents)
+                         robot_agents=robot_agents, audio_ring_s=cfg.audio_ring_s)
     hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m})
     if not cfg.operators:
         log.warning("no operators configured: nobody can command the robot")
@@ -382,7 +435,15 @@ def serve(cfg: MonitorConfig) -> int:
         log.warning("serving on %s: anyone who reaches this address sees the site (tokens travel in clear "
                     "without a TLS proxy)", cfg.bind)
     with Node(cfg, role="monitor", install_signals=False) as node:
-        node.status_extra = lambda: {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients}
+        def status_extra() -> dict:  # runs on the status thread while the loop changes the audio rows
+            try:
+                audio = dict(state.audio.counters(), listeners=len(hub.listeners.by_client),
+                             frames_sent=hub.listeners.frames_sent)
+            except RuntimeError:
+                audio = {}
+            return {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients, "audio": audio}
+
+        node.status_extra = status_extra
 
         def on_startup(loop: asyncio.AbstractEventLoop) -> None:
             wire_bus(node, hub)
@@ -390,6 +451,10 @@ def serve(cfg: MonitorConfig) -> int:
             async def watch_bus() -> None:
                 while True:
                     state.set_bus_connected(bus_connected(node))
+                    try:
+                        state.set_bus_rejected(dict(node.rejected))
+                    except RuntimeError:  # the counter grew while copied (bus thread): next second
+                        pass
                     hub.flush()
                     await asyncio.sleep(1.0)
 

@@ -20,6 +20,10 @@ Update types (the browser's ``app.js`` applies them):
 - ``status``     the status bar (bus, fusion rates/latency)
 - ``truth``      simulator ground truth of one source (``dps sim``, or a simulated robot): people, robot, boxes
 - ``robot_pose``  the robot's own pose estimate (the sensor pose of its measurements), ``path_add`` as trails
+- ``audio``      one (track, agent) audio stream's row (agent, rate, level, chunks, buffered seconds, speaker);
+                 throttled per stream (:mod:`fusion_server.monitor.audio`); the PCM itself goes only to the
+                 browsers that asked for it, as binary frames, never in these updates
+- ``audio_del``  ``keys`` - audio streams whose track was deleted (their recent audio stays downloadable)
 
 Messages are read by attribute (the dataclasses of :mod:`common.messages`); an object missing a field
 is counted in ``rejected`` by reason and never raises.
@@ -33,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from fusion_server.monitor.audio import AudioStore, check_chunk
 from fusion_server.monitor.convert import CHI2_2DOF_95, ellipse_from_cov, finite, jsonable, rgb_list
 
 __all__ = ["CHI2_2DOF_95", "MonitorState", "apply_update", "ellipse_from_cov"]
@@ -57,6 +62,7 @@ class MonitorState:
         agent_update_period_s: at most one ``agent`` update per agent per period (rates, ages).
         rate_window_s: window of the message-rate estimate.
         robot_agents: agents whose measurement sensor pose is the robot's own pose estimate.
+        audio_ring_s: recent audio kept per (track, agent) stream for the WAV download.
     """
 
     def __init__(
@@ -69,7 +75,9 @@ class MonitorState:
         agent_update_period_s: float = 0.5,
         rate_window_s: float = 5.0,
         robot_agents: tuple[str, ...] = ("robot", "robot_cam"),
+        audio_ring_s: float = 30.0,
     ) -> None:
+        self.audio = AudioStore(ring_s=audio_ring_s)
         self.robot_agents = set(robot_agents)
         self.robot_pose: dict | None = None
         self.lost: dict[int, dict] = {}
@@ -198,6 +206,27 @@ class MonitorState:
             while len(self.lost) > self.max_lost:
                 self.lost.pop(next(iter(self.lost)))
             self._push({"type": "track_del", "id": tid, "last": last})
+            keys = self.audio.hide_track(tid)
+            if keys:
+                self._push({"type": "audio_del", "keys": keys})
+
+    # ------------------------------------------------------------------------------------------ audio
+    def on_audio(self, msg: Any, rx_t: float) -> tuple[dict, bytes] | None:
+        """Ingest an ``AudioChunk`` (ring + page row); returns ``(frame header, pcm)`` to forward, None if refused.
+
+        Audio of a track deleted here is still kept (WAV download) but not shown; audio of a track not (yet) on
+        the map is shown.
+        """
+        reason, ok = check_chunk(msg, self.audio.max_chunk_s)
+        if reason is not None:
+            self.reject(reason)
+            return None
+        tid, agent, t, rate, pcm = ok
+        show = tid in self.tracks or tid not in self.lost
+        _, header, upd = self.audio.add(tid, agent, t, rate, pcm, rx_t, getattr(msg, "attrs", None), show)
+        if upd is not None:
+            self._push(upd)
+        return header, pcm
 
     def _update_track_stats(self, rx_t: float) -> None:
         while self._track_rx and self._track_rx[0] < rx_t - self.rate_window_s:
@@ -483,6 +512,12 @@ class MonitorState:
             self.status["bus_connected"] = connected
             self._push({"type": "status", "data": self.status_view()})
 
+    def set_bus_rejected(self, rejected: dict) -> None:
+        """Payloads the bus node's codec refused, by reason (``Node.rejected``: never reached ``on_*``)."""
+        if self.status.get("bus_rejected") != rejected:
+            self.status["bus_rejected"] = dict(rejected)
+            self._push({"type": "status", "data": self.status_view()})
+
     def status_view(self) -> dict:
         return dict(self.status, rejected=dict(self.rejected))
 
@@ -504,6 +539,7 @@ class MonitorState:
             "images": dict(self.images),
             "commands": dict(self.commands),
             "status": self.status_view(),
+            "audio": self.audio.view(),
         }
 
 
@@ -544,6 +580,11 @@ def apply_update(view: dict, upd: dict) -> None:
         view["status"] = upd["data"]
     elif kind == "truth":
         view["truth"][upd["data"]["source"]] = upd["data"]
+    elif kind == "audio":
+        view["audio"][upd["data"]["key"]] = upd["data"]
+    elif kind == "audio_del":
+        for k in upd["keys"]:
+            view["audio"].pop(k, None)
     elif kind == "robot_pose":
         view["robot_pose"] = upd["data"]
         if upd.get("path_add") is not None:

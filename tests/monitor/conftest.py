@@ -19,8 +19,9 @@ from tests.conftest import ARTIFACTS, ROOT, free_port, spawn, stop, wait_tcp
 SITE = "montest"
 OPERATOR = {"name": "alice", "token": "op-secret-4711"}
 SCENARIO = ROOT / "agents" / "sim" / "scenarios" / "robot_pursuit.yaml"
+# autoplay: the track-audio test starts an AudioContext without a user gesture (headless has no speakers)
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync"]
+                 "--disable-sync", "--autoplay-policy=no-user-gesture-required"]
 
 
 class Monitor:

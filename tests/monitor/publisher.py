@@ -6,6 +6,10 @@ Track ``i`` (id 1 + i) moves on a circle of radius 1 m around (2 + 1.5 i mod 6, 
 capture time (``node.clock.now()``) at publication, so the monitor's display lag is measured from it. With
 ``--robot`` a robot track (id 900, entity "robot") is published too; ``--truth-file`` appends each published
 track position as JSON lines (the independent truth the browser's positions are compared with).
+
+With ``--audio 7:440,8:880`` it acts as an acoustic agent instead (:func:`run_audio`): still tracks with those
+ids and, per track, a pure tone of that frequency as ``AudioChunk``s (``--audio-chunk`` samples at
+``--audio-rate-hz``, paced in real time, ``t`` of chunk k = t0 + k * chunk / rate exactly).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from common.bus import BusConfig  # noqa: E402
-from common.messages import (Detection, Event, Image, Measurement, Pose2D, Track)  # noqa: E402
+from common.messages import (AudioChunk, Detection, Event, Image, Measurement, Pose2D, Track)  # noqa: E402
 from common.node import Node, NodeConfig  # noqa: E402
 
 
@@ -58,6 +62,51 @@ def publish_extras(node: Node, agent: str, k: int, t: float, n_tracks: int) -> N
                                              source=agent))
 
 
+def tone_pcm(freq_hz: float, rate_hz: int, start: int, n: int, amp: float) -> bytes:
+    """int16 LE samples ``start .. start + n - 1`` of ``round(amp * 32767 * sin(2 pi f k / rate))``."""
+    k = np.arange(start, start + n, dtype=np.float64)
+    return np.round(amp * 32767.0 * np.sin(2 * np.pi * freq_hz * k / rate_hz)).astype("<i2").tobytes()
+
+
+def run_audio(node: Node, a: argparse.Namespace) -> None:
+    """Acoustic-agent mode (see the module docstring); writes ``--summary-file`` when the audio ends."""
+    tones = {int(tid): float(f) for tid, f in (item.split(":") for item in a.audio.split(","))}
+    cov = np.diag([0.04, 0.04, 0.1, 0.1])
+
+    def tracks(status: str) -> None:
+        for i, tid in enumerate(tones):
+            attrs = {"speaker": a.speaker, "speaker_score": 0.9} if a.speaker and i == 0 else {}
+            node.publish(node.keys.tracks, Track(id=tid, t=node.clock.now(), x=np.array([1.0 + 0.8 * (tid % 10), 2.0 + 0.5 * i, 0, 0]),
+                                                 P=cov, status=status, sources=[a.agent], attrs=attrs))
+
+    tracks("confirmed")
+    node.stop_event.wait(0.5)  # the monitor knows the tracks before their audio
+    rate, n = a.audio_rate_hz, a.audio_chunk
+    t0, w0 = node.clock.now(), time.time()
+    k, last_track_t, done = 0, 0.0, False
+    while not node.stop_event.is_set():
+        if time.time() - last_track_t >= 0.2:
+            last_track_t = time.time()
+            tracks("confirmed")
+        if not done:
+            for tid, f in tones.items():
+                node.publish(node.keys.audio(a.agent), AudioChunk(
+                    agent=a.agent, t=t0 + k * n / rate, track_id=tid, rate_hz=rate,
+                    pcm=tone_pcm(f, rate, k * n, n, a.audio_amp), attrs={"full_scale": 1.0}))
+            k += 1
+            if a.audio_duration_s is not None and k * n >= a.audio_duration_s * rate:
+                done = True
+                if a.summary_file:
+                    Path(a.summary_file).write_text(json.dumps({
+                        "agent": a.agent, "t0": t0, "rate_hz": rate, "samples": k * n, "chunk": n, "amp": a.audio_amp,
+                        "tones_hz": {str(t): f for t, f in tones.items()}}))
+                if a.exit_after_audio:
+                    break
+        node.stop_event.wait(max(0.0, min(w0 + k * n / rate, last_track_t + 0.2) - time.time()) if not done else 0.2)
+    if a.delete_on_exit:
+        tracks("deleted")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)
@@ -75,11 +124,23 @@ def main(argv: list[str] | None = None) -> int:
                    help="after this long: publish the tracks as deleted, a track_lost event, then only liveliness")
     p.add_argument("--meas-only", action="store_true",
                    help="act as a camera agent only: position measurements of the targets, no Track/Image/Event")
+    p.add_argument("--audio", help="acoustic-agent mode: TRACK:FREQ_HZ[,TRACK:FREQ_HZ...] tones as AudioChunks")
+    p.add_argument("--audio-rate-hz", type=int, default=16000)
+    p.add_argument("--audio-chunk", type=int, default=1024, help="samples per AudioChunk")
+    p.add_argument("--audio-amp", type=float, default=0.3, help="tone amplitude (fraction of int16 full scale)")
+    p.add_argument("--audio-duration-s", type=float, default=None, help="send this much audio (default: until stopped)")
+    p.add_argument("--summary-file", help="JSON written when the audio ends: t0, rate, samples sent, tones")
+    p.add_argument("--exit-after-audio", action="store_true")
+    p.add_argument("--delete-on-exit", action="store_true", help="publish the audio tracks as deleted when stopped")
+    p.add_argument("--speaker", help="speaker label on the first audio track")
     a = p.parse_args(argv)
     cfg = NodeConfig(agent_id=a.agent, site=a.site, bus=BusConfig(mode="client", connect=[a.connect]),
                      status_period_s=0.5)
     truth = open(a.truth_file, "a", buffering=1) if a.truth_file else None
     with Node(cfg, role="testpub") as node:
+        if a.audio:
+            run_audio(node, a)
+            return 0
         t0 = time.time()
         k = 0
         lost = False

@@ -45,6 +45,8 @@
       case "truth":
         if (!v.truth[u.data.source]) $("truth-toggle").hidden = false;
         v.truth[u.data.source] = u.data; break;
+      case "audio": if (!v.audio) v.audio = {}; v.audio[u.data.key] = u.data; break;
+      case "audio_del": for (const k of u.keys) if (v.audio) delete v.audio[k]; break;
       case "robot_pose":
         v.robot_pose = u.data;
         if (u.path_add) { v.robot_path.push(u.path_add); if (v.robot_path.length > ROBOT_PATH_MAX) v.robot_path.shift(); }
@@ -62,24 +64,33 @@
     $("truth-toggle").hidden = !Object.keys(data.truth || {}).length;
     $("events").innerHTML = ""; data.events.forEach(addEventRow);
     Object.values(data.images).forEach(renderImage);
+    if (dps.onAudioView) dps.onAudioView(null);
   }
 
   // ------------------------------------------------------------------ websocket
   function connect() {
     const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
-    ws.onopen = () => { dps.connected = true; setText("st-ws", "page: live", "ok"); };
+    ws.binaryType = "arraybuffer";  // binary frames = audio chunks of the track this page listens to (audio.js)
+    dps.ws = ws;
+    ws.onopen = () => { dps.connected = true; setText("st-ws", "page: live", "ok"); if (dps.onWsOpen) dps.onWsOpen(); };
     ws.onclose = () => {
       dps.connected = false; setText("st-ws", "page: disconnected", "bad");
       setTimeout(connect, 1000);
     };
     ws.onmessage = (ev) => {
+      if (typeof ev.data !== "string") { if (dps.onAudioFrame) dps.onAudioFrame(ev.data); return; }
       const msg = JSON.parse(ev.data);
       if (msg.server_t) dps.serverOffsetS = msg.server_t - Date.now() / 1000;
       if (msg.type === "snapshot") onSnapshot(msg.data);
-      else if (msg.type === "batch" && dps.view) msg.updates.forEach(applyUpdate);
+      else if (msg.type === "batch" && dps.view) {
+        msg.updates.forEach(applyUpdate);
+        if (dps.onAudioView && msg.updates.some((u) => AUDIO_UPDATES.has(u.type))) dps.onAudioView(msg.updates);
+      } else if (msg.type === "listen" && dps.onListen) dps.onListen(msg);
       schedule();
     };
   }
+  const AUDIO_UPDATES = new Set(["audio", "audio_del", "track_del"]);
+  dps.wsSend = (obj) => { if (dps.ws && dps.ws.readyState === 1) dps.ws.send(JSON.stringify(obj)); };
   function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(draw); } }
 
   // ------------------------------------------------------------------ map transform
@@ -447,7 +458,9 @@
     if (ex.too_late) parts.push(`${ex.too_late} too late`);
     setText("st-fusion", f.agent ? `fusion ${f.agent}: ${parts.join(", ") || "up"}` : "fusion: no status");
     setText("st-lat", s.track_latency_ms_p50 == null ? "track latency: -" : `track in ${s.track_rate_hz.toFixed(1)} Hz, latency p50 ${s.track_latency_ms_p50.toFixed(1)} ms`);
-    const rej = Object.entries(s.rejected || {}).map(([k, n]) => `${k} ${n}`).join(", ");
+    // the monitor's own rules (state.py, audio.py) and the payloads its bus node's codec refused ("bus ...")
+    const rej = Object.entries(s.rejected || {}).concat(Object.entries(s.bus_rejected || {}).map(([k, n]) => ["bus " + k, n]))
+      .map(([k, n]) => `${k} ${n}`).join(", ");
     $("st-rej").textContent = rej ? "rejected: " + rej : "";
   }
   setInterval(() => {
