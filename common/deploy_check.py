@@ -16,7 +16,7 @@ MODELS = {
     "fusion": "fusion_server.service:FusionConfig",
     "monitor": "fusion_server.monitor.server:MonitorConfig",
     "vision": "agents.vision.main:VisionAgentConfig",
-    "acoustic": "agents.acoustic.main:AcousticConfig",
+    "acoustic": "agents.acoustic.main:AcousticAgentConfig",
     "robot": "agents.robot.main:RobotConfig",
     "node": "common.node:NodeConfig",
 }

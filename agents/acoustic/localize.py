@@ -30,13 +30,15 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from agents.acoustic import covariance as cov
+from agents.acoustic import range_cues as rc
 from agents.acoustic.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_sensor, rotation, sensor_to_site,
                                    site_to_sensor)
 from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
 from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steered_response
 from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
-from agents.acoustic.timing import add_bearing_var, bearing_rate, motion_bearing_var, window_time
+from agents.acoustic.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var, range_rate,
+                                    window_time)
 
 
 class LocalizerConfig(BaseModel):
@@ -73,14 +75,20 @@ class LocalizerConfig(BaseModel):
                                           "more than this (rms residual, samples): reverberant tails")
     variance_inflation: float = Field(1.0, gt=0.0, le=100.0, description="multiplies the Fisher covariance "
                                       "(calibration against simulator truth)")
-    bearing_floor_deg: float = Field(0.25, ge=0.0, le=30.0, description="bearing std added in quadrature: "
-                                     "reverberation bias common to all pairs, invisible in the residuals")
+    bearing_floor_deg: float = Field(0.05, ge=0.0, le=30.0, description="bearing std added in quadrature: "
+                                     "reverberation bias common to all pairs, invisible in the residuals, and "
+                                     "microphone placement errors of a real array (raise it per installation). "
+                                     "0.05 is calibrated on the simulator, whose floor and ceiling echoes of moving "
+                                     "talkers are exact (live-path NEES, tests/acoustic/test_live_path_nees.py)")
     max_rel_range_std: float = Field(0.15, gt=0.0, description="publish 'position' if sigma_r/r below")
     range_min_m: float = Field(0.5, gt=0.0, description="lower bound on source range (m)")
     range_max_m: float = Field(15.0, gt=0.0, description="upper bound on source range (m)")
     source_height_m: float = Field(1.5, ge=0.0, le=5.0, description="assumed emitter height, speech (m)")
     rate_max_age_s: float = Field(1.0, ge=0.0, description="a fix younger than this gives the bearing rate "
                                   "for the motion term of the next one (timing.py)")
+    range_rate_prior_mps: float = Field(1.0, ge=0.0, description="range rate assumed without a recent ranged "
+                                        "fix (m/s, a walker), for the motion term of a window's range")
+    max_range_rate_mps: float = Field(2.5, gt=0.0, description="cap on the measured range rate (m/s)")
     bearing_rate_prior_dps: float = Field(10.0, ge=0.0, description="bearing rate assumed without a recent fix "
                                           "(deg/s): a walker at 1.3 m/s, 4-7 m away")
     max_block_gap_s: float = Field(0.005, gt=0.0, description="a block whose capture time is off the "
@@ -90,8 +98,33 @@ class LocalizerConfig(BaseModel):
     motion_spread_factor: float = Field(1.0, ge=0.0, le=3.0, description="bearing std from motion = factor "
                                         "x rate x time spread of the window (1: the bearings mixed in the window)")
     max_bearing_rate_dps: float = Field(90.0, gt=0.0, description="cap on the measured bearing rate (deg/s)")
-    impulsive_height_m: float = Field(0.0, ge=0.0, le=5.0, description="assumed height of impulsive sounds, footsteps (m)")
-    impulsive_max_frames: int = Field(0, ge=0, description="segments of at most this many active frames are impulsive; 0 = off")
+    impulsive_height_m: float = Field(0.1, ge=0.0, le=5.0, description="assumed height of impulsive sounds, "
+                                      "footsteps (m): the shoe's contact with the floor")
+    impulsive_max_frames: int = Field(0, ge=0, description="class 'impulsive' (height impulsive_height_m): "
+                                      "segments of at most this many active frames whose power-weighted time "
+                                      "spread is below impulsive_max_spread_s; 0 = off (every sound is 'voiced')")
+    impulsive_max_spread_s: float = Field(0.02, gt=0.0, description="time spread of an impulsive window (s)")
+    voiced_min_frames: int = Field(5, ge=1, description="class 'voiced' (height source_height_m) needs a segment "
+                                   "of at least this many active frames; shorter non-impulsive ones are 'unknown'")
+    range_cue: Literal["none", "echo"] = Field("none", description="range beyond the (unobservable) wavefront "
+                                               "curvature: 'echo' = floor/ceiling image sources at the known "
+                                               "bearing (range_cues.py, Ribeiro et al. 2010); needs "
+                                               "ceiling_height_m and a known class (voiced / impulsive)")
+    ceiling_height_m: float | None = Field(None, gt=0.5, le=20.0, description="floor-to-ceiling height of the "
+                                           "array's room (m), for range_cue 'echo'")
+    echo_sigma_samples: float = Field(0.25, gt=0.0, description="std of the echo lag (samples), calibrated on "
+                                      "simulated rooms; sigma_r = sigma / |dT/dr| (range_cues.py Eq. 1)")
+    source_height_std_m: float = Field(0.06, ge=0.0, description="std of the voiced emitter height (m; adults' "
+                                       "mouth heights differ by about this much), "
+                                       "propagated into the echo range std")
+    impulsive_height_std_m: float = Field(0.03, ge=0.0, description="std of the impulsive emitter height (m)")
+    echo_min_prominence: float = Field(4.0, gt=0.0, description="echo peak over the robust spread of the "
+                                       "echo score; below: no range (bearing)")
+    echo_max_second_ratio: float = Field(0.7, gt=0.0, le=1.0, description="a second echo peak farther than 0.3 m "
+                                         "this close to the best makes the range ambiguous (bearing)")
+    echo_height_search_sigmas: float = Field(2.5, ge=0.0, le=5.0, description="scan the emitter height over "
+                                             "+- this many height stds (range_cues.height_scan); 0 = assume it")
+    echo_range_max_m: float = Field(8.0, gt=0.5, description="largest horizontal range searched by the echo cue (m)")
 
 
 @dataclass
@@ -150,6 +183,7 @@ def localize_frames(
     source_height_m: float | None = None,
     feature_pair_config: int | None = None,
     theta_hint_rad: float | None = None,
+    source_class: str | None = "voiced",
 ) -> Fix | None:
     """Localize one source from (k, n_mics, N) microphone-ordered frames (k > 1 averages).
 
@@ -157,11 +191,25 @@ def localize_frames(
     feature_pair_config: also return the network input (8 delays of that Table 1 configuration,
     s) in ``attrs['nn_delays']`` (training data generation). theta_hint_rad: a recent bearing
     (sensor frame) of the same segment; selects the 16 mics directly (skips the ring pass).
+    source_class: 'voiced' (emitter at cfg.source_height_m), 'impulsive' (cfg.impulsive_height_m)
+    or None (unknown: source_height_m for the geometry, no echo range). source_height_m, when
+    given, overrides the class height (the class is then known).
     """
     fs = float(array.sample_rate_hz)
     c = array.sound_speed_mps
-    h = cfg.source_height_m if source_height_m is None else source_height_m
+    if source_height_m is not None:
+        h, h_std = source_height_m, cfg.source_height_std_m
+    elif source_class == "impulsive":
+        h, h_std = cfg.impulsive_height_m, cfg.impulsive_height_std_m
+    else:
+        h, h_std = cfg.source_height_m, cfg.source_height_std_m
+    height_known = source_height_m is not None or source_class in ("voiced", "impulsive")
     dz = h - array.height_m
+    use_echo = cfg.range_cue == "echo" and cfg.ceiling_height_m is not None and height_known
+    dzk = rc.image_dz_m(h, array.height_m, cfg.ceiling_height_m) if use_echo else np.zeros(0)
+    use_echo = use_echo and dzk.size > 0
+    echo_span = (rc.max_echo_lag_samples(cfg.range_min_m, dz, dzk, array.diameter_m, c, fs)
+                 if use_echo else 0.0)
     mics = mic_positions_sensor(array)
     params = MCSPParams(cfg.rho, frames.shape[-1], (cfg.band_low_hz, cfg.band_high_hz),
                         average_spectrum=cfg.average_spectrum)
@@ -187,7 +235,8 @@ def localize_frames(
         pairs = _ring_pairs(array.n_mics) if kind == "ring" else pair_indices(selected, pcfg)
         ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
         lim = pair_max_delay_samples(mics, pairs, fs, c)
-        cc, lags, lim_m = mcsp_gcc(X, nfft, pairs, lim, fs, params, average=True)
+        cc, lags, lim_m = mcsp_gcc(X, nfft, pairs, lim, fs, params, average=True,
+                                   lag_span_samples=0.0 if kind == "ring" else echo_span)
         cc = cc[0]
         theta0 = None
         if cfg.steered_search:
@@ -249,6 +298,14 @@ def localize_frames(
     if P_nn is not None:  # bearing: the better of geometry and network; range: the network's
         P_polar = np.diag([min(P_polar[0, 0], P_nn[0, 0]) + 0.0, P_nn[1, 1]])
     P_polar = P_polar + np.diag([np.deg2rad(cfg.bearing_floor_deg) ** 2, 0.0])
+    echo = None
+    if use_echo:
+        # range from the floor / ceiling echoes at the fitted bearing (range_cues.py Eq. 1-2)
+        echo = rc.echo_range(cc, lags, pairs, mics, theta, h, array.height_m, cfg.ceiling_height_m, c, fs,
+                             cfg.range_min_m, min(cfg.echo_range_max_m, cfg.range_max_m), cfg.echo_sigma_samples,
+                             height_std_m=h_std, min_prominence=cfg.echo_min_prominence,
+                             max_second_ratio=cfg.echo_max_second_ratio,
+                             height_search_m=cfg.echo_height_search_sigmas * h_std)
     attrs = {
         "energy_db": float(10 * np.log10(energy.mean() + 1e-20)),
         "gcc_peak": round(mean_peak, 4),
@@ -262,6 +319,21 @@ def localize_frames(
     }
     if nn_delays is not None and feature_pair_config is not None:
         attrs["nn_delays"] = nn_delays
+    attrs["source_class"] = source_class if source_height_m is None else "given"
+    if echo is not None:
+        attrs.update(echo_range_m=round(echo.r_m, 3), echo_prominence=round(echo.prominence, 2),
+                     echo_second_ratio=round(echo.second_ratio, 3))
+    if echo is not None and echo.ok:
+        # sigma_r: echo lag noise through |dT/dr|, plus the emitter-height uncertainty (dr/dz)
+        r_e, sigma_r = echo.r_m, echo.sigma_r_m
+        rho_e = 1.0 / r_e
+        P_e = np.diag([P_polar[0, 0], (sigma_r * rho_e**2) ** 2])  # d rho = -dr / r^2
+        attrs.update(range_m=round(r_e, 3), range_std_m=round(sigma_r, 4), range_cue="echo",
+                     echo_height_m=round(echo.height_m, 3))
+        xy = np.array([np.cos(theta), np.sin(theta)]) * r_e
+        P_xy = cov.polar_to_xy_cov(theta, rho_e, P_e)
+        return Fix(t, "position", np.asarray(sensor_to_site(xy, array), dtype=np.float64),
+                   cov.rotate_cov(P_xy, array.heading_rad), attrs)
     at_bound = not (1.1 * cfg.range_min_m < 1.0 / rho < 0.9 * cfg.range_max_m)
     if not at_bound and cov.range_observable(rho, P_polar, cfg.max_rel_range_std):
         P_xy = cov.polar_to_xy_cov(theta, rho, P_polar)
@@ -269,6 +341,26 @@ def localize_frames(
         z = sensor_to_site(xy, array)
         return Fix(t, "position", np.asarray(z, dtype=np.float64), cov.rotate_cov(P_xy, array.heading_rad), attrs)
     return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
+
+
+def sound_class(n_segment_frames: int, spread_s: float, cfg: LocalizerConfig) -> str | None:
+    """Emitter class of a localization window, which fixes its height (and so the echo range).
+
+    n_segment_frames: active frames of its activity segment so far; spread_s: power-weighted time
+    spread of the window (timing.window_time). 'impulsive' (a footstep: a short segment whose power
+    sits in one instant), 'voiced' (a long segment: speech), None (unknown: a short segment that is
+    not a click). With cfg.impulsive_max_frames == 0 every sound is 'voiced' at source_height_m
+    (the caller asserts the height). Meaningful for frame strategies 'average' and 'max_energy',
+    which see the segment's length before localizing; 'first' / 'every' give None when on."""
+    if cfg.impulsive_max_frames == 0:
+        return "voiced"
+    if cfg.frame_strategy in ("first", "every"):
+        return None
+    if n_segment_frames <= cfg.impulsive_max_frames and spread_s <= cfg.impulsive_max_spread_s:
+        return "impulsive"
+    if n_segment_frames >= cfg.voiced_min_frames:
+        return "voiced"
+    return None
 
 
 def _fix_bearing(fix: Fix, array: ArrayConfig) -> float:
@@ -300,9 +392,12 @@ class Localizer:
         self._end_t = 0.0  # capture time expected for the next block
         self._pending: list[tuple[float, float, np.ndarray]] = []
         self._pend_seg = -1
+        self._count_seg = -1  # segment whose active frames _seg_count counts (sound_class)
+        self._seg_count = 0
         self._win_t0 = 0.0
         self._last_t = -np.inf
         self._last_bearing = 0.0
+        self._last_range = (-np.inf, 0.0)  # (t, range m) of the last fix with a measured range
         self.frames_seen = 0
         self.frames_active = 0
         self.fixes = 0
@@ -314,7 +409,10 @@ class Localizer:
         t, sigma_t = window_time(np.array([t for t, _, _ in items]), frames, self.fs,
                                  (self.cfg.band_low_hz, self.cfg.band_high_hz), self.cfg.rho)
         hint = self._last_bearing if t - self._last_t <= self.cfg.hint_max_age_s else None
-        fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint)
+        n_seg = self._seg_count if self._count_seg == self._pend_seg else len(items)
+        cls = sound_class(n_seg, sigma_t, self.cfg)
+        fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint,
+                              source_class=cls)
         if fix is None:
             self.rejected += 1
             return None
@@ -328,8 +426,21 @@ class Localizer:
         var = motion_bearing_var(c.motion_spread_factor * rate, float(np.hypot(sigma_t, c.stamp_sigma_s)))
         fix.R = add_bearing_var(fix.kind, fix.z, fix.R, np.array([self.array.x_m, self.array.y_m]), var)
         fix.attrs["t_spread_s"] = round(sigma_t, 4)
+        fix.attrs["segment_frames"] = int(n_seg)
         fix.attrs["bearing_rate_dps"] = round(float(np.rad2deg(rate)), 2)
         fix.attrs["bearing_std_rad"] = float(np.sqrt(fix.attrs["bearing_std_rad"] ** 2 + var))
+        if fix.kind == "position":
+            # the ranges mixed in the window: range rate x time spread along the line of sight
+            r = float(fix.attrs["range_m"])
+            t_r, r_prev = self._last_range
+            rr = (range_rate(r, t, r_prev, t_r, c.max_range_rate_mps) if t - t_r <= c.rate_max_age_s
+                  else c.range_rate_prior_mps)
+            var_r = (c.motion_spread_factor * rr * float(np.hypot(sigma_t, c.stamp_sigma_s))) ** 2
+            fix.R = add_range_var(fix.z, fix.R, np.array([self.array.x_m, self.array.y_m]), var_r)
+            fix.attrs["range_rate_mps"] = round(rr, 3)
+            if "range_std_m" in fix.attrs:
+                fix.attrs["range_std_m"] = round(float(np.sqrt(fix.attrs["range_std_m"] ** 2 + var_r)), 4)
+            self._last_range = (t, r)
         self._last_t = t
         self._last_bearing = theta
         return fix
@@ -381,6 +492,10 @@ class Localizer:
             if new_window:
                 out += self._flush()
                 self._pend_seg, self._win_t0 = int(seg[i]), t_i
+            if seg[i] != self._count_seg:
+                self._count_seg, self._seg_count = int(seg[i]), 0
+            self._seg_count += 1
+            if new_window:
                 if s == "first":
                     f = self._emit([(t_i, e_db[i], frames[i])])
                     if f is not None:

@@ -157,12 +157,15 @@ def mcsp_gcc(
     fs_hz: float,
     params: MCSPParams = MCSPParams(),
     average: bool = False,
+    lag_span_samples: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Normalised MCSP GCC functions of pairs on a fractional lag grid (002 Eq. 4-5).
 
     X: (n_frames, n_mics, F) spectra (``spectra``). Returns (cc, lags, lim): cc (n_frames or 1,
     P, L) GCC divided by its largest possible value (1 = fully coherent), lags (L,) samples,
-    lim (P,) the physical |lag| limit per pair plus the margin (samples).
+    lim (P,) the physical |lag| limit per pair plus the margin (samples). lag_span_samples: the
+    lag grid covers at least +-this (echo lags beyond the physical limits, range_cues.py); lim and
+    so the direct-path peak picking are unchanged.
     """
     if average and params.average_spectrum and X.shape[0] > 1:
         # frame-averaged cross-spectra of the pairs' mics via one batched product per bin
@@ -177,7 +180,8 @@ def mcsp_gcc(
     hi = min(nfft // 2, int(np.ceil(params.band_hz[1] * nfft / fs_hz)))
     lim = np.asarray(max_delay_samples, dtype=np.float64) + params.margin_samples
     up = int(round(1.0 / params.lag_step_samples))
-    n_half = int(np.ceil((float(lim.max()) + params.lag_step_samples) * up))
+    span = min(max(float(lim.max()), float(lag_span_samples)), nfft / 2 - 2.0)
+    n_half = int(np.ceil((span + params.lag_step_samples) * up))
     lags = np.arange(-n_half, n_half + 1) / up
     # band-limited interpolation: zero-padded inverse DFT at 1/up-sample lags (002 Eq. 4)
     Wb = np.zeros(W.shape[:-1] + (up * nfft // 2 + 1,), dtype=np.complex64)

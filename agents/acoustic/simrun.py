@@ -21,7 +21,9 @@ def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float
     """Measurements (common.messages.Measurement) of one array over the whole scenario.
 
     scenario: shipped name or YAML path; t0_unix: UNIX time of scenario time 0 (stamps);
-    agent: agent id (default the array id). Returns measurements in capture order.
+    agent: agent id (default the array id); cfg: the localizer (default: the scenario's
+    ``agents.sim.acoustics.installer_localizer``, as ``dps sim`` configures its agents). Returns
+    measurements in capture order.
     """
     from agents.acoustic.cli import fix_to_measurement
     from agents.acoustic.sources import SimAudioSource
@@ -31,7 +33,12 @@ def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float
     t_start = time.time() + 1e5
     src = SimAudioSource(SimSourceConfig(scenario=scenario, seed=seed, t0_unix=t_start, sensor=array_id),
                          block=1024, pace=False)
-    loc = Localizer(src.array, cfg or LocalizerConfig())
+    if cfg is None:   # what `dps sim` gives its acoustic agents
+        from agents.sim.acoustics import installer_localizer
+        from agents.sim.scenario import load_scenario
+
+        cfg = LocalizerConfig(**installer_localizer(load_scenario(scenario)))
+    loc = Localizer(src.array, cfg)
     fixes = []
     while True:
         x, t = src.read_block()

@@ -10,6 +10,9 @@ the window. Two consequences for an honest measurement of a moving source:
 - spread: the bearings mixed in the window deviate from the one at the stamp by about
   ``rate * sigma_t`` (sigma_t: the power-weighted std of time within the window), added to the
   bearing variance (``motion_bearing_var``); the bearing rate comes from the previous fix.
+  Likewise a range measured in the window (the echo range cue) mixes the ranges the source had:
+  ``range_rate * sigma_t`` along the line of sight (``add_range_var``), the range rate from the
+  previous ranged fix or a walking-speed prior.
 """
 
 from __future__ import annotations
@@ -80,3 +83,19 @@ def add_bearing_var(kind: str, z: np.ndarray, R: np.ndarray, sensor_xy: np.ndarr
     r = float(np.hypot(*d))
     u = np.array([-d[1], d[0]]) / max(r, 1e-9)
     return R + var_rad2 * r * r * np.outer(u, u)
+
+
+def range_rate(r_m: float, t_s: float, r_prev_m: float, t_prev_s: float, max_rate_mps: float) -> float:
+    """|dr/dt| between two ranged fixes (m/s), capped at max_rate_mps."""
+    dt = t_s - t_prev_s
+    if dt <= 0:
+        return 0.0
+    return min(abs(r_m - r_prev_m) / dt, max_rate_mps)
+
+
+def add_range_var(z: np.ndarray, R: np.ndarray, sensor_xy: np.ndarray, var_m2: float) -> np.ndarray:
+    """'position' R (2,2) plus a variance var_m2 (m^2) along the line of sight from sensor_xy (2,) to
+    z (2,) (site frame): R + var v v', v the unit vector toward z."""
+    d = np.asarray(z, dtype=np.float64) - np.asarray(sensor_xy, dtype=np.float64)
+    v = d / max(float(np.hypot(*d)), 1e-9)
+    return R + var_m2 * np.outer(v, v)

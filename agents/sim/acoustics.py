@@ -6,11 +6,19 @@ Signal model at microphone m for emitter e at position p_e(t) (site frame, metre
              + n_m(t)                                              diffuse background noise
 - Direct path: per block, windowed-sinc fractional delays at the block-start and block-end
   positions, linearly crossfaded across the block (continuous for moving sources).
-- Reflections: pyroomacoustics image-source method (shoebox = the room's bounding box). The
+- Floor and ceiling echoes of a moving emitter: the vertical image sources up to order
+  ``VERTICAL_ORDER`` (heights -z, 2H - z, 2H + z, -2H + z; gain beta^order / distance, beta =
+  sqrt(1 - absorption), pyroomacoustics' convention) are rendered like the direct path: exact,
+  moving, fractional delays. They sit at the source's own (x, y), so their delays carry its range
+  (the acoustic agent's echo range cue, agents/acoustic/range_cues.py); blending grid RIRs
+  0.75 m apart would smear them.
+- Other reflections: pyroomacoustics image-source method (shoebox = the room's bounding box). The
   reflections-only RIR (full RIR minus the order-0 RIR, same pra filter so the direct term cancels
-  exactly) is precomputed once on a grid of source positions, cached on disk (key: hash of room,
-  absorption, array, grid) under ``$DPS_CACHE_DIR/rir`` or ``~/.cache/dps/rir``, and blended
-  bilinearly between grid points per block (a crossfade between neighbouring RIRs).
+  exactly; for the grid also minus the vertical images above, computed by pra in the same room with
+  absorbing walls so they cancel exactly too) is precomputed once on a grid of source positions,
+  cached on disk (key: hash of room, absorption, array, grid) under ``$DPS_CACHE_DIR/rir`` or
+  ``~/.cache/dps/rir``, and blended bilinearly between grid points per block (a crossfade between
+  neighbouring RIRs). A static emitter with ``exact_static`` uses its exact full reflections instead.
 - RT60: inverse Sabine gives an absorption that overshoots once images are truncated; the
   absorption is corrected iteratively until pyroomacoustics' ``measure_rt60`` (T30) on a test RIR
   matches the target within 5 %.
@@ -38,6 +46,7 @@ C_MPS = 343.0
 P_REF_PA = 20e-6
 SPEECH_HEIGHT_M = 1.6
 FOOTSTEP_HEIGHT_M = 0.1
+VERTICAL_ORDER = 2  # floor / ceiling images rendered exactly for moving emitters (orders 1..2)
 
 
 def grid_height(z_m: float) -> float:
@@ -189,20 +198,41 @@ class RoomAcoustics:
     def anechoic(self) -> bool:
         return self.rt60_s <= 0
 
-    def _rirs(self, src_xyz: np.ndarray) -> np.ndarray:
+    @property
+    def beta(self) -> float:
+        """Pressure reflection coefficient of every surface, sqrt(1 - energy absorption)."""
+        return float(np.sqrt(max(0.0, 1.0 - self.absorption)))
+
+    def vertical_images(self, z_m: float) -> list[tuple[float, float]]:
+        """(image height z' (m), gain beta^order) of the floor / ceiling images of an emitter at
+        height z_m, orders 1..VERTICAL_ORDER: z' = 2kH + z (order 2|k|), 2kH - z (order |2k - 1|)."""
+        H, out = self.dims_m[2], []
+        for k in range(-VERTICAL_ORDER, VERTICAL_ORDER + 1):
+            for zi, order in ((2 * k * H + z_m, 2 * abs(k)), (2 * k * H - z_m, abs(2 * k - 1))):
+                if 1 <= order <= VERTICAL_ORDER:
+                    out.append((zi, self.beta**order))
+        return out
+
+    def _rirs(self, src_xyz: np.ndarray, vertical: bool = True) -> np.ndarray:
         """Reflections-only RIRs for one source: (M, L) float32 (Pa per Pa-at-1-m), time 0 = emission.
 
         Image sources up to ``max_order`` (pra gain 1/d: signals are Pa at 1 m), then
         beyond ``crossover_s`` an exponentially decaying noise tail at the target RT60 (-60 dB per
         RT60), level-matched to the image-source energy just before the crossover (hybrid RIR).
+        vertical=False: without the floor / ceiling images of :meth:`vertical_images` (pra's own
+        rendering of them, in the same room with fully absorbing walls, is subtracted: exact).
         """
         import pyroomacoustics as pra
 
+        walls = ("east", "west", "north", "south")
+        rooms = [(pra.Material(self.absorption), self.max_order), (pra.Material(self.absorption), 0)]
+        if not vertical:
+            rooms.append(({k: pra.Material(1.0 if k in walls else self.absorption)
+                           for k in (*walls, "floor", "ceiling")}, VERTICAL_ORDER))
         out = []
         with _NoHPF():
-            for order in (self.max_order, 0):
-                room = pra.ShoeBox(self.dims_m, fs=self.fs_hz, materials=pra.Material(self.absorption),
-                                   max_order=order)
+            for materials, order in rooms:
+                room = pra.ShoeBox(self.dims_m, fs=self.fs_hz, materials=materials, max_order=order)
                 room.add_source(src_xyz)
                 room.add_microphone_array(self.mics_xyz.T)
                 room.compute_rir()
@@ -212,9 +242,10 @@ class RoomAcoustics:
         L = int(np.ceil(self.rt60_s * 0.75 * self.fs_hz))  # to about -45 dB
         H = np.zeros((M, L + off))
         for m in range(M):
-            full, direct = out[0][m][0][: L + off], out[1][m][0][: L + off]
+            full = out[0][m][0][: L + off]
+            less = out[1 if vertical else 2][m][0][: L + off]   # direct (+ vertical images)
             H[m, : len(full)] += full
-            H[m, : len(direct)] -= direct
+            H[m, : len(less)] -= less
         H = H[:, off:]
         nx = int(self.crossover_s * self.fs_hz)
         win = int(0.02 * self.fs_hz)
@@ -232,11 +263,12 @@ class RoomAcoustics:
     def grid_key(self, z_m: float) -> str:
         spec = dict(dims=list(map(float, self.dims_m)), a=round(self.absorption, 6), o=self.max_order,
                     mics=np.round(self.mics_xyz, 5).tolist(), fs=self.fs_hz, z=round(z_m, 3),
-                    dx=self.grid_spacing_m, rt60=self.rt60_s, v=3)
+                    dx=self.grid_spacing_m, rt60=self.rt60_s, v=4, vertical_order=VERTICAL_ORDER)
         return hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:20]
 
     def grid(self, z_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(xs (nx,), ys (ny,), H (nx, ny, M, L) float16) reflections on the grid at height z."""
+        """(xs (nx,), ys (ny,), H (nx, ny, M, L) float16) reflections on the grid at height z, without
+        the vertical images (rendered exactly per emitter position, :meth:`vertical_images`)."""
         key = self.grid_key(z_m)
         if key in self._grids:
             return self._grids[key]
@@ -250,7 +282,7 @@ class RoomAcoustics:
             n = len(xs) * len(ys)
             H = None
             for i, (ix, iy) in enumerate(np.ndindex(len(xs), len(ys))):
-                h = self._rirs(np.array([xs[ix], ys[iy], z_m]))
+                h = self._rirs(np.array([xs[ix], ys[iy], z_m]), vertical=False)
                 if H is None:
                     H = np.zeros((len(xs), len(ys)) + h.shape, dtype=np.float16)
                 L = min(h.shape[1], H.shape[-1])
@@ -263,12 +295,14 @@ class RoomAcoustics:
         self._grids[key] = (xs, ys, H)
         return self._grids[key]
 
-    def reflections_at(self, xy: np.ndarray, z_m: float, exact: bool = False) -> np.ndarray:
-        """Reflections-only RIRs (M, L) float32 at (x, y, z): exact (cached) or grid bilinear."""
+    def reflections_at(self, xy: np.ndarray, z_m: float, exact: bool = False, vertical: bool = True) -> np.ndarray:
+        """Reflections-only RIRs (M, L) float32 at (x, y, z): exact (cached, every image) or grid
+        bilinear (without the vertical images: the caller renders them, see BlockRenderer).
+        vertical=False with exact: the exact RIR without the vertical images (what the grid stores)."""
         if exact:
-            k = (round(float(xy[0]), 4), round(float(xy[1]), 4), round(z_m, 4))
+            k = (round(float(xy[0]), 4), round(float(xy[1]), 4), round(z_m, 4), bool(vertical))
             if k not in self._exact:
-                self._exact[k] = self._rirs(np.array([*k]))
+                self._exact[k] = self._rirs(np.array([*k[:3]]), vertical=vertical)
             return self._exact[k]
         xs, ys, H = self.grid(grid_height(z_m))
         fx = np.clip((xy[0] - xs[0]) / self.grid_spacing_m, 0, len(xs) - 1.000001)
@@ -383,23 +417,38 @@ class BlockRenderer:
         self.sample = int(round(t_start_s * self.fs))
         self._tail = np.zeros((len(self.mics), 0), dtype=np.float32)
         self._static_h: dict[int, np.ndarray] = {}
+        self.exact_ids: set[int] = set()  # emissions given exact full reflections (set_exact_reflections)
 
     @property
     def t_s(self) -> float:
         return self.sample / self.fs
 
-    def _direct(self, e: Emission, s0: int, n: int) -> np.ndarray:
+    def _direct(self, e: Emission, s0: int, n: int, images: tuple = ((None, 1.0),)) -> np.ndarray:
+        """Direct path (image height None = the emitter's own) or point images ``(z', gain)`` at the
+        emitter's (x, y): exact fractional delays at the block's start and end positions, crossfaded."""
         e0 = int(round(e.t0_s * self.fs))
         out = np.zeros((len(self.mics), n))
-        for k, w in ((0, None), (n, None)):
-            p = np.array([*e.position_fn((s0 + k) / self.fs), e.z_m])
-            d = np.linalg.norm(self.mics - p, axis=1)
-            y = fractional_delay_gather(e.signal, s0 - e0, n, d / C_MPS * self.fs) / d[:, None]
+        ramp = np.arange(n) / n
+        for k in (0, n):
+            xy = e.position_fn((s0 + k) / self.fs)
+            y = np.zeros((len(self.mics), n))
+            for z_img, gain in images:
+                p = np.array([*xy, e.z_m if z_img is None else z_img])
+                d = np.linalg.norm(self.mics - p, axis=1)
+                y += fractional_delay_gather(e.signal, s0 - e0, n, d / C_MPS * self.fs) * (gain / d)[:, None]
             if e.static:
                 return y
-            ramp = np.arange(n) / n
             out += y * (ramp if k else 1.0 - ramp)
         return out
+
+    def set_exact_reflections(self, e: Emission, h: np.ndarray) -> None:
+        """Give a static emission its exact full reflections RIR (M, L) (vertical images included)."""
+        self._static_h[id(e)] = h
+        self.exact_ids.add(id(e))
+
+    def _grid_reflections(self, e: Emission) -> bool:
+        """True when e's reflections come from the grid (so its vertical images are rendered here)."""
+        return not (e.static and self.exact_static) and id(e) not in self.exact_ids
 
     def _reflections(self, e: Emission, s0: int, n: int, t_mid: float) -> np.ndarray:
         e0 = int(round(e.t0_s * self.fs))
@@ -434,6 +483,8 @@ class BlockRenderer:
             if e.t1_s(self.fs) + max_delay_s < t0:
                 continue
             acc[:, :n] += self._direct(e, s0, n).astype(np.float32)
+            if self.room is not None and self._grid_reflections(e):
+                acc[:, :n] += self._direct(e, s0, n, tuple(self.room.vertical_images(e.z_m))).astype(np.float32)
             if self.room is not None:
                 y = self._reflections(e, s0, n, 0.5 * (t0 + t1))
                 if y.shape[1] > acc.shape[1]:
@@ -462,6 +513,19 @@ def acoustic_array_config(scenario, array_id: str):
     return ArrayConfig(array_id=a.id, n_mics=a.n_mics, diameter_m=a.diameter_m, sample_rate_hz=a.rate_hz,
                        sound_speed_mps=C_MPS, x_m=a.x_m, y_m=a.y_m, height_m=a.height_m,
                        heading_rad=a.heading_rad)
+
+
+def installer_localizer(scenario) -> dict:
+    """The acoustic localizer settings an installer would write for this scenario's room (the
+    ``localizer`` section of an acoustic agent's config): the floor / ceiling echo range cue with the
+    room's ceiling height, and the emitter heights of the two sound classes (a voice at mouth height
+    ``SPEECH_HEIGHT_M``, footsteps at ``FOOTSTEP_HEIGHT_M``), footsteps told apart as short impulsive
+    segments. Anechoic rooms (rt60 0) have no echoes: empty (the defaults)."""
+    if scenario.room.rt60_s <= 0:
+        return {}
+    return {"range_cue": "echo", "ceiling_height_m": float(scenario.room.wall_height_m),
+            "source_height_m": SPEECH_HEIGHT_M, "impulsive_height_m": FOOTSTEP_HEIGHT_M,
+            "impulsive_max_frames": 4}
 
 
 def room_box(scenario) -> tuple[np.ndarray, tuple[float, float, float]]:
@@ -566,7 +630,7 @@ class SceneRenderer:
             return
         for e in self.emissions:
             if e.kind == "interferer":
-                self.renderer._static_h[id(e)] = room.reflections_at(e.position_fn(0.0), e.z_m, exact=True)
+                self.renderer.set_exact_reflections(e, room.reflections_at(e.position_fn(0.0), e.z_m, exact=True))
 
     @property
     def t_s(self) -> float:

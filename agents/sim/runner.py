@@ -64,6 +64,12 @@ def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, so
                  log_level: str = "INFO", ntp_servers: list[str] | None = None) -> dict[str, Any]:
     """The config file of one simulated agent (NodeConfig fields + ``source``)."""
     cfg = {"agent_id": agent_id, "site": site, "bus": bus, "log_level": log_level, "source": source.model_dump()}
+    if role == "acoustic":
+        from agents.sim.acoustics import installer_localizer
+
+        loc = installer_localizer(load_scenario(source.scenario))
+        if loc:
+            cfg["localizer"] = loc
     if ntp_servers:
         cfg["clock"] = {"servers": list(ntp_servers)}
     return cfg

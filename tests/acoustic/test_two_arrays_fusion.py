@@ -1,6 +1,10 @@
 """Two acoustic agents on one site, offline: each array's measurements from the live agent's path
 (sim source -> Localizer -> Measurements, agents/acoustic/simrun.py), merged, replayed through the
-fusion server, checked against the simulator's ground truth (scenario two_arrays, 4.5 m apart)."""
+fusion server, checked against the simulator's ground truth (scenario two_arrays, 4.5 m apart).
+
+`fused`: the agents as `dps sim` configures them (range from the floor / ceiling echoes, so most fixes
+are positions); `bearings`: the same arrays without room knowledge (bearings only: the fusion server
+triangulates them)."""
 
 
 import numpy as np
@@ -16,6 +20,15 @@ def fused(tmp_path_factory, scenario_rir_cache):
     yield two_array_fusion("two_arrays", 0, out), out
 
 
+@pytest.fixture(scope="module")
+def bearings(tmp_path_factory, scenario_rir_cache):
+    from agents.acoustic.localize import LocalizerConfig
+    from agents.acoustic.simrun import two_array_fusion
+
+    out = tmp_path_factory.mktemp("two_arrays_bearings")
+    yield two_array_fusion("two_arrays", 0, out, cfg=LocalizerConfig()), out
+
+
 def test_both_agents_accepted_and_one_track_fed_by_both(fused):
     from common.codec import read_jsonl
 
@@ -28,10 +41,10 @@ def test_both_agents_accepted_and_one_track_fed_by_both(fused):
     assert any(set(t.sources) >= {"array1", "array2"} for t in confirmed)
 
 
-def test_bearing_pairs_triangulate_within_their_covariance(fused):
+def test_bearing_pairs_triangulate_within_their_covariance(bearings):
     """Near-simultaneous bearings of the two arrays intersect at the walker; the covariance propagated
     from the two published bearing variances holds the truth at about the chi-square(2) rate."""
-    tri = fused[0]["triangulation"]
+    tri = bearings[0]["triangulation"]
     assert tri["n"] >= 30
     assert tri["median_m"] < 0.10
     nees = np.array(tri["nees"])
@@ -45,6 +58,17 @@ def test_fused_track_follows_the_walker(fused):
     (tests/benchmarks/bench_acoustic.py --fusion)."""
     f = fused[0]["fused"]
     assert f["covered"] >= 0.6 * f["n"]
-    assert f["median_m"] < 0.25
+    assert f["median_m"] < 0.15 and f["mean_m"] < 0.25
     s = fused[0]["score"]
     assert s["nees_count"] > 100 and s["nees_mean"] < 2 * 2.0
+
+
+def test_echo_ranges_make_positions_and_a_tighter_track(fused, bearings):
+    """With the room's height known, most fixes carry a range (positions) and the fused track is closer
+    to the walker than from bearings alone (same audio, same tracker)."""
+    from common.codec import read_jsonl
+
+    kinds = [m.detections[0].kind for m in read_jsonl(fused[1] / "measurements.jsonl")]
+    assert kinds.count("position") >= 0.5 * len(kinds)
+    assert all(m.detections[0].kind == "bearing" for m in read_jsonl(bearings[1] / "measurements.jsonl"))
+    assert fused[0]["fused"]["mean_m"] < 0.8 * bearings[0]["fused"]["mean_m"]

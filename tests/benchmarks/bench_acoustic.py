@@ -62,11 +62,13 @@ def source_positions(n: int, seed: int) -> list[np.ndarray]:
 
 
 def make_signal(kind: str, rng) -> tuple[np.ndarray, float, list[tuple[float, float]]]:
-    """(signal Pa at 1 m, source height, active intervals (s))."""
+    """(signal Pa at 1 m, source height, active intervals (s)). A talker's mouth is at a height drawn
+    uniformly in 1.45-1.75 m (people differ; the echo localizer assumes 1.6 m with a 0.06 m std)."""
     if kind == "speech":
         s = speech_signal("Is anybody here? I am looking for the server room.", "en", FS, spl_to_pa(65.0))
         s = s[: int(2.5 * FS)]
-        return np.concatenate([np.zeros(int(0.2 * FS), np.float32), s]), 1.6, [(0.2, 0.2 + len(s) / FS)]
+        z = round(float(rng.uniform(1.45, 1.75)), 3)
+        return np.concatenate([np.zeros(int(0.2 * FS), np.float32), s]), z, [(0.2, 0.2 + len(s) / FS)]
     x = np.zeros(int(2.4 * FS), np.float32)
     iv = []
     for k in range(4):
@@ -102,9 +104,11 @@ def wrap_deg(a):
     return float(np.rad2deg(abs(np.angle(np.exp(1j * a)))))
 
 
-def run_ours(x, cfg, src, z, nn_model=None):
+def run_ours(x, cfg, src, z, nn_model=None, given_height=True):
+    """given_height: the true emitter height is the configured one (else the localizer's own
+    classes and heights decide: the 'echo' column)."""
     tb, r = bearing_of(src)
-    loc = Localizer(ARRAY, cfg.model_copy(update={"source_height_m": z}), nn_model=nn_model)
+    loc = Localizer(ARRAY, cfg.model_copy(update={"source_height_m": z}) if given_height else cfg, nn_model=nn_model)
     t = time.process_time()
     fixes = []
     for i in range(0, x.shape[1] - 1023, 1024):
@@ -229,20 +233,26 @@ def main(argv=None) -> int:
     rooms = {}
     cfg = LocalizerConfig()
     cfg8 = LocalizerConfig(pair_config=5, rho=0.5)
+    # range from the floor/ceiling echoes (agents/acoustic/range_cues.py): the room's height is
+    # known, the emitter height comes from the localizer's class (voiced 1.6 m / impulsive 0.1 m),
+    # not from the benchmark's truth (talkers at 1.45-1.75 m) - the settings `dps sim` gives its agents
+    cfg_echo = LocalizerConfig(range_cue="echo", ceiling_height_m=ROOM[2], impulsive_max_frames=4,
+                               source_height_m=1.6, impulsive_height_m=0.1)
     nn_model = None
     if args.nn:
         from agents.acoustic.nn import load_model
 
         nn_model = load_model(args.nn, ARRAY)
     rows = []
-    totals = {"dur": 0.0, "ours": 0.0, "srp": 0.0}
+    totals = {"dur": 0.0, "ours": 0.0, "srp": 0.0, "echo": 0.0}
     print(f"{'RT60':>5} {'SNR':>4} {'signal':>9} | {'ours mean/p90':>14} {'ours-8':>12} {'SRP-PHAT':>12} "
-          f"{'NormMUSIC':>12} | {'pos err':>8} {'range err':>9} {'NEES':>5} {'n':>4}" + ("  nn pos err" if nn_model else ""))
+          f"{'NormMUSIC':>12} | {'pos err':>8} {'range err':>9} {'NEES':>5} {'n':>4} | {'echo pos/n':>11} "
+          f"{'mean/p90 m':>11} {'NEES':>5}" + ("  nn pos err" if nn_model else ""))
     for rt, snr, kind in conds:
         if rt not in rooms:
             rooms[rt] = RoomAcoustics(ROOM, rt, mics, FS, quiet=True)
         rng = np.random.default_rng(int(rt * 100 + snr))
-        res = {k: [] for k in ("ours", "ours8", "SRP", "NormMUSIC", "pos", "rng", "nees", "nn")}
+        res = {k: [] for k in ("ours", "ours8", "SRP", "NormMUSIC", "pos", "rng", "nees", "nn", "epos", "enees", "en")}
         for j, src in enumerate(source_positions(n_sc, seed=int(rt * 1000 + snr * 10 + (kind == "speech")))):
             sig, z, iv = make_signal(kind, rng)
             x = render(rooms[rt], sig, src, z, snr, seed=1000 + j)
@@ -251,6 +261,9 @@ def main(argv=None) -> int:
             totals["ours"] += cpu
             totals["dur"] += x.shape[1] / FS
             res["ours8"] += run_ours(x, cfg8, src, z)[0]
+            eb, ep, _, ene, ecpu = run_ours(x, cfg_echo, src, z, given_height=False)
+            totals["echo"] += ecpu
+            res["epos"] += ep; res["enees"] += ene; res["en"] += eb
             for name in ("SRP", "NormMUSIC"):
                 e, c = run_pra(x, name, src, iv)
                 res[name] += e
@@ -266,7 +279,9 @@ def main(argv=None) -> int:
         pos = f"{np.mean(res['pos']):8.2f}" if res["pos"] else "       -"
         line = (f"{rt:5.1f} {snr:4d} {kind:>9} | {mp(res['ours']):>14} {mp(res['ours8']):>12} {mp(res['SRP']):>12} "
                 f"{mp(res['NormMUSIC']):>12} | {pos} {np.mean(res['rng']) if res['rng'] else float('nan'):9.2f} "
-                f"{np.mean(res['nees']) if res['nees'] else float('nan'):5.2f} {len(res['ours']):4d}")
+                f"{np.mean(res['nees']) if res['nees'] else float('nan'):5.2f} {len(res['ours']):4d} | "
+                f"{len(res['epos']):>5}/{len(res['en']):<5} {mp(res['epos']):>11} "
+                f"{np.mean(res['enees']) if res['enees'] else float('nan'):5.2f}")
         if nn_model is not None:
             line += f"  {np.mean(res['nn']) if res['nn'] else float('nan'):8.2f}"
         print(line, flush=True)
@@ -276,12 +291,27 @@ def main(argv=None) -> int:
     all_rng = [e for r in rows for e in r[3]["rng"]]
     all_pos = [e for r in rows for e in r[3]["pos"]]
     rtf, rtf_srp = totals["dur"] / max(totals["ours"], 1e-9), totals["dur"] / max(totals["srp"], 1e-9)
+    rtf_echo = totals["dur"] / max(totals["echo"], 1e-9)
     print()
     print(f"bearing, RT60 0.6 s / SNR 5 dB: ours {w_mean:.2f} deg mean (floor <= 2)  "
           f"{'PASS' if w_mean <= 2 else 'FAIL'}")
     print(f"single-array position: {len(all_pos)} 'position' detections, mean error "
           f"{np.mean(all_pos) if all_pos else float('nan'):.2f} m; range-estimate position error of all fixes "
           f"{np.mean(all_rng):.2f} m (floor <= 0.30)  {'PASS' if np.mean(all_rng) <= 0.3 else 'FAIL'}")
+    from scipy.stats import chi2
+
+    for kind in ("speech", "footsteps"):
+        v = [e for r in rows if r[2] == kind for e in r[3]["epos"]]
+        n = sum(len(r[3]["en"]) for r in rows if r[2] == kind)
+        print(f"single-array position, echo range (floor/ceiling images): {kind} {len(v)}/{n} fixes are "
+              f"'position', mean error {np.mean(v) if v else float('nan'):.3f} m (floor <= 0.30)  "
+              f"{'PASS' if v and np.mean(v) <= 0.3 else 'FAIL'}")
+    en = [e for r in rows for e in r[3]["enees"]]
+    npos = sum(len(r[3]["epos"]) for r in rows)
+    dof = 2 * npos + (len(en) - npos)
+    lo, hi = chi2.ppf(0.025, dof) / dof, chi2.ppf(0.975, dof) / dof
+    print(f"echo config NEES per dof over all {len(en)} fixes: {np.mean(en):.2f} (95% interval {lo:.2f}-{hi:.2f})  "
+          f"{'PASS' if lo <= np.mean(en) <= hi else 'FAIL'}")
     if nn_model is not None:
         for kind in ("speech", "footsteps"):
             v = [e for r in rows if r[2] == kind for e in r[3]["nn"]]
@@ -289,8 +319,9 @@ def main(argv=None) -> int:
                   f"{nn_model.meta.get('room', {}).get('rt60_s')} s): {kind} mean error "
                   f"{np.mean(v) if v else float('nan'):.2f} m over {len(v)} fixes (floor <= 0.30)  "
                   f"{'PASS' if v and np.mean(v) <= 0.3 else 'FAIL'}")
-    print(f"real-time factor (CPU, one core, 32 ch @ 16 kHz): ours {rtf:.0f}x, pra SRP-PHAT {rtf_srp:.0f}x "
-          f"(floor >= 50x and faster than SRP)  {'PASS' if rtf >= 50 and rtf > rtf_srp else 'FAIL'}")
+    print(f"real-time factor (CPU, one core, 32 ch @ 16 kHz): ours {rtf:.0f}x, with the echo range {rtf_echo:.0f}x, "
+          f"pra SRP-PHAT {rtf_srp:.0f}x (floor >= 50x and faster than SRP)  "
+          f"{'PASS' if min(rtf, rtf_echo) >= 50 and min(rtf, rtf_echo) > rtf_srp else 'FAIL'}")
     if not args.no_render:
         from agents.sim.scenario import list_scenarios
 

@@ -17,6 +17,7 @@ from common.node import Node, NodeConfig
 
 class ProbeConfig(NodeConfig):
     source: SimSourceConfig
+    localizer: dict | None = None   # what `dps sim` gives an acoustic agent (the probe stands in for one)
 
 
 def main(argv: list[str] | None = None) -> int:
