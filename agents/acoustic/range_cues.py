@@ -101,24 +101,37 @@ def _interp(cc: np.ndarray, lags: np.ndarray, tau: np.ndarray) -> np.ndarray:
 
 
 def echo_score_images(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.ndarray, theta_rad: float,
-                      r_grid_m: np.ndarray, dz0_m: float, dzk_m: np.ndarray, c_mps: float, fs_hz: float) -> np.ndarray:
+                      r_grid_m: np.ndarray, dz0_m: float, dzk_m: np.ndarray, c_mps: float, fs_hz: float,
+                      nearest: bool = False) -> np.ndarray:
     """Eq. (2) per image: (K, R), the mean over pairs and the two cross terms of image k's lags.
 
     cc: (P, L) normalised pair GCCs (agents/acoustic/mcsp.py ``mcsp_gcc``) on lags (L,) samples,
     covering the echo lags; pairs: (P, 2) mic indices; mics_m: (M, 2) sensor frame; theta_rad:
     the source bearing (sensor frame); r_grid_m: (R,) horizontal ranges; dz0_m: source height
-    minus array height; dzk_m: (K,) image heights relative to the array (``image_dz_m``)."""
-    a, b = pairs[:, 0], pairs[:, 1]
-    used = np.unique(pairs)
+    minus array height; dzk_m: (K,) image heights relative to the array (``image_dz_m``);
+    nearest: coarse searches: arrival times rounded to the lag grid (a fraction of a sample) each,
+    their differences read as integer grid indices (one gather, no interpolation)."""
+    used, inv = np.unique(pairs, return_inverse=True)
+    ia, ib = inv.reshape(pairs.shape).T
     dzk = np.asarray(dzk_m, dtype=np.float64).reshape(-1)
     p = np.stack([np.cos(theta_rad) * r_grid_m, np.sin(theta_rad) * r_grid_m], axis=-1)
-    h2 = np.zeros((len(r_grid_m), mics_m.shape[0]))
-    h2[:, used] = ((p[:, None, :] - mics_m[None, used]) ** 2).sum(-1)  # horizontal distance^2 (R, M)
+    h2 = ((p[:, None, :] - mics_m[None, used]) ** 2).sum(-1)  # horizontal distance^2 (R, U)
     k = fs_hz / c_mps
-    t0 = np.sqrt(h2 + float(dz0_m) ** 2) * k  # (R, M)
-    tk = np.sqrt(h2[None] + dzk[:, None, None] ** 2) * k  # (K, R, M)
-    tau = np.stack([tk[..., a] - t0[None][..., b], t0[None][..., a] - tk[..., b]])  # (2, K, R, P)
-    return _interp(cc, lags, tau).mean(axis=(0, 3))
+    t0 = np.sqrt(h2 + float(dz0_m) ** 2) * k  # (R, U) samples
+    tk = np.sqrt(h2[None] + dzk[:, None, None] ** 2) * k  # (K, R, U)
+    L = cc.shape[1]
+    if not nearest:
+        tau = np.stack([tk[..., ia] - t0[None][..., ib], t0[None][..., ia] - tk[..., ib]])  # (2, K, R, P)
+        return _interp(cc, lags, tau).mean(axis=(0, 3))
+    inv_step = 1.0 / (lags[1] - lags[0])
+    q0 = np.rint(t0 * inv_step).astype(np.int32)
+    qk = np.rint(tk * inv_step).astype(np.int32)
+    c0 = np.int32(np.rint(-lags[0] * inv_step))
+    row = L * np.arange(len(pairs), dtype=np.int32)
+    flat = cc.ravel()
+    i1 = np.clip(qk[..., ia] - q0[None][..., ib] + c0, 0, L - 1) + row   # per row: never another pair's GCC
+    i2 = np.clip(q0[None][..., ia] - qk[..., ib] + c0, 0, L - 1) + row
+    return (flat[i1].sum(axis=-1) + flat[i2].sum(axis=-1)) / (2.0 * len(pairs))
 
 
 def echo_score(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.ndarray, theta_rad: float,
@@ -198,7 +211,7 @@ def echo_range(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.n
     echoes (Eq. 1-2). None when no image is usable.
 
     Per-image profiles S_k(r) at the assumed emitter height z0 on [range_min_m, range_max_m] every
-    coarse_step_m (all pairs; an echo peak is ~1 sample wide, i.e. 4-12 cm of range). With
+    coarse_step_m (nearest lag-grid points; an echo peak is ~1 sample wide, i.e. 4-12 cm of range). With
     height_search_m > 0 the heights z0 +- height_search_m (every height_step_m) are scanned through the
     per-image delays (:func:`height_scan`, no new GCC reads) and S(r) is the best over height; then
     every step_m within one coarse step of the best at the chosen height, parabolic refinement.
@@ -214,7 +227,8 @@ def echo_range(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.n
     if dzk.size == 0:
         return None
     rg = np.arange(range_min_m, range_max_m + 0.5 * coarse_step_m, coarse_step_m)
-    S_k = echo_score_images(cc, lags, pairs, mics_m, theta_rad, rg, z0 - za, dzk, c_mps, fs_hz)
+    # coarse pass at the nearest lag-grid points (the fine pass below interpolates)
+    S_k = echo_score_images(cc, lags, pairs, mics_m, theta_rad, rg, z0 - za, dzk, c_mps, fs_hz, nearest=True)
     z_best = z0
     if height_search_m > 0:
         zs = z0 + np.arange(-height_search_m, height_search_m + 0.5 * height_step_m, height_step_m)
@@ -229,8 +243,18 @@ def echo_range(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.n
     dzk_best = _vertical_images(z_best, za, ceiling_m)[keep]
     fine = np.arange(rg[i] - coarse_step_m, rg[i] + coarse_step_m + 0.5 * step_m, step_m)
     fine = fine[(fine >= range_min_m) & (fine <= range_max_m)]
-    Sf = echo_score(cc, lags, pairs, mics_m, theta_rad, fine, z_best - za, dzk_best, c_mps, fs_hz)
-    j = int(np.argmax(Sf))
+    # fine pass, all pairs, interpolated: range around the coarse best, and the height around its best
+    z_fine = [z_best] if height_search_m <= 0 else \
+        [z for z in z_best + height_step_m * np.arange(-2, 3) if abs(z - z0) <= height_search_m + 1e-9]
+    best = None
+    for z in z_fine:
+        Sf = echo_score(cc, lags, pairs, mics_m, theta_rad, fine, z - za, _vertical_images(z, za, ceiling_m)[keep],
+                        c_mps, fs_hz)
+        j = int(np.argmax(Sf))
+        if best is None or Sf[j] > best[0]:
+            best = (float(Sf[j]), z, j, Sf)
+    _, z_best, j, Sf = best
+    dzk_best = _vertical_images(z_best, za, ceiling_m)[keep]
     r = float(fine[j]) + _parabolic(Sf, j) * step_m
     far = np.abs(rg - rg[i]) > exclusion_m
     med = float(np.median(S))
