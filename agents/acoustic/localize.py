@@ -122,6 +122,10 @@ class LocalizerConfig(BaseModel):
                                        "echo score; below: no range (bearing)")
     echo_max_second_ratio: float = Field(0.7, gt=0.0, le=1.0, description="a second echo peak farther than 0.3 m "
                                          "this close to the best makes the range ambiguous (bearing)")
+    echo_range_floor_m: float = Field(0.01, ge=0.0, description="echo range std added in quadrature (m): what "
+                                      "the image model does not know - in the simulator its own approximations "
+                                      "(1 cm); on a real site raise it to the precision of the measured ceiling and "
+                                      "array heights, the speed of sound (temperature) and the floor's evenness")
     echo_height_search_sigmas: float = Field(2.5, ge=0.0, le=5.0, description="scan the emitter height over "
                                              "+- this many height stds (range_cues.height_scan); 0 = assume it")
     echo_range_max_m: float = Field(8.0, gt=0.5, description="largest horizontal range searched by the echo cue (m)")
@@ -325,7 +329,7 @@ def localize_frames(
                      echo_second_ratio=round(echo.second_ratio, 3))
     if echo is not None and echo.ok:
         # sigma_r: echo lag noise through |dT/dr|, plus the emitter-height uncertainty (dr/dz)
-        r_e, sigma_r = echo.r_m, echo.sigma_r_m
+        r_e, sigma_r = echo.r_m, float(np.hypot(echo.sigma_r_m, cfg.echo_range_floor_m))
         rho_e = 1.0 / r_e
         P_e = np.diag([P_polar[0, 0], (sigma_r * rho_e**2) ** 2])  # d rho = -dr / r^2
         attrs.update(range_m=round(r_e, 3), range_std_m=round(sigma_r, 4), range_cue="echo",
