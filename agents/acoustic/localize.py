@@ -128,7 +128,7 @@ class LocalizerConfig(BaseModel):
                                       "array heights, the speed of sound (temperature) and the floor's evenness")
     echo_height_search_sigmas: float = Field(2.5, ge=0.0, le=5.0, description="scan the emitter height over "
                                              "+- this many height stds (range_cues.height_scan); 0 = assume it")
-    echo_range_max_m: float = Field(8.0, gt=0.5, description="largest horizontal range searched by the echo cue (m)")
+    echo_range_max_m: float = Field(6.0, gt=0.5, description="largest horizontal range searched by the echo cue (m)")
 
 
 @dataclass
