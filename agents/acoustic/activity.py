@@ -20,7 +20,8 @@ def frame_energy_db(frames: np.ndarray, n_sub: int = 4) -> np.ndarray:
     frames: (n_frames, n_mics, N) -> (n_frames,)."""
     n_fr, _, N = frames.shape
     N4 = N // n_sub * n_sub
-    p = np.mean(frames[..., :N4].astype(np.float64) ** 2, axis=1).reshape(n_fr, n_sub, -1).mean(-1)
+    x = frames[..., :N4]
+    p = np.einsum("kmn,kmn->kn", x, x, dtype=np.float64).reshape(n_fr, n_sub, -1).mean(-1) / frames.shape[1]
     return 10.0 * np.log10(p.max(axis=1) + 1e-20)
 
 

@@ -70,6 +70,28 @@ def jacobian_polar(theta_rad: float, rho_inv_m: float, mics_a, mics_b, c_mps: fl
     return (cols[0] - cols[1]) / c_mps
 
 
+def tdoa_jacobian_polar(theta_rad: float, rho_inv_m: float, mics_a: np.ndarray, mics_b: np.ndarray,
+                        c_mps: float, dz_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``tdoa_polar_s`` and ``jacobian_polar`` of one hypothesis in one pass (shared distances).
+
+    Returns (tau (P,) s, J (P, 2) s/rad, s*m); same formulas (002 Eq. 6 and its derivatives)."""
+    ux, uy = np.cos(theta_rad), np.sin(theta_rad)
+    rho = float(rho_inv_m)
+    m = np.concatenate([mics_a, mics_b])  # (2P, 2)
+    q = m[:, 0] * ux + m[:, 1] * uy
+    qp = m[:, 1] * ux - m[:, 0] * uy  # m . u_perp
+    m2 = m[:, 0] ** 2 + m[:, 1] ** 2 + dz_m**2
+    root = np.sqrt(np.maximum(1.0 - 2.0 * rho * q + rho**2 * m2, 0.0))  # rho * D
+    off = (rho * m2 - 2.0 * q) / (root + 1.0)  # D - 1/rho
+    D = np.maximum(root, 1e-30) / rho
+    dth = -qp / np.maximum(root, 1e-30)
+    drho = (m2 - q**2) / (rho**2 * D * (D + 1.0 / rho - q))
+    P = len(mics_a)
+    tau = (off[:P] - off[P:]) / c_mps
+    J = np.stack([dth[:P] - dth[P:], drho[:P] - drho[P:]], axis=1) / c_mps
+    return tau, J
+
+
 def farfield_bearing(delay_s: np.ndarray, w: np.ndarray, mics_a, mics_b, c_mps: float) -> float:
     """Plane-wave linear least squares: -(m_a - m_b).u = c tau  ->  bearing of u (rad).
 
@@ -132,14 +154,13 @@ def solve_polar(
     use_k = scale_std > 0
     th0 = farfield_bearing(delay_s, w, mics_a, mics_b, c_mps) if theta0_rad is None else theta0_rad
 
-    def model(x):
-        tau = tdoa_polar_s(x[0], x[1], mics_a, mics_b, c_mps, dz_m)
-        return tau * x[2] if use_k else tau, tau
-
-    def cost_of(x):
-        r = delay_s - model(x)[0]
+    def cost_and_model(x):
+        """cost, model delays, unscaled delays and d tau / d(theta, rho) at x (one pass)."""
+        tau, Jg = tdoa_jacobian_polar(x[0], x[1], mics_a, mics_b, c_mps, dz_m)
+        pred = tau * x[2] if use_k else tau
+        r = delay_s - pred
         c = float((r**2 * w).sum())
-        return c + ((x[2] - 1.0) / scale_std) ** 2 if use_k else c
+        return (c + ((x[2] - 1.0) / scale_std) ** 2 if use_k else c), pred, tau, Jg
 
     # initial search: a few bearings around th0 x inverse ranges
     ths = th0 + (np.deg2rad(np.array([-4.0, -2.0, 0.0, 2.0, 4.0])) if theta0_rad is None else np.zeros(1))
@@ -148,19 +169,17 @@ def solve_polar(
     cost = (((delay_s - tdoa_polar_s(T, Rh, mics_a, mics_b, c_mps, dz_m)) ** 2) * w).sum(-1)
     i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
     x = np.array([T[i, j], Rh[i, j], 1.0]) if use_k else np.array([T[i, j], Rh[i, j]])
-    chi2 = cost_of(x)
+    chi2, pred, tau, Jg = cost_and_model(x)
     k = x.size
     lam = 1e-3
     it = 0
 
-    def jac(x, tau):
-        Jg = jacobian_polar(x[0], x[1], mics_a, mics_b, c_mps, dz_m)
+    def jac(x, tau, Jg):
         return np.c_[Jg * x[2], tau] if use_k else Jg
 
     for it in range(1, max_iter + 1):
-        pred, tau = model(x)
-        r = delay_s - pred
-        J = jac(x, tau)
+        r = delay_s - pred  # model at x (kept from the accepted step)
+        J = jac(x, tau, Jg)
         JtW = J.T * w
         A = JtW @ J
         g = JtW @ r
@@ -174,16 +193,15 @@ def solve_polar(
             dx = np.linalg.solve(An, g / scale) / scale
             xn = x + dx
             xn[1] = np.clip(xn[1], rho_lo, rho_hi)
-            cn = cost_of(xn)
+            cn, pn, tn, jn = cost_and_model(xn)
             if cn <= chi2:
                 improved = True
                 step = np.abs(xn - x)
                 converged = chi2 - cn <= 1e-6 * max(chi2, 1e-12)
-                x, chi2, lam = xn, cn, max(lam / 10.0, 1e-9)
+                x, chi2, lam, pred, tau, Jg = xn, cn, max(lam / 10.0, 1e-9), pn, tn, jn
                 break
             lam *= 10.0
         if not improved or converged or (step[0] < 1e-6 and step[1] < 1e-5 * x[1]):
             break
-    pred, tau = model(x)
     theta = float(np.angle(np.exp(1j * x[0])))
-    return PolarFit(theta, float(x[1]), delay_s - pred, jac(x, tau), chi2, it, float(x[2]) if use_k else 1.0)
+    return PolarFit(theta, float(x[1]), delay_s - pred, jac(x, tau, Jg), chi2, it, float(x[2]) if use_k else 1.0)

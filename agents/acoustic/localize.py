@@ -23,6 +23,7 @@ to R (agents/acoustic/timing.py); blocks after a gap in capture time restart the
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -35,7 +36,7 @@ from agents.acoustic.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_sensor, rotation, sensor_to_site,
                                    site_to_sensor)
 from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
-from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steered_response
+from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steering_matrix
 from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
 from agents.acoustic.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var, range_rate,
                                     window_time)
@@ -147,9 +148,6 @@ _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
 
-_TAU_CACHE: dict = {}
-
-
 @functools.lru_cache(maxsize=8)
 def _ring_pairs(n_mics: int) -> np.ndarray:
     """(n_mics, 2) pairs (k, k + n/4): quarter-circle chords in every orientation."""
@@ -157,21 +155,45 @@ def _ring_pairs(n_mics: int) -> np.ndarray:
     return np.stack([k, (k + n_mics // 4) % n_mics], axis=1)
 
 
-def _steering_lags(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float) -> np.ndarray:
-    """Predicted pair lags (samples) on the (theta, rho) hypothesis grid, cached per selection."""
-    key = (array.n_mics, array.diameter_m, array.sample_rate_hz, array.sound_speed_mps,
+def _steering_key(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float) -> tuple:
+    return (array.n_mics, array.diameter_m, array.sample_rate_hz, array.sound_speed_mps,
            tuple(int(i) for i in selected), pair_config, round(dz, 3),
            None if array.positions_m is None else tuple(array.positions_m))
-    tau = _TAU_CACHE.get(key)
-    if tau is None:
-        mics = mic_positions_sensor(array)
-        pr = _ring_pairs(array.n_mics) if pair_config == -1 else pair_indices(selected, pair_config)
-        tau = tdoa_polar_s(_THETA_GRID[:, None], _RHO_GRID[None, :], mics[pr[:, 0]], mics[pr[:, 1]],
-                           array.sound_speed_mps, dz) * array.sample_rate_hz
-        if len(_TAU_CACHE) > 256:
-            _TAU_CACHE.clear()
-        _TAU_CACHE[key] = tau
-    return tau
+
+
+def _steering_lags(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float,
+                   theta_rad=None, rho_inv_m=None) -> np.ndarray:
+    """Predicted pair lags (samples): (n_theta, n_rho, P) on the hypothesis grid, or (P,) of one
+    hypothesis (theta_rad, rho_inv_m)."""
+    mics = mic_positions_sensor(array)
+    pr = _ring_pairs(array.n_mics) if pair_config == -1 else pair_indices(selected, pair_config)
+    th = _THETA_GRID[:, None] if theta_rad is None else theta_rad
+    rh = _RHO_GRID[None, :] if rho_inv_m is None else rho_inv_m
+    return tdoa_polar_s(th, rh, mics[pr[:, 0]], mics[pr[:, 1]], array.sound_speed_mps, dz) * array.sample_rate_hz
+
+
+# sparse steered-response operators, least recently used dropped first: one per (16 selected
+# mics, pairing, emitter height, lag grid), ~3 MB each for the 120 pairs (2 weights per pair and
+# hypothesis), so at most 64 (a walker circling the array at two heights)
+_STEER_CACHE: OrderedDict = OrderedDict()
+STEER_CACHE_MAX = 64
+
+
+def _steering_operator(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float,
+                       lags: np.ndarray):
+    """Sparse steered-response operator (mcsp.steering_matrix) of the (theta, rho) grid, rows
+    theta-major like ``_steering_lags``; cached per selection and lag grid."""
+    key = (_steering_key(array, selected, pair_config, dz), float(lags[0]), len(lags))
+    A = _STEER_CACHE.get(key)
+    if A is None:
+        tau = _steering_lags(array, selected, pair_config, dz)
+        A = steering_matrix(tau.reshape(-1, tau.shape[-1]), lags)
+        _STEER_CACHE[key] = A
+        while len(_STEER_CACHE) > STEER_CACHE_MAX:
+            _STEER_CACHE.popitem(last=False)
+    else:
+        _STEER_CACHE.move_to_end(key)
+    return A
 
 
 def _wrap(a: float) -> float:
@@ -245,15 +267,19 @@ def localize_frames(
         theta0 = None
         if cfg.steered_search:
             # hypotheses (theta, rho): the sum of the pairs' GCC at their predicted lags
-            tau = _steering_lags(array, selected, pcfg, dz)
+            A = _steering_operator(array, selected, pcfg, dz, lags)
             idx = np.arange(len(_THETA_GRID))
             if kind == "near":
                 idx = np.flatnonzero(np.abs(np.angle(np.exp(1j * (_THETA_GRID - ring_theta)))) <= np.deg2rad(20.0))
-            score = steered_response(cc, lags, tau[idx])
+                rows = (idx[:, None] * len(_RHO_GRID) + np.arange(len(_RHO_GRID))[None, :]).reshape(-1)
+                score = (A[rows] @ cc.reshape(-1)).reshape(len(idx), len(_RHO_GRID))
+            else:
+                score = (A @ cc.reshape(-1)).reshape(len(idx), len(_RHO_GRID))
             it, ir = np.unravel_index(int(np.argmax(score)), score.shape)
             it = int(idx[it])
             theta0 = float(_THETA_GRID[it])
-            delays, peak = pick_delays(cc, lags, lim_m, fs, tau[it, ir], cfg.pick_halfwidth_samples)
+            tau = _steering_lags(array, selected, pcfg, dz, _THETA_GRID[it], _RHO_GRID[ir])
+            delays, peak = pick_delays(cc, lags, lim_m, fs, tau, cfg.pick_halfwidth_samples)
         else:
             delays, peak = pick_delays(cc, lags, lim_m, fs)
         if kind == "ring" and theta0 is not None:  # the steered bearing is enough to pick the 16
@@ -479,8 +505,9 @@ class Localizer:
         n_frames = max(0, (self._buf.shape[1] - self.N) // self.hop + 1)
         if n_frames == 0:
             return out
-        idx = np.arange(self.N)[None, :] + self.hop * np.arange(n_frames)[:, None]
-        frames = np.transpose(self._buf[:, idx], (1, 0, 2))
+        # (n_frames, n_mics, N) view of the buffer (no copy; kept frames are copied below)
+        frames = np.lib.stride_tricks.sliding_window_view(self._buf, self.N, axis=1)[:, :: self.hop][:, :n_frames]
+        frames = frames.transpose(1, 0, 2)
         e_db = frame_energy_db(frames)
         active, seg, is_open = self.floor.update(e_db)
         self.frames_seen += n_frames

@@ -7,10 +7,13 @@ Convention: ``delay_s[p] = t_arrival(mic a) - t_arrival(mic b)`` for pair p = (a
 sign of 002 Eq. 6 with (m1, m2) = (a, b): positive when the source is farther from mic a. With
 G_ab = X_a conj(X_b) the GCC peaks at that lag.
 
-The GCC is evaluated directly at fractional lags (band-limited interpolation of the inverse DFT)
-on a grid of ``lag_step`` samples restricted to the physically possible delays of each pair, and
-the peak is refined by a parabola through the three best grid points. Everything is vectorised
-over the pairs (and frames).
+The GCC is evaluated at fractional lags (band-limited interpolation of the inverse DFT) on a grid
+of ``lag_step`` samples covering the physically possible delays of the pairs, and the peak is
+refined by a parabola through the three best grid points. Everything is vectorised over the pairs
+(and frames). Speed (one core): a few hundred lags are evaluated directly (two real matrix
+products with a cached (bins x lags) matrix); the wide lag spans of the echo range go through one
+zero-padded inverse FFT; the frame-averaged cross-spectra of the 120 pairs of 16 microphones come
+from one batched (M x k) (k x M) product per bin; the steered response is a cached sparse map.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
+import scipy.sparse
 
 FRAME_STRATEGIES = ("first", "max_energy", "average", "every")
 
@@ -51,7 +56,8 @@ def mcsp_weight(G: np.ndarray, rho: float, eps: float = 1e-12) -> np.ndarray:
     if rho == 0.0:
         return G
     mag = np.abs(G)
-    return G / (mag**rho + eps * (mag.max() + eps) ** rho)
+    mag_rho = np.sqrt(mag) if rho == 0.5 else mag**rho
+    return G / (mag_rho + eps * (mag.max() + eps) ** rho)
 
 
 _E_CACHE: dict = {}
@@ -71,6 +77,28 @@ def _lag_matrix(F: int, lags_samples: np.ndarray, nfft: int, band_bins: slice) -
             _E_CACHE.clear()
         _E_CACHE[key] = E
     return E
+
+
+_ER_CACHE: dict = {}
+
+
+def _lag_matrix_f32(F: int, lags_samples: np.ndarray, nfft: int, band_bins: slice) -> tuple[np.ndarray, np.ndarray]:
+    """Real and imaginary parts of ``_lag_matrix`` as contiguous float32 (K, L) (two real GEMMs)."""
+    key = (F, nfft, band_bins.start, band_bins.stop, lags_samples.size, float(lags_samples[0]),
+           float(lags_samples[-1]))
+    E = _ER_CACHE.get(key)
+    if E is None:
+        Ec = _lag_matrix(F, lags_samples, nfft, band_bins)
+        E = (np.ascontiguousarray(Ec.real, dtype=np.float32), np.ascontiguousarray(Ec.imag, dtype=np.float32))
+        if len(_ER_CACHE) > 64:
+            _ER_CACHE.clear()
+        _ER_CACHE[key] = E
+    return E
+
+
+# below this many lags the GCC is evaluated directly at them (a (P, K) x (K, L) product), above
+# it through the zero-padded inverse FFT (all up * nfft lags at once)
+DIRECT_MAX_LAGS = 256
 
 
 def gcc_at_lags(W: np.ndarray, lags_samples: np.ndarray, nfft: int, band_bins: slice) -> np.ndarray:
@@ -146,7 +174,27 @@ def spectra(frames: np.ndarray, pad: bool = False) -> tuple[np.ndarray, int]:
     the circular wrap at +-N/2, so zero padding to 2N (pad=True) changes little and costs double."""
     N = frames.shape[-1]
     nfft = 1 << int(np.ceil(np.log2((2 if pad else 1) * N)))
-    return np.fft.rfft(frames, n=nfft, axis=-1), nfft
+    return scipy.fft.rfft(frames, n=nfft, axis=-1), nfft
+
+
+def averaged_cross_spectra(X: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Frame-averaged cross-spectra G_ab = mean_k X_a conj(X_b) (002 'average' strategy).
+
+    X: (n_frames, n_mics, F); pairs: (P, 2). Returns (P, F). When the pairs cover few mics many
+    times (all 120 pairs of 16) one batched (F, M, k) @ (F, k, M) product gives the whole
+    cross-spectral matrix faster than P elementwise products; otherwise the pairs are gathered.
+    """
+    mics, inv = np.unique(pairs, return_inverse=True)
+    inv = inv.reshape(pairs.shape)
+    if 2 * len(pairs) >= len(mics) ** 2 // 2:
+        Xs = np.ascontiguousarray(X[:, mics].transpose(2, 1, 0))  # (F, M, k)
+        S = Xs @ Xs.conj().transpose(0, 2, 1)  # (F, M, M)
+        G = S.reshape(S.shape[0], -1)[:, inv[:, 0] * len(mics) + inv[:, 1]].T
+    else:  # frame by frame (numpy's complex einsum is several times slower)
+        G = X[0, pairs[:, 0]] * np.conj(X[0, pairs[:, 1]])
+        for q in range(1, X.shape[0]):
+            G += X[q, pairs[:, 0]] * np.conj(X[q, pairs[:, 1]])
+    return G / X.shape[0]
 
 
 def mcsp_gcc(
@@ -169,8 +217,7 @@ def mcsp_gcc(
     """
     if average and params.average_spectrum and X.shape[0] > 1:
         # frame-averaged cross-spectra of the pairs' mics via one batched product per bin
-        G = np.einsum("kpf,kpf->pf", X[:, pairs[:, 0], :], np.conj(X[:, pairs[:, 1], :]))[None] / X.shape[0]
-        W = mcsp_weight(G, params.rho)
+        W = mcsp_weight(averaged_cross_spectra(X, pairs)[None], params.rho)
     else:
         G = X[..., pairs[:, 0], :] * np.conj(X[..., pairs[:, 1], :])
         W = mcsp_weight(G, params.rho)
@@ -183,13 +230,24 @@ def mcsp_gcc(
     span = min(max(float(lim.max()), float(lag_span_samples)), nfft / 2 - 2.0)
     n_half = int(np.ceil((span + params.lag_step_samples) * up))
     lags = np.arange(-n_half, n_half + 1) / up
-    # band-limited interpolation: zero-padded inverse DFT at 1/up-sample lags (002 Eq. 4)
-    Wb = np.zeros(W.shape[:-1] + (up * nfft // 2 + 1,), dtype=np.complex64)
-    Wb[..., lo : hi + 1] = W[..., lo : hi + 1]
-    r = np.fft.irfft(Wb, up * nfft, axis=-1) * up
-    cc = np.concatenate([r[..., -n_half:], r[..., : n_half + 1]], axis=-1)
     norm = 2.0 * np.abs(W[..., lo : hi + 1]).sum(axis=-1) / nfft + 1e-30
-    return cc / norm[..., None], lags, lim
+    if len(lags) <= DIRECT_MAX_LAGS:
+        # 002 Eq. 4 evaluated at the lags themselves: Re(W E) = Wr Er - Wi Ei (``gcc_at_lags``)
+        Er, Ei = _lag_matrix_f32(W.shape[-1], lags, nfft, slice(lo, hi + 1))
+        Wb = W[..., lo : hi + 1]
+        cc = np.ascontiguousarray(Wb.real) @ Er - np.ascontiguousarray(Wb.imag) @ Ei
+        cc *= (1.0 / norm)[..., None].astype(cc.dtype)
+        return cc, lags, lim
+    # band-limited interpolation: zero-padded inverse DFT at 1/up-sample lags (002 Eq. 4); the
+    # odd bins are negated, which delays the result by half its length (exp(-j pi k) = (-1)^k),
+    # so the lags -n_half..n_half are one contiguous slice around the middle
+    M = up * nfft
+    Wb = np.zeros(W.shape[:-1] + (M // 2 + 1,), dtype=np.complex64)
+    Wb[..., lo : hi + 1] = W[..., lo : hi + 1]
+    Wb[..., 1::2] *= -1.0
+    r = scipy.fft.irfft(Wb, M, axis=-1)
+    cc = r[..., M // 2 - n_half : M // 2 + n_half + 1] * (up / norm)[..., None].astype(r.dtype)
+    return cc, lags, lim
 
 
 def pick_delays(cc: np.ndarray, lags: np.ndarray, lim: np.ndarray, fs_hz: float,
@@ -198,12 +256,50 @@ def pick_delays(cc: np.ndarray, lags: np.ndarray, lim: np.ndarray, fs_hz: float,
     """Peak picking with parabolic interpolation inside the physical limits, optionally only
     within ``halfwidth_samples`` of predicted lags ``center_samples`` (P,).
     cc: (..., P, L). Returns (delay_s (..., P), peak (..., P))."""
+    if center_samples is not None:
+        # only a window of grid points around each prediction is read (the grid is uniform)
+        step = lags[1] - lags[0]
+        h = int(np.floor(halfwidth_samples / step + 1e-9))
+        c = np.asarray(center_samples, dtype=np.float64)
+        i0 = np.rint((c - lags[0]) / step).astype(int)
+        win = np.clip(i0[:, None] + np.arange(-h - 1, h + 2)[None, :], 0, len(lags) - 1)  # (P, 2h+3)
+        lw = lags[win]
+        valid = (np.abs(lw) <= lim[:, None]) & (np.abs(lw - c[:, None]) <= halfwidth_samples)
+        valid[:, 0] = valid[:, -1] = False  # the guard points only serve the parabola
+        ok = valid.any(axis=1)
+        if ok.all():
+            ccw = np.take_along_axis(cc, np.broadcast_to(win, cc.shape[:-2] + win.shape), axis=-1)
+            lag, peak = parabolic_peak_rows(ccw, lw, np.broadcast_to(valid, ccw.shape), step)
+            return np.clip(lag, -lim, lim) / fs_hz, peak
     valid = np.abs(lags)[None, :] <= lim[:, None]
     if center_samples is not None:
         valid = valid & (np.abs(lags[None, :] - np.asarray(center_samples)[:, None]) <= halfwidth_samples)
         valid[~valid.any(axis=1)] = np.abs(lags)[None, :] <= lim[~valid.any(axis=1), None]
     lag, peak = parabolic_peak(cc, lags, np.broadcast_to(valid, cc.shape))
     return np.clip(lag, -lim, lim) / fs_hz, peak
+
+
+def parabolic_peak_rows(cc: np.ndarray, lags_rows: np.ndarray, valid: np.ndarray, step: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``parabolic_peak`` on per-row lag windows: cc (..., P, W) read at lags_rows (P, W)
+    (consecutive grid points, ``step`` apart). The window's end points are guards: they are
+    never the peak but feed the parabola of their neighbour, so the result equals the full-grid
+    peak picking restricted to the valid points."""
+    masked = np.where(valid, cc, -np.inf)
+    i = np.argmax(masked, axis=-1)
+    y0 = np.take_along_axis(cc, i[..., None], -1)[..., 0]
+    ym = np.take_along_axis(cc, (i - 1)[..., None], -1)[..., 0]
+    yp = np.take_along_axis(cc, (i + 1)[..., None], -1)[..., 0]
+    denom = ym - 2.0 * y0 + yp
+    lag0 = np.take_along_axis(np.broadcast_to(lags_rows, cc.shape), i[..., None], -1)[..., 0]
+    # the full-grid version refuses the parabola at the grid's ends
+    lm = np.take_along_axis(np.broadcast_to(lags_rows, cc.shape), (i - 1)[..., None], -1)[..., 0]
+    lp = np.take_along_axis(np.broadcast_to(lags_rows, cc.shape), (i + 1)[..., None], -1)[..., 0]
+    inner = (denom < 0) & (lm < lag0) & (lp > lag0)
+    off = np.where(inner, 0.5 * (ym - yp) / np.where(inner, denom, 1.0), 0.0)
+    off = np.clip(off, -0.5, 0.5)
+    peak = y0 - 0.25 * (ym - yp) * off
+    return lag0 + off * step, np.where(inner, peak, y0)
 
 
 def steered_response(cc: np.ndarray, lags: np.ndarray, tau_samples: np.ndarray) -> np.ndarray:
@@ -216,6 +312,25 @@ def steered_response(cc: np.ndarray, lags: np.ndarray, tau_samples: np.ndarray) 
     w = f - i
     p = np.arange(cc.shape[0])
     return ((1 - w) * cc[p, i] + w * cc[p, i + 1]).sum(axis=-1)
+
+
+def steering_matrix(tau_samples: np.ndarray, lags: np.ndarray) -> scipy.sparse.csr_matrix:
+    """``steered_response`` as a sparse linear map: score = A @ cc.ravel() for cc (P, L).
+
+    tau_samples: (H, P) predicted lags of H hypotheses. A: (H, P*L), two weights per pair (the
+    same linear interpolation); built once per hypothesis grid and lag grid, then each frame's
+    scores are one sparse product instead of 2*H*P gathers."""
+    H, P = tau_samples.shape
+    L = len(lags)
+    step = lags[1] - lags[0]
+    f = np.clip((tau_samples - lags[0]) / step, 0, L - 1.000001)
+    i = f.astype(int)
+    w = f - i
+    col = (np.arange(P) * L)[None, :] + i
+    rows = np.repeat(np.arange(H), 2 * P)
+    cols = np.stack([col, col + 1], axis=-1).reshape(-1)
+    vals = np.stack([1.0 - w, w], axis=-1).reshape(-1).astype(np.float32)  # cc is float32: no upcast copy
+    return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(H, P * L), dtype=np.float32)
 
 
 def mcsp_delays_from_spectra(

@@ -134,6 +134,25 @@ def echo_score_images(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_
     return (flat[i1].sum(axis=-1) + flat[i2].sum(axis=-1)) / (2.0 * len(pairs))
 
 
+def echo_score_heights(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.ndarray, theta_rad: float,
+                       r_grid_m: np.ndarray, dz0_m: np.ndarray, dzk_m: np.ndarray, c_mps: float,
+                       fs_hz: float) -> np.ndarray:
+    """Eq. (2) at several emitter heights at once, interpolated: (Z, R), the mean over pairs, images
+    and the two cross terms. dz0_m: (Z,) source heights minus the array height; dzk_m: (Z, K) their
+    images (``image_dz_m``, same K for all). Other arguments as :func:`echo_score_images`."""
+    used, inv = np.unique(pairs, return_inverse=True)
+    ia, ib = inv.reshape(pairs.shape).T
+    dz0 = np.asarray(dz0_m, dtype=np.float64).reshape(-1)
+    dzk = np.asarray(dzk_m, dtype=np.float64).reshape(len(dz0), -1)
+    p = np.stack([np.cos(theta_rad) * r_grid_m, np.sin(theta_rad) * r_grid_m], axis=-1)
+    h2 = ((p[:, None, :] - mics_m[None, used]) ** 2).sum(-1)  # (R, U)
+    k = fs_hz / c_mps
+    t0 = np.sqrt(h2[None] + dz0[:, None, None] ** 2)[:, None] * k  # (Z, 1, R, U)
+    tk = np.sqrt(h2[None, None] + dzk[:, :, None, None] ** 2) * k  # (Z, K, R, U)
+    tau = np.stack([tk[..., ia] - t0[..., ib], t0[..., ia] - tk[..., ib]])  # (2, Z, K, R, P)
+    return _interp(cc, lags, tau).mean(axis=(0, 2, 4))
+
+
 def echo_score(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.ndarray, theta_rad: float,
                r_grid_m: np.ndarray, dz0_m: float, dzk_m: np.ndarray, c_mps: float, fs_hz: float) -> np.ndarray:
     """Echo-steered response S(r), Eq. (2): the mean GCC value over pairs, images and the two cross
@@ -155,16 +174,14 @@ def height_scan(S_k: np.ndarray, r_grid_m: np.ndarray, z0_m: float, array_height
     keep = _image_mask(z0_m, za, ceiling_m)
     T0 = echo_delay_samples(r_grid_m[None], z0_m - za, _vertical_images(z0_m, za, ceiling_m)[keep][:, None],
                             c_mps, fs_hz)  # (K, R), decreasing in r
-    out = np.empty((len(heights_m), len(r_grid_m)))
-    for iz, z in enumerate(heights_m):
-        dzk = _vertical_images(float(z), za, ceiling_m)[keep]
-        Tz = echo_delay_samples(r_grid_m[None], float(z) - za, dzk[:, None], c_mps, fs_hz)
-        acc = np.zeros(len(r_grid_m))
-        for k in range(S_k.shape[0]):
-            lo = float(S_k[k].min())
-            acc += np.interp(Tz[k], T0[k][::-1], S_k[k][::-1], left=lo, right=lo)
-        out[iz] = acc / max(S_k.shape[0], 1)
-    return out
+    zs = np.asarray(heights_m, dtype=np.float64)
+    dzk = np.stack([_vertical_images(float(z), za, ceiling_m)[keep] for z in zs])  # (Z, K)
+    Tz = echo_delay_samples(r_grid_m[None, None], (zs - za)[:, None, None], dzk[:, :, None], c_mps, fs_hz)
+    acc = np.zeros((len(zs), len(r_grid_m)))
+    for k in range(S_k.shape[0]):
+        lo = float(S_k[k].min())
+        acc += np.interp(Tz[:, k], T0[k][::-1], S_k[k][::-1], left=lo, right=lo)
+    return acc / max(S_k.shape[0], 1)
 
 
 def max_echo_lag_samples(r_min_m: float, dz0_m: float, dzk_m: np.ndarray, aperture_m: float,
@@ -246,14 +263,12 @@ def echo_range(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_m: np.n
     # fine pass, all pairs, interpolated: range around the coarse best, and the height around its best
     z_fine = [z_best] if height_search_m <= 0 else \
         [z for z in z_best + height_step_m * np.arange(-2, 3) if abs(z - z0) <= height_search_m + 1e-9]
-    best = None
-    for z in z_fine:
-        Sf = echo_score(cc, lags, pairs, mics_m, theta_rad, fine, z - za, _vertical_images(z, za, ceiling_m)[keep],
-                        c_mps, fs_hz)
-        j = int(np.argmax(Sf))
-        if best is None or Sf[j] > best[0]:
-            best = (float(Sf[j]), z, j, Sf)
-    _, z_best, j, Sf = best
+    z_fine = np.asarray(z_fine, dtype=np.float64)
+    Sf_z = echo_score_heights(cc, lags, pairs, mics_m, theta_rad, fine, z_fine - za,
+                              np.stack([_vertical_images(float(z), za, ceiling_m)[keep] for z in z_fine]), c_mps, fs_hz)
+    iz = int(np.argmax(Sf_z.max(axis=1)))  # the first height reaching the best score
+    z_best, Sf = float(z_fine[iz]), Sf_z[iz]
+    j = int(np.argmax(Sf))
     dzk_best = _vertical_images(z_best, za, ceiling_m)[keep]
     r = float(fine[j]) + _parabolic(Sf, j) * step_m
     far = np.abs(rg - rg[i]) > exclusion_m

@@ -18,6 +18,7 @@ the window. Two consequences for an honest measurement of a moving source:
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
 
 
 def window_time(t_frames: np.ndarray, frames: np.ndarray, fs_hz: float, band_hz: tuple[float, float],
@@ -38,7 +39,8 @@ def window_time(t_frames: np.ndarray, frames: np.ndarray, fs_hz: float, band_hz:
     k, M, N = frames.shape
     nc = N // chunk
     x = frames[..., : nc * chunk].astype(np.float32).reshape(k, M, nc, chunk)
-    P = np.mean(np.abs(np.fft.rfft(x, axis=-1)) ** 2, axis=1).reshape(k * nc, -1)  # (cells, F)
+    Xc = scipy.fft.rfft(x, axis=-1)
+    P = np.mean(Xc.real**2 + Xc.imag**2, axis=1).reshape(k * nc, -1)  # (cells, F)
     f = np.fft.rfftfreq(chunk, 1.0 / fs_hz)
     P = P[:, (f >= band_hz[0]) & (f <= band_hz[1])].astype(np.float64)
     tc = (t_frames[:, None] + (np.arange(nc) + 0.5)[None, :] * chunk / fs_hz).ravel()

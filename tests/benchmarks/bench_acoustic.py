@@ -13,7 +13,8 @@ source - an advantage given to the peers) we run:
     0.5 s window overlapping an emission, STFT 512 / hop 256, 150-7500 Hz.
 Reported: bearing error mean / p90 (deg), position error of published 'position' detections and of
 the range estimate of every fix (m), NEES of what we publish, and CPU real-time factor on one core
-(32 channels, 16 kHz; process time, so a loaded machine does not distort it) vs pra SRP.
+(32 channels, 16 kHz; process time, so a loaded machine does not distort it, and the fastest of
+--repeats identical runs per scene, for ours and SRP alike) vs pra SRP.
 Also: render time per scenario second for the shipped scenarios (agents/sim/acoustics.py).
 
 --fusion: two arrays through the fusion server. Scenario two_arrays (arrays 4.5 m apart, one
@@ -104,17 +105,21 @@ def wrap_deg(a):
     return float(np.rad2deg(abs(np.angle(np.exp(1j * a)))))
 
 
-def run_ours(x, cfg, src, z, nn_model=None, given_height=True):
+def run_ours(x, cfg, src, z, nn_model=None, given_height=True, repeats=1):
     """given_height: the true emitter height is the configured one (else the localizer's own
-    classes and heights decide: the 'echo' column)."""
+    classes and heights decide: the 'echo' column). repeats: the CPU time returned is the
+    fastest of that many runs on the same signal (timeit's rule: the others were disturbed)."""
     tb, r = bearing_of(src)
-    loc = Localizer(ARRAY, cfg.model_copy(update={"source_height_m": z}) if given_height else cfg, nn_model=nn_model)
-    t = time.process_time()
-    fixes = []
-    for i in range(0, x.shape[1] - 1023, 1024):
-        fixes += loc.process(x[:, i : i + 1024], i / FS)
-    fixes += loc.finish()
-    cpu = time.process_time() - t
+    cpu = float("inf")
+    for _ in range(max(1, repeats)):
+        loc = Localizer(ARRAY, cfg.model_copy(update={"source_height_m": z}) if given_height else cfg,
+                        nn_model=nn_model)
+        t = time.process_time()
+        fixes = []
+        for i in range(0, x.shape[1] - 1023, 1024):
+            fixes += loc.process(x[:, i : i + 1024], i / FS)
+        fixes += loc.finish()
+        cpu = min(cpu, time.process_time() - t)
     b_err, p_err, r_err, nees = [], [], [], []
     for f in fixes:
         if f.kind == "position":
@@ -133,7 +138,8 @@ def run_ours(x, cfg, src, z, nn_model=None, given_height=True):
     return b_err, p_err, r_err, nees, cpu
 
 
-def run_pra(x, name, src, intervals):
+def run_pra(x, name, src, intervals, repeats=1):
+    """A pyroomacoustics DOA on the same windows; CPU time: the fastest of ``repeats`` runs."""
     import pyroomacoustics as pra
 
     tb, _ = bearing_of(src)
@@ -141,18 +147,21 @@ def run_pra(x, name, src, intervals):
     L = mic_positions_sensor(ARRAY)[sel].T
     nfft, hop = 512, 256
     grid = np.deg2rad(np.arange(-180.0, 180.0, 0.5))
-    t = time.process_time()
-    doa = pra.doa.algorithms[name](L, FS, nfft, c=343.0, num_src=1, azimuth=grid)
-    errs = []
-    n_win = int(WIN_S * FS)
-    for s0 in range(0, x.shape[1] - n_win + 1, n_win):
-        t0, t1 = s0 / FS, (s0 + n_win) / FS
-        if not any(a < t1 and b > t0 for a, b in intervals):
-            continue
-        X = np.array([pra.transform.stft.analysis(x[m, s0 : s0 + n_win], nfft, hop).T for m in sel])
-        doa.locate_sources(X, freq_range=[150.0, 7500.0])
-        errs.append(wrap_deg(doa.azimuth_recon[0] - tb))
-    return errs, time.process_time() - t
+    cpu = float("inf")
+    for _ in range(max(1, repeats)):
+        t = time.process_time()
+        doa = pra.doa.algorithms[name](L, FS, nfft, c=343.0, num_src=1, azimuth=grid)
+        errs = []
+        n_win = int(WIN_S * FS)
+        for s0 in range(0, x.shape[1] - n_win + 1, n_win):
+            t0, t1 = s0 / FS, (s0 + n_win) / FS
+            if not any(a < t1 and b > t0 for a, b in intervals):
+                continue
+            X = np.array([pra.transform.stft.analysis(x[m, s0 : s0 + n_win], nfft, hop).T for m in sel])
+            doa.locate_sources(X, freq_range=[150.0, 7500.0])
+            errs.append(wrap_deg(doa.azimuth_recon[0] - tb))
+        cpu = min(cpu, time.process_time() - t)
+    return errs, cpu
 
 
 def render_speed(scenarios, seconds: float):
@@ -215,6 +224,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="2 scenes per condition, 4 conditions, short render check")
     ap.add_argument("--scenes", type=int, default=None, help="source positions per condition")
     ap.add_argument("--nn", default=None, metavar="MODEL.npz", help="also evaluate a trained NN model (dps acoustic train)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="speed: each scene's CPU time is the fastest of N identical runs (ours and SRP alike)")
     ap.add_argument("--no-render", action="store_true", help="skip the scenario render-speed table")
     ap.add_argument("--fusion", action="store_true", help="only the two-array fusion table (scenario two_arrays)")
     ap.add_argument("--seeds", default="0,1,2", help="--fusion: comma-separated world seeds")
@@ -256,16 +267,16 @@ def main(argv=None) -> int:
         for j, src in enumerate(source_positions(n_sc, seed=int(rt * 1000 + snr * 10 + (kind == "speech")))):
             sig, z, iv = make_signal(kind, rng)
             x = render(rooms[rt], sig, src, z, snr, seed=1000 + j)
-            b, p, r, ne, cpu = run_ours(x, cfg, src, z)
+            b, p, r, ne, cpu = run_ours(x, cfg, src, z, repeats=args.repeats)
             res["ours"] += b; res["pos"] += p; res["rng"] += r; res["nees"] += ne
             totals["ours"] += cpu
             totals["dur"] += x.shape[1] / FS
             res["ours8"] += run_ours(x, cfg8, src, z)[0]
-            eb, ep, _, ene, ecpu = run_ours(x, cfg_echo, src, z, given_height=False)
+            eb, ep, _, ene, ecpu = run_ours(x, cfg_echo, src, z, given_height=False, repeats=args.repeats)
             totals["echo"] += ecpu
             res["epos"] += ep; res["enees"] += ene; res["en"] += eb
             for name in ("SRP", "NormMUSIC"):
-                e, c = run_pra(x, name, src, iv)
+                e, c = run_pra(x, name, src, iv, repeats=args.repeats if name == "SRP" else 1)
                 res[name] += e
                 if name == "SRP":
                     totals["srp"] += c
@@ -319,7 +330,7 @@ def main(argv=None) -> int:
                   f"{nn_model.meta.get('room', {}).get('rt60_s')} s): {kind} mean error "
                   f"{np.mean(v) if v else float('nan'):.2f} m over {len(v)} fixes (floor <= 0.30)  "
                   f"{'PASS' if v and np.mean(v) <= 0.3 else 'FAIL'}")
-    print(f"real-time factor (CPU, one core, 32 ch @ 16 kHz): ours {rtf:.0f}x, with the echo range {rtf_echo:.0f}x, "
+    print(f"real-time factor (CPU, one core, 32 ch @ 16 kHz, fastest of {args.repeats} runs per scene): ours {rtf:.0f}x, with the echo range {rtf_echo:.0f}x, "
           f"pra SRP-PHAT {rtf_srp:.0f}x (floor >= 50x and faster than SRP)  "
           f"{'PASS' if min(rtf, rtf_echo) >= 50 and min(rtf, rtf_echo) > rtf_srp else 'FAIL'}")
     if not args.no_render:
