@@ -44,7 +44,8 @@ from scipy.signal import butter, resample_poly, sosfilt
 
 C_MPS = 343.0
 P_REF_PA = 20e-6
-SPEECH_HEIGHT_M = 1.6
+SPEECH_HEIGHT_M = 1.6  # what an installer assumes for a talker's mouth (installer_localizer), not the truth
+MOUTH_BELOW_TOP_M = 0.12  # a talker's mouth is this far below the top of the head (adult anthropometry)
 FOOTSTEP_HEIGHT_M = 0.1
 VERTICAL_ORDER = 2  # floor / ceiling images rendered exactly for moving emitters (orders 1..2)
 
@@ -518,9 +519,11 @@ def acoustic_array_config(scenario, array_id: str):
 def installer_localizer(scenario) -> dict:
     """The acoustic localizer settings an installer would write for this scenario's room (the
     ``localizer`` section of an acoustic agent's config): the floor / ceiling echo range cue with the
-    room's ceiling height, and the emitter heights of the two sound classes (a voice at mouth height
-    ``SPEECH_HEIGHT_M``, footsteps at ``FOOTSTEP_HEIGHT_M``), footsteps told apart as short impulsive
-    segments. Anechoic rooms (rt60 0) have no echoes: empty (the defaults)."""
+    room's ceiling height, and the emitter heights of the two sound classes (a voice at a typical
+    mouth height ``SPEECH_HEIGHT_M``, footsteps at ``FOOTSTEP_HEIGHT_M``), footsteps told apart as
+    short impulsive segments. The simulated talkers speak at their own mouth height (stature minus
+    ``MOUTH_BELOW_TOP_M``: 1.63 m for the default 1.75 m person), not at the assumed one: the
+    localizer's height scan has to find it. Anechoic rooms (rt60 0) have no echoes: empty."""
     if scenario.room.rt60_s <= 0:
         return {}
     return {"range_cue": "echo", "ceiling_height_m": float(scenario.room.wall_height_m),
@@ -558,7 +561,7 @@ def emissions_from_world(world, fs_hz: int, origin_xy=(0.0, 0.0)) -> list[Emissi
             sig = speech_signal(v.text, v.voice, fs_hz, spl_to_pa(v.level_db))
             t = max(v.start_s, p.start_s)
             while t < t_end:
-                out.append(Emission(p.id, "speech", t, sig, where, min(SPEECH_HEIGHT_M, p.height_m - 0.15)))
+                out.append(Emission(p.id, "speech", t, sig, where, p.height_m - MOUTH_BELOW_TOP_M))
                 if v.repeat_s is None:
                     break
                 t += v.repeat_s
