@@ -11,15 +11,24 @@ Identification of an utterance with features ``X (T, D)``:
 * open-set score ``llr = s_k* - log p(X | UBM) / T`` (nats per frame); the voice is ``unknown`` when
   ``llr < threshold``.
 
-The threshold is calibrated on the enrollment data alone (:func:`calibrate`): genuine trials are
-leave-one-utterance-out (a speaker model retrained without the held-out utterance), impostor trials
-are leave-one-speaker-out (a speaker's utterances scored against the other speakers and a background
-model trained without them, i.e. exactly the situation of an unknown voice).
+The threshold is calibrated on the enrollment data alone (:func:`calibrate`) by cross-validation
+over half-acquisitions: fold ``f = 2 a + h`` holds out half ``h`` (first or second half of the speech
+frames, about one sentence) of acquisition ``a`` of EVERY speaker. A speaker model is retrained
+without its held-out half (:func:`cv_logliks`, once per speaker at enrollment) and so is the
+background (:func:`calibrate`, per fold: a background that has seen the held-out audio scores it too
+well and makes the genuine llr pessimistic). Genuine trial: the held-out half (clean copy and each
+noisy copy, the conditions the models are trained for) against its own fold model and the fold
+background. Impostor trial: the same half against the other speakers' full models (they never heard
+this speaker). Holding out a different sentence of every speaker keeps the trials text-independent
+although every speaker reads the same sentences (a leave-one-speaker-out split would not be).
+Threshold: the equal-error point of these trials (:func:`choose_threshold`; a quarter of the gap
+above the best impostor when the two classes do not overlap).
 With a single enrolled speaker there is no background; the score is then ``s_k*`` itself and the
 threshold comes from the genuine trials only (weaker rejection).
 
 Enrollment copies each utterance with white noise at ``augment_snr_db`` (multi-condition training)
-so that models trained on clean acquisitions still match noisier ones.
+so that models trained on clean acquisitions still match noisier ones (the 5 dB copy is what keeps
+the closed-set accuracy at 0 dB SNR with an interfering talker, bench_speaker.py).
 """
 
 from __future__ import annotations
@@ -39,17 +48,14 @@ class ModelConfig(BaseModel):
     """Speaker HMM settings; stored in the speaker database."""
     model_config = ConfigDict(extra="forbid")
     n_states: int = Field(3, ge=1, le=16, description="HMM states per speaker model")
-    n_mix: int = Field(8, ge=1, le=64, description="Gaussian mixtures per state")
-    n_iter: int = Field(10, ge=1, le=500, description="Baum-Welch iterations")
-    loo_iter: int = Field(4, ge=1, le=100, description="Baum-Welch iterations of the leave-one-out "
-                          "calibration models (warm-started from the full model)")
-    ubm_mix: int = Field(16, ge=1, le=256, description="mixtures of the background model")
-    ubm_iter: int = Field(20, ge=1, le=500, description="Baum-Welch iterations of the background model")
-    augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0],
+    n_mix: int = Field(16, ge=1, le=64, description="Gaussian mixtures per state")
+    n_iter: int = Field(10, ge=1, le=500, description="Baum-Welch iterations (speaker models, also those "
+                        "of the calibration folds, trained from scratch)")
+    ubm_mix: int = Field(32, ge=1, le=256, description="mixtures of the background model")
+    ubm_iter: int = Field(40, ge=1, le=500, description="EM iterations of the background model")
+    augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0, 5.0],
                                         description="extra noisy copies of each enrollment utterance (dB SNR)")
     min_utterances: int = Field(3, ge=1, description="enrollment needs at least this many utterances")
-    open_set_fa: float = Field(0.05, gt=0, lt=0.5, description="target false-acceptance rate of unknown "
-                               "voices on the calibration (leave-one-speaker-out) trials")
     seed: int = Field(0, description="random seed for training and augmentation")
 
 
@@ -81,6 +87,12 @@ def _gmmhmm_class():
                 super(GMMHMM, self)._init(X, lengths)   # BaseHMM: n_features, nothing to initialise
                 self._init_covar_priors()
                 self._fix_priors_shape()
+
+            def _do_mstep(self, stats):
+                super()._do_mstep(stats)
+                # variance floor at every re-estimation (hmmlearn applies min_covar at initialisation
+                # only; a Gaussian that captures a few identical frames would collapse to variance 0)
+                self.covars_ = np.maximum(self.covars_, self.min_covar)
 
         _GMMHMM = PresetGMMHMM
     return _GMMHMM
@@ -147,11 +159,10 @@ def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, se
     return _quiet_fit(m, X, [len(s) for s in seqs])
 
 
-def speaker_model(utts: list[Utterance], cfg: ModelConfig, init=None):
-    """The HMM of one speaker from its enrollment utterances (all copies); warm start from ``init``."""
+def speaker_model(utts: list[Utterance], cfg: ModelConfig):
+    """The HMM of one speaker from its enrollment utterances (all copies)."""
     seqs = [c for u in utts for c in u.copies]
-    return train_hmm(seqs, cfg.n_states, cfg.n_mix, cfg.loo_iter if init is not None else cfg.n_iter,
-                     cfg.seed, init)
+    return train_hmm(seqs, cfg.n_states, cfg.n_mix, cfg.n_iter, cfg.seed)
 
 
 def background_model(all_utts: list[list[Utterance]], cfg: ModelConfig):
@@ -232,14 +243,13 @@ def identify_features(models: dict, ubm, threshold: float, X: np.ndarray) -> Ide
     return decide(open_set_scores(models, ubm, X), threshold, X.shape[0])
 
 
-def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, fa_target: float = 0.05) -> float:
-    """Decision threshold from calibration scores.
+def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, gap_fraction: float = 0.25) -> float:
+    """Decision threshold from calibration scores: the equal-error point when the classes overlap.
 
-    With impostor trials: the larger of the equal-error point (midway between the classes if they
-    are separable) and the ``1 - fa_target`` quantile of the impostor scores. The operating point is
-    set from the impostor side because the leave-one-out genuine scores are pessimistic (models
-    from one utterance less) while leave-one-speaker-out impostors are a faithful simulation of an
-    unknown voice. Without impostor trials: 0.5 nat/frame below the lowest genuine score.
+    When they are separable every point of the gap is an equal-error (zero-error) point; the one at
+    ``gap_fraction`` of the gap above the best impostor is taken, because the calibration trials are
+    recorded like the enrollment while a test utterance (other distance, noise, new text) loses
+    more of its genuine score. Without impostor trials: 0.5 nat/frame below the lowest genuine score.
     """
     g = np.sort(np.asarray(genuine, dtype=float))
     i = np.sort(np.asarray(impostor, dtype=float))
@@ -247,10 +257,7 @@ def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, fa_target: float
         raise ValueError("no genuine calibration scores")
     if i.size == 0:
         return float(g[0] - 0.5)
-    t = float(0.5 * (g[0] + i[-1])) if g[0] > i[-1] else eer(g, i)[1]
-    if i.size >= 10:
-        t = max(t, float(np.quantile(i, 1.0 - fa_target)))
-    return t
+    return float(i[-1] + gap_fraction * (g[0] - i[-1])) if g[0] > i[-1] else eer(g, i)[1]
 
 
 def eer(genuine: np.ndarray, impostor: np.ndarray) -> tuple[float, float]:
@@ -265,52 +272,74 @@ def eer(genuine: np.ndarray, impostor: np.ndarray) -> tuple[float, float]:
     return float(0.5 * (fr[k] + fa[k])), float(cand[k])
 
 
-def loo_logliks(utts: list[Utterance], cfg: ModelConfig, full_model=None) -> list[float]:
-    """Leave-one-utterance-out per-frame log-likelihoods of one speaker, ``(n_utt,)``.
+def _half(X: np.ndarray, h: int) -> np.ndarray:
+    """First (``h = 0``) or second half of the frames of ``X (T, D)``."""
+    m = X.shape[0] // 2
+    return X[:m] if h == 0 else X[m:]
 
-    For each enrollment utterance, a model is trained on the other utterances (all copies; warm
-    start from ``full_model`` if given) and scores the held-out clean copy. Depends on this speaker
-    only, so it is computed once at enrollment and stored.
+
+def fold_split(utts: list[Utterance], fold: int) -> tuple[list[Utterance], list[np.ndarray] | None]:
+    """Training utterances and held-out halves ``[(T', D)]`` (one per copy) of fold ``fold = 2 a + h``.
+
+    Held out: half ``h`` of acquisition ``a`` (every copy, clean first); training: every other
+    acquisition and the other half of acquisition ``a`` (all copies). A speaker with fewer than
+    ``a + 1`` acquisitions has nothing held out in that fold (None, all utterances train).
+    """
+    a, h = divmod(fold, 2)
+    if a >= len(utts):
+        return list(utts), None
+    keep = Utterance([_half(c, 1 - h) for c in utts[a].copies])
+    return [u for k, u in enumerate(utts) if k != a] + [keep], [_half(c, h) for c in utts[a].copies]
+
+
+def n_folds(db_utts: dict[str, list[Utterance]]) -> int:
+    return 2 * max((len(u) for u in db_utts.values()), default=0)
+
+
+def cv_logliks(utts: list[Utterance], cfg: ModelConfig) -> list[list[float]]:
+    """Per-frame log-likelihoods of one speaker's held-out halves under its fold models,
+    ``(2 n_utt, n_copies)``.
+
+    Fold ``f``: a model trained from scratch on :func:`fold_split` (everything but the held-out half)
+    scores each copy of the held-out half. Depends on this speaker only, so it is computed once at
+    enrollment and stored; the background term of the llr is added in :func:`calibrate`.
     """
     out = []
-    for j, u in enumerate(utts):
-        if len(utts) < 2:
-            break
-        m = speaker_model([v for k, v in enumerate(utts) if k != j], cfg, init=full_model)
-        out.append(frame_loglik(m, u.copies[0]))
+    for f in range(2 * len(utts)):
+        train, held = fold_split(utts, f)
+        m = speaker_model(train, cfg)
+        out.append([frame_loglik(m, X) for X in held])
     return out
 
 
-def calibrate(db_utts: dict[str, list[Utterance]], models: dict, loo: dict[str, list[float]],
+def calibrate(db_utts: dict[str, list[Utterance]], models: dict, cv: dict[str, list[float]],
               cfg: ModelConfig):
     """Open-set calibration on enrollment data: ``(genuine (G,), impostor (I,), threshold, ubm)``.
 
-    Genuine trial: the leave-one-out log-likelihood of a held-out enrollment utterance (``loo``)
-    minus its background log-likelihood (pessimistic: models from one utterance less).
-    Impostor trial, leave-one-speaker-out: each enrollment utterance of a speaker scored against the
-    *other* speakers' models and a background trained without that speaker (clean copies), i.e.
-    exactly the situation of an unknown voice in a database one speaker smaller. With two speakers
-    the background of both is used (optimistic); with one there are no impostor trials and the
-    scores are plain log-likelihoods.
+    ``cv[name]``: :func:`cv_logliks` of each speaker. Per fold ``f`` a background is trained on the
+    fold's training data of all speakers (:func:`fold_split`); genuine trial (per copy of the held-out
+    half): ``cv[name][f][c]`` minus the fold background's log-likelihood of that copy; impostor trial:
+    the best other speaker's full model on the same copy minus the same background term (two or more
+    speakers). With one speaker there is no background: genuine scores are plain log-likelihoods, no
+    impostors.
     """
     names = sorted(db_utts)
     ubm = background_model([db_utts[n] for n in names], cfg) if len(names) >= 2 else None
     genuine, impostor = [], []
-    for n in names:
-        for u, ll in zip(db_utts[n], loo.get(n, [])):
-            genuine.append(ll - (frame_loglik(ubm, u.copies[0]) if ubm is not None else 0.0))
-        if ubm is None:
+    for f in range(n_folds(db_utts)):
+        split = {n: fold_split(db_utts[n], f) for n in names}
+        held = {n: x for n, (_, x) in split.items() if x is not None and f < len(cv.get(n) or [])}
+        if not held:
             continue
-        others = {k: v for k, v in models.items() if k != n}
-        if len(names) >= 3:
-            ubm_n = background_model([[Utterance(u.copies[:1]) for u in db_utts[k]]
-                                      for k in names if k != n], cfg)
-        else:
-            ubm_n = ubm
-        for u in db_utts[n]:
-            impostor.append(max(open_set_scores(others, ubm_n, u.copies[0]).values()))
+        ubm_f = background_model([tr for tr, _ in split.values()], cfg) if ubm is not None else None
+        for n, Xs in held.items():
+            for X, ll in zip(Xs, cv[n][f]):
+                u = frame_loglik(ubm_f, X) if ubm_f is not None else 0.0
+                genuine.append(ll - u)
+                if ubm_f is not None:
+                    impostor.append(max(frame_loglik(m, X) for k, m in models.items() if k != n) - u)
     g, i = np.array(genuine), np.array(impostor)
-    return g, i, (choose_threshold(g, i, cfg.open_set_fa) if g.size else float("-inf")), ubm
+    return g, i, (choose_threshold(g, i) if g.size else float("-inf")), ubm
 
 
 # ------------------------------------------------------------------------------- streaming

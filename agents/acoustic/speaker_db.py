@@ -28,7 +28,7 @@ from agents.acoustic import speaker as spk
 from agents.acoustic.speaker_features import FeatureConfig, features
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 1
+DB_VERSION = 2   # 2: cross-validated calibration over half-acquisitions (meta speakers.*.cv_loglik)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 BACKGROUND = "_background"
 
@@ -117,7 +117,8 @@ class SpeakerDB:
             raise SpeakerDBError(f"{self.meta_path}: not a DPS speaker database (field 'format')")
         if meta.get("version") != DB_VERSION:
             raise SpeakerDBError(f"{self.meta_path}: unsupported version {meta.get('version')!r} "
-                                 f"(field 'version', expected {DB_VERSION})")
+                                 f"(field 'version', expected {DB_VERSION}); re-enroll the speakers into a new "
+                                 f"database (other model and calibration settings)")
         try:
             FeatureConfig.model_validate(meta.get("features"))
             spk.ModelConfig.model_validate(meta.get("model"))
@@ -177,19 +178,20 @@ class SpeakerDB:
         all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
         for n, utts in new_feats.items():
             self.models[n] = spk.speaker_model(utts, cfg)
-            self.meta["speakers"][n]["loo_loglik"] = [
-                round(v, 5) for v in spk.loo_logliks(utts, cfg, full_model=self.models[n])]
+            self.meta["speakers"][n]["cv_loglik"] = [[round(v, 5) for v in r] for r in spk.cv_logliks(utts, cfg)]
         for n in removed:
             self.models.pop(n, None)
         self.background = None
         if names:
-            loo = {n: self.meta["speakers"][n].get("loo_loglik") or [] for n in names}
-            g, i, thr, self.background = spk.calibrate(all_feats, {n: self.models[n] for n in names}, loo, cfg)
+            cv = {n: self.meta["speakers"][n].get("cv_loglik") or [] for n in names}
+            g, i, thr, self.background = spk.calibrate(all_feats, {n: self.models[n] for n in names}, cv, cfg)
             self.meta["threshold"] = thr
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
                 "eer": spk.eer(g, i)[0] if g.size and i.size else None,
                 "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
+                "method": "cross-validation over half-acquisitions (fold 2a+h: half h of acquisition a of "
+                          "every speaker held out; fold speaker models and fold background retrained)",
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
@@ -214,30 +216,41 @@ class SpeakerDB:
     # ------------------------------------------------------------------------------- actions
     def enroll(self, name: str, signals: list[tuple[np.ndarray, int]], sources: list[str] | None = None) -> dict:
         """Enroll (or re-enroll) ``name`` from acquisitions ``[(x (N,), fs_hz), ...]``; returns its metadata."""
-        if not NAME_RE.match(name or "") or name == spk.UNKNOWN or name.startswith("_"):
-            raise ValueError(f"speaker name {name!r} invalid: use letters, digits, '_', '-', '.' "
-                             f"(not 'unknown', not starting with '_')")
+        return self.enroll_many({name: (signals, sources)})[name]
+
+    def enroll_many(self, speakers: dict[str, tuple[list[tuple[np.ndarray, int]], list[str] | None]]) -> dict:
+        """Enroll several speakers ``{name: (signals, sources)}`` with one background training and one
+        calibration (enrolling them one by one gives the same database, slower); returns
+        ``{name: metadata}``. Nothing is written if any input is invalid."""
+        for name in speakers:
+            if not NAME_RE.match(name or "") or name == spk.UNKNOWN or name.startswith("_"):
+                raise ValueError(f"speaker name {name!r} invalid: use letters, digits, '_', '-', '.' "
+                                 f"(not 'unknown', not starting with '_')")
         self.root.mkdir(parents=True, exist_ok=True)
         self.load(require_speakers=False)
         cfg = self.model_cfg
-        if len(signals) < cfg.min_utterances:
-            raise ValueError(f"enrollment of {name!r} needs at least {cfg.min_utterances} utterances "
-                             f"(the paper uses five), got {len(signals)}")
-        utts = []
-        for k, (x, fs) in enumerate(signals):
-            src = sources[k] if sources else f"#{k}"
-            try:
-                utts += spk.enrollment_features([(x, fs)], self.feature_cfg, cfg, f"{name}/{k}")
-            except ValueError as e:
-                raise ValueError(f"enrollment utterance {src}: {e}") from None
-        self.meta["speakers"][name] = {
-            "enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-            "n_utterances": len(utts), "n_frames": int(sum(u.copies[0].shape[0] for u in utts)),
-            "sources": list(sources or []),
-            "loo_loglik": None,
-        }
-        self._write({name: utts}, [])
-        return self.meta["speakers"][name]
+        new = {}
+        for name, (signals, sources) in speakers.items():
+            if len(signals) < cfg.min_utterances:
+                raise ValueError(f"enrollment of {name!r} needs at least {cfg.min_utterances} utterances "
+                                 f"(the paper uses five), got {len(signals)}")
+            utts = []
+            for k, (x, fs) in enumerate(signals):
+                src = sources[k] if sources else f"#{k}"
+                try:
+                    utts += spk.enrollment_features([(x, fs)], self.feature_cfg, cfg, f"{name}/{k}")
+                except ValueError as e:
+                    raise ValueError(f"enrollment utterance {src}: {e}") from None
+            new[name] = utts
+        for name, utts in new.items():
+            self.meta["speakers"][name] = {
+                "enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                "n_utterances": len(utts), "n_frames": int(sum(u.copies[0].shape[0] for u in utts)),
+                "sources": list(speakers[name][1] or []),
+                "cv_loglik": None,
+            }
+        self._write(new, [])
+        return {n: self.meta["speakers"][n] for n in new}
 
     def recalibrate(self) -> float:
         """Retrain the background and recompute the threshold from the stored features."""

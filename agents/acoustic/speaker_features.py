@@ -21,8 +21,10 @@ class FeatureConfig(BaseModel):
     frame_s: float = Field(0.025, gt=0, le=0.1, description="frame length")
     hop_s: float = Field(0.010, gt=0, le=0.1, description="frame hop")
     n_fft: int = Field(512, gt=0, description="FFT size (>= frame length in samples)")
-    n_mels: int = Field(26, ge=4, le=128, description="mel filters")
-    n_mfcc: int = Field(13, ge=2, le=40, description="cepstral coefficients incl. c0")
+    n_mels: int = Field(40, ge=4, le=128, description="mel filters")
+    n_mfcc: int = Field(20, ge=2, le=40, description="cepstral coefficients incl. c0 (20 rather than the "
+                        "13 of speech recognition: the finer spectral envelope separates talkers whose "
+                        "formants differ by ~10 %, bench_speaker.py open set)")
     fmin_hz: float = Field(100.0, ge=0, description="lowest filterbank edge")
     fmax_hz: float = Field(7600.0, gt=0, description="highest filterbank edge (clipped to fs/2)")
     preemph: float = Field(0.97, ge=0, lt=1, description="pre-emphasis coefficient")

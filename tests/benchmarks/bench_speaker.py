@@ -12,9 +12,22 @@ mic 0), without / with an interfering talker (an unenrolled voice at another pos
 front-end: mic 0 alone vs the MVDR output steered at the true position. Open set: unenrolled voices
 (never seen in enrollment) must come out ``unknown``; we report their rejection rate, the false
 rejection of enrolled voices at the database's calibrated threshold, and the equal error rate of the
-top score. Real-time factor: CPU time of beamforming + identification per second of audio, one core.
+top score. The threshold comes from the enrollment data only (cross-validation over half-acquisitions,
+agents/acoustic/speaker.py), never from these test trials.
 
-    OMP_NUM_THREADS=1 python tests/benchmarks/bench_speaker.py [--quick]
+Unenrolled voice set (rule in tests/speaker/_scenes.py): no unenrolled voice uses the espeak-ng
+variant (formant set = synthetic vocal tract) of an enrolled voice; sybil ("en-029+f1", the f1 of
+grace "en-gb-x-rp+f1") broke it and was replaced by tracy ("en-029+Alicia", same accent, pitch,
+speed). The previous set (with sybil instead of tracy) and sybil alone are still measured and printed
+("previous set", "same-variant") but the floors are checked on the current set. Voices that resemble
+an enrolled one without sharing its variant (oscar/bob, peggy/erin) stay in the set.
+
+Real-time factor: CPU time of beamforming + identification per second of audio, one core.
+
+    OMP_NUM_THREADS=1 python tests/benchmarks/bench_speaker.py [--quick] [--held-out --seed 1]
+
+--held-out: the model and feature settings were chosen on this benchmark's default voices and
+draws; this enrolls the other voices, with other positions and noise, as a check on unseen data.
 
 Floors (issue 6): >= 98 % closed-set accuracy at 0 dB on the MVDR output; MVDR clearly better than a
 single microphone at 0 dB with an interferer; unknown rejected >= 90 % with <= 5 % enrolled rejected.
@@ -45,6 +58,7 @@ RT60_S = 0.4
 LEAD_S = 1.0
 ENROLLED = S.VOICES[:8]
 UNKNOWN = S.VOICES[8:] + S.UNKNOWN_EXTRA
+SAME_VARIANT = S.SAME_VARIANT_VOICES      # measured, not part of the current open set
 
 
 def positions(n: int, rng) -> list[tuple[float, float]]:
@@ -95,13 +109,15 @@ class Scene:
 
 def enroll(db: SpeakerDB, scene: Scene, rng) -> float:
     t = time.time()
+    speakers = {}
     for v in ENROLLED:
         sigs = []
         for i in range(5):
             p = int(rng.integers(len(scene.pos)))
             x, nf = scene.capture(S.utterance(v, [2 * i, 2 * i + 1]), p, 20.0, rng)
             sigs.append((scene.mvdr(x, p, nf), FS))
-        db.enroll(v.name, sigs, sources=[f"{v.name}_acq{i}" for i in range(5)])
+        speakers[v.name] = (sigs, [f"{v.name}_acq{i}" for i in range(5)])
+    db.enroll_many(speakers)     # one background + calibration (same result as one by one)
     return time.time() - t
 
 
@@ -124,11 +140,21 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 test utterances per voice and condition, fewer unknowns")
     ap.add_argument("--db", default=None, help="reuse/keep the enrolled database in this directory")
     ap.add_argument("--recalibrate", action="store_true", help="recompute the threshold of a reused --db")
+    ap.add_argument("--held-out", action="store_true",
+                    help="a check of the settings on data they were not chosen on: enroll the 8 voices that are "
+                         "unenrolled by default (ivan .. peggy), the other 11 are the unknowns, other talker "
+                         "positions, noise and sentence draws (--seed)")
+    ap.add_argument("--seed", type=int, default=0, help="offset of the scene / trial random seeds")
     args = ap.parse_args(argv)
+    global ENROLLED, UNKNOWN
+    if args.held_out:
+        everyone = S.VOICES + S.UNKNOWN_EXTRA
+        ENROLLED, UNKNOWN = everyone[8:16], everyone[:8] + everyone[16:]
+        print(f"held-out check: enrolled {', '.join(v.name for v in ENROLLED)}; seed {args.seed}")
     n_test = 3 if args.quick else 6
     texts = list(range(10, 20))
-    rng = np.random.default_rng(11)
-    scene = Scene(12)
+    rng = np.random.default_rng(11 + 1000 * args.seed)
+    scene = Scene(12, seed=3 + 1000 * args.seed)
     root = Path(args.db) if args.db else Path(tempfile.mkdtemp(prefix="dps-bench-speakers-"))
     db = SpeakerDB(root)
     if not (db.exists() and db.load(require_speakers=False).names() == sorted(v.name for v in ENROLLED)):
@@ -164,32 +190,40 @@ def main(argv=None) -> int:
             print(f"{snr:6.0f} {('talker' if interf else 'none'):>10} {100 * rr['mic'][0]:8.1f}% {100 * rr['mvdr'][0]:8.1f}% "
                   f"{100 * rr['mic'][1]:7.1f}% {100 * rr['mvdr'][1]:7.1f}%", flush=True)
 
-    print(f"\nopen set: {len(UNKNOWN)} unenrolled voices vs {len(ENROLLED)} enrolled, MVDR output, no interferer")
-    print(f"{'SNR dB':>6} {'unknown rejected':>17} {'enrolled rejected':>18} {'EER':>6}")
     unknowns = UNKNOWN if not args.quick else UNKNOWN[:8]
+    previous = [v for v in unknowns if v.name != "tracy"] + list(SAME_VARIANT)   # the set before the rule
+    print(f"\nopen set, MVDR output, no interferer: current set = {len(unknowns)} unenrolled voices "
+          f"({', '.join(v.name for v in unknowns)}) vs {len(ENROLLED)} enrolled;\n  previous set (before the "
+          f"same-variant rule) = {', '.join(v.name for v in previous)}; same-variant = "
+          f"{', '.join(f'{v.name} ({v.spec})' for v in SAME_VARIANT)}")
+    print(f"{'SNR dB':>6} {'set':>15} {'unknown rejected':>17} {'enrolled rejected':>18} {'EER':>6}")
     open_rows = {}
     for snr in (10.0, 5.0, 0.0):
-        gen, imp = [], []
+        gen, imp = [], {}
         for v in ENROLLED:
             for k in rng.choice(texts, n_test, replace=False):
                 res, c, a = trial(db, scene, v, int(k), snr, False, rng)
                 gen.append(res["mvdr"].score if res["mvdr"].best == v.name else -np.inf)
-        for v in unknowns:
+        for v in list(unknowns) + list(SAME_VARIANT):
             for k in rng.choice(texts, n_test, replace=False):
                 res, c, a = trial(db, scene, v, int(k), snr, False, rng)
-                imp.append(res["mvdr"].score)
-        gen, imp = np.array(gen), np.array(imp)
-        rej = float(np.mean(imp < db.threshold))
+                imp.setdefault(v.name, []).append(res["mvdr"].score)
+        gen = np.array(gen)
+        g_eer = np.where(np.isfinite(gen), gen, -1e9)
         frr = float(np.mean(gen < db.threshold))
-        e, _ = spk.eer(np.where(np.isfinite(gen), gen, -1e9), imp)
-        open_rows[snr] = (rej, frr, e)
-        print(f"{snr:6.0f} {100 * rej:16.1f}% {100 * frr:17.1f}% {100 * e:5.1f}%", flush=True)
-        if snr == 10.0:
-            roc = (gen, imp)
+        for label, voices in (("current", unknowns), ("previous set", previous), ("same-variant", SAME_VARIANT)):
+            i = np.concatenate([imp[v.name] for v in voices])
+            rej = float(np.mean(i < db.threshold))
+            e, _ = spk.eer(g_eer, i)
+            if label == "current":
+                open_rows[snr] = (rej, frr, e)
+                if snr == 10.0:
+                    roc = (gen, i)
+            print(f"{snr:6.0f} {label:>15} {100 * rej:16.1f}% {100 * frr:17.1f}% {100 * e:5.1f}%", flush=True)
     gen, imp = roc
     pts = "  ".join(f"{t:.2f}: {100 * np.mean(imp < t):.0f}%/{100 * np.mean(gen < t):.0f}%"
-                    for t in sorted({*np.round(db.threshold + np.arange(-0.5, 1.6, 0.5), 2)}))
-    print(f"operating points at 10 dB, threshold: unknown rejected / enrolled rejected\n  {pts}")
+                    for t in sorted({*np.round(db.threshold + np.arange(-1.0, 1.6, 0.5), 2)}))
+    print(f"operating points at 10 dB (current set), threshold: unknown rejected / enrolled rejected\n  {pts}")
 
     rtf = cpu_s / audio_s
     print(f"\nreal-time factor (MVDR + identification, CPU s per audio s, one core): {rtf:.3f}")
@@ -198,7 +232,7 @@ def main(argv=None) -> int:
         ("closed-set >= 98 % at 0 dB on MVDR (with interferer)", results[(0.0, True)]["mvdr"][0] >= 0.98),
         ("MVDR better than mic 0 at 0 dB with interferer (>= 10 points)",
          results[(0.0, True)]["mvdr"][0] >= results[(0.0, True)]["mic"][0] + 0.10),
-        ("unknown rejected >= 90 % (10 dB)", open_rows[10.0][0] >= 0.90),
+        ("unknown rejected >= 90 % (10 dB, current set)", open_rows[10.0][0] >= 0.90),
         ("enrolled rejected <= 5 % (10 dB)", open_rows[10.0][1] <= 0.05),
         ("real time on one core (RTF < 1)", rtf < 1.0),
     ]

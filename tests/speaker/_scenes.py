@@ -75,6 +75,14 @@ VOICES = [
 ]
 
 # More unenrolled talkers for open-set benchmarks (named espeak-ng variants).
+#
+# Rule for unenrolled voices: no unenrolled voice uses the espeak-ng variant (the "+name" part: the
+# formant set of the synthetic vocal tract, /usr/lib/x86_64-linux-gnu/espeak-ng-data/voices/!v/) of an
+# ENROLLED voice (VOICES[:8] in bench_speaker.py), because it would be the same synthetic speaker
+# with another accent / pitch setting, not a different speaker. A voice that broke the rule is
+# replaced by one with the same accent, pitch and speed and, as variant, the first one in
+# case-insensitive alphabetical order of the variants of the same gender that no voice of this file
+# uses. Voices removed by the rule stay in SAME_VARIANT_VOICES; the benchmark still reports them.
 UNKNOWN_EXTRA = [
     Voice("mallory", "en+Andy", 45, 165),
     Voice("nina", "en-us+Annie", 68, 150),
@@ -82,6 +90,12 @@ UNKNOWN_EXTRA = [
     Voice("peggy", "en+linda", 58, 155),
     Voice("quentin", "en-us+max", 36, 170),
     Voice("rupert", "en-gb-scotland+adam", 48, 150),
+    Voice("tracy", "en-029+Alicia", 72, 165),     # replaces sybil (en-029+f1), see SAME_VARIANT_VOICES
+]
+
+# Unenrolled voices that share their variant with an enrolled one (sybil: f1, like grace
+# "en-gb-x-rp+f1"), i.e. the previous open set; measured separately by bench_speaker.py.
+SAME_VARIANT_VOICES = [
     Voice("sybil", "en-029+f1", 72, 165),
 ]
 

@@ -27,8 +27,8 @@ def enrolled_db(tmp_path_factory):
     from agents.acoustic.speaker_db import SpeakerDB
     root = tmp_path_factory.mktemp("speakers") / "db"
     db = SpeakerDB(root)
-    for v in ENROLLED:
-        db.enroll(v.name, enrollment_signals(v), sources=[f"{v.name}_{i}" for i in range(5)])
+    # one background training and calibration for the three (same database as enrolling one by one)
+    db.enroll_many({v.name: (enrollment_signals(v), [f"{v.name}_{i}" for i in range(5)]) for v in ENROLLED})
     return root
 
 

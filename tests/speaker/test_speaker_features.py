@@ -28,7 +28,7 @@ def test_mel_filterbank_triangles():
 
 
 def test_mfcc_is_dct_of_log_mel_energies():
-    cfg = SF.FeatureConfig(lifter=0, preemph=0.0)
+    cfg = SF.FeatureConfig(lifter=0, preemph=0.0, n_mels=26, n_mfcc=13)
     rng = np.random.default_rng(0)
     x = rng.standard_normal(FS // 2)
     C, e_db = SF.mfcc(x, cfg)
@@ -65,7 +65,7 @@ def test_features_shape_and_silence_error():
     t = np.arange(FS) / FS
     x = np.sin(2 * np.pi * 120 * t) * (1 + 0.5 * np.sin(2 * np.pi * 3 * t)) + 0.01 * np.sin(2 * np.pi * 1000 * t)
     X = SF.features(x, FS)
-    assert X.shape[1] == 3 * 13 + 2 and X.shape[0] > 50 and np.isfinite(X).all()
+    assert X.shape[1] == 3 * SF.FeatureConfig().n_mfcc + 2 == 62 and X.shape[0] > 50 and np.isfinite(X).all()
     X2 = SF.features(np.stack([x, x], axis=1), FS)          # stereo file: channels averaged
     np.testing.assert_allclose(X2, X, atol=1e-9)
     for bad in (np.zeros(FS), np.zeros(100)):

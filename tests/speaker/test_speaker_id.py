@@ -55,12 +55,17 @@ def test_metadata_and_calibration(enrolled_db):
     assert db.names() == sorted(v.name for v in ENROLLED)
     for v in ENROLLED:
         m = db.meta["speakers"][v.name]
-        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and len(m["loo_loglik"]) == 5
+        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and len(m["cv_loglik"]) == 10   # 10 half-acquisition folds
+        assert all(len(r) == 1 + len(db.model_cfg.augment_snr_db) for r in m["cv_loglik"])
         assert m["enrolled_utc"].endswith("+00:00")
     cal = db.meta["calibration"]
-    assert len(cal["genuine"]) == 15 and len(cal["impostor"]) == 15
+    n_copies = 1 + len(db.model_cfg.augment_snr_db)
+    assert len(cal["genuine"]) == len(cal["impostor"]) == 30 * n_copies    # 10 folds x 3 speakers x copies
+    # the threshold is the equal-error point of the calibration trials (inside the gap if they separate)
+    g, i = np.array(cal["genuine"]), np.array(cal["impostor"])
+    assert np.mean(g < db.threshold) == pytest.approx(np.mean(i >= db.threshold), abs=0.03)
     assert np.isfinite(db.threshold)
-    assert db.meta["features"]["n_mfcc"] == 13 and db.meta["model"]["n_states"] >= 1
+    assert db.meta["features"]["n_mfcc"] == 20 and db.meta["model"]["n_states"] >= 1
 
 
 def test_saved_models_score_like_fresh_ones(enrolled_db):
@@ -100,7 +105,9 @@ def test_decision_rule_and_eer():
     assert (r.name, r.best) == ("unknown", "b")
     e, t = spk.eer(np.array([1.0, 2.0, 3.0, 4.0]), np.array([-1.0, 0.0, 1.5, 5.0]))
     assert e == pytest.approx(0.25) and 1.0 < t <= 2.0
-    assert spk.choose_threshold(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == pytest.approx(1.5)
+    assert spk.choose_threshold(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == pytest.approx(1.25)   # 1/4 of the gap
+    assert spk.choose_threshold(np.array([1.0, 3.0, 4.0]), np.array([0.0, 2.0, 5.0])) == pytest.approx(
+        spk.eer(np.array([1.0, 3.0, 4.0]), np.array([0.0, 2.0, 5.0]))[1])                            # overlap: EER
     assert spk.choose_threshold(np.array([2.0, 3.0]), np.array([])) == pytest.approx(1.5)
 
 
