@@ -67,7 +67,7 @@ def test_echo_ranges_make_positions_and_a_tighter_track(fused, bearings):
     """With the room's height known, a large share of the fixes carry a range (positions) and the fused
     track is closer to the walker than from bearings alone (same audio, same tracker). The walker
     speaks at his own mouth height (1.63 m), the agents assume 1.6 m and scan: about 46 % of the
-    fixes are positions (about 55 % when the talker is exactly at the assumed height)."""
+    fixes are positions (about 63 % when the talker is exactly at the assumed height)."""
     from common.codec import read_jsonl
 
     kinds = [m.detections[0].kind for m in read_jsonl(fused[1] / "measurements.jsonl")]
