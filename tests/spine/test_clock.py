@@ -32,8 +32,11 @@ def test_offset_measured_within_5ms_and_stamps_corrected_then_unsynchronised(rou
             recent = [(t_arr, m) for t_arr, m in meas.items[-10:] if isinstance(m, Measurement)]
             assert len(recent) >= 5
             for t_arrival, m in recent:
-                # stamped with corrected time: close to our (true) clock, 250 ms away from the agent's local clock
-                assert 0.0 <= t_arrival - m.t < 0.05 + TOLERANCE_S, t_arrival - m.t
+                # stamped with corrected time: before its arrival on our (true) clock, and nearer to it than
+                # to the agent's local clock (an uncorrected stamp would be 250 ms in our future). The
+                # bound allows for delivery delay on a loaded CI machine (103 ms seen once): the exact
+                # check of the correction is the next line, against the agent's own local clock.
+                assert 0.0 <= t_arrival - m.t < OFFSET_S / 2, t_arrival - m.t
                 assert abs((m.attrs["local_t"] - m.t) - OFFSET_S) < TOLERANCE_S
 
             stop(chrony.proc)
