@@ -13,14 +13,21 @@ Identification of an utterance with features ``X (T, D)``:
 
 The threshold is calibrated on the enrollment data alone (:func:`calibrate`) by cross-validation
 over half-acquisitions: fold ``f = 2 a + h`` holds out half ``h`` (first or second half of the speech
-frames, about one sentence) of acquisition ``a`` of EVERY speaker. A speaker model is retrained
-without its held-out half (:func:`cv_logliks`, once per speaker at enrollment) and so is the
+frames, about one sentence) of acquisition ``a`` of EVERY speaker. Every speaker model is retrained
+without its held-out half (:func:`fold_models`, once per speaker at enrollment, stored) and so is the
 background (:func:`calibrate`, per fold: a background that has seen the held-out audio scores it too
 well and makes the genuine llr pessimistic). Genuine trial: the held-out half (clean copy and each
-noisy copy, the conditions the models are trained for) against its own fold model and the fold
-background. Impostor trial: the same half against the other speakers' full models (they never heard
-this speaker). Holding out a different sentence of every speaker keeps the trials text-independent
-although every speaker reads the same sentences (a leave-one-speaker-out split would not be).
+noisy copy, the conditions the models are trained for) against its speaker's fold model and the fold
+background. Impostor trial: the same half against the OTHER speakers' fold models of the same fold.
+Enrollment prompts are usually the same sentences for everybody (they are in the benchmark), and the
+fold holds out the same sentence of every speaker, so no model of a trial has heard its text: the
+trials are text-independent like a real test utterance. (Scoring impostors with the other speakers'
+full models, which have heard that sentence, raised the best impostor score by 1.4-2.2 nats/frame on
+average and put the threshold far too high: 17 % of enrolled voices rejected at 10 dB and 46 % at
+0 dB, bench_speaker.py --held-out.) With few enrolled speakers the impostor trials fall back to the
+other speakers' full models (``ModelConfig.text_independent_min_speakers``): two or three clearly
+different enrolled voices stand in badly for the unknown ones, and the higher threshold of the
+text-dependent trials is the safer error there.
 Threshold: the equal-error point of these trials (:func:`choose_threshold`; a quarter of the gap
 above the best impostor when the two classes do not overlap).
 With a single enrolled speaker there is no background; the score is then ``s_k*`` itself and the
@@ -42,13 +49,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from agents.acoustic.speaker_features import FeatureConfig, features
 
 UNKNOWN = "unknown"
+# Mixture count cap of a speaker model: at least this many distinct (clean-copy) frames per Gaussian
+# and state. The noisy copies of an acquisition are the same frames again and do not count. Binds only
+# for short enrollments (under ~1000 frames, 10 s of speech, at 32 mixtures and 3 states).
+FRAMES_PER_GAUSSIAN = 10
 
 
 class ModelConfig(BaseModel):
     """Speaker HMM settings; stored in the speaker database."""
     model_config = ConfigDict(extra="forbid")
     n_states: int = Field(3, ge=1, le=16, description="HMM states per speaker model")
-    n_mix: int = Field(16, ge=1, le=64, description="Gaussian mixtures per state")
+    n_mix: int = Field(32, ge=1, le=64, description="Gaussian mixtures per state (32: the open-set equal "
+                       "error rate at 10 dB is 2.4-4.2 %, against 4.2-6.6 % with 16, on three voice sets and "
+                       "draws of bench_speaker.py; fewer when the enrollment is short, FRAMES_PER_GAUSSIAN)")
     n_iter: int = Field(10, ge=1, le=500, description="Baum-Welch iterations (speaker models, also those "
                         "of the calibration folds, trained from scratch)")
     ubm_mix: int = Field(32, ge=1, le=256, description="mixtures of the background model")
@@ -56,6 +69,13 @@ class ModelConfig(BaseModel):
     augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0, 5.0],
                                         description="extra noisy copies of each enrollment utterance (dB SNR)")
     min_utterances: int = Field(3, ge=1, description="enrollment needs at least this many utterances")
+    text_independent_min_speakers: int = Field(
+        6, ge=2, description="calibrate with text-independent impostor trials (other speakers' fold models) "
+        "from this many enrolled speakers on; below, with the other speakers' full models (they heard the "
+        "held-out sentence: impostor scores too high, a conservative threshold). A few enrolled voices that "
+        "differ clearly stand in badly for unknown ones: with 3 the text-independent threshold accepted two "
+        "unenrolled voices (tests/robot/test_voice.py), with 8 it rejects 96 % at 2 % enrolled rejected "
+        "(bench_speaker.py); 6 lies between, not measured")
     seed: int = Field(0, description="random seed for training and augmentation")
 
 
@@ -126,8 +146,12 @@ def _kmeans(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 8) ->
     return C
 
 
-def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, seed: int, init=None):
+def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, seed: int, init=None,
+              n_distinct: int | None = None):
     """GMM-HMM (diagonal) trained by Baum-Welch on a list of ``(T_i, D)`` feature sequences.
+
+    Mixtures per state: at most one per ``FRAMES_PER_GAUSSIAN`` distinct frames per state
+    (``n_distinct``: frames that are not noisy copies of others, default all of them).
 
     Initialisation: ``init`` (a trained GMMHMM, warm start) or k-means centres of all frames split
     over the states in order of their first coefficient (c0 ~ loudness), uniform weights, global
@@ -139,7 +163,8 @@ def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, se
         S, K = init.n_components, init.n_mix
     else:
         S = n_states
-        K = max(1, min(n_mix, X.shape[0] // (20 * n_states)))   # few frames -> fewer mixtures
+        n = X.shape[0] if n_distinct is None else n_distinct
+        K = max(1, min(n_mix, n // (FRAMES_PER_GAUSSIAN * n_states)))   # few frames -> fewer mixtures
     m = GMMHMM(n_components=S, n_mix=K, covariance_type="diag", n_iter=n_iter, random_state=seed,
                min_covar=1e-3, init_params="")
     if init is not None:
@@ -162,7 +187,8 @@ def train_hmm(seqs: list[np.ndarray], n_states: int, n_mix: int, n_iter: int, se
 def speaker_model(utts: list[Utterance], cfg: ModelConfig):
     """The HMM of one speaker from its enrollment utterances (all copies)."""
     seqs = [c for u in utts for c in u.copies]
-    return train_hmm(seqs, cfg.n_states, cfg.n_mix, cfg.n_iter, cfg.seed)
+    return train_hmm(seqs, cfg.n_states, cfg.n_mix, cfg.n_iter, cfg.seed,
+                     n_distinct=sum(u.copies[0].shape[0] for u in utts))
 
 
 def background_model(all_utts: list[list[Utterance]], cfg: ModelConfig):
@@ -296,48 +322,48 @@ def n_folds(db_utts: dict[str, list[Utterance]]) -> int:
     return 2 * max((len(u) for u in db_utts.values()), default=0)
 
 
-def cv_logliks(utts: list[Utterance], cfg: ModelConfig) -> list[list[float]]:
-    """Per-frame log-likelihoods of one speaker's held-out halves under its fold models,
-    ``(2 n_utt, n_copies)``.
+def fold_models(utts: list[Utterance], cfg: ModelConfig) -> list:
+    """The speaker's model of each cross-validation fold, ``2 n_utt`` of them (:func:`fold_split`).
 
-    Fold ``f``: a model trained from scratch on :func:`fold_split` (everything but the held-out half)
-    scores each copy of the held-out half. Depends on this speaker only, so it is computed once at
-    enrollment and stored; the background term of the llr is added in :func:`calibrate`.
+    Fold ``f``: a model trained from scratch on everything but the held-out half. Depends on this
+    speaker only, so it is computed once at enrollment and stored with the database.
     """
-    out = []
-    for f in range(2 * len(utts)):
-        train, held = fold_split(utts, f)
-        m = speaker_model(train, cfg)
-        out.append([frame_loglik(m, X) for X in held])
-    return out
+    return [speaker_model(fold_split(utts, f)[0], cfg) for f in range(2 * len(utts))]
 
 
-def calibrate(db_utts: dict[str, list[Utterance]], models: dict, cv: dict[str, list[float]],
-              cfg: ModelConfig):
+def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: ModelConfig,
+              models: dict | None = None):
     """Open-set calibration on enrollment data: ``(genuine (G,), impostor (I,), threshold, ubm)``.
 
-    ``cv[name]``: :func:`cv_logliks` of each speaker. Per fold ``f`` a background is trained on the
-    fold's training data of all speakers (:func:`fold_split`); genuine trial (per copy of the held-out
-    half): ``cv[name][f][c]`` minus the fold background's log-likelihood of that copy; impostor trial:
-    the best other speaker's full model on the same copy minus the same background term (two or more
-    speakers). With one speaker there is no background: genuine scores are plain log-likelihoods, no
-    impostors.
+    ``folds[name]``: :func:`fold_models` of each speaker (a speaker with fewer folds than ``f`` has no
+    acquisition ``a`` to hold out and uses its full model from ``models``, else its last fold model). Per fold ``f`` a background is trained on
+    the fold's training data of all speakers (:func:`fold_split`); for each copy ``X`` of a held-out
+    half of speaker ``n``: genuine trial ``s(fold model n, X) - s(fold background, X)``, impostor trial
+    ``max_{k != n} s(fold model k, X) - s(fold background, X)`` (two or more speakers). No model of a
+    trial has heard its sentence. With fewer than ``cfg.text_independent_min_speakers`` speakers the
+    impostor trials use the other speakers' full ``models`` instead (conservative, see ModelConfig).
+    With one speaker there is no background: genuine scores are plain log-likelihoods, no impostors.
     """
     names = sorted(db_utts)
     ubm = background_model([db_utts[n] for n in names], cfg) if len(names) >= 2 else None
+    text_independent = len(names) >= cfg.text_independent_min_speakers
+    if not text_independent and models is None and len(names) >= 2:
+        raise ValueError("calibrate: full speaker models needed below text_independent_min_speakers")
     genuine, impostor = [], []
     for f in range(n_folds(db_utts)):
         split = {n: fold_split(db_utts[n], f) for n in names}
-        held = {n: x for n, (_, x) in split.items() if x is not None and f < len(cv.get(n) or [])}
+        held = {n: x for n, (_, x) in split.items() if x is not None}
         if not held:
             continue
+        fm = {n: folds[n][f] if f < len(folds[n]) else (models or {}).get(n, folds[n][-1]) for n in names}
         ubm_f = background_model([tr for tr, _ in split.values()], cfg) if ubm is not None else None
         for n, Xs in held.items():
-            for X, ll in zip(Xs, cv[n][f]):
+            for X in Xs:
                 u = frame_loglik(ubm_f, X) if ubm_f is not None else 0.0
-                genuine.append(ll - u)
+                genuine.append(frame_loglik(fm[n], X) - u)
                 if ubm_f is not None:
-                    impostor.append(max(frame_loglik(m, X) for k, m in models.items() if k != n) - u)
+                    other = fm if text_independent else models
+                    impostor.append(max(frame_loglik(m, X) for k, m in other.items() if k != n) - u)
     g, i = np.array(genuine), np.array(impostor)
     return g, i, (choose_threshold(g, i) if g.size else float("-inf")), ubm
 

@@ -6,6 +6,7 @@ Layout of ``DIR`` (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers`
                             speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
     models/<name>.npz       GMM-HMM parameters (startprob, transmat, weights, means, covars)
     models/_background.npz  background model (two or more speakers)
+    folds/<name>.npz        the speaker's cross-validation fold models (f<k>_<array>), for calibration
     features/<name>.npz     enrollment features (u<i>_c<j>: utterance i, copy j), for recalibration
 
 Models are stored as arrays, never pickles. Any missing or unreadable piece raises
@@ -28,7 +29,8 @@ from agents.acoustic import speaker as spk
 from agents.acoustic.speaker_features import FeatureConfig, features
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 2   # 2: cross-validated calibration over half-acquisitions (meta speakers.*.cv_loglik)
+DB_VERSION = 3   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
+                 # (text-independent impostor trials), 32 mixtures
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 BACKGROUND = "_background"
 
@@ -50,22 +52,39 @@ def default_db_dir() -> Path:
     return Path(env) if env else Path.home() / ".local" / "share" / "dps" / "speakers"
 
 
+_HMM_ARRAYS = ("startprob", "transmat", "weights", "means", "covars")
+
+
 def _save_hmm(path: Path, m) -> None:
+    _save_hmms(path, [m], prefix=False)
+
+
+def _save_hmms(path: Path, models: list, prefix: bool = True) -> None:
+    """Parameters of ``models`` in one npz (keys ``f<k>_<array>``, or bare names for one model)."""
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, startprob=m.startprob_, transmat=m.transmat_, weights=m.weights_, means=m.means_,
-             covars=m.covars_)
+    arrays = {(f"f{k}_{a}" if prefix else a): getattr(m, a + "_") for k, m in enumerate(models) for a in _HMM_ARRAYS}
+    np.savez(tmp, **arrays)
     tmp.replace(path)
 
 
-def _load_hmm(path: Path):
-    from hmmlearn.hmm import GMMHMM
+def _load_hmm(path: Path, prefix: str = ""):
     try:
         with np.load(path, allow_pickle=False) as z:
-            p = {k: np.asarray(z[k], dtype=float) for k in ("startprob", "transmat", "weights", "means", "covars")}
+            p = {k: np.asarray(z[prefix + k], dtype=float) for k in _HMM_ARRAYS}
     except FileNotFoundError:
         raise SpeakerDBError(f"{path}: model file missing") from None
     except Exception as e:  # noqa: BLE001 - any decoding problem is a corrupt file
         raise SpeakerDBError(f"{path}: unreadable model ({type(e).__name__}: {e})") from None
+    return _hmm_from_arrays(path, p)
+
+
+def _load_folds(path: Path, n: int) -> list:
+    """The ``n`` fold models stored by :func:`_save_hmms`."""
+    return [_load_hmm(path, f"f{k}_") for k in range(n)]
+
+
+def _hmm_from_arrays(path: Path, p: dict):
+    from hmmlearn.hmm import GMMHMM
     S, K, D = p["means"].shape if p["means"].ndim == 3 else (0, 0, 0)
     ok = (S > 0 and p["startprob"].shape == (S,) and p["transmat"].shape == (S, S)
           and p["weights"].shape == (S, K) and p["covars"].shape == (S, K, D)
@@ -91,6 +110,7 @@ class SpeakerDB:
         self._new_feature_cfg = feature_cfg or FeatureConfig()
         self.meta: dict = {}
         self.models: dict = {}
+        self.folds: dict = {}          # name -> fold models, loaded when calibrating
         self.background = None
 
     # ----------------------------------------------------------------------------- load / save
@@ -132,6 +152,7 @@ class SpeakerDB:
         if require_speakers and not meta["speakers"]:
             raise SpeakerDBError(f"{self.root}: speaker database is empty; enroll a speaker first")
         self.models = {n: _load_hmm(self.root / "models" / f"{n}.npz") for n in meta["speakers"]}
+        self.folds = {}
         self.background = (_load_hmm(self.root / "models" / f"{BACKGROUND}.npz")
                            if len(self.models) >= 2 else None)
         return self
@@ -171,6 +192,12 @@ class SpeakerDB:
             raise SpeakerDBError(f"{path}: unreadable features ({type(e).__name__}: {e})") from None
         return [spk.Utterance(utts[i]) for i in sorted(utts)]
 
+    def _load_folds(self, name: str) -> list:
+        n = self.meta["speakers"][name].get("n_folds")
+        if not isinstance(n, int) or n < 1:
+            raise SpeakerDBError(f"{self.meta_path}: field 'speakers.{name}.n_folds' missing or invalid")
+        return _load_folds(self.root / "folds" / f"{name}.npz", n)
+
     def _write(self, new_feats: dict[str, list[spk.Utterance]], removed: list[str]) -> None:
         """Retrain the background, recalibrate and write everything (atomically per file)."""
         names = sorted(self.meta["speakers"])
@@ -178,35 +205,43 @@ class SpeakerDB:
         all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
         for n, utts in new_feats.items():
             self.models[n] = spk.speaker_model(utts, cfg)
-            self.meta["speakers"][n]["cv_loglik"] = [[round(v, 5) for v in r] for r in spk.cv_logliks(utts, cfg)]
+            self.folds[n] = spk.fold_models(utts, cfg)
+            self.meta["speakers"][n]["n_folds"] = len(self.folds[n])
         for n in removed:
             self.models.pop(n, None)
+            self.folds.pop(n, None)
         self.background = None
         if names:
-            cv = {n: self.meta["speakers"][n].get("cv_loglik") or [] for n in names}
-            g, i, thr, self.background = spk.calibrate(all_feats, {n: self.models[n] for n in names}, cv, cfg)
+            folds = {n: self.folds.get(n) or self._load_folds(n) for n in names}
+            g, i, thr, self.background = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names})
             self.meta["threshold"] = thr
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
                 "eer": spk.eer(g, i)[0] if g.size and i.size else None,
                 "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
                 "method": "cross-validation over half-acquisitions (fold 2a+h: half h of acquisition a of "
-                          "every speaker held out; fold speaker models and fold background retrained)",
+                          "every speaker held out; genuine trials scored by the fold speaker model, impostor "
+                          "trials by the other speakers' " + ("fold models (text-independent)" if len(names) >=
+                          cfg.text_independent_min_speakers else "full models (text-dependent, conservative)") +
+                          ", both against the fold background)",
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
         (self.root / "models").mkdir(parents=True, exist_ok=True)
         (self.root / "features").mkdir(parents=True, exist_ok=True)
+        (self.root / "folds").mkdir(parents=True, exist_ok=True)
         for n, utts in new_feats.items():
             tmp = self.root / "features" / f"{n}.tmp.npz"
             np.savez(tmp, **{f"u{i}_c{j}": c.astype(np.float32) for i, u in enumerate(utts)
                              for j, c in enumerate(u.copies)})
             tmp.replace(self.root / "features" / f"{n}.npz")
             _save_hmm(self.root / "models" / f"{n}.npz", self.models[n])
+            _save_hmms(self.root / "folds" / f"{n}.npz", self.folds[n])
         if self.background is not None:
             _save_hmm(self.root / "models" / f"{BACKGROUND}.npz", self.background)
         for n in removed:
-            for p in (self.root / "models" / f"{n}.npz", self.root / "features" / f"{n}.npz"):
+            for p in (self.root / "models" / f"{n}.npz", self.root / "features" / f"{n}.npz",
+                      self.root / "folds" / f"{n}.npz"):
                 p.unlink(missing_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".meta", suffix=".json")
         with os.fdopen(fd, "w") as f:
@@ -247,7 +282,7 @@ class SpeakerDB:
                 "enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
                 "n_utterances": len(utts), "n_frames": int(sum(u.copies[0].shape[0] for u in utts)),
                 "sources": list(speakers[name][1] or []),
-                "cv_loglik": None,
+                "n_folds": None,
             }
         self._write(new, [])
         return {n: self.meta["speakers"][n] for n in new}

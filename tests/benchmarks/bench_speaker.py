@@ -24,7 +24,7 @@ an enrolled one without sharing its variant (oscar/bob, peggy/erin) stay in the 
 
 Real-time factor: CPU time of beamforming + identification per second of audio, one core.
 
-    OMP_NUM_THREADS=1 python tests/benchmarks/bench_speaker.py [--quick] [--held-out --seed 1]
+    OMP_NUM_THREADS=1 python tests/benchmarks/bench_speaker.py [--quick] [--held-out --seed 1] [--n-test 12]
 
 --held-out: the model and feature settings were chosen on this benchmark's default voices and
 draws; this enrolls the other voices, with other positions and noise, as a check on unseen data.
@@ -145,14 +145,17 @@ def main(argv=None) -> int:
                          "unenrolled by default (ivan .. peggy), the other 11 are the unknowns, other talker "
                          "positions, noise and sentence draws (--seed)")
     ap.add_argument("--seed", type=int, default=0, help="offset of the scene / trial random seeds")
+    ap.add_argument("--n-test", type=int, default=12,
+                    help="test utterances per voice and condition (12: 96 closed-set trials per condition, so "
+                         "that the 98 %% floor allows one error; with 48 it would demand none)")
     args = ap.parse_args(argv)
     global ENROLLED, UNKNOWN
     if args.held_out:
         everyone = S.VOICES + S.UNKNOWN_EXTRA
         ENROLLED, UNKNOWN = everyone[8:16], everyone[:8] + everyone[16:]
         print(f"held-out check: enrolled {', '.join(v.name for v in ENROLLED)}; seed {args.seed}")
-    n_test = 3 if args.quick else 6
-    texts = list(range(10, 20))
+    n_test = 3 if args.quick else args.n_test
+    texts = list(range(10, len(S.TEXTS)))    # never used for enrollment (sentences 0-9)
     rng = np.random.default_rng(11 + 1000 * args.seed)
     scene = Scene(12, seed=3 + 1000 * args.seed)
     root = Path(args.db) if args.db else Path(tempfile.mkdtemp(prefix="dps-bench-speakers-"))

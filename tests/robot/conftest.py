@@ -22,6 +22,7 @@ AUTHORIZED = ["alice"]
 @pytest.fixture(scope="session")
 def speaker_db_dir() -> Path:
     """Directory of a speaker DB with alice, bob and carl enrolled (5 utterances each; built once per speaker-code version)."""
+    from agents.acoustic.speaker import ModelConfig
     from agents.acoustic.speaker_db import SpeakerDB, SpeakerDBError
     from agents.robot.voice import have_espeak, synthesize
     if not have_espeak():
@@ -42,7 +43,11 @@ def speaker_db_dir() -> Path:
     voices = CACHE_DIR / "robot_voices"
     voices.mkdir(parents=True, exist_ok=True)
     try:
-        db = SpeakerDB(tmp)
+        # 16 mixtures per state, not the default 32: five 1.5 s sentences per speaker are ~750 speech
+        # frames, and with 32 mixtures (23 after the cap) carl's model scored his own reply 20 nats/frame
+        # below the background (measured). The separation of this small database is thin either way:
+        # carl's reply scores 0.5 nats/frame above the threshold.
+        db = SpeakerDB(tmp, model_cfg=ModelConfig(n_mix=16))
         for name, voice in ENROLLED:
             db.enroll(name, [(synthesize(t, voice, 16000, voices), 16000) for t in ENROLL_TEXTS])
         shutil.rmtree(root, ignore_errors=True)

@@ -55,8 +55,10 @@ def test_metadata_and_calibration(enrolled_db):
     assert db.names() == sorted(v.name for v in ENROLLED)
     for v in ENROLLED:
         m = db.meta["speakers"][v.name]
-        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and len(m["cv_loglik"]) == 10   # 10 half-acquisition folds
-        assert all(len(r) == 1 + len(db.model_cfg.augment_snr_db) for r in m["cv_loglik"])
+        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and m["n_folds"] == 10   # 10 half-acquisition folds
+        folds = db._load_folds(v.name)
+        full = db.models[v.name].means_.shape          # (states, mixtures, dims); a fold model has fewer frames
+        assert len(folds) == 10 and all(f.means_.shape[::2] == full[::2] and f.means_.shape[1] <= full[1] for f in folds)
         assert m["enrolled_utc"].endswith("+00:00")
     cal = db.meta["calibration"]
     n_copies = 1 + len(db.model_cfg.augment_snr_db)
@@ -66,6 +68,7 @@ def test_metadata_and_calibration(enrolled_db):
     assert np.mean(g < db.threshold) == pytest.approx(np.mean(i >= db.threshold), abs=0.03)
     assert np.isfinite(db.threshold)
     assert db.meta["features"]["n_mfcc"] == 20 and db.meta["model"]["n_states"] >= 1
+    assert "text-dependent" in cal["method"]       # 3 speakers < text_independent_min_speakers
 
 
 def test_saved_models_score_like_fresh_ones(enrolled_db):
@@ -74,7 +77,8 @@ def test_saved_models_score_like_fresh_ones(enrolled_db):
     utts = db._load_features("bob")
     fresh = spk.speaker_model(utts, db.model_cfg)
     X = utts[0].copies[0]
-    assert abs(spk.frame_loglik(fresh, X) - spk.frame_loglik(db.models["bob"], X)) < 1e-6
+    # the stored features are float32 (the models were trained on float64): 1e-5 nats/frame of slack
+    assert abs(spk.frame_loglik(fresh, X) - spk.frame_loglik(db.models["bob"], X)) < 1e-5
 
 
 def test_remove_and_reenroll(db_copy):
@@ -85,6 +89,7 @@ def test_remove_and_reenroll(db_copy):
     r = db.identify(held_out(ENROLLED[2], 10), FS)
     assert r.best != "carol" and "carol" not in r.scores
     assert not (db_copy / "models" / "carol.npz").exists()
+    assert not (db_copy / "folds" / "carol.npz").exists() and (db_copy / "folds" / "bob.npz").exists()
 
 
 def test_enroll_rejects_bad_input(tmp_path):
