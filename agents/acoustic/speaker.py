@@ -35,7 +35,8 @@ threshold comes from the genuine trials only (weaker rejection).
 
 Enrollment copies each utterance with white noise at ``augment_snr_db`` (multi-condition training)
 so that models trained on clean acquisitions still match noisier ones (the 5 dB copy is what keeps
-the closed-set accuracy at 0 dB SNR with an interfering talker, bench_speaker.py).
+the closed-set accuracy at 0 dB SNR with an interfering talker; the 0 dB copy took the held-out voice
+set of bench_speaker.py from 97.9 to 99.0 % at 0 dB SNR without one).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class ModelConfig(BaseModel):
                         "of the calibration folds, trained from scratch)")
     ubm_mix: int = Field(32, ge=1, le=256, description="mixtures of the background model")
     ubm_iter: int = Field(40, ge=1, le=500, description="EM iterations of the background model")
-    augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0, 5.0],
+    augment_snr_db: list[float] = Field(default_factory=lambda: [20.0, 10.0, 5.0, 0.0],
                                         description="extra noisy copies of each enrollment utterance (dB SNR)")
     min_utterances: int = Field(3, ge=1, description="enrollment needs at least this many utterances")
     text_independent_min_speakers: int = Field(

@@ -24,7 +24,20 @@ def read_audio(path: str):
 
 def _db(args):
     from agents.acoustic.speaker_db import SpeakerDB
-    return SpeakerDB(args.db)
+    return SpeakerDB(args.db, workers=getattr(args, "jobs", None), progress=_progress)
+
+
+def _positive_int(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _progress(done: int, total: int, what: str) -> None:
+    """Training progress on stderr (one line, rewritten on a terminal)."""
+    end = "\n" if done == total or not sys.stderr.isatty() else ""
+    print(f"\r  training {what}: {done}/{total}", end=end, file=sys.stderr, flush=True)
 
 
 def _db_error():
@@ -107,6 +120,8 @@ def add_commands(subparsers) -> None:
                                    "and recalibrate the open-set threshold. Re-enrolling NAME replaces it.")
     e.add_argument("name", help="speaker name (letters, digits, _ - .)")
     e.add_argument("files", nargs="+", metavar="FILE", help="audio files (wav/flac), one acquisition each")
+    e.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                   help="processes that train the models (default: all CPUs; the models are the same)")
     e.set_defaults(func=cmd_enroll)
     i = sub.add_parser("identify", parents=[common], help="print the speaker of FILE or 'unknown'",
                        description="Score FILE against every enrolled speaker; print the best name, or "

@@ -15,6 +15,7 @@ Models are stored as arrays, never pickles. Any missing or unreadable piece rais
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -98,14 +99,61 @@ def _hmm_from_arrays(path: Path, p: dict):
     return m
 
 
+def usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:      # not on Linux
+        return os.cpu_count() or 1
+
+
+def _train_speaker_models(utt_sets: list[list[spk.Utterance]], cfg: spk.ModelConfig, workers: int | None,
+                          progress=None) -> list:
+    """``[spk.speaker_model(u, cfg) for u in utt_sets]``, in a pool of ``workers`` processes (spawned:
+    the training is deterministic, so the models do not depend on the number of workers)."""
+    total = len(utt_sets)
+    if total == 0:
+        return []
+    n = max(1, min(workers or usable_cpus(), total))
+
+    def report(done):
+        if progress is not None:
+            progress(done, total, "speaker models")
+    report(0)
+    if n == 1:
+        out = []
+        for u in utt_sets:
+            out.append(spk.speaker_model(u, cfg))
+            report(len(out))
+        return out
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    out = []
+    with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for p in pool.map(functools.partial(_speaker_model_arrays, cfg=cfg), utt_sets):
+            out.append(_hmm_from_arrays(Path("<trained model>"), p))
+            report(len(out))
+    return out
+
+
+def _speaker_model_arrays(utts: list[spk.Utterance], cfg: spk.ModelConfig) -> dict:
+    """Worker of :func:`_train_speaker_models`: the model's parameter arrays (the model class is local to
+    agents.acoustic.speaker and does not pickle)."""
+    m = spk.speaker_model(utts, cfg)
+    return {a: getattr(m, a + "_") for a in _HMM_ARRAYS}
+
+
 class SpeakerDB:
     """A speaker database directory. State: metadata, models and features loaded from ``root``."""
 
     def __init__(self, root: str | Path | None = None, model_cfg: spk.ModelConfig | None = None,
-                 feature_cfg: FeatureConfig | None = None):
+                 feature_cfg: FeatureConfig | None = None, workers: int | None = None, progress=None):
         """root: the directory; model_cfg / feature_cfg: settings of a NEW database (an existing
-        database keeps the settings stored in its meta.json)."""
+        database keeps the settings stored in its meta.json); workers: processes that train the speaker
+        HMMs at enrollment (default: the CPUs this process may use; the models are the same for any
+        number); progress: ``f(done, total, what)`` called as models are trained."""
         self.root = Path(root) if root is not None else default_db_dir()
+        self.workers = workers
+        self.progress = progress
         self._new_model_cfg = model_cfg or spk.ModelConfig()
         self._new_feature_cfg = feature_cfg or FeatureConfig()
         self.meta: dict = {}
@@ -203,9 +251,14 @@ class SpeakerDB:
         names = sorted(self.meta["speakers"])
         cfg = self.model_cfg
         all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
-        for n, utts in new_feats.items():
-            self.models[n] = spk.speaker_model(utts, cfg)
-            self.folds[n] = spk.fold_models(utts, cfg)
+        # each new speaker: its full model and its 2 n_utt fold models (spk.fold_models), all in one pool
+        jobs = [(n, f) for n, utts in new_feats.items() for f in range(-1, 2 * len(utts))]
+        trained = _train_speaker_models(
+            [new_feats[n] if f < 0 else spk.fold_split(new_feats[n], f)[0] for n, f in jobs], cfg,
+            self.workers, self.progress)
+        for n in new_feats:
+            mine = [m for (k, f), m in zip(jobs, trained) if k == n]
+            self.models[n], self.folds[n] = mine[0], mine[1:]
             self.meta["speakers"][n]["n_folds"] = len(self.folds[n])
         for n in removed:
             self.models.pop(n, None)

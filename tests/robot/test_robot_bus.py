@@ -59,7 +59,20 @@ class Bus:
                                                args=args)))
 
     def reply(self, rid, state, timeout_s=30.0):
-        return self.replies.wait_for(lambda m: m.request_id == rid and m.state == state, timeout_s)
+        try:
+            return self.replies.wait_for(lambda m: m.request_id == rid and m.state == state, timeout_s)
+        except TimeoutError:
+            seen = [f"{m.state}: {m.detail}" for m in self.replies.messages() if m.request_id == rid]
+            raise TimeoutError(f"no {state!r} reply to {rid} in {timeout_s} s; its replies: {seen}") from None
+
+    def wait_moving(self, min_speed_mps=0.3, timeout_s=10.0):
+        """Until the robot's ground truth (stamped from now on) shows it driving at ``min_speed_mps`` or faster."""
+        t_from = time.time()
+
+        def moving(m):
+            return m.t >= t_from and any(o.kind == "robot" and math.hypot(o.vx_mps, o.vy_mps) >= min_speed_mps
+                                         for o in m.objects)
+        return self.truth.wait_for(moving, timeout_s)
 
     def close(self):
         self.s.close()
@@ -309,7 +322,8 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         bus.reply("f-2", "done", 20)
         bus.send("f-3", "goto_track", {"track_id": int(tr.id), "standoff_m": 0.5})
         bus.reply("f-3", "running", 10)
-        time.sleep(1.5)
+        time.sleep(0.5)
+        bus.wait_moving()    # cut while it drives (a fixed wait let a loaded CI run arrive first: "done", no "failed")
         t_cut = sensor.pause()
         _, fail = bus.reply("f-3", "failed", 10)
         assert "stale" in fail.detail, fail.detail
