@@ -226,6 +226,17 @@ def _check_rest(bus, t_cut, what):
     assert dt <= STALE_S + 0.05 + 0.2, (what, dt)
 
 
+def _stopped_on_stale(bus, status, rid, t_cut):
+    """After the fused data stopped at ``t_cut``: the robot's status says it stopped on stale data, and the
+    request ``rid`` ended 'failed' (stale) -- or 'done' if it had reached its goal before the cut and was
+    following (a request that is done sends no further reply; the status still tells)."""
+    from common.messages import AgentStatus
+    _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.t > t_cut
+                            and "stale" in m.extra.get("detail", "") and m.extra.get("mode") == "idle", 10)
+    ends = [m for m in bus.replies.messages() if m.request_id == rid and m.state in ("done", "failed")]
+    assert ends and (ends[-1].state == "done" or "stale" in ends[-1].detail), (rid, ends, st.extra)
+
+
 class TruthSensor:
     """Test-side static position sensor on the bus: people (truth + 5 cm noise, their colours) and the robot
     (from the robot's published ground truth, marked entity "robot" as a camera that recognises it would)."""
@@ -306,7 +317,12 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         print(f"fusion: robot at {d:.2f} m from the walker when 'done'")
         assert abs(d - 1.5) < 0.5
         _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.extra.get("pose_corrections", 0) > 20, 10)
-        assert np.hypot(*(np.array(st.extra["pose"][:2]) - (rob.x_m, rob.y_m))) < 0.5
+        # against the ground truth of the status's own time (after 'done' it may follow the walker: the truth
+        # at 'done' was 0.55 m away on a loaded CI run)
+        gt_st = min(bus.truth.messages(), key=lambda m: abs(m.t - st.t))
+        assert abs(gt_st.t - st.t) < 0.2, (gt_st.t, st.t)
+        rob_st = [o for o in gt_st.objects if o.kind == "robot"][0]
+        assert np.hypot(*(np.array(st.extra["pose"][:2]) - (rob_st.x_m, rob_st.y_m))) < 0.5
         # the robot's own track never became an intruder track; the pose measurements are fused into it
         assert all(m.entity == "robot" for m in tracks.messages()
                    if isinstance(m, Track) and math.hypot(m.x[0] - rob.x_m, m.x[1] - rob.y_m) < 0.3
@@ -325,8 +341,7 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         time.sleep(0.5)
         bus.wait_moving()    # cut while it drives (a fixed wait let a loaded CI run arrive first: "done", no "failed")
         t_cut = sensor.pause()
-        _, fail = bus.reply("f-3", "failed", 10)
-        assert "stale" in fail.detail, fail.detail
+        _stopped_on_stale(bus, status, "f-3", t_cut)
         time.sleep(0.5)
         assert sum(1 for t, m in tracks.items if t > t_cut + 0.5) > 0  # the fusion server still publishes
         _check_rest(bus, t_cut, "sensor stopped (coasting track)")
@@ -335,11 +350,11 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         time.sleep(1.0)
         bus.send("f-4", "goto_point", {"x_m": 1.5, "y_m": 5.0})
         bus.reply("f-4", "running", 10)
-        time.sleep(2.0)
+        time.sleep(1.0)
+        bus.wait_moving()
         t_kill = time.time()
         stop(fusion)
-        _, fail = bus.reply("f-4", "failed", 10)
-        assert "stale" in fail.detail, fail.detail
+        _stopped_on_stale(bus, status, "f-4", t_kill)
         time.sleep(0.5)
         last_track_rx = max(t for t, m in tracks.items)
         assert last_track_rx <= time.time() - 0.4
