@@ -25,6 +25,15 @@ an enrolled one without sharing its variant (oscar/bob, peggy/erin) stay in the 
 Real-time factor: CPU time of beamforming + identification per second of audio, one core.
 
     OMP_NUM_THREADS=1 python tests/benchmarks/bench_speaker.py [--quick] [--held-out --seed 1] [--n-test 12]
+        [--audio-cache DIR] [--set FIELD=VALUE ...]
+
+The run has two phases. Rendering (room, noise, MVDR) draws every random number: the enrollment
+acquisitions, then each test trial in a fixed order; it does not depend on the speaker models. Scoring
+enrolls a database from the rendered acquisitions and identifies every trial. --audio-cache DIR keeps
+the rendered audio (about 0.5 GB per set and seed) so that a second run with other settings
+(--set n_mix=16, --set pitch_scale=1.0: any ModelConfig or FeatureConfig field, for the new database)
+skips the 20 minutes of rendering and gives the same trials. The real-time factor adds the MVDR CPU
+time measured while rendering to the identification time measured while scoring.
 
 --held-out: the model and feature settings were chosen on this benchmark's default voices and
 draws; this enrolls the other voices, with other positions and noise, as a check on unseen data.
@@ -36,7 +45,9 @@ single microphone at 0 dB with an interferer; unknown rejected >= 90 % with <= 5
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import pickle
 import sys
 import tempfile
 import time
@@ -51,6 +62,7 @@ import numpy as np
 from agents.acoustic import mvdr as B
 from agents.acoustic import speaker as spk
 from agents.acoustic.speaker_db import SpeakerDB
+from agents.acoustic.speaker_features import FeatureConfig
 from tests.speaker import _scenes as S
 
 FS = S.FS_HZ
@@ -107,32 +119,111 @@ class Scene:
         return y[int(LEAD_S * FS):]
 
 
-def enroll(db: SpeakerDB, scene: Scene, rng) -> float:
-    t = time.time()
+def render_enrollment(scene: Scene, rng) -> dict[str, list[tuple[np.ndarray, int]]]:
+    """Five acquisitions per enrolled voice, MVDR output at 20 dB per-mic SNR: {name: [(x, fs)]}."""
     speakers = {}
     for v in ENROLLED:
         sigs = []
         for i in range(5):
             p = int(rng.integers(len(scene.pos)))
             x, nf = scene.capture(S.utterance(v, [2 * i, 2 * i + 1]), p, 20.0, rng)
-            sigs.append((scene.mvdr(x, p, nf), FS))
-        speakers[v.name] = (sigs, [f"{v.name}_acq{i}" for i in range(5)])
-    db.enroll_many(speakers)     # one background + calibration (same result as one by one)
-    return time.time() - t
+            sigs.append((scene.mvdr(x, p, nf).astype(np.float32), FS))
+        speakers[v.name] = sigs
+    return speakers
 
 
-def trial(db, scene, voice, text_id, snr_db, interf, rng):
-    """One test utterance: returns {front-end: Identification} and CPU seconds of the MVDR path."""
+def render_trial(scene, voice, text_id, snr_db, interf, rng) -> dict:
+    """One test utterance: mic 0 and MVDR audio, with the CPU seconds of the MVDR path."""
     speech = S.utterance(voice, [text_id], 3.0)[: 3 * FS]
     p, p_i = (int(v) for v in rng.choice(len(scene.pos), 2, replace=False))
     itf = S.utterance(UNKNOWN[int(rng.integers(len(UNKNOWN)))], [16, 17, 18], 4.5) if interf else None
     x, nf = scene.capture(speech, p, snr_db, rng, itf, p_i)
     t = time.process_time()
     y = scene.mvdr(x, p, nf)
-    r_mvdr = db.identify(y, FS)
     cpu = time.process_time() - t
-    r_mic = db.identify(x[0, int(LEAD_S * FS):], FS)
-    return {"mic": r_mic, "mvdr": r_mvdr}, cpu, speech.size / FS
+    return dict(voice=voice.name, text=int(text_id), snr=float(snr_db), interf=bool(interf),
+                mvdr=y.astype(np.float32), mic=x[0, int(LEAD_S * FS):].astype(np.float32),
+                mvdr_cpu_s=cpu, audio_s=speech.size / FS)
+
+
+def render(args, n_test: int, unknowns: list) -> dict:
+    """Every random draw of the benchmark, in a fixed order: enrollment, closed-set trials (interferer
+    off/on x SNR 10/5/0 x enrolled voice x n_test), open-set trials (per SNR: enrolled voices, then the
+    unknown and same-variant voices)."""
+    texts = list(range(10, len(S.TEXTS)))    # never used for enrollment (sentences 0-9)
+    rng = np.random.default_rng(11 + 1000 * args.seed)
+    scene = Scene(12, seed=3 + 1000 * args.seed)
+    t = time.time()
+    out = {"enroll": render_enrollment(scene, rng), "closed": [], "open": []}
+    print(f"rendered the enrollment of {len(ENROLLED)} voices x 5 acquisitions (MVDR, 20 dB) in {time.time() - t:.0f} s",
+          flush=True)
+    for interf in (False, True):
+        for snr in (10.0, 5.0, 0.0):
+            for v in ENROLLED:
+                for k in rng.choice(texts, n_test, replace=False):
+                    out["closed"].append(render_trial(scene, v, int(k), snr, interf, rng))
+            print(f"rendered closed-set trials, {snr:.0f} dB, interferer {'on' if interf else 'off'} "
+                  f"({time.time() - t:.0f} s)", flush=True)
+    for snr in (10.0, 5.0, 0.0):
+        for v in list(ENROLLED) + list(unknowns) + list(SAME_VARIANT):
+            for k in rng.choice(texts, n_test, replace=False):
+                out["open"].append(render_trial(scene, v, int(k), snr, False, rng))
+        print(f"rendered open-set trials, {snr:.0f} dB ({time.time() - t:.0f} s)", flush=True)
+    return out
+
+
+def rendered(args, n_test: int, unknowns: list) -> dict:
+    """:func:`render`, or its copy in ``--audio-cache`` (keyed by voice set, seed and trial count)."""
+    if not args.audio_cache:
+        return render(args, n_test, unknowns)
+    key = f"{'held-out' if args.held_out else 'default'}_seed{args.seed}_n{n_test}{'_quick' if args.quick else ''}"
+    path = Path(args.audio_cache) / f"bench_speaker_{key}.pkl"
+    voices = {"enrolled": [(v.name, v.spec, v.pitch, v.speed_wpm) for v in ENROLLED],
+              "unknown": [(v.name, v.spec, v.pitch, v.speed_wpm) for v in list(unknowns) + list(SAME_VARIANT)]}
+    if path.exists():
+        with open(path, "rb") as f:
+            data = pickle.load(f)
+        if data.get("voices") == voices:
+            print(f"rendered audio from {path}")
+            return data
+        print(f"{path} was rendered for other voices: rendering again")
+    data = render(args, n_test, unknowns)
+    data["voices"] = voices
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump(data, f, protocol=pickle.HIGHEST_PROTOCOL)
+    tmp.replace(path)
+    print(f"rendered audio saved to {path}")
+    return data
+
+
+def settings(pairs: list[str]) -> tuple[spk.ModelConfig, FeatureConfig]:
+    """``--set FIELD=VALUE`` (JSON values) onto the ModelConfig / FeatureConfig of a new database."""
+    m, f = {}, {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE")
+        try:
+            v = json.loads(value)
+        except json.JSONDecodeError:
+            v = value
+        if name in spk.ModelConfig.model_fields:
+            m[name] = v
+        elif name in FeatureConfig.model_fields:
+            f[name] = v
+        else:
+            raise SystemExit(f"--set {name}: not a field of ModelConfig or FeatureConfig")
+    return spk.ModelConfig(**m), FeatureConfig(**f)
+
+
+def identify(db, trial) -> tuple[dict, float]:
+    """{front-end: Identification} of a rendered trial, and the CPU seconds of identifying its MVDR audio."""
+    t = time.process_time()
+    r_mvdr = db.identify(trial["mvdr"], FS)
+    cpu = time.process_time() - t
+    return {"mic": db.identify(trial["mic"], FS), "mvdr": r_mvdr}, cpu
 
 
 def main(argv=None) -> int:
@@ -148,25 +239,36 @@ def main(argv=None) -> int:
     ap.add_argument("--n-test", type=int, default=12,
                     help="test utterances per voice and condition (12: 96 closed-set trials per condition, so "
                          "that the 98 %% floor allows one error; with 48 it would demand none)")
+    ap.add_argument("--audio-cache", default=None,
+                    help="keep the rendered audio in this directory and reuse it (same voices, seed, trial count)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a ModelConfig or FeatureConfig setting of the new database (JSON value), repeatable")
     args = ap.parse_args(argv)
     global ENROLLED, UNKNOWN
     if args.held_out:
         everyone = S.VOICES + S.UNKNOWN_EXTRA
         ENROLLED, UNKNOWN = everyone[8:16], everyone[:8] + everyone[16:]
         print(f"held-out check: enrolled {', '.join(v.name for v in ENROLLED)}; seed {args.seed}")
+    model_cfg, feature_cfg = settings(args.set)
+    if args.set:
+        print(f"settings of the new database: {', '.join(args.set)}")
     n_test = 3 if args.quick else args.n_test
-    texts = list(range(10, len(S.TEXTS)))    # never used for enrollment (sentences 0-9)
-    rng = np.random.default_rng(11 + 1000 * args.seed)
-    scene = Scene(12, seed=3 + 1000 * args.seed)
+    unknowns = UNKNOWN if not args.quick else UNKNOWN[:8]
+    data = rendered(args, n_test, unknowns)
     root = Path(args.db) if args.db else Path(tempfile.mkdtemp(prefix="dps-bench-speakers-"))
     db = SpeakerDB(root)
     if not (db.exists() and db.load(require_speakers=False).names() == sorted(v.name for v in ENROLLED)):
         db.destroy()
-        db = SpeakerDB(root)
-        dt = enroll(db, scene, rng)
-        print(f"enrolled {len(ENROLLED)} voices x 5 acquisitions (MVDR, 20 dB) in {dt:.0f} s -> {root}")
-    elif args.recalibrate:
-        db.recalibrate()
+        db = SpeakerDB(root, model_cfg=model_cfg, feature_cfg=feature_cfg)
+        t = time.time()
+        db.enroll_many({name: (sigs, [f"{name}_acq{i}" for i in range(len(sigs))])
+                        for name, sigs in data["enroll"].items()})   # one background + calibration
+        print(f"enrolled {len(ENROLLED)} voices x 5 acquisitions (MVDR, 20 dB) in {time.time() - t:.0f} s -> {root}")
+    else:
+        if args.set:
+            print(f"--set ignored: {root} is an enrolled database and keeps its own settings")
+        if args.recalibrate:
+            db.recalibrate()
     db = SpeakerDB(root).load()
     cal = db.meta["calibration"]
     print(f"threshold {db.threshold:.3f} nats/frame (calibration EER {cal.get('eer')}, {len(cal['genuine'])} genuine, "
@@ -176,15 +278,18 @@ def main(argv=None) -> int:
     print(f"{'SNR dB':>6} {'interferer':>10} {'mic0 acc':>9} {'MVDR acc':>9} {'mic0 FR':>8} {'MVDR FR':>8}")
     results = {}
     cpu_s = audio_s = 0.0
+    closed = iter(data["closed"])
     for interf in (False, True):
         for snr in (10.0, 5.0, 0.0):
             acc = {"mic": [], "mvdr": []}
             fr = {"mic": [], "mvdr": []}
             for v in ENROLLED:
-                for k in rng.choice(texts, n_test, replace=False):
-                    res, c, a = trial(db, scene, v, int(k), snr, interf, rng)
-                    cpu_s += c
-                    audio_s += a
+                for _ in range(n_test):
+                    tr = next(closed)
+                    assert (tr["voice"], tr["snr"], tr["interf"]) == (v.name, snr, interf), "rendered trials out of order"
+                    res, c = identify(db, tr)
+                    cpu_s += c + tr["mvdr_cpu_s"]
+                    audio_s += tr["audio_s"]
                     for fe, r in res.items():
                         acc[fe].append(r.best == v.name)
                         fr[fe].append(r.name == spk.UNKNOWN)
@@ -193,7 +298,6 @@ def main(argv=None) -> int:
             print(f"{snr:6.0f} {('talker' if interf else 'none'):>10} {100 * rr['mic'][0]:8.1f}% {100 * rr['mvdr'][0]:8.1f}% "
                   f"{100 * rr['mic'][1]:7.1f}% {100 * rr['mvdr'][1]:7.1f}%", flush=True)
 
-    unknowns = UNKNOWN if not args.quick else UNKNOWN[:8]
     previous = [v for v in unknowns if v.name != "tracy"] + list(SAME_VARIANT)   # the set before the rule
     print(f"\nopen set, MVDR output, no interferer: current set = {len(unknowns)} unenrolled voices "
           f"({', '.join(v.name for v in unknowns)}) vs {len(ENROLLED)} enrolled;\n  previous set (before the "
@@ -201,16 +305,15 @@ def main(argv=None) -> int:
           f"{', '.join(f'{v.name} ({v.spec})' for v in SAME_VARIANT)}")
     print(f"{'SNR dB':>6} {'set':>15} {'unknown rejected':>17} {'enrolled rejected':>18} {'EER':>6}")
     open_rows = {}
+    enrolled_names = {v.name for v in ENROLLED}
     for snr in (10.0, 5.0, 0.0):
         gen, imp = [], {}
-        for v in ENROLLED:
-            for k in rng.choice(texts, n_test, replace=False):
-                res, c, a = trial(db, scene, v, int(k), snr, False, rng)
-                gen.append(res["mvdr"].score if res["mvdr"].best == v.name else -np.inf)
-        for v in list(unknowns) + list(SAME_VARIANT):
-            for k in rng.choice(texts, n_test, replace=False):
-                res, c, a = trial(db, scene, v, int(k), snr, False, rng)
-                imp.setdefault(v.name, []).append(res["mvdr"].score)
+        for tr in (t for t in data["open"] if t["snr"] == snr):
+            r = identify(db, tr)[0]["mvdr"]
+            if tr["voice"] in enrolled_names:
+                gen.append(r.score if r.best == tr["voice"] else -np.inf)
+            else:
+                imp.setdefault(tr["voice"], []).append(r.score)
         gen = np.array(gen)
         g_eer = np.where(np.isfinite(gen), gen, -1e9)
         frr = float(np.mean(gen < db.threshold))
