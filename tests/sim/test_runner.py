@@ -32,7 +32,9 @@ def test_runner_publishes_world_truth_and_spawns_agents(router, tmp_path):
     try:
         truth = Collector(session, "dps/simtest/truth")
         meas = Collector(session, "dps/simtest/meas/*")
-        t0 = round(time.time() + 3.0, 3)
+        # the probe agent is a fresh Python process (numpy, zenoh, config): on a loaded 2-core CI run its start
+        # took more than the 3 s lead this test once gave it, and it joined after the 1.5 s scenario had ended
+        t0 = round(time.time() + 10.0, 3)
         proc = spawn(["-m", "common.cli", "sim", "--scenario", str(scen), "--seed", str(seed), "--speed", str(speed),
                       "--connect", router.endpoint, "--t0", f"{t0:.3f}", "--record", str(rec), "--exit-at-end",
                       "--agents", "acoustic", "--agent-module", "acoustic=tests.sim.sim_probe_agent",
@@ -59,7 +61,8 @@ def test_runner_publishes_world_truth_and_spawns_agents(router, tmp_path):
             assert (o.vx_mps, o.vy_mps) == pytest.approx((w.vx_mps * speed, w.vy_mps * speed), abs=1e-6)
     # the probe agent got a SimSourceConfig with the shared t0/speed and reported the same world
     ms = [m for m in meas.messages() if isinstance(m, Measurement)]
-    assert ms, out
+    log = tmp_path / "work" / "array1.log"
+    assert ms, out + "\nprobe agent log:\n" + (log.read_text() if log.exists() else "(none)")
     for m in ms:
         assert m.agent == "array1" and m.attrs["sensor_id"] == "array1"
         p = world.people_at(m.attrs["t_s"])[0]

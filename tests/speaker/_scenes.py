@@ -120,7 +120,8 @@ def synth(voice: Voice, text: str, fs_hz: int = FS_HZ) -> np.ndarray:
     path = CACHE_DIR / "voices" / f"{voice.name}_{key}.wav"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        raw = path.with_suffix(".raw.wav")
+        # per-process names: two benchmark runs synthesising the same sentence must not share a file
+        raw = path.with_suffix(f".{os.getpid()}.raw.wav")
         subprocess.run(["espeak-ng", "-v", voice.spec, "-p", str(voice.pitch), "-s", str(voice.speed_wpm),
                         "-w", str(raw), text], check=True, capture_output=True)
         x, fs0 = sf.read(raw, dtype="float64")
@@ -128,7 +129,7 @@ def synth(voice: Voice, text: str, fs_hz: int = FS_HZ) -> np.ndarray:
         g = np.gcd(int(fs0), fs_hz)
         x = resample_poly(x, fs_hz // g, int(fs0) // g)
         x = x / (np.max(np.abs(x)) + 1e-12) * 0.5
-        tmp = path.with_suffix(".tmp.wav")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.wav")
         sf.write(tmp, x.astype(np.float32), fs_hz, subtype="FLOAT")
         tmp.replace(path)
     x, _ = sf.read(path, dtype="float64")
