@@ -6,19 +6,34 @@ model (one-state GMM-HMM, the "UBM") is trained on all enrolled speakers pooled.
 
 Identification of an utterance with features ``X (T, D)``:
 
-* per-frame log-likelihood of every speaker model, ``s_k = log p(X | lambda_k) / T``;
-* best speaker ``k* = argmax_k s_k`` (closed set);
-* open-set score ``llr = s_k* - log p(X | UBM) / T`` (nats per frame); the voice is ``unknown`` when
-  ``llr < threshold``.
+* each frame's share of the log-likelihood of every speaker model and of the UBM,
+  ``l_k(t) = log p(x_t | x_<t, lambda_k)`` (:func:`frame_logliks`, the forward algorithm);
+* open-set score ``s_k``: the mean over frames of ``l_k(t) - l_ubm(t)`` (nats per frame, the
+  log-likelihood ratio per frame);
+* ranking score ``r_k``: the same mean without the ``ModelConfig.trim_fraction`` lowest frames of
+  that speaker (:func:`trimmed_mean`): frames where an interfering talker masks the voice say nothing
+  about who is speaking, and a few of them decided the plain mean (:func:`speaker_scores`);
+* best speaker ``k* = argmax_k r_k`` (closed set); the voice is ``unknown`` when ``s_k* < threshold``
+  (open set): the frames that fit ``k*`` worst are the evidence against it and stay in that score.
+  (Trimming the open-set score too let an unenrolled voice through in tests/robot/test_voice.py.)
 
 The threshold is calibrated on the enrollment data alone (:func:`calibrate`) by cross-validation
-over half-acquisitions: fold ``f = 2 a + h`` holds out half ``h`` (first or second half of the speech
-frames, about one sentence) of acquisition ``a`` of EVERY speaker. Every speaker model is retrained
-without its held-out half (:func:`fold_models`, once per speaker at enrollment, stored) and so is the
+over acquisitions: fold ``a`` holds out acquisition ``a`` of EVERY speaker, whole. Every speaker model
+is retrained without it (:func:`fold_models`, once per speaker at enrollment, stored) and so is the
 background (:func:`calibrate`, per fold: a background that has seen the held-out audio scores it too
-well and makes the genuine llr pessimistic). Genuine trial: the held-out half (clean copy and each
-noisy copy, the conditions the models are trained for) against its speaker's fold model and the fold
-background. Impostor trial: the same half against the OTHER speakers' fold models of the same fold.
+well and makes the genuine llr pessimistic). Each half of the held-out acquisition (about one sentence,
+2-3 s like a test utterance) is a trial: genuine against its speaker's fold model and the fold
+background, for the clean copy and each noisy copy (the conditions the models are trained for);
+impostor against the OTHER speakers' fold models of the same fold and a fold background trained
+without the impostor: an unknown voice is not in the real background either, and a background that
+has heard the impostor scores it well, which lowers its llr against every rival. (With the impostor in
+the background the threshold came out at 0.79-1.04 nats/frame on four held-out draws of
+bench_speaker.py and let 8-18 % of the unknown voices through at 10 dB; without it at 1.4-1.8, and
+4-11 % through.)
+No model of a trial has heard its acquisition, which was recorded at its own talker position and
+distance: a test utterance comes from elsewhere too. (Folds over half-acquisitions, until session 6:
+the other half of the same recording, same position and room response, was in the fold model, and
+10 instead of 5 fold models per speaker took twice the enrollment time.)
 Enrollment prompts are usually the same sentences for everybody (they are in the benchmark), and the
 fold holds out the same sentence of every speaker, so no model of a trial has heard its text: the
 trials are text-independent like a real test utterance. (Scoring impostors with the other speakers'
@@ -77,6 +92,12 @@ class ModelConfig(BaseModel):
         "differ clearly stand in badly for unknown ones: with 3 the text-independent threshold accepted two "
         "unenrolled voices (tests/robot/test_voice.py), with 8 it rejects 96 % at 2 % enrolled rejected "
         "(bench_speaker.py); 6 lies between, not measured")
+    trim_fraction: float = Field(
+        0.2, ge=0.0, lt=1.0, description="the best speaker is the one whose per-frame log-likelihood ratio "
+        "(speaker vs background), averaged without this fraction of its lowest frames (where another sound "
+        "masks the voice), is highest; 0: the plain average. The known/unknown decision uses the plain "
+        "average. 0.2: closed set with an interfering talker on the held-out draws of bench_speaker.py, "
+        "seed 3 at 0 dB 96.9 -> 99.0 %, seed 2 at 5 dB 96.9 -> 99.0 %, seeds 1 and 4 99-100 % either way")
     seed: int = Field(0, description="random seed for training and augmentation")
 
 
@@ -95,6 +116,7 @@ class Identification:
     threshold: float
     scores: dict[str, float] = field(default_factory=dict)   # per-speaker open-set scores
     n_frames: int = 0
+    ranking: dict[str, float] = field(default_factory=dict)  # per-speaker scores that chose ``best``
 
 
 def _gmmhmm_class():
@@ -220,6 +242,44 @@ def frame_loglik(model, X: np.ndarray) -> float:
         return float(model.score(X)) / max(1, X.shape[0])
 
 
+def frame_logliks(model, X: np.ndarray) -> np.ndarray:
+    """Each frame's share of the log-likelihood, ``log p(x_t | x_1 .. x_{t-1}, model)`` ``(T,)``.
+
+    The scaled forward algorithm (Rabiner 1989, eq. 19-20 with the scaling of eq. 91-92): the shares
+    are the logs of the scale factors and sum to ``log p(X | model)``. Emissions: the state's
+    diagonal-covariance Gaussian mixture, from the model's parameters (the quadratic form expanded
+    into matrix products).
+    """
+    from scipy.special import logsumexp
+    X = np.asarray(X, dtype=float)
+    w, mu, var = model.weights_, model.means_, model.covars_          # (S, K), (S, K, D), (S, K, D)
+    S, K, D = mu.shape
+    prec = 1.0 / var.reshape(S * K, D)
+    m = mu.reshape(S * K, D)
+    quad = (X * X) @ prec.T - 2.0 * X @ (m * prec).T + np.sum(m * m * prec, axis=1)   # (T, S K)
+    with np.errstate(divide="ignore"):
+        const = np.log(w).reshape(S * K) - 0.5 * np.sum(np.log(2 * np.pi * var.reshape(S * K, D)), axis=1)
+    log_b = logsumexp((const - 0.5 * quad).reshape(-1, S, K), axis=-1)   # (T, S) emission log-densities
+    top = np.max(log_b, axis=1)
+    b = np.exp(log_b - top[:, None])
+    A = model.transmat_
+    out = np.empty(X.shape[0])
+    alpha = model.startprob_ * b[0]
+    for t in range(X.shape[0]):
+        if t:
+            alpha = (alpha @ A) * b[t]
+        c = alpha.sum()
+        out[t] = np.log(c) + top[t] if c > 0 else -np.inf
+        alpha = alpha / c if c > 0 else np.full(S, 1.0 / S)
+    return out
+
+
+def trimmed_mean(v: np.ndarray, trim_fraction: float) -> float:
+    """Mean of ``v`` without its ``trim_fraction`` lowest values (at least one value is kept)."""
+    v = np.sort(np.asarray(v, dtype=float))
+    return float(np.mean(v[min(int(trim_fraction * v.size), v.size - 1):]))
+
+
 def enrollment_features(signals: list[tuple[np.ndarray, int]], fcfg: FeatureConfig,
                         cfg: ModelConfig, name: str = "") -> list[Utterance]:
     """Features of each enrollment acquisition ``(x (N,), fs_hz)`` plus its noisy copies.
@@ -257,17 +317,40 @@ def open_set_scores(models: dict, ubm, X: np.ndarray) -> dict[str, float]:
     return {name: frame_loglik(m, X) - u for name, m in models.items()}
 
 
-def decide(scores: dict[str, float], threshold: float, n_frames: int = 0) -> Identification:
-    """Best speaker, rejected as ``unknown`` below ``threshold``."""
+def speaker_scores(models: dict, ubm, X: np.ndarray, trim_fraction: float = 0.0) -> tuple[dict, dict]:
+    """``(open-set scores, ranking scores)`` per speaker (nats/frame).
+
+    Open-set score: :func:`open_set_scores`, the mean over ALL frames of ``l_k(t) - l_ubm(t)``
+    (:func:`frame_logliks`): the frames that fit speaker k worst are the evidence that the voice is
+    not k, so the known/unknown decision keeps them. Ranking score: the same mean without the
+    ``trim_fraction`` lowest frames of each speaker (:func:`trimmed_mean`), so that frames masked by
+    an interfering talker do not decide WHICH enrolled speaker it is. Equal when ``trim_fraction`` is 0.
+    """
+    if trim_fraction <= 0.0:
+        s = open_set_scores(models, ubm, X)
+        return s, dict(s)
+    u = frame_logliks(ubm, X) if ubm is not None else 0.0
+    llr = {name: frame_logliks(m, X) - u for name, m in models.items()}
+    return ({n: float(np.mean(v)) for n, v in llr.items()},
+            {n: trimmed_mean(v, trim_fraction) for n, v in llr.items()})
+
+
+def decide(scores: dict[str, float], threshold: float, n_frames: int = 0,
+           ranking: dict[str, float] | None = None) -> Identification:
+    """Best speaker (highest ``ranking``, default ``scores``), rejected as ``unknown`` when its open-set
+    score ``scores[best]`` is below ``threshold``."""
     if not scores:
         raise ValueError("no speaker models to score against")
-    best = max(scores, key=scores.get)
+    rank = ranking if ranking is not None else scores
+    best = max(rank, key=rank.get)
     s = scores[best]
-    return Identification(best if s >= threshold else UNKNOWN, best, s, threshold, dict(scores), n_frames)
+    return Identification(best if s >= threshold else UNKNOWN, best, s, threshold, dict(scores), n_frames,
+                          dict(rank))
 
 
-def identify_features(models: dict, ubm, threshold: float, X: np.ndarray) -> Identification:
-    return decide(open_set_scores(models, ubm, X), threshold, X.shape[0])
+def identify_features(models: dict, ubm, threshold: float, X: np.ndarray, trim_fraction: float = 0.0) -> Identification:
+    scores, ranking = speaker_scores(models, ubm, X, trim_fraction)
+    return decide(scores, threshold, X.shape[0], ranking)
 
 
 def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, gap_fraction: float = 0.25) -> float:
@@ -306,44 +389,45 @@ def _half(X: np.ndarray, h: int) -> np.ndarray:
 
 
 def fold_split(utts: list[Utterance], fold: int) -> tuple[list[Utterance], list[np.ndarray] | None]:
-    """Training utterances and held-out halves ``[(T', D)]`` (one per copy) of fold ``fold = 2 a + h``.
+    """Training utterances and held-out trials ``[(T', D)]`` of fold ``fold`` (one acquisition).
 
-    Held out: half ``h`` of acquisition ``a`` (every copy, clean first); training: every other
-    acquisition and the other half of acquisition ``a`` (all copies). A speaker with fewer than
-    ``a + 1`` acquisitions has nothing held out in that fold (None, all utterances train).
+    Held out: acquisition ``fold``, whole; its trials are the first and second half of each copy (clean
+    copy first: half 0, half 1, then the noisy copies in order). Training: every other acquisition (all
+    copies). A speaker with fewer than ``fold + 1`` acquisitions has nothing held out in that fold
+    (None, all utterances train).
     """
-    a, h = divmod(fold, 2)
-    if a >= len(utts):
+    if fold >= len(utts):
         return list(utts), None
-    keep = Utterance([_half(c, 1 - h) for c in utts[a].copies])
-    return [u for k, u in enumerate(utts) if k != a] + [keep], [_half(c, h) for c in utts[a].copies]
+    return [u for k, u in enumerate(utts) if k != fold], [_half(c, h) for c in utts[fold].copies for h in (0, 1)]
 
 
 def n_folds(db_utts: dict[str, list[Utterance]]) -> int:
-    return 2 * max((len(u) for u in db_utts.values()), default=0)
+    return max((len(u) for u in db_utts.values()), default=0)
 
 
 def fold_models(utts: list[Utterance], cfg: ModelConfig) -> list:
-    """The speaker's model of each cross-validation fold, ``2 n_utt`` of them (:func:`fold_split`).
+    """The speaker's model of each cross-validation fold, ``n_utt`` of them (:func:`fold_split`).
 
-    Fold ``f``: a model trained from scratch on everything but the held-out half. Depends on this
-    speaker only, so it is computed once at enrollment and stored with the database.
+    Fold ``a``: a model trained from scratch on every acquisition but ``a``. Depends on this speaker
+    only, so it is computed once at enrollment and stored with the database.
     """
-    return [speaker_model(fold_split(utts, f)[0], cfg) for f in range(2 * len(utts))]
+    return [speaker_model(fold_split(utts, f)[0], cfg) for f in range(len(utts))]
 
 
 def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: ModelConfig,
-              models: dict | None = None):
+              models: dict | None = None, trials: list | None = None, progress=None):
     """Open-set calibration on enrollment data: ``(genuine (G,), impostor (I,), threshold, ubm)``.
 
     ``folds[name]``: :func:`fold_models` of each speaker (a speaker with fewer folds than ``f`` has no
-    acquisition ``a`` to hold out and uses its full model from ``models``, else its last fold model). Per fold ``f`` a background is trained on
-    the fold's training data of all speakers (:func:`fold_split`); for each copy ``X`` of a held-out
-    half of speaker ``n``: genuine trial ``s(fold model n, X) - s(fold background, X)``, impostor trial
-    ``max_{k != n} s(fold model k, X) - s(fold background, X)`` (two or more speakers). No model of a
-    trial has heard its sentence. With fewer than ``cfg.text_independent_min_speakers`` speakers the
-    impostor trials use the other speakers' full ``models`` instead (conservative, see ModelConfig).
-    With one speaker there is no background: genuine scores are plain log-likelihoods, no impostors.
+    acquisition ``f`` to hold out and uses its full model from ``models``, else its last fold model).
+    Per fold ``f`` a background is trained on the fold's training data of all speakers
+    (:func:`fold_split`); for each held-out trial ``X`` of speaker ``n``: genuine trial
+    ``s(fold model n, X) - s(fold background, X)``, impostor trial ``max_{k != n} s(fold model k, X) -
+    s(fold background, X)`` (two or more speakers). No model of a trial has heard its acquisition.
+    With fewer than ``cfg.text_independent_min_speakers`` speakers the impostor trials use the other
+    speakers' full ``models`` instead (conservative, see ModelConfig). With one speaker there is no
+    background: genuine scores are plain log-likelihoods, no impostors. ``trials``, if given, receives
+    one ``(fold, speaker, copy)`` per genuine trial (copy 0 clean, then ``cfg.augment_snr_db``).
     """
     names = sorted(db_utts)
     ubm = background_model([db_utts[n] for n in names], cfg) if len(names) >= 2 else None
@@ -358,13 +442,22 @@ def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: 
             continue
         fm = {n: folds[n][f] if f < len(folds[n]) else (models or {}).get(n, folds[n][-1]) for n in names}
         ubm_f = background_model([tr for tr, _ in split.values()], cfg) if ubm is not None else None
+        other = fm if text_independent else models
         for n, Xs in held.items():
-            for X in Xs:
-                u = frame_loglik(ubm_f, X) if ubm_f is not None else 0.0
-                genuine.append(frame_loglik(fm[n], X) - u)
-                if ubm_f is not None:
-                    other = fm if text_independent else models
-                    impostor.append(max(frame_loglik(m, X) for k, m in other.items() if k != n) - u)
+            # an unknown voice is not in the real background: text-independent impostor trials of n are
+            # scored against a fold background trained without n
+            ubm_i = (background_model([tr for k, (tr, _) in split.items() if k != n], cfg)
+                     if ubm_f is not None and text_independent else ubm_f)
+            rivals = {k: m for k, m in other.items() if k != n}
+            for j, X in enumerate(Xs):
+                if trials is not None:
+                    trials.append((f, n, j // 2))
+                genuine.append(open_set_scores({n: fm[n]}, ubm_f, X)[n])
+                if ubm_f is not None:     # the open-set score of the rival that identification would pick
+                    scores, ranking = speaker_scores(rivals, ubm_i, X, cfg.trim_fraction)
+                    impostor.append(scores[max(ranking, key=ranking.get)])
+        if progress is not None:
+            progress(f + 1, n_folds(db_utts), "calibration folds")
     g, i = np.array(genuine), np.array(impostor)
     return g, i, (choose_threshold(g, i) if g.size else float("-inf")), ubm
 

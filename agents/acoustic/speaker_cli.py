@@ -35,9 +35,9 @@ def _positive_int(text: str) -> int:
 
 
 def _progress(done: int, total: int, what: str) -> None:
-    """Training progress on stderr (one line, rewritten on a terminal)."""
+    """Enrollment progress on stderr (one line per stage, rewritten on a terminal)."""
     end = "\n" if done == total or not sys.stderr.isatty() else ""
-    print(f"\r  training {what}: {done}/{total}", end=end, file=sys.stderr, flush=True)
+    print(f"\r  {what}: {done}/{total}", end=end, file=sys.stderr, flush=True)
 
 
 def _db_error():

@@ -30,8 +30,8 @@ from agents.acoustic import speaker as spk
 from agents.acoustic.speaker_features import FeatureConfig, features
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 3   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
-                 # (text-independent impostor trials), 32 mixtures
+DB_VERSION = 4   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
+                 # (text-independent impostor trials), 32 mixtures; 4: folds over whole acquisitions
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 BACKGROUND = "_background"
 
@@ -117,7 +117,7 @@ def _train_speaker_models(utt_sets: list[list[spk.Utterance]], cfg: spk.ModelCon
 
     def report(done):
         if progress is not None:
-            progress(done, total, "speaker models")
+            progress(done, total, "training speaker models")
     report(0)
     if n == 1:
         out = []
@@ -251,8 +251,8 @@ class SpeakerDB:
         names = sorted(self.meta["speakers"])
         cfg = self.model_cfg
         all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
-        # each new speaker: its full model and its 2 n_utt fold models (spk.fold_models), all in one pool
-        jobs = [(n, f) for n, utts in new_feats.items() for f in range(-1, 2 * len(utts))]
+        # each new speaker: its full model and its n_utt fold models (spk.fold_models), all in one pool
+        jobs = [(n, f) for n, utts in new_feats.items() for f in range(-1, len(utts))]
         trained = _train_speaker_models(
             [new_feats[n] if f < 0 else spk.fold_split(new_feats[n], f)[0] for n, f in jobs], cfg,
             self.workers, self.progress)
@@ -266,17 +266,22 @@ class SpeakerDB:
         self.background = None
         if names:
             folds = {n: self.folds.get(n) or self._load_folds(n) for n in names}
-            g, i, thr, self.background = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names})
+            trials: list = []
+            g, i, thr, self.background = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names},
+                                                       trials, self.progress)
             self.meta["threshold"] = thr
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
                 "eer": spk.eer(g, i)[0] if g.size and i.size else None,
                 "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
-                "method": "cross-validation over half-acquisitions (fold 2a+h: half h of acquisition a of "
-                          "every speaker held out; genuine trials scored by the fold speaker model, impostor "
-                          "trials by the other speakers' " + ("fold models (text-independent)" if len(names) >=
-                          cfg.text_independent_min_speakers else "full models (text-dependent, conservative)") +
-                          ", both against the fold background)",
+                "trials": [[f, n, c] for f, n, c in trials],     # fold, speaker, copy of each trial
+                "method": "cross-validation over acquisitions (fold a: acquisition a of every speaker held "
+                          "out, each half a trial; genuine trials scored by the fold speaker model, impostor "
+                          "trials by the other speakers' " + ("fold models (text-independent) against a fold "
+                          "background trained without the impostor" if len(names) >=
+                          cfg.text_independent_min_speakers else "full models (text-dependent, conservative) "
+                          "against the fold background") + f"; an impostor trial's rival is the one with the best mean "
+                          f"frame llr without its lowest {cfg.trim_fraction:g} of the frames)",
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
@@ -361,7 +366,7 @@ class SpeakerDB:
             self.load()
         X = features(x, fs_hz, self.feature_cfg)
         thr = self.threshold if threshold is None else float(threshold)
-        return spk.identify_features(self.models, self.background, thr, X)
+        return spk.identify_features(self.models, self.background, thr, X, self.model_cfg.trim_fraction)
 
     def destroy(self) -> None:
         """Delete the whole database directory (tests, tools)."""

@@ -12,7 +12,7 @@ mic 0), without / with an interfering talker (an unenrolled voice at another pos
 front-end: mic 0 alone vs the MVDR output steered at the true position. Open set: unenrolled voices
 (never seen in enrollment) must come out ``unknown``; we report their rejection rate, the false
 rejection of enrolled voices at the database's calibrated threshold, and the equal error rate of the
-top score. The threshold comes from the enrollment data only (cross-validation over half-acquisitions,
+top score. The threshold comes from the enrollment data only (cross-validation over acquisitions,
 agents/acoustic/speaker.py), never from these test trials.
 
 Unenrolled voice set (rule in tests/speaker/_scenes.py): no unenrolled voice uses the espeak-ng
@@ -35,8 +35,9 @@ the rendered audio (about 0.5 GB per set and seed) so that a second run with oth
 skips the 20 minutes of rendering and gives the same trials. The real-time factor adds the MVDR CPU
 time measured while rendering to the identification time measured while scoring.
 
---held-out: the model and feature settings were chosen on this benchmark's default voices and
-draws; this enrolls the other voices, with other positions and noise, as a check on unseen data.
+--held-out: enrolls the other voices, with other positions and noise (--seed). The model and feature
+settings were chosen on the default voices and draws, then on held-out seeds 1-3 (the calibration and
+the ranking of session 7); seed 4 and up have not taken part in any choice.
 
 Floors (issue 6): >= 98 % closed-set accuracy at 0 dB on the MVDR output; MVDR clearly better than a
 single microphone at 0 dB with an interferer; unknown rejected >= 90 % with <= 5 % enrolled rejected.
@@ -226,6 +227,13 @@ def identify(db, trial) -> tuple[dict, float]:
     return {"mic": db.identify(trial["mic"], FS), "mvdr": r_mvdr}, cpu
 
 
+def trial_scores(kind: str, trial: dict, res: dict) -> dict:
+    """One trial of --scores-out: its draw and the per-speaker open-set scores of each front-end."""
+    return {"set": kind, **{k: trial[k] for k in ("voice", "text", "snr", "interf")},
+            **{fe: {n: round(v, 4) for n, v in r.scores.items()} for fe, r in res.items()},
+            "n_frames": res["mvdr"].n_frames}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 test utterances per voice and condition, fewer unknowns")
@@ -243,7 +251,14 @@ def main(argv=None) -> int:
                     help="keep the rendered audio in this directory and reuse it (same voices, seed, trial count)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="a ModelConfig or FeatureConfig setting of the new database (JSON value), repeatable")
+    ap.add_argument("--render-only", action="store_true",
+                    help="render the audio into --audio-cache and stop (to score variants on it later)")
+    ap.add_argument("--scores-out", default=None, metavar="FILE.json",
+                    help="write every trial's per-speaker scores and the database's calibration scores here "
+                         "(to study threshold rules without enrolling again)")
     args = ap.parse_args(argv)
+    if args.render_only and not args.audio_cache:
+        raise SystemExit("--render-only needs --audio-cache DIR")
     global ENROLLED, UNKNOWN
     if args.held_out:
         everyone = S.VOICES + S.UNKNOWN_EXTRA
@@ -255,6 +270,8 @@ def main(argv=None) -> int:
     n_test = 3 if args.quick else args.n_test
     unknowns = UNKNOWN if not args.quick else UNKNOWN[:8]
     data = rendered(args, n_test, unknowns)
+    if args.render_only:
+        return 0
     root = Path(args.db) if args.db else Path(tempfile.mkdtemp(prefix="dps-bench-speakers-"))
     db = SpeakerDB(root)
     if not (db.exists() and db.load(require_speakers=False).names() == sorted(v.name for v in ENROLLED)):
@@ -277,6 +294,7 @@ def main(argv=None) -> int:
     print(f"\nclosed-set accuracy, {len(ENROLLED)} voices x {n_test} test utterances of 3 s, RT60 {RT60_S} s")
     print(f"{'SNR dB':>6} {'interferer':>10} {'mic0 acc':>9} {'MVDR acc':>9} {'mic0 FR':>8} {'MVDR FR':>8}")
     results = {}
+    dumped = []
     cpu_s = audio_s = 0.0
     closed = iter(data["closed"])
     for interf in (False, True):
@@ -288,6 +306,7 @@ def main(argv=None) -> int:
                     tr = next(closed)
                     assert (tr["voice"], tr["snr"], tr["interf"]) == (v.name, snr, interf), "rendered trials out of order"
                     res, c = identify(db, tr)
+                    dumped.append(trial_scores("closed", tr, res))
                     cpu_s += c + tr["mvdr_cpu_s"]
                     audio_s += tr["audio_s"]
                     for fe, r in res.items():
@@ -309,7 +328,9 @@ def main(argv=None) -> int:
     for snr in (10.0, 5.0, 0.0):
         gen, imp = [], {}
         for tr in (t for t in data["open"] if t["snr"] == snr):
-            r = identify(db, tr)[0]["mvdr"]
+            res = identify(db, tr)[0]
+            dumped.append(trial_scores("open", tr, res))
+            r = res["mvdr"]
             if tr["voice"] in enrolled_names:
                 gen.append(r.score if r.best == tr["voice"] else -np.inf)
             else:
@@ -331,6 +352,11 @@ def main(argv=None) -> int:
                     for t in sorted({*np.round(db.threshold + np.arange(-1.0, 1.6, 0.5), 2)}))
     print(f"operating points at 10 dB (current set), threshold: unknown rejected / enrolled rejected\n  {pts}")
 
+    if args.scores_out:
+        Path(args.scores_out).write_text(json.dumps({
+            "threshold": db.threshold, "calibration": cal, "enrolled": sorted(enrolled_names),
+            "model": db.meta["model"], "features": db.meta["features"], "trials": dumped}))
+        print(f"trial scores written to {args.scores_out}")
     rtf = cpu_s / audio_s
     print(f"\nreal-time factor (MVDR + identification, CPU s per audio s, one core): {rtf:.3f}")
     checks = [

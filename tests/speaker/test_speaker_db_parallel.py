@@ -20,9 +20,12 @@ def test_models_and_threshold_do_not_depend_on_the_number_of_workers(tmp_path):
                        progress=lambda d, t, what, c=calls[workers]: c.append((d, t, what)))
         db.enroll_many(speakers)
         dbs[workers] = SpeakerDB(tmp_path / f"w{workers}").load()
-    # 2 speakers x (1 full + 10 fold models); progress from 0 to the total, in order
+    # 2 speakers x (1 full + 5 fold models), then the 5 calibration folds; progress from 0 to the total, in order
     for workers, c in calls.items():
-        assert [d for d, _, _ in c] == list(range(23)) and {t for _, t, _ in c} == {22}, (workers, c)
+        models = [(d, t) for d, t, what in c if what == "training speaker models"]
+        assert [d for d, _ in models] == list(range(13)) and {t for _, t in models} == {12}, (workers, c)
+        assert [(d, t) for d, t, what in c if what == "calibration folds"] == [(f, 5) for f in range(1, 6)], c
+        assert len(models) + 5 == len(c), c
     a, b = dbs[1], dbs[2]
     assert a.threshold == b.threshold and a.meta["calibration"] == b.meta["calibration"]
     for name in a.names():

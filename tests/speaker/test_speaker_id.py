@@ -55,14 +55,18 @@ def test_metadata_and_calibration(enrolled_db):
     assert db.names() == sorted(v.name for v in ENROLLED)
     for v in ENROLLED:
         m = db.meta["speakers"][v.name]
-        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and m["n_folds"] == 10   # 10 half-acquisition folds
+        assert m["n_utterances"] == 5 and m["n_frames"] > 500 and m["n_folds"] == 5   # one fold per acquisition
         folds = db._load_folds(v.name)
         full = db.models[v.name].means_.shape          # (states, mixtures, dims); a fold model has fewer frames
-        assert len(folds) == 10 and all(f.means_.shape[::2] == full[::2] and f.means_.shape[1] <= full[1] for f in folds)
+        assert len(folds) == 5 and all(f.means_.shape[::2] == full[::2] and f.means_.shape[1] <= full[1] for f in folds)
         assert m["enrolled_utc"].endswith("+00:00")
     cal = db.meta["calibration"]
     n_copies = 1 + len(db.model_cfg.augment_snr_db)
-    assert len(cal["genuine"]) == len(cal["impostor"]) == 30 * n_copies    # 10 folds x 3 speakers x copies
+    assert len(cal["genuine"]) == len(cal["impostor"]) == 30 * n_copies    # 5 folds x 2 halves x 3 speakers x copies
+    trials = cal["trials"]                  # (fold, speaker, copy) of each trial, in score order
+    assert len(trials) == len(cal["genuine"])
+    assert sorted({f for f, _, _ in trials}) == list(range(5)) and sorted({c for *_, c in trials}) == list(range(n_copies))
+    assert all(sum(t == [f, v.name, c] for t in trials) == 2 for f in range(5) for v in ENROLLED for c in range(n_copies))
     # the threshold is the equal-error point of the calibration trials (inside the gap if they separate)
     g, i = np.array(cal["genuine"]), np.array(cal["impostor"])
     assert np.mean(g < db.threshold) == pytest.approx(np.mean(i >= db.threshold), abs=0.03)
