@@ -94,11 +94,14 @@ def test_same_seed_same_signals_diffuse_noise_level():
     n = DiffuseNoise(mics, FS, spl_to_pa(50.0), seed=2)
     x = np.concatenate([n.block(1024) for _ in range(40)], axis=1).astype(np.float64)
     assert np.sqrt(np.mean(x**2)) == pytest.approx(spl_to_pa(50.0), rel=0.1)
-    # diffuse field: neighbours are more coherent than opposite microphones (low band)
-    X = np.fft.rfft(x.reshape(8, -1, 1024), axis=-1)[..., 3:20]
+    # diffuse field: neighbours (11.5 cm) are more coherent than opposite microphones (30 cm), sin(kd)/kd.
+    # Band 156-470 Hz: theory about 0.94 vs 0.65 there (measured 0.94 vs 0.64-0.68 on seeds 2-7). In the
+    # 47-312 Hz band this test used before, theory itself gives a difference of 0.10, the margin it asked
+    # for: a fresh install failed it with 0.982 vs 0.884.
+    X = np.fft.rfft(x.reshape(8, -1, 1024), axis=-1)[..., 10:30]
     def coh(i, j):
         return np.abs((X[i] * np.conj(X[j])).mean()) / np.sqrt((np.abs(X[i]) ** 2).mean() * (np.abs(X[j]) ** 2).mean())
-    assert coh(0, 1) > coh(0, 4) + 0.1
+    assert coh(0, 1) > 0.85 and coh(0, 4) < 0.8 and coh(0, 1) > coh(0, 4) + 0.2, (coh(0, 1), coh(0, 4))
 
 
 def _room_small(tmp_path, monkeypatch):
