@@ -4,18 +4,23 @@ Each enrolled speaker is a GMM-HMM (hmmlearn ``GMMHMM``, diagonal covariances) t
 features (:mod:`agents.acoustic.speaker_features`) of five acquisitions, as in the paper. A background
 model (one-state GMM-HMM, the "UBM") is trained on all enrolled speakers pooled.
 
-Identification of an utterance with features ``X (T, D)``:
+The known/unknown decision on an utterance with features ``X (T, D)`` uses the models of the
+calibration folds (below), not the full models: with ``F`` folds, system ``f`` is every speaker's
+fold-``f`` model and the fold-``f`` background (:func:`fold_systems`), and:
 
-* each frame's share of the log-likelihood of every speaker model and of the UBM,
+* each frame's share of the log-likelihood of every speaker model and of the background,
   ``l_k(t) = log p(x_t | x_<t, lambda_k)`` (:func:`frame_logliks`, the forward algorithm);
 * open-set score ``s_k``: the mean over frames of ``l_k(t) - l_ubm(t)`` (nats per frame, the
-  log-likelihood ratio per frame);
+  log-likelihood ratio per frame), averaged over the ``F`` systems (:func:`ensemble_scores`);
 * ranking score ``r_k``: the same mean without the ``ModelConfig.trim_fraction`` lowest frames of
-  that speaker (:func:`trimmed_mean`): frames where an interfering talker masks the voice say nothing
-  about who is speaking, and a few of them decided the plain mean (:func:`speaker_scores`);
-* best speaker ``k* = argmax_k r_k`` (closed set); the voice is ``unknown`` when ``s_k* < threshold``
-  (open set): the frames that fit ``k*`` worst are the evidence against it and stay in that score.
-  (Trimming the open-set score too let an unenrolled voice through in tests/robot/test_voice.py.)
+  that speaker (:func:`trimmed_mean`), with the FULL models and background (all the enrollment data:
+  the closed-set choice needs no calibration, and they rank better under an interfering talker,
+  :func:`identify_features`): frames where an interfering talker masks the voice say nothing about
+  who is speaking, and a few of them decided the plain mean (:func:`speaker_scores`);
+* best speaker ``k* = argmax_k r_k`` (closed set); the voice is ``unknown`` when ``s_k*`` is below the
+  threshold at the utterance's SNR estimate (open set, :func:`threshold_at`): the frames that fit ``k*``
+  worst are the evidence against it and stay in that score. (Trimming the open-set score too let an
+  unenrolled voice through in tests/robot/test_voice.py.)
 
 The threshold is calibrated on the enrollment data alone (:func:`calibrate`) by cross-validation
 over acquisitions: fold ``a`` holds out acquisition ``a`` of EVERY speaker, whole. Every speaker model
@@ -24,12 +29,7 @@ background (:func:`calibrate`, per fold: a background that has seen the held-out
 well and makes the genuine llr pessimistic). Each half of the held-out acquisition (about one sentence,
 2-3 s like a test utterance) is a trial: genuine against its speaker's fold model and the fold
 background, for the clean copy and each noisy copy (the conditions the models are trained for);
-impostor against the OTHER speakers' fold models of the same fold and a fold background trained
-without the impostor: an unknown voice is not in the real background either, and a background that
-has heard the impostor scores it well, which lowers its llr against every rival. (With the impostor in
-the background the threshold came out at 0.79-1.04 nats/frame on four held-out draws of
-bench_speaker.py and let 8-18 % of the unknown voices through at 10 dB; without it at 1.4-1.8, and
-4-11 % through.)
+impostor against the OTHER speakers' fold models and the same fold background.
 No model of a trial has heard its acquisition, which was recorded at its own talker position and
 distance: a test utterance comes from elsewhere too. (Folds over half-acquisitions, until session 6:
 the other half of the same recording, same position and room response, was in the fold model, and
@@ -43,8 +43,24 @@ average and put the threshold far too high: 17 % of enrolled voices rejected at 
 other speakers' full models (``ModelConfig.text_independent_min_speakers``): two or three clearly
 different enrolled voices stand in badly for the unknown ones, and the higher threshold of the
 text-dependent trials is the safer error there.
-Threshold: the equal-error point of these trials (:func:`choose_threshold`; a quarter of the gap
-above the best impostor when the two classes do not overlap).
+
+Why identification scores with the fold systems: the threshold must describe the scores it is applied
+to. A full model has one acquisition more than a fold model and, with 96 Gaussians on about 2000
+speech frames, fits unseen speech better: on the test voices of bench_speaker.py it scored 1-2
+nats/frame higher than the fold models, genuine and unknown voices alike, by an amount that varies
+with the draw and that no held-out trial can measure. Until session 7 the full models were
+thresholded; the calibration then needed a compensating bias (impostor trials against a background
+trained without the impostor, which raises their llr by about 2 nats/frame, while an unknown voice,
+heard by no background, scores like an impostor the background has heard) and the two did not cancel
+on every draw (held-out seed 4: 89 % of the unknown voices rejected at 10 dB).
+
+Threshold: the equal-error point of the trials of each copy (:func:`choose_threshold`; a quarter of
+the gap above the best impostor when the two classes do not overlap), at the copy's median SNR
+estimate (:func:`agents.acoustic.speaker_features.snr_estimate_db`), interpolated at the SNR estimate
+of the utterance (:func:`threshold_at`): genuine and impostor scores both rise with the noise (every
+model has the noisy copies; an impostor's frames drown in the noise all models share), so one
+threshold for all copies is too high for a clean utterance and too low for a noisy one. Below
+``text_independent_min_speakers`` speakers, one threshold over all copies (see :func:`calibrate`).
 With a single enrolled speaker there is no background; the score is then ``s_k*`` itself and the
 threshold comes from the genuine trials only (weaker rejection).
 
@@ -62,7 +78,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from agents.acoustic.speaker_features import FeatureConfig, features
+from agents.acoustic.speaker_features import FeatureConfig, features, snr_estimate_db
 
 UNKNOWN = "unknown"
 # Mixture count cap of a speaker model: at least this many distinct (clean-copy) frames per Gaussian
@@ -88,10 +104,11 @@ class ModelConfig(BaseModel):
     text_independent_min_speakers: int = Field(
         6, ge=2, description="calibrate with text-independent impostor trials (other speakers' fold models) "
         "from this many enrolled speakers on; below, with the other speakers' full models (they heard the "
-        "held-out sentence: impostor scores too high, a conservative threshold). A few enrolled voices that "
-        "differ clearly stand in badly for unknown ones: with 3 the text-independent threshold accepted two "
-        "unenrolled voices (tests/robot/test_voice.py), with 8 it rejects 96 % at 2 % enrolled rejected "
-        "(bench_speaker.py); 6 lies between, not measured")
+        "held-out sentence: impostor scores too high, a conservative threshold) and one threshold for every "
+        "SNR. A few enrolled voices that differ clearly stand in badly for unknown ones: with 3 the "
+        "text-independent threshold accepted two unenrolled voices (tests/robot/test_voice.py), with 8 the "
+        "SNR-dependent one rejects 94-96 % of them at 0-3 % enrolled rejected (bench_speaker.py, 10 dB, seven "
+        "voice sets and draws); 6 lies between, not measured")
     trim_fraction: float = Field(
         0.2, ge=0.0, lt=1.0, description="the best speaker is the one whose per-frame log-likelihood ratio "
         "(speaker vs background), averaged without this fraction of its lowest frames (where another sound "
@@ -103,8 +120,11 @@ class ModelConfig(BaseModel):
 
 @dataclass
 class Utterance:
-    """Features of one enrollment acquisition: ``copies[0]`` clean, then the noisy copies ``(T, D)``."""
+    """Features of one enrollment acquisition: ``copies[0]`` clean, then the noisy copies ``(T, D)``;
+    ``snr_db[j]``: the SNR estimate of copy j's signal (:func:`speaker_features.snr_estimate_db`), or
+    empty when unknown (then the threshold does not depend on the SNR)."""
     copies: list[np.ndarray]
+    snr_db: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -117,6 +137,7 @@ class Identification:
     scores: dict[str, float] = field(default_factory=dict)   # per-speaker open-set scores
     n_frames: int = 0
     ranking: dict[str, float] = field(default_factory=dict)  # per-speaker scores that chose ``best``
+    snr_db: float | None = None   # the utterance's SNR estimate that chose ``threshold`` (None: not used)
 
 
 def _gmmhmm_class():
@@ -292,13 +313,14 @@ def enrollment_features(signals: list[tuple[np.ndarray, int]], fcfg: FeatureConf
         x = np.asarray(x, dtype=float)
         if x.ndim == 2:
             x = x.mean(axis=1)
-        copies = [features(x, fs, fcfg)]
+        copies, snrs = [features(x, fs, fcfg)], [snr_estimate_db(x, fs)]
         p = _speech_power(x, fs)
         rng = np.random.default_rng([cfg.seed, i, *name.encode()])
         for snr_db in cfg.augment_snr_db:
             noisy = x + rng.standard_normal(x.size) * np.sqrt(p / 10 ** (snr_db / 10))
             copies.append(features(noisy, fs, fcfg))
-        out.append(Utterance(copies))
+            snrs.append(snr_estimate_db(noisy, fs))
+        out.append(Utterance(copies, snrs))
     return out
 
 
@@ -348,9 +370,68 @@ def decide(scores: dict[str, float], threshold: float, n_frames: int = 0,
                           dict(rank))
 
 
-def identify_features(models: dict, ubm, threshold: float, X: np.ndarray, trim_fraction: float = 0.0) -> Identification:
-    scores, ranking = speaker_scores(models, ubm, X, trim_fraction)
-    return decide(scores, threshold, X.shape[0], ranking)
+def fold_systems(models: dict, folds: dict[str, list], fold_backgrounds: list) -> list[tuple[dict, object]]:
+    """The scoring systems of the calibration folds: ``[(speaker models of fold f, background of fold f)]``.
+
+    Fold ``f``: each speaker's fold model ``f`` (:func:`fold_models`), or its full model from ``models``
+    when it has no acquisition ``f`` to hold out (then fold ``f`` trained on all of it), and the
+    background trained on the fold's training data (:func:`calibrate`; None with one speaker).
+    """
+    return [({n: folds[n][f] if f < len(folds[n]) else models.get(n, folds[n][-1]) for n in sorted(models)}, u)
+            for f, u in enumerate(fold_backgrounds)]
+
+
+def ensemble_scores(systems: list[tuple[dict, object]], X: np.ndarray,
+                    trim_fraction: float = 0.0) -> tuple[dict, dict]:
+    """``(open-set scores, ranking scores)`` of :func:`speaker_scores` averaged over the fold ``systems``.
+
+    The calibration trials are scored by fold systems (a model that has not heard the trial), so
+    identification scores with the same systems: the threshold then describes the scores it is applied
+    to. The full models, trained on one acquisition more, score every utterance higher (genuine and
+    unknown alike, 1-2 nats/frame on the test voices of bench_speaker.py, by an amount that varies
+    with the draw) and no held-out trial can measure by how much. Open-set equal error rate at 10 dB
+    (bench_speaker.py, score minus threshold): 2.2-4.4 % on the default set and held-out seeds 1-6,
+    against 3.1-6.2 % on the default set and seeds 1-4 with the full models and session 7's calibration.
+    """
+    per = [speaker_scores(m, u, X, trim_fraction) for m, u in systems]
+    if not per:
+        raise ValueError("no speaker models to score against")
+    names = list(per[0][0])
+    return ({n: float(np.mean([p[0][n] for p in per])) for n in names},
+            {n: float(np.mean([p[1][n] for p in per])) for n in names})
+
+
+def threshold_at(calibration: dict, snr_db: float | None) -> float:
+    """The open-set threshold for an utterance with SNR estimate ``snr_db`` (nats/frame).
+
+    ``calibration``: ``threshold`` (all trials pooled) and, when the enrollment copies have SNR
+    estimates, ``copy_snr_db`` / ``copy_thresholds`` (:func:`calibrate`): the threshold is interpolated
+    linearly in the SNR between the copies' thresholds (the ends are held beyond the range). Without
+    them, or for an unknown SNR, the pooled threshold.
+    """
+    x, y = calibration.get("copy_snr_db") or [], calibration.get("copy_thresholds") or []
+    if snr_db is None or not np.isfinite(snr_db) or len(x) == 0 or len(x) != len(y):
+        return float(calibration["threshold"])
+    o = np.argsort(x)
+    return float(np.interp(snr_db, np.asarray(x, dtype=float)[o], np.asarray(y, dtype=float)[o]))
+
+
+def identify_features(systems: list[tuple[dict, object]], threshold: float, X: np.ndarray,
+                      trim_fraction: float = 0.0, snr_db: float | None = None,
+                      ranking_models: tuple[dict, object] | None = None) -> Identification:
+    """:func:`decide` on the open-set :func:`ensemble_scores` of ``X`` against ``threshold``.
+
+    ``ranking_models``: ``(models, background)`` whose :func:`speaker_scores` ranking picks the best
+    speaker (the full models: with all the enrollment data they rank better under an interfering
+    talker: closed set at 0 dB with a talker 97.9 % with the fold systems' ranking, 100 % with the full
+    models', bench_speaker.py held-out seed 4); default: the ranking of the fold systems.
+    """
+    scores, ranking = ensemble_scores(systems, X, trim_fraction)
+    if ranking_models is not None:
+        ranking = speaker_scores(ranking_models[0], ranking_models[1], X, trim_fraction)[1]
+    r = decide(scores, threshold, X.shape[0], ranking)
+    r.snr_db = snr_db
+    return r
 
 
 def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, gap_fraction: float = 0.25) -> float:
@@ -414,52 +495,85 @@ def fold_models(utts: list[Utterance], cfg: ModelConfig) -> list:
     return [speaker_model(fold_split(utts, f)[0], cfg) for f in range(len(utts))]
 
 
-def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: ModelConfig,
-              models: dict | None = None, trials: list | None = None, progress=None):
-    """Open-set calibration on enrollment data: ``(genuine (G,), impostor (I,), threshold, ubm)``.
+@dataclass
+class Calibration:
+    """Result of :func:`calibrate`. ``trials[k] = (fold, speaker, copy)`` of ``genuine[k]`` (and of
+    ``impostor[k]`` when there are impostor trials); ``copy_snr_db[j]`` / ``copy_thresholds[j]``: the
+    median SNR estimate and the threshold of the trials of copy ``j`` (empty when the SNRs are unknown)."""
+    genuine: np.ndarray
+    impostor: np.ndarray
+    trials: list
+    threshold: float
+    copy_snr_db: list[float]
+    copy_thresholds: list[float]
+    background: object
+    fold_backgrounds: list
 
-    ``folds[name]``: :func:`fold_models` of each speaker (a speaker with fewer folds than ``f`` has no
-    acquisition ``f`` to hold out and uses its full model from ``models``, else its last fold model).
-    Per fold ``f`` a background is trained on the fold's training data of all speakers
-    (:func:`fold_split`); for each held-out trial ``X`` of speaker ``n``: genuine trial
-    ``s(fold model n, X) - s(fold background, X)``, impostor trial ``max_{k != n} s(fold model k, X) -
-    s(fold background, X)`` (two or more speakers). No model of a trial has heard its acquisition.
+
+def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: ModelConfig,
+              models: dict | None = None, progress=None) -> Calibration:
+    """Open-set calibration on enrollment data (:class:`Calibration`).
+
+    ``folds[name]``: :func:`fold_models` of each speaker (:func:`fold_systems` for a speaker with fewer
+    acquisitions than folds). Per fold ``f`` a background is trained on the fold's training data of all
+    speakers (:func:`fold_split`); for each held-out trial ``X`` of speaker ``n``: genuine trial
+    ``s(fold model n, X) - s(fold background, X)``, impostor trial: the open-set score of the rival that
+    :func:`speaker_scores` ranks first among the other speakers' fold models (two or more speakers),
+    against the same fold background, which has heard ``n``: an unknown voice, heard by no background,
+    scores like that (median best-rival llr of the test voices of bench_speaker.py, held-out seeds 1
+    and 4, fold 0: unknown -2.9 / -3.2, enrolled voice against the other speakers -3.5 / -3.8 nats/frame,
+    but -1.6 / -1.8 against a background trained without it, which is the background the calibration
+    of session 7 used and which put the threshold too high). No model of a trial has heard its
+    acquisition.
     With fewer than ``cfg.text_independent_min_speakers`` speakers the impostor trials use the other
     speakers' full ``models`` instead (conservative, see ModelConfig). With one speaker there is no
-    background: genuine scores are plain log-likelihoods, no impostors. ``trials``, if given, receives
-    one ``(fold, speaker, copy)`` per genuine trial (copy 0 clean, then ``cfg.augment_snr_db``).
+    background: genuine scores are plain log-likelihoods, no impostors.
+
+    Thresholds (:func:`choose_threshold`): one over all trials, and one per copy (the clean acquisition
+    and each noisy copy of ``cfg.augment_snr_db``), at the copy's median SNR estimate
+    (``Utterance.snr_db``): the scores of genuine and impostor trials both rise with the noise (all
+    models share the noisy copies), so the threshold of a clean utterance is too high for a noisy one
+    and the other way round (:func:`threshold_at`). Below ``cfg.text_independent_min_speakers`` the
+    pooled threshold only: a few clearly different voices are separable in each copy, and a quarter of
+    the gap above their best impostor (:func:`choose_threshold`) let two unenrolled voices through in
+    tests/speaker/test_speaker_id.py (3 speakers, clean copy: -9.6 nats/frame against a pooled 0.3,
+    raised by the impostor trials of the noisiest copy). With one speaker the per-copy rule (half a
+    nat/frame under the copy's lowest genuine trial) also rejected a held-out sentence of the speaker.
     """
     names = sorted(db_utts)
     ubm = background_model([db_utts[n] for n in names], cfg) if len(names) >= 2 else None
     text_independent = len(names) >= cfg.text_independent_min_speakers
     if not text_independent and models is None and len(names) >= 2:
         raise ValueError("calibrate: full speaker models needed below text_independent_min_speakers")
-    genuine, impostor = [], []
-    for f in range(n_folds(db_utts)):
+    genuine, impostor, trials, fold_ubms = [], [], [], []
+    F = n_folds(db_utts)
+    for f in range(F):
         split = {n: fold_split(db_utts[n], f) for n in names}
         held = {n: x for n, (_, x) in split.items() if x is not None}
-        if not held:
-            continue
         fm = {n: folds[n][f] if f < len(folds[n]) else (models or {}).get(n, folds[n][-1]) for n in names}
         ubm_f = background_model([tr for tr, _ in split.values()], cfg) if ubm is not None else None
+        fold_ubms.append(ubm_f)
         other = fm if text_independent else models
         for n, Xs in held.items():
-            # an unknown voice is not in the real background: text-independent impostor trials of n are
-            # scored against a fold background trained without n
-            ubm_i = (background_model([tr for k, (tr, _) in split.items() if k != n], cfg)
-                     if ubm_f is not None and text_independent else ubm_f)
             rivals = {k: m for k, m in other.items() if k != n}
             for j, X in enumerate(Xs):
-                if trials is not None:
-                    trials.append((f, n, j // 2))
+                trials.append((f, n, j // 2))
                 genuine.append(open_set_scores({n: fm[n]}, ubm_f, X)[n])
                 if ubm_f is not None:     # the open-set score of the rival that identification would pick
-                    scores, ranking = speaker_scores(rivals, ubm_i, X, cfg.trim_fraction)
+                    scores, ranking = speaker_scores(rivals, ubm_f, X, cfg.trim_fraction)
                     impostor.append(scores[max(ranking, key=ranking.get)])
         if progress is not None:
-            progress(f + 1, n_folds(db_utts), "calibration folds")
+            progress(f + 1, F, "calibration folds")
     g, i = np.array(genuine), np.array(impostor)
-    return g, i, (choose_threshold(g, i) if g.size else float("-inf")), ubm
+    thr = choose_threshold(g, i) if g.size else float("-inf")
+    snrs, thrs = [], []
+    n_copies = {len(u.copies) for n in names for u in db_utts[n]}
+    if text_independent and len(n_copies) == 1 and all(len(u.snr_db) == len(u.copies) for n in names for u in db_utts[n]):
+        copy = np.array([c for _, _, c in trials])
+        for j in range(n_copies.pop()):
+            snrs.append(float(np.median([u.snr_db[j] for n in names for u in db_utts[n]])))
+            thrs.append(choose_threshold(g[copy == j], i[copy == j]))
+    return Calibration(g, i, trials, thr, snrs, thrs, ubm, fold_ubms)
 
 
 # ------------------------------------------------------------------------------- streaming

@@ -73,10 +73,11 @@ def cmd_identify(args) -> int:
         return _fail(str(e))
     if args.json:
         print(json.dumps({"speaker": r.name, "best": r.best, "score": r.score, "threshold": r.threshold,
-                          "scores": r.scores, "n_frames": r.n_frames}))
+                          "snr_db": r.snr_db, "scores": r.scores, "n_frames": r.n_frames}))
         return 0
     print(r.name)
-    print(f"  best {r.best} score {r.score:.3f} threshold {r.threshold:.3f} ({r.n_frames} frames)")
+    snr = "" if r.snr_db is None or args.threshold is not None else f" at SNR estimate {r.snr_db:.1f} dB"
+    print(f"  best {r.best} score {r.score:.3f} threshold {r.threshold:.3f}{snr} ({r.n_frames} frames)")
     for name, s in sorted(r.scores.items(), key=lambda kv: -kv[1]):
         print(f"  {name:<20s} {s:8.3f}")
     return 0
@@ -90,7 +91,9 @@ def cmd_list(args) -> int:
     if not db.names():
         print(f"no speakers enrolled in {db.root}")
         return 0
-    print(f"{db.root}: threshold {db.threshold:.3f}")
+    cal = db.meta.get("calibration", {})
+    by_snr = ", ".join(f"{t:.3f} at {x:.1f} dB" for x, t in zip(cal.get("copy_snr_db", []), cal.get("copy_thresholds", [])))
+    print(f"{db.root}: threshold {db.threshold:.3f}" + (f" (by SNR estimate: {by_snr})" if by_snr else ""))
     for n in db.names():
         m = db.meta["speakers"][n]
         print(f"  {n:<20s} {m['n_utterances']} utterances  {m['n_frames']:6d} frames  enrolled {m['enrolled_utc']}")

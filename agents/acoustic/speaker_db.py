@@ -6,8 +6,11 @@ Layout of ``DIR`` (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers`
                             speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
     models/<name>.npz       GMM-HMM parameters (startprob, transmat, weights, means, covars)
     models/_background.npz  background model (two or more speakers)
-    folds/<name>.npz        the speaker's cross-validation fold models (f<k>_<array>), for calibration
-    features/<name>.npz     enrollment features (u<i>_c<j>: utterance i, copy j), for recalibration
+    folds/<name>.npz        the speaker's cross-validation fold models (f<k>_<array>): identification
+                            averages the scores of the fold systems (agents/acoustic/speaker.py)
+    folds/_background.npz   the background of each fold (two or more speakers)
+    features/<name>.npz     enrollment features (u<i>_c<j>: utterance i, copy j) and the SNR estimate of
+                            each copy (snr_db, (utterances, copies)), for recalibration
 
 Models are stored as arrays, never pickles. Any missing or unreadable piece raises
 :class:`SpeakerDBError` naming the file and the reason.
@@ -27,11 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from agents.acoustic import speaker as spk
-from agents.acoustic.speaker_features import FeatureConfig, features
+from agents.acoustic.speaker_features import FeatureConfig, features, snr_estimate_db
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 4   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
-                 # (text-independent impostor trials), 32 mixtures; 4: folds over whole acquisitions
+DB_VERSION = 5   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
+                 # (text-independent impostor trials), 32 mixtures; 4: folds over whole acquisitions;
+                 # 5: identification by the fold systems, SNR-dependent threshold (copy SNR estimates)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 BACKGROUND = "_background"
 
@@ -158,8 +162,10 @@ class SpeakerDB:
         self._new_feature_cfg = feature_cfg or FeatureConfig()
         self.meta: dict = {}
         self.models: dict = {}
-        self.folds: dict = {}          # name -> fold models, loaded when calibrating
+        self.folds: dict = {}          # name -> fold models
         self.background = None
+        self.fold_backgrounds: list = []
+        self.systems: list = []        # spk.fold_systems: what identification scores with
 
     # ----------------------------------------------------------------------------- load / save
     @property
@@ -200,9 +206,13 @@ class SpeakerDB:
         if require_speakers and not meta["speakers"]:
             raise SpeakerDBError(f"{self.root}: speaker database is empty; enroll a speaker first")
         self.models = {n: _load_hmm(self.root / "models" / f"{n}.npz") for n in meta["speakers"]}
-        self.folds = {}
+        self.folds = {n: self._load_folds(n) for n in meta["speakers"]}
         self.background = (_load_hmm(self.root / "models" / f"{BACKGROUND}.npz")
                            if len(self.models) >= 2 else None)
+        F = max((len(f) for f in self.folds.values()), default=0)
+        self.fold_backgrounds = (_load_folds(self.root / "folds" / f"{BACKGROUND}.npz", F)
+                                 if len(self.models) >= 2 else [None] * F)
+        self.systems = spk.fold_systems(self.models, self.folds, self.fold_backgrounds)
         return self
 
     def _new_meta(self) -> dict:
@@ -220,7 +230,11 @@ class SpeakerDB:
 
     @property
     def threshold(self) -> float:
+        """The threshold of all calibration trials pooled (an utterance gets :meth:`threshold_at` its SNR)."""
         return float(self.meta["threshold"])
+
+    def threshold_at(self, snr_db: float | None) -> float:
+        return spk.threshold_at({**self.meta.get("calibration", {}), "threshold": self.threshold}, snr_db)
 
     def names(self) -> list[str]:
         return sorted(self.meta.get("speakers", {}))
@@ -229,16 +243,21 @@ class SpeakerDB:
         path = self.root / "features" / f"{name}.npz"
         try:
             with np.load(path, allow_pickle=False) as z:
-                keys = sorted(z.files, key=lambda k: tuple(int(v) for v in re.findall(r"\d+", k)))
+                keys = sorted((k for k in z.files if k != "snr_db"),
+                              key=lambda k: tuple(int(v) for v in re.findall(r"\d+", k)))
                 utts: dict[int, list] = {}
                 for k in keys:
                     i, _ = (int(v) for v in re.findall(r"\d+", k))
                     utts.setdefault(i, []).append(np.asarray(z[k], dtype=float))
+                snr = np.asarray(z["snr_db"], dtype=float) if "snr_db" in z.files else None
         except FileNotFoundError:
             raise SpeakerDBError(f"{path}: enrollment features missing") from None
         except Exception as e:  # noqa: BLE001
             raise SpeakerDBError(f"{path}: unreadable features ({type(e).__name__}: {e})") from None
-        return [spk.Utterance(utts[i]) for i in sorted(utts)]
+        if snr is not None and snr.shape != (len(utts), len(utts[min(utts)]) if utts else 0):
+            raise SpeakerDBError(f"{path}: field 'snr_db' has shape {snr.shape}, expected (utterances, copies)")
+        return [spk.Utterance(utts[i], [] if snr is None else [float(v) for v in snr[k]])
+                for k, i in enumerate(sorted(utts))]
 
     def _load_folds(self, name: str) -> list:
         n = self.meta["speakers"][name].get("n_folds")
@@ -263,40 +282,47 @@ class SpeakerDB:
         for n in removed:
             self.models.pop(n, None)
             self.folds.pop(n, None)
-        self.background = None
+        self.background, self.fold_backgrounds = None, []
         if names:
             folds = {n: self.folds.get(n) or self._load_folds(n) for n in names}
-            trials: list = []
-            g, i, thr, self.background = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names},
-                                                       trials, self.progress)
-            self.meta["threshold"] = thr
+            c = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names}, self.progress)
+            self.background, self.fold_backgrounds = c.background, c.fold_backgrounds
+            g, i = c.genuine, c.impostor
+            self.meta["threshold"] = c.threshold
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
                 "eer": spk.eer(g, i)[0] if g.size and i.size else None,
                 "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
-                "trials": [[f, n, c] for f, n, c in trials],     # fold, speaker, copy of each trial
+                "trials": [[f, n, k] for f, n, k in c.trials],     # fold, speaker, copy of each trial
+                "copy_snr_db": [round(v, 2) for v in c.copy_snr_db],
+                "copy_thresholds": [round(v, 4) for v in c.copy_thresholds],
                 "method": "cross-validation over acquisitions (fold a: acquisition a of every speaker held "
                           "out, each half a trial; genuine trials scored by the fold speaker model, impostor "
-                          "trials by the other speakers' " + ("fold models (text-independent) against a fold "
-                          "background trained without the impostor" if len(names) >=
-                          cfg.text_independent_min_speakers else "full models (text-dependent, conservative) "
-                          "against the fold background") + f"; an impostor trial's rival is the one with the best mean "
-                          f"frame llr without its lowest {cfg.trim_fraction:g} of the frames)",
+                          "trials by the other speakers' " + ("fold models (text-independent)" if len(names) >=
+                          cfg.text_independent_min_speakers else "full models (text-dependent, conservative)")
+                          + " against the fold background; an impostor trial's rival is the one with the best "
+                          f"mean frame llr without its lowest {cfg.trim_fraction:g} of the frames; identification "
+                          "averages the scores of the fold systems; threshold: equal-error point of each copy, "
+                          "interpolated at the utterance's SNR estimate)",
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
+        self.systems = spk.fold_systems(self.models, self.folds, self.fold_backgrounds)
         (self.root / "models").mkdir(parents=True, exist_ok=True)
         (self.root / "features").mkdir(parents=True, exist_ok=True)
         (self.root / "folds").mkdir(parents=True, exist_ok=True)
         for n, utts in new_feats.items():
             tmp = self.root / "features" / f"{n}.tmp.npz"
-            np.savez(tmp, **{f"u{i}_c{j}": c.astype(np.float32) for i, u in enumerate(utts)
-                             for j, c in enumerate(u.copies)})
+            arrays = {f"u{i}_c{j}": c.astype(np.float32) for i, u in enumerate(utts) for j, c in enumerate(u.copies)}
+            if all(len(u.snr_db) == len(u.copies) == len(utts[0].copies) for u in utts):
+                arrays["snr_db"] = np.array([u.snr_db for u in utts], dtype=float)
+            np.savez(tmp, **arrays)
             tmp.replace(self.root / "features" / f"{n}.npz")
             _save_hmm(self.root / "models" / f"{n}.npz", self.models[n])
             _save_hmms(self.root / "folds" / f"{n}.npz", self.folds[n])
         if self.background is not None:
             _save_hmm(self.root / "models" / f"{BACKGROUND}.npz", self.background)
+            _save_hmms(self.root / "folds" / f"{BACKGROUND}.npz", self.fold_backgrounds)
         for n in removed:
             for p in (self.root / "models" / f"{n}.npz", self.root / "features" / f"{n}.npz",
                       self.root / "folds" / f"{n}.npz"):
@@ -359,14 +385,18 @@ class SpeakerDB:
         self._write({}, [name])
         if not self.meta["speakers"]:
             (self.root / "models" / f"{BACKGROUND}.npz").unlink(missing_ok=True)
+            (self.root / "folds" / f"{BACKGROUND}.npz").unlink(missing_ok=True)
 
     def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> spk.Identification:
-        """Identify a mono utterance; ``name`` is ``unknown`` below the calibrated threshold."""
+        """Identify a mono utterance; ``name`` is ``unknown`` below the calibrated threshold at the
+        utterance's SNR estimate (:meth:`threshold_at`), or below ``threshold`` if given."""
         if not self.models:
             self.load()
         X = features(x, fs_hz, self.feature_cfg)
-        thr = self.threshold if threshold is None else float(threshold)
-        return spk.identify_features(self.models, self.background, thr, X, self.model_cfg.trim_fraction)
+        snr = snr_estimate_db(x, fs_hz)
+        thr = self.threshold_at(snr) if threshold is None else float(threshold)
+        return spk.identify_features(self.systems, thr, X, self.model_cfg.trim_fraction, snr,
+                                     ranking_models=(self.models, self.background))
 
     def destroy(self) -> None:
         """Delete the whole database directory (tests, tools)."""

@@ -146,6 +146,28 @@ def speech_frames(energy_db: np.ndarray, floor_db: float = 3.0, range_db: float 
     return (energy_db > noise + floor_db) & (energy_db > np.max(energy_db) - range_db)
 
 
+def snr_estimate_db(x: np.ndarray, fs_hz: int, frame_s: float = 0.02, low_pct: float = 10.0,
+                    high_pct: float = 90.0) -> float:
+    """Blind SNR estimate of a mono utterance (dB): the ``high_pct`` percentile of its frame energies
+    (speech) over the ``low_pct`` percentile (the noise between words), frames of ``frame_s``.
+
+    Not the true SNR: it reads about 33 dB on the benchmark's enrollment acquisitions (MVDR output of
+    20 dB per-mic recordings) and 23 / 14 / 9 / 5 dB once white noise is added at 20 / 10 / 5 / 0 dB of
+    their speech level. It ranks utterances by noise: the speaker threshold depends on it
+    (agents/acoustic/speaker.py :func:`threshold_at`), estimated the same way at enrollment and at
+    identification. NaN for audio shorter than two frames.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 2:
+        x = x.mean(axis=1)
+    n = max(1, int(frame_s * fs_hz))
+    k = x.size // n
+    if k < 2:
+        return float("nan")
+    e_db = 10.0 * np.log10(np.mean(x[: k * n].reshape(k, n) ** 2, axis=1) + 1e-20)
+    return float(np.percentile(e_db, high_pct) - np.percentile(e_db, low_pct))
+
+
 def resample(x: np.ndarray, fs_in_hz: int, fs_out_hz: int) -> np.ndarray:
     if int(fs_in_hz) == int(fs_out_hz):
         return np.asarray(x, dtype=float)

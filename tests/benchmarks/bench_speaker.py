@@ -11,8 +11,8 @@ Conditions: white sensor noise at 10 / 5 / 0 dB per-mic SNR (relative to the tar
 mic 0), without / with an interfering talker (an unenrolled voice at another position, 0 dB SIR);
 front-end: mic 0 alone vs the MVDR output steered at the true position. Open set: unenrolled voices
 (never seen in enrollment) must come out ``unknown``; we report their rejection rate, the false
-rejection of enrolled voices at the database's calibrated threshold, and the equal error rate of the
-top score. The threshold comes from the enrollment data only (cross-validation over acquisitions,
+rejection of enrolled voices at the database's calibrated threshold (the one at each utterance's SNR
+estimate), and the equal error rate of the top score minus that threshold. The threshold comes from the enrollment data only (cross-validation over acquisitions,
 agents/acoustic/speaker.py), never from these test trials.
 
 Unenrolled voice set (rule in tests/speaker/_scenes.py): no unenrolled voice uses the espeak-ng
@@ -37,7 +37,8 @@ time measured while rendering to the identification time measured while scoring.
 
 --held-out: enrolls the other voices, with other positions and noise (--seed). The model and feature
 settings were chosen on the default voices and draws, then on held-out seeds 1-3 (the calibration and
-the ranking of session 7); seed 4 and up have not taken part in any choice.
+the ranking of session 7) and 1-4 (the fold-system scores and the SNR-dependent threshold of session
+8); seed 5 and up have not taken part in any choice.
 
 Floors (issue 6): >= 98 % closed-set accuracy at 0 dB on the MVDR output; MVDR clearly better than a
 single microphone at 0 dB with an interferer; unknown rejected >= 90 % with <= 5 % enrolled rejected.
@@ -231,6 +232,8 @@ def trial_scores(kind: str, trial: dict, res: dict) -> dict:
     """One trial of --scores-out: its draw and the per-speaker open-set scores of each front-end."""
     return {"set": kind, **{k: trial[k] for k in ("voice", "text", "snr", "interf")},
             **{fe: {n: round(v, 4) for n, v in r.scores.items()} for fe, r in res.items()},
+            "threshold": {fe: round(r.threshold, 4) for fe, r in res.items()},
+            "snr_db": {fe: None if r.snr_db is None else round(r.snr_db, 2) for fe, r in res.items()},
             "n_frames": res["mvdr"].n_frames}
 
 
@@ -288,8 +291,9 @@ def main(argv=None) -> int:
             db.recalibrate()
     db = SpeakerDB(root).load()
     cal = db.meta["calibration"]
-    print(f"threshold {db.threshold:.3f} nats/frame (calibration EER {cal.get('eer')}, {len(cal['genuine'])} genuine, "
-          f"{len(cal['impostor'])} impostor enrollment trials)")
+    print(f"threshold {db.threshold:.3f} nats/frame over all copies (calibration EER {cal.get('eer')}, "
+          f"{len(cal['genuine'])} genuine, {len(cal['impostor'])} impostor enrollment trials); by SNR estimate: "
+          + ", ".join(f"{t:.2f} at {x:.1f} dB" for x, t in zip(cal.get("copy_snr_db", []), cal.get("copy_thresholds", []))))
 
     print(f"\nclosed-set accuracy, {len(ENROLLED)} voices x {n_test} test utterances of 3 s, RT60 {RT60_S} s")
     print(f"{'SNR dB':>6} {'interferer':>10} {'mic0 acc':>9} {'MVDR acc':>9} {'mic0 FR':>8} {'MVDR FR':>8}")
@@ -326,21 +330,22 @@ def main(argv=None) -> int:
     open_rows = {}
     enrolled_names = {v.name for v in ENROLLED}
     for snr in (10.0, 5.0, 0.0):
+        # margin = open-set score minus the threshold the database chose for the trial (at its SNR estimate)
         gen, imp = [], {}
         for tr in (t for t in data["open"] if t["snr"] == snr):
             res = identify(db, tr)[0]
             dumped.append(trial_scores("open", tr, res))
             r = res["mvdr"]
             if tr["voice"] in enrolled_names:
-                gen.append(r.score if r.best == tr["voice"] else -np.inf)
+                gen.append(r.score - r.threshold if r.best == tr["voice"] else -np.inf)
             else:
-                imp.setdefault(tr["voice"], []).append(r.score)
+                imp.setdefault(tr["voice"], []).append(r.score - r.threshold)
         gen = np.array(gen)
         g_eer = np.where(np.isfinite(gen), gen, -1e9)
-        frr = float(np.mean(gen < db.threshold))
+        frr = float(np.mean(gen < 0.0))
         for label, voices in (("current", unknowns), ("previous set", previous), ("same-variant", SAME_VARIANT)):
             i = np.concatenate([imp[v.name] for v in voices])
-            rej = float(np.mean(i < db.threshold))
+            rej = float(np.mean(i < 0.0))
             e, _ = spk.eer(g_eer, i)
             if label == "current":
                 open_rows[snr] = (rej, frr, e)
@@ -348,15 +353,20 @@ def main(argv=None) -> int:
                     roc = (gen, i)
             print(f"{snr:6.0f} {label:>15} {100 * rej:16.1f}% {100 * frr:17.1f}% {100 * e:5.1f}%", flush=True)
     gen, imp = roc
-    pts = "  ".join(f"{t:.2f}: {100 * np.mean(imp < t):.0f}%/{100 * np.mean(gen < t):.0f}%"
-                    for t in sorted({*np.round(db.threshold + np.arange(-1.0, 1.6, 0.5), 2)}))
-    print(f"operating points at 10 dB (current set), threshold: unknown rejected / enrolled rejected\n  {pts}")
+    pts = "  ".join(f"{t:+.1f}: {100 * np.mean(imp < t):.0f}%/{100 * np.mean(gen < t):.0f}%"
+                    for t in np.arange(-1.0, 1.6, 0.5))
+    print(f"operating points at 10 dB (current set), threshold offset (nats/frame): unknown rejected / enrolled "
+          f"rejected\n  {pts}")
 
     if args.scores_out:
         Path(args.scores_out).write_text(json.dumps({
             "threshold": db.threshold, "calibration": cal, "enrolled": sorted(enrolled_names),
             "model": db.meta["model"], "features": db.meta["features"], "trials": dumped}))
         print(f"trial scores written to {args.scores_out}")
+    # both sets of enrolled trials at 10 dB without interferer (the same condition, separate draws)
+    enrolled_fr_10 = 0.5 * (open_rows[10.0][1] + results[(10.0, False)]["mvdr"][1])
+    print(f"\nenrolled rejected at 10 dB, open-set and closed-set trials ({2 * len(ENROLLED) * n_test}): "
+          f"{100 * enrolled_fr_10:.1f}%")
     rtf = cpu_s / audio_s
     print(f"\nreal-time factor (MVDR + identification, CPU s per audio s, one core): {rtf:.3f}")
     checks = [
@@ -366,6 +376,8 @@ def main(argv=None) -> int:
          results[(0.0, True)]["mvdr"][0] >= results[(0.0, True)]["mic"][0] + 0.10),
         ("unknown rejected >= 90 % (10 dB, current set)", open_rows[10.0][0] >= 0.90),
         ("enrolled rejected <= 5 % (10 dB)", open_rows[10.0][1] <= 0.05),
+        ("enrolled rejected <= 5 % (10 dB, the open-set and the closed-set trials without interferer)",
+         enrolled_fr_10 <= 0.05),
         ("real time on one core (RTF < 1)", rtf < 1.0),
     ]
     for name, ok in checks:

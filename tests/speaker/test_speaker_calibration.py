@@ -11,7 +11,7 @@ D = 6
 
 def _speakers(n_speakers: int, rng: np.random.Generator) -> dict[str, list[spk.Utterance]]:
     """Five synthetic acquisitions of 120 frames per speaker (speaker s centred at 4 on axis s: no voice lies
-    between two others, where a background trained without it would score it like a mixture of them)."""
+    between two others)."""
     out = {}
     for s in range(n_speakers):
         voice = np.zeros(D)
@@ -40,9 +40,61 @@ def test_separated_voices_calibrate_between_genuine_and_impostor_trials():
                               text_independent_min_speakers=min_speakers)
         models = {n: spk.speaker_model(u, cfg) for n, u in db.items()}
         folds = {n: spk.fold_models(u, cfg) for n, u in db.items()}
-        g, i, thr, ubm = spk.calibrate(db, folds, cfg, models)
-        assert g.size == i.size == n_speakers * 10 and ubm is not None     # 5 folds x 2 halves x speakers x 1 copy
+        c = spk.calibrate(db, folds, cfg, models)
+        g, i, thr = c.genuine, c.impostor, c.threshold
+        assert g.size == i.size == len(c.trials) == n_speakers * 10    # 5 folds x 2 halves x speakers x 1 copy
+        assert c.background is not None and len(c.fold_backgrounds) == 5
         assert np.max(i) < thr < np.min(g), (min_speakers, np.max(i), thr, np.min(g))
+        assert c.copy_snr_db == c.copy_thresholds == []        # no SNR estimates: one threshold for all
+
+
+def test_each_copy_gets_its_threshold_at_its_median_snr():
+    """Two copies per acquisition, the second noisier (voices pulled toward the origin and spread): each
+    copy's threshold lies between its own genuine and impostor trials, at the median SNR of the copy."""
+    rng = np.random.default_rng(5)
+    db = {}
+    for s in range(6):
+        voice = np.zeros(D)
+        voice[s] = 4.0
+        db[f"s{s}"] = [spk.Utterance([voice + rng.normal(0.0, 1.0, (120, D)), 0.6 * voice + rng.normal(0.0, 1.6, (120, D))],
+                                     [30.0 + a, 12.0 - a]) for a in range(5)]
+    cfg = spk.ModelConfig(n_states=1, n_mix=2, n_iter=5, ubm_mix=4, augment_snr_db=[10.0])
+    folds = {n: spk.fold_models(u, cfg) for n, u in db.items()}
+    c = spk.calibrate(db, folds, cfg)
+    assert c.copy_snr_db == [32.0, 10.0]
+    copy = np.array([k for _, _, k in c.trials])
+    for j in (0, 1):
+        assert np.max(c.impostor[copy == j]) < c.copy_thresholds[j] < np.min(c.genuine[copy == j])
+    table = {"threshold": c.threshold, "copy_snr_db": c.copy_snr_db, "copy_thresholds": c.copy_thresholds}
+    assert spk.threshold_at(table, 32.0) == pytest.approx(c.copy_thresholds[0])
+    assert spk.threshold_at(table, 50.0) == pytest.approx(c.copy_thresholds[0])       # held beyond the ends
+    assert spk.threshold_at(table, 0.0) == pytest.approx(c.copy_thresholds[1])
+    assert spk.threshold_at(table, 21.0) == pytest.approx(np.mean(c.copy_thresholds))   # linear between
+    assert spk.threshold_at(table, None) == spk.threshold_at(table, float("nan")) == c.threshold
+    assert spk.threshold_at({"threshold": 1.5}, 20.0) == 1.5
+
+
+def test_identification_averages_the_fold_systems():
+    db = _speakers(3, np.random.default_rng(6))
+    db["s2"] = db["s2"][:3]                     # fewer acquisitions than folds: its full model fills in
+    cfg = spk.ModelConfig(n_states=1, n_mix=2, n_iter=3, ubm_mix=4, augment_snr_db=[])
+    models = {n: spk.speaker_model(u, cfg) for n, u in db.items()}
+    folds = {n: spk.fold_models(u, cfg) for n, u in db.items()}
+    c = spk.calibrate(db, folds, cfg, models)
+    systems = spk.fold_systems(models, folds, c.fold_backgrounds)
+    assert len(systems) == 5 and systems[4][0]["s2"] is models["s2"] and systems[2][0]["s2"] is folds["s2"][2]
+    X = db["s1"][0].copies[0]
+    scores, ranking = spk.ensemble_scores(systems, X, 0.2)
+    per = [spk.speaker_scores(m, u, X, 0.2) for m, u in systems]
+    for n in models:
+        assert scores[n] == pytest.approx(np.mean([p[0][n] for p in per]))
+        assert ranking[n] == pytest.approx(np.mean([p[1][n] for p in per]))
+    r = spk.identify_features(systems, 0.0, X, 0.2, snr_db=17.0)
+    assert (r.best, r.snr_db, r.threshold) == ("s1", 17.0, 0.0) and r.ranking == pytest.approx(ranking)
+    # the full models rank; the open-set score stays the fold systems' average
+    r = spk.identify_features(systems, 0.0, X, 0.2, ranking_models=(models, c.background))
+    assert r.ranking == pytest.approx(spk.speaker_scores(models, c.background, X, 0.2)[1])
+    assert r.scores == pytest.approx(scores) and r.score == pytest.approx(scores[r.best])
 
 
 def test_a_fold_holds_out_one_whole_acquisition_in_two_halves():

@@ -64,12 +64,16 @@ def test_missing_model_file(db_copy):
         SpeakerDB(db_copy).load()
 
 
-def test_model_with_bad_arrays(db_copy):
-    p = db_copy / "models" / "carol.npz"
-    with np.load(p) as z:
+def _rewrite_npz(path, key, change):
+    """Replace array ``key`` of the npz file at ``path`` by ``change(array)``."""
+    with np.load(path) as z:
         d = dict(z)
-    d["covars"] = -np.abs(d["covars"])
-    np.savez(p, **d)
+    d[key] = change(d[key])
+    np.savez(path, **d)
+
+
+def test_model_with_bad_arrays(db_copy):
+    _rewrite_npz(db_copy / "models" / "carol.npz", "covars", lambda c: -np.abs(c))
     with pytest.raises(SpeakerDBError, match=r"carol\.npz: model arrays"):
         SpeakerDB(db_copy).load()
 
@@ -77,3 +81,15 @@ def test_model_with_bad_arrays(db_copy):
 def test_remove_unknown_name(db_copy):
     with pytest.raises(SpeakerDBError, match="no speaker named 'zoe'.*alice"):
         SpeakerDB(db_copy).remove("zoe")
+
+
+def test_corrupt_fold_background(db_copy):
+    (db_copy / "folds" / "_background.npz").write_bytes(b"not a zip")
+    with pytest.raises(SpeakerDBError, match=r"_background\.npz: unreadable model"):
+        SpeakerDB(db_copy).load()
+
+
+def test_snr_estimates_of_the_wrong_shape(db_copy):
+    _rewrite_npz(db_copy / "features" / "bob.npz", "snr_db", lambda v: v[:, :2])
+    with pytest.raises(SpeakerDBError, match=r"bob\.npz: field 'snr_db' has shape \(5, 2\)"):
+        SpeakerDB(db_copy).recalibrate()

@@ -71,3 +71,20 @@ def test_features_shape_and_silence_error():
     for bad in (np.zeros(FS), np.zeros(100)):
         with pytest.raises(ValueError, match="speech frames"):
             SF.features(bad, FS)
+
+
+def test_snr_estimate_tracks_the_noise_level_of_an_utterance():
+    """Bursts of a tone (syllables) with pauses: the estimate is the (speech + noise) / noise ratio of the
+    frames, 10 log10(1 + SNR), within 1 dB at 20, 10 and 0 dB, and NaN for audio under two frames."""
+    fs = 16000
+    rng = np.random.default_rng(7)
+    t = np.arange(3 * fs) / fs
+    x = np.sin(2 * np.pi * 220 * t) * (np.sin(2 * np.pi * 2.0 * t) > 0)      # 0.25 s on, 0.25 s off
+    p = np.mean(x[x != 0] ** 2)
+    est = {snr: SF.snr_estimate_db(x + rng.normal(0.0, np.sqrt(p / 10 ** (snr / 10)), x.size), fs) for snr in (20, 10, 0)}
+    for snr, e in est.items():
+        assert abs(e - 10 * np.log10(1 + 10 ** (snr / 10))) < 1.0, est
+    assert est[20] > est[10] > est[0]
+    assert np.isnan(SF.snr_estimate_db(x[:400], fs))
+    stereo = np.stack([x, x], axis=1) + rng.normal(0.0, 0.01, (x.size, 2))
+    assert np.isfinite(SF.snr_estimate_db(stereo, fs))

@@ -73,6 +73,15 @@ def test_metadata_and_calibration(enrolled_db):
     assert np.isfinite(db.threshold)
     assert db.meta["features"]["n_mfcc"] == 20 and db.meta["model"]["n_states"] >= 1
     assert "text-dependent" in cal["method"]       # 3 speakers < text_independent_min_speakers
+    # below text_independent_min_speakers one threshold for every SNR, and identification says so
+    assert cal["copy_snr_db"] == cal["copy_thresholds"] == [] and db.threshold_at(20.0) == db.threshold
+    # the SNR estimate of every enrollment copy is stored with the features: clean first, then noisier
+    utts = db._load_features("alice")
+    assert all(len(u.snr_db) == n_copies and np.all(np.diff(u.snr_db) < 0) for u in utts)
+    # identification averages the five fold systems, each with its own stored background
+    assert len(db.fold_backgrounds) == len(db.systems) == 5 and all(b is not None for b in db.fold_backgrounds)
+    r = db.identify(held_out(ENROLLED[0], 11), FS)
+    assert r.threshold == db.threshold and r.snr_db is not None and np.isfinite(r.snr_db)
 
 
 def test_saved_models_score_like_fresh_ones(enrolled_db):
