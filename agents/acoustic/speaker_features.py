@@ -2,7 +2,8 @@
 
 Pipeline per utterance: resample to ``fs_hz`` -> pre-emphasis -> Hamming frames -> power spectrum ->
 mel filterbank -> log -> DCT-II (orthonormal) -> liftering -> deltas and delta-deltas (regression
-over +-2 frames) -> keep speech frames (energy detector) -> optional cepstral mean (and variance) normalisation -> log-F0 of voiced frames.
+over +-2 frames) -> keep speech frames (energy detector) -> optional cepstral mean (and variance) normalisation -> log-F0 of voiced frames
+(optionally median-smoothed).
 Output ``(T, 3 * n_mfcc)`` float64.
 """
 
@@ -38,6 +39,14 @@ class FeatureConfig(BaseModel):
     voicing_min: float = Field(0.45, gt=0, lt=1, description="normalised autocorrelation peak for voiced")
     pitch_scale: float = Field(0.5, gt=0, description="weight of log2-F0 (with the 1e-3 variance floor "
                                "of the models, sets the pitch resolution: 0.5 -> ~0.8 semitone)")
+    pitch_smooth_frames: int = Field(
+        1, ge=1, le=101, description="running median of log-F0 over this many voiced frames (odd; 1 = none): "
+        "removes isolated octave errors. Off by default: 11 took the closed set of bench_speaker.py at 0 dB "
+        "on the MVDR output (full models, held-out seeds 2 and 6) from 99.0 / 96.9 % to 100 / 100 % (all of the "
+        "misses were oscar and laura, 97 and 114 Hz), but with the sharper pitch the enrolled voices' impostor "
+        "trials no longer stand for a stranger with an enrolled voice's pitch (bob, quentin ~ oscar): unknown "
+        "voices rejected at 10 dB fell from 93.9 to 86.4 / 87.1 % on seeds 6 / 2 (94.7 % on seed 4), and to "
+        "90.2 / 88.6 % with pitch_scale 0.35")
     cmn: bool = Field(False, description="subtract the per-utterance mean of each coefficient (channel "
                      "normalisation; off by default: the mean cepstrum carries speaker information)")
     cmvn_var: bool = Field(False, description="also normalise the variance of each coefficient")
@@ -92,6 +101,16 @@ def mfcc(x: np.ndarray, cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
         C = C * (1.0 + cfg.lifter / 2.0 * np.sin(np.pi * n / cfg.lifter))[None, :]
     energy_db = 10.0 * np.log10(np.sum(frames(x, L, H) ** 2, axis=1) + tiny)
     return C, energy_db
+
+
+def running_median(v: np.ndarray, width: int) -> np.ndarray:
+    """Median of ``v`` over a centred window of ``width`` samples (shrunk at the ends)."""
+    h = width // 2
+    if h == 0 or v.size == 0:
+        return v.copy()
+    from numpy.lib.stride_tricks import sliding_window_view
+    pad = np.pad(v, h, mode="reflect") if v.size > h else np.pad(v, h, mode="edge")
+    return np.median(sliding_window_view(pad, 2 * h + 1), axis=1)
 
 
 def deltas(C: np.ndarray, width: int = 2) -> np.ndarray:
@@ -200,6 +219,9 @@ def features(x: np.ndarray, fs_hz: int, cfg: FeatureConfig | None = None) -> np.
     if X.shape[0] == 0 or keep.sum() < 10:
         raise ValueError(f"only {int(keep.sum())} speech frames found (need >= 10): silent or too short audio")
     X = X[keep]
+    if cfg.pitch and cfg.pitch_smooth_frames > 1:
+        lf0 = lf0.copy()
+        lf0[keep] = running_median(lf0[keep], cfg.pitch_smooth_frames)
     mu, sd = X.mean(axis=0), X.std(axis=0)
     X = (X - (mu if cfg.cmn else 0.0)) / (np.maximum(sd, 1e-8) if cfg.cmvn_var else 1.0)
     if cfg.pitch:

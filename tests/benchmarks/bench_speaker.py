@@ -31,7 +31,7 @@ The run has two phases. Rendering (room, noise, MVDR) draws every random number:
 acquisitions, then each test trial in a fixed order; it does not depend on the speaker models. Scoring
 enrolls a database from the rendered acquisitions and identifies every trial. --audio-cache DIR keeps
 the rendered audio (about 0.5 GB per set and seed) so that a second run with other settings
-(--set n_mix=16, --set pitch_scale=1.0: any ModelConfig or FeatureConfig field, for the new database)
+(--set n_mix=16, --set pitch_smooth_frames=11: any ModelConfig or FeatureConfig field, for the new database)
 skips the 20 minutes of rendering and gives the same trials. The real-time factor adds the MVDR CPU
 time measured while rendering to the identification time measured while scoring.
 

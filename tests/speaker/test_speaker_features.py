@@ -88,3 +88,33 @@ def test_snr_estimate_tracks_the_noise_level_of_an_utterance():
     assert np.isnan(SF.snr_estimate_db(x[:400], fs))
     stereo = np.stack([x, x], axis=1) + rng.normal(0.0, 0.01, (x.size, 2))
     assert np.isfinite(SF.snr_estimate_db(stereo, fs))
+
+
+def test_running_median_removes_isolated_spikes_and_keeps_a_ramp():
+    ramp = np.linspace(0.0, 1.0, 40)
+    np.testing.assert_allclose(SF.running_median(ramp, 11)[5:-5], ramp[5:-5], atol=1e-12)
+    v = np.zeros(40)
+    v[[7, 20, 21, 33]] = 1.0                        # octave jumps: single frames and a pair
+    assert np.all(SF.running_median(v, 5) == 0.0)
+    assert SF.running_median(v, 1).tolist() == v.tolist()
+    short = np.array([0.0, 1.0, 0.0])              # shorter than the window: still its own length
+    assert SF.running_median(short, 11).shape == (3,) and SF.running_median(np.zeros(0), 11).size == 0
+
+
+def test_smoothed_log_f0_has_fewer_octave_errors_in_noise():
+    """A 120 Hz harmonic voice at 3 dB SNR in white noise: the pitch column of the features (log2(F0/100)
+    times pitch_scale) lands within 10 % of 120 Hz on 58 % of the kept frames without smoothing and on
+    90 % with the running median of 11 frames (seeds 3-8 of this noise: 53-58 % and 71-92 %); the frame
+    errors are isolated octave / noise jumps."""
+    rng = np.random.default_rng(3)
+    t = np.arange(3 * FS) / FS
+    x = sum(np.sin(2 * np.pi * k * 120.0 * t + k) / k for k in range(1, 12)) * (1 + 0.4 * np.sin(2 * np.pi * 2.5 * t))
+    x = x + rng.normal(0.0, np.sqrt(np.mean(x ** 2) / 10 ** 0.3), x.size)
+
+    def good_fraction(width):
+        cfg = SF.FeatureConfig(pitch_smooth_frames=width)
+        f0 = 100.0 * 2.0 ** (SF.features(x, FS, cfg)[:, -2] / cfg.pitch_scale)
+        return np.mean(np.abs(f0 / 120.0 - 1.0) < 0.1)
+
+    raw, smooth = good_fraction(1), good_fraction(11)
+    assert raw < 0.8 and smooth > raw + 0.15, (raw, smooth)
