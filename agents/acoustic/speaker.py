@@ -104,17 +104,30 @@ class ModelConfig(BaseModel):
     text_independent_min_speakers: int = Field(
         6, ge=2, description="calibrate with text-independent impostor trials (other speakers' fold models) "
         "from this many enrolled speakers on; below, with the other speakers' full models (they heard the "
-        "held-out sentence: impostor scores too high, a conservative threshold) and one threshold for every "
-        "SNR. A few enrolled voices that differ clearly stand in badly for unknown ones: with 3 the "
-        "text-independent threshold accepted two unenrolled voices (tests/robot/test_voice.py), with 8 the "
-        "SNR-dependent one rejects 94-96 % of them at 0-3 % enrolled rejected (bench_speaker.py, 10 dB, seven "
-        "voice sets and draws); 6 lies between, not measured")
+        "held-out sentence: impostor scores too high, a conservative threshold) and one equal-error threshold "
+        "for every SNR; from it on, SNR-dependent thresholds at false_reject_target. A few enrolled voices that "
+        "differ clearly stand in badly for unknown ones: with 3 the text-independent threshold accepted two "
+        "unenrolled voices (tests/robot/test_voice.py); with 8 the thresholds at false_reject_target reject "
+        "92-99 % of them at 0.5-4.2 % enrolled rejected (bench_speaker.py, 10 dB, the default set and "
+        "held-out seeds 1-9); 6 lies between, not measured")
     trim_fraction: float = Field(
-        0.2, ge=0.0, lt=1.0, description="the best speaker is the one whose per-frame log-likelihood ratio "
+        0.3, ge=0.0, lt=1.0, description="the best speaker is the one whose per-frame log-likelihood ratio "
         "(speaker vs background), averaged without this fraction of its lowest frames (where another sound "
         "masks the voice), is highest; 0: the plain average. The known/unknown decision uses the plain "
         "average. 0.2: closed set with an interfering talker on the held-out draws of bench_speaker.py, "
-        "seed 3 at 0 dB 96.9 -> 99.0 %, seed 2 at 5 dB 96.9 -> 99.0 %, seeds 1 and 4 99-100 % either way")
+        "seed 3 at 0 dB 96.9 -> 99.0 %, seed 2 at 5 dB 96.9 -> 99.0 %, seeds 1 and 4 99-100 % either way. "
+        "0.3 with the smoothed pitch (FeatureConfig.pitch_smooth_frames): seed 3 at 0 dB 97.9 -> 99.0 % (peggy "
+        "taken for judy), seeds 1, 2, 4, 6, 7 and 8 the same as with 0.2 at 0 and 5 dB")
+    false_reject_target: float = Field(
+        0.05, gt=0.0, lt=0.5, description="operating point of the known/unknown decision from "
+        "text_independent_min_speakers enrolled speakers on: the fraction of the calibration's genuine trials "
+        "(held-out enrollment acquisitions) that the threshold rejects, pooled over the noisy copies after "
+        "each copy's median genuine score is subtracted (calibrate). 0.05 rejected 0.5-4.2 % of the enrolled "
+        "voices and 92-96 % of the unknown ones at 10 dB on held-out seeds 1, 2, 4, 6 and 7 of "
+        "bench_speaker.py (replayed scores), where the equal-error point of the enrolled voices' impostor "
+        "trials rejected 86-96 % and 0-3 %: those impostors are other enrolled voices, whose scores say little "
+        "about a stranger who resembles one of them, while the genuine trials' scores match the test "
+        "utterances' (median 3.4-4.1 against 3.4-4.1 nats/frame at 10 dB)")
     seed: int = Field(0, description="random seed for training and augmentation")
 
 
@@ -529,13 +542,17 @@ def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: 
     speakers' full ``models`` instead (conservative, see ModelConfig). With one speaker there is no
     background: genuine scores are plain log-likelihoods, no impostors.
 
-    Thresholds (:func:`choose_threshold`): one over all trials, and one per copy (the clean acquisition
-    and each noisy copy of ``cfg.augment_snr_db``), at the copy's median SNR estimate
-    (``Utterance.snr_db``): the scores of genuine and impostor trials both rise with the noise (all
+    Thresholds from ``cfg.text_independent_min_speakers`` speakers on: one per copy (the clean acquisition
+    and each noisy copy of ``cfg.augment_snr_db``) at the copy's median SNR estimate (``Utterance.snr_db``),
+    at the target false-reject rate ``cfg.false_reject_target`` of the genuine trials
+    (:func:`copy_thresholds`): the scores of genuine and impostor trials both rise with the noise (all
     models share the noisy copies), so the threshold of a clean utterance is too high for a noisy one
-    and the other way round (:func:`threshold_at`). Below ``cfg.text_independent_min_speakers`` the
-    pooled threshold only: a few clearly different voices are separable in each copy, and a quarter of
-    the gap above their best impostor (:func:`choose_threshold`) let two unenrolled voices through in
+    and the other way round (:func:`threshold_at`); and, for an utterance without an SNR estimate, the
+    same quantile of all genuine trials. The impostor trials give the equal error rate that
+    ``dps speaker list`` reports; they no longer place the threshold (see ModelConfig.false_reject_target).
+    Below ``cfg.text_independent_min_speakers`` one threshold over all copies, :func:`choose_threshold`:
+    a few clearly different voices are separable in each copy, and a quarter of the gap above their best
+    impostor (per copy) let two unenrolled voices through in
     tests/speaker/test_speaker_id.py (3 speakers, clean copy: -9.6 nats/frame against a pooled 0.3,
     raised by the impostor trials of the noisiest copy). With one speaker the per-copy rule (half a
     nat/frame under the copy's lowest genuine trial) also rejected a held-out sentence of the speaker.
@@ -565,15 +582,37 @@ def calibrate(db_utts: dict[str, list[Utterance]], folds: dict[str, list], cfg: 
         if progress is not None:
             progress(f + 1, F, "calibration folds")
     g, i = np.array(genuine), np.array(impostor)
-    thr = choose_threshold(g, i) if g.size else float("-inf")
+    if not g.size:
+        thr = float("-inf")
+    elif text_independent:
+        thr = float(np.quantile(g, cfg.false_reject_target))
+    else:
+        thr = choose_threshold(g, i)
     snrs, thrs = [], []
     n_copies = {len(u.copies) for n in names for u in db_utts[n]}
     if text_independent and len(n_copies) == 1 and all(len(u.snr_db) == len(u.copies) for n in names for u in db_utts[n]):
         copy = np.array([c for _, _, c in trials])
-        for j in range(n_copies.pop()):
-            snrs.append(float(np.median([u.snr_db[j] for n in names for u in db_utts[n]])))
-            thrs.append(choose_threshold(g[copy == j], i[copy == j]))
+        J = n_copies.pop()
+        snrs = [float(np.median([u.snr_db[j] for n in names for u in db_utts[n]])) for j in range(J)]
+        thrs = copy_thresholds(g, copy, J, cfg.false_reject_target)
     return Calibration(g, i, trials, thr, snrs, thrs, ubm, fold_ubms)
+
+
+def copy_thresholds(genuine: np.ndarray, copy: np.ndarray, n_copies: int, false_reject_target: float) -> list[float]:
+    """Per-copy thresholds at a target false-reject rate: ``t_j = m_j + q``.
+
+    ``m_j``: median genuine score of copy ``j``; ``q``: the ``false_reject_target`` quantile of the genuine
+    scores minus their copy's median, pooled over the copies (all genuine trials estimate one tail, instead
+    of a few per copy: 80 genuine trials per copy in bench_speaker.py, whose 5 % quantile alone moved the
+    threshold by about 0.5 nat/frame from copy to copy). The open-set rule of 002 sec. 4.3 (reject below a
+    likelihood threshold) with the operating point set by the enrolled speakers' own held-out trials.
+    """
+    g = np.asarray(genuine, dtype=float)
+    m = np.array([np.median(g[copy == j]) if np.any(copy == j) else np.nan for j in range(n_copies)])
+    if np.isnan(m).any():
+        raise ValueError("copy_thresholds: a copy has no genuine trial")
+    q = float(np.quantile(g - m[copy], false_reject_target))
+    return [float(v + q) for v in m]
 
 
 # ------------------------------------------------------------------------------- streaming

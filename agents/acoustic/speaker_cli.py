@@ -94,6 +94,11 @@ def cmd_list(args) -> int:
     cal = db.meta.get("calibration", {})
     by_snr = ", ".join(f"{t:.3f} at {x:.1f} dB" for x, t in zip(cal.get("copy_snr_db", []), cal.get("copy_thresholds", [])))
     print(f"{db.root}: threshold {db.threshold:.3f}" + (f" (by SNR estimate: {by_snr})" if by_snr else ""))
+    if cal.get("eer") is not None:
+        rule = (f"threshold at {100 * db.model_cfg.false_reject_target:g} % of the genuine trials rejected"
+                if cal.get("rule") == "false_reject_target" else "threshold at the equal-error point")
+        print(f"  calibration: equal error rate {100 * cal['eer']:.1f} % over {len(cal.get('genuine', []))} genuine "
+              f"and {len(cal.get('impostor', []))} impostor trials; {rule}")
     for n in db.names():
         m = db.meta["speakers"][n]
         print(f"  {n:<20s} {m['n_utterances']} utterances  {m['n_frames']:6d} frames  enrolled {m['enrolled_utc']}")

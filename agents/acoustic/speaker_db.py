@@ -33,9 +33,10 @@ from agents.acoustic import speaker as spk
 from agents.acoustic.speaker_features import FeatureConfig, features, snr_estimate_db
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 5   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
+DB_VERSION = 6   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
                  # (text-independent impostor trials), 32 mixtures; 4: folds over whole acquisitions;
-                 # 5: identification by the fold systems, SNR-dependent threshold (copy SNR estimates)
+                 # 5: identification by the fold systems, SNR-dependent threshold (copy SNR estimates);
+                 # 6: median-smoothed pitch track, threshold at a target false-reject rate
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 BACKGROUND = "_background"
 
@@ -296,14 +297,20 @@ class SpeakerDB:
                 "trials": [[f, n, k] for f, n, k in c.trials],     # fold, speaker, copy of each trial
                 "copy_snr_db": [round(v, 2) for v in c.copy_snr_db],
                 "copy_thresholds": [round(v, 4) for v in c.copy_thresholds],
+                "rule": ("false_reject_target" if len(names) >= cfg.text_independent_min_speakers
+                         else "equal_error"),
                 "method": "cross-validation over acquisitions (fold a: acquisition a of every speaker held "
                           "out, each half a trial; genuine trials scored by the fold speaker model, impostor "
                           "trials by the other speakers' " + ("fold models (text-independent)" if len(names) >=
                           cfg.text_independent_min_speakers else "full models (text-dependent, conservative)")
                           + " against the fold background; an impostor trial's rival is the one with the best "
                           f"mean frame llr without its lowest {cfg.trim_fraction:g} of the frames; identification "
-                          "averages the scores of the fold systems; threshold: equal-error point of each copy, "
-                          "interpolated at the utterance's SNR estimate)",
+                          "averages the scores of the fold systems; threshold: " + (
+                              f"the {cfg.false_reject_target:g} quantile of the genuine trials, each copy's "
+                              "median genuine score plus the quantile of the pooled genuine scores minus "
+                              "their copy's median, interpolated at the utterance's SNR estimate)"
+                              if len(names) >= cfg.text_independent_min_speakers else
+                              "equal-error point of all trials)"),
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}

@@ -40,13 +40,13 @@ class FeatureConfig(BaseModel):
     pitch_scale: float = Field(0.5, gt=0, description="weight of log2-F0 (with the 1e-3 variance floor "
                                "of the models, sets the pitch resolution: 0.5 -> ~0.8 semitone)")
     pitch_smooth_frames: int = Field(
-        1, ge=1, le=101, description="running median of log-F0 over this many voiced frames (odd; 1 = none): "
-        "removes isolated octave errors. Off by default: 11 took the closed set of bench_speaker.py at 0 dB "
-        "on the MVDR output (full models, held-out seeds 2 and 6) from 99.0 / 96.9 % to 100 / 100 % (all of the "
-        "misses were oscar and laura, 97 and 114 Hz), but with the sharper pitch the enrolled voices' impostor "
-        "trials no longer stand for a stranger with an enrolled voice's pitch (bob, quentin ~ oscar): unknown "
-        "voices rejected at 10 dB fell from 93.9 to 86.4 / 87.1 % on seeds 6 / 2 (94.7 % on seed 4), and to "
-        "90.2 / 88.6 % with pitch_scale 0.35")
+        11, ge=1, le=101, description="running median of log-F0 over this many voiced frames (odd; 1 = none): "
+        "removes isolated octave errors. 11 took the closed set of bench_speaker.py at 0 dB on the MVDR output "
+        "(full models, held-out seeds 2 and 6) from 99.0 / 96.9 % to 100 / 100 % (all of the misses were oscar "
+        "and laura, 97 and 114 Hz). With the sharper pitch the enrolled voices' impostor trials stand even "
+        "less for a stranger with an enrolled voice's pitch (bob, quentin ~ oscar): at their equal-error "
+        "point unknown voices rejected at 10 dB fell from 93.9 to 86.4 / 87.1 % on seeds 6 / 2; the threshold "
+        "now comes from the genuine trials (ModelConfig.false_reject_target)")
     cmn: bool = Field(False, description="subtract the per-utterance mean of each coefficient (channel "
                      "normalisation; off by default: the mean cepstrum carries speaker information)")
     cmvn_var: bool = Field(False, description="also normalise the variance of each coefficient")

@@ -31,14 +31,16 @@ The run has two phases. Rendering (room, noise, MVDR) draws every random number:
 acquisitions, then each test trial in a fixed order; it does not depend on the speaker models. Scoring
 enrolls a database from the rendered acquisitions and identifies every trial. --audio-cache DIR keeps
 the rendered audio (about 0.5 GB per set and seed) so that a second run with other settings
-(--set n_mix=16, --set pitch_smooth_frames=11: any ModelConfig or FeatureConfig field, for the new database)
+(--set n_mix=16, --set false_reject_target=0.03: any ModelConfig or FeatureConfig field, for the new database)
 skips the 20 minutes of rendering and gives the same trials. The real-time factor adds the MVDR CPU
 time measured while rendering to the identification time measured while scoring.
 
 --held-out: enrolls the other voices, with other positions and noise (--seed). The model and feature
 settings were chosen on the default voices and draws, then on held-out seeds 1-3 (the calibration and
 the ranking of session 7) and 1-4 (the fold-system scores and the SNR-dependent threshold of session
-8); seed 5 and up have not taken part in any choice.
+8). Session 10's median-smoothed pitch (chosen on seeds 2 and 6) and threshold at a target false-reject
+rate (chosen on replayed scores of seeds 1, 2, 4, 6 and 7) were then checked on seeds 3 and 5, the
+default set, and seed 8, which no choice had seen; seed 9 and up are unseen.
 
 Floors (issue 6): >= 98 % closed-set accuracy at 0 dB on the MVDR output; MVDR clearly better than a
 single microphone at 0 dB with an interferer; unknown rejected >= 90 % with <= 5 % enrolled rejected.

@@ -44,13 +44,34 @@ def test_separated_voices_calibrate_between_genuine_and_impostor_trials():
         g, i, thr = c.genuine, c.impostor, c.threshold
         assert g.size == i.size == len(c.trials) == n_speakers * 10    # 5 folds x 2 halves x speakers x 1 copy
         assert c.background is not None and len(c.fold_backgrounds) == 5
-        assert np.max(i) < thr < np.min(g), (min_speakers, np.max(i), thr, np.min(g))
+        if n_speakers >= min_speakers:     # the target false-reject rate of the genuine trials
+            assert thr == pytest.approx(np.quantile(g, cfg.false_reject_target))
+            assert np.max(i) < thr and 0.0 < np.mean(g < thr) <= cfg.false_reject_target, (np.max(i), thr)
+        else:                              # equal-error point: here a quarter of the gap above the impostors
+            assert np.max(i) < thr < np.min(g), (min_speakers, np.max(i), thr, np.min(g))
         assert c.copy_snr_db == c.copy_thresholds == []        # no SNR estimates: one threshold for all
+
+
+def test_copy_thresholds_pool_the_genuine_tail_over_the_copies():
+    """Genuine scores N(m_j, 1) in three copies of 2000 trials: each threshold is m_j + the 5 % point of
+    N(0, 1), -1.645, within 0.1 (pooled tail); a copy without trials is an error, not a silent NaN."""
+    rng = np.random.default_rng(11)
+    offsets = np.array([-2.0, 0.5, 1.5])
+    copy = np.repeat(np.arange(3), 2000)
+    g = offsets[copy] + rng.standard_normal(copy.size)
+    t = spk.copy_thresholds(g, copy, 3, 0.05)
+    assert np.allclose(t, offsets - 1.645, atol=0.1), t
+    assert abs(np.mean(g < np.array(t)[copy]) - 0.05) < 0.002      # the pooled quantile: 5 % of all trials
+    t10 = spk.copy_thresholds(g, copy, 3, 0.10)
+    assert np.all(np.array(t10) > np.array(t))                      # a higher target, a higher threshold
+    with pytest.raises(ValueError, match="no genuine trial"):
+        spk.copy_thresholds(g, copy, 4, 0.05)
 
 
 def test_each_copy_gets_its_threshold_at_its_median_snr():
     """Two copies per acquisition, the second noisier (voices pulled toward the origin and spread): each
-    copy's threshold lies between its own genuine and impostor trials, at the median SNR of the copy."""
+    copy's threshold sits at the target false-reject rate of the genuine trials, above its own impostor
+    trials, at the median SNR of the copy."""
     rng = np.random.default_rng(5)
     db = {}
     for s in range(6):
@@ -63,8 +84,11 @@ def test_each_copy_gets_its_threshold_at_its_median_snr():
     c = spk.calibrate(db, folds, cfg)
     assert c.copy_snr_db == [32.0, 10.0]
     copy = np.array([k for _, _, k in c.trials])
+    assert c.copy_thresholds == pytest.approx(spk.copy_thresholds(c.genuine, copy, 2, cfg.false_reject_target))
     for j in (0, 1):
-        assert np.max(c.impostor[copy == j]) < c.copy_thresholds[j] < np.min(c.genuine[copy == j])
+        assert np.max(c.impostor[copy == j]) < c.copy_thresholds[j] < np.median(c.genuine[copy == j])
+    below = np.mean(c.genuine < np.array(c.copy_thresholds)[copy])
+    assert 0.0 < below <= cfg.false_reject_target, below
     table = {"threshold": c.threshold, "copy_snr_db": c.copy_snr_db, "copy_thresholds": c.copy_thresholds}
     assert spk.threshold_at(table, 32.0) == pytest.approx(c.copy_thresholds[0])
     assert spk.threshold_at(table, 50.0) == pytest.approx(c.copy_thresholds[0])       # held beyond the ends

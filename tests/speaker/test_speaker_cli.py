@@ -32,6 +32,8 @@ def test_identify_list_remove(db_copy, tmp_path, capsys):
     assert run(["speaker", "list", "--db", db]) == 0
     out = capsys.readouterr().out
     assert all(v.name in out for v in ENROLLED) and "5 utterances" in out
+    # three speakers (< text_independent_min_speakers): the calibration's EER and its equal-error threshold
+    assert "calibration: equal error rate" in out and "threshold at the equal-error point" in out, out
     assert run(["speaker", "remove", "bob", "--db", db]) == 0
     assert run(["speaker", "list", "--db", db]) == 0
     assert "bob" not in capsys.readouterr().out.replace("removed bob", "")
