@@ -73,6 +73,7 @@ class Keys:
         self.tracks = f"{self.root}/tracks"
         self.events = f"{self.root}/events"
         self.truth = f"{self.root}/truth"
+        self.sim_start = f"{self.root}/sim/start"
         self.measurements_all = f"{self.root}/meas/*"
         self.status_all = f"{self.root}/status/*"
         self.alive_all = f"{self.root}/alive/*"

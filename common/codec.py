@@ -166,6 +166,16 @@ def _rates(v: Any, f: str) -> dict[str, float]:
     return {k: _float(x, f"{f}.{k}") for k, x in d.items()}
 
 
+def _one_of(values: tuple[str, ...]) -> Conv:
+    def conv(v: Any, f: str) -> str:
+        s = _str(v, f)
+        if s not in values:
+            raise MessageError("bad_value", f, f"'{s}' not in {values}")
+        return s
+
+    return conv
+
+
 def _list(conv: Conv, max_len: int = 100_000) -> Conv:
     def c(v: Any, f: str) -> list[Any]:
         if not isinstance(v, list):
@@ -328,6 +338,24 @@ def _spec(cls: type, limits: Limits, json_mode: bool) -> dict[str, tuple[Conv, b
             "counters": (_counts, False),
             "rejected": (_counts, False),
             "extra": (D, False),
+            "state": (_one_of(m.AGENT_STATES), False),
+            "reason": (S, False),
+        }
+    if cls is m.ScenarioStart:
+
+        def speed(x: Any, p: str) -> float:
+            v = F(x, p)
+            if not 0.0 < v <= 100.0:
+                raise MessageError("bad_value", p, f"{v} not in (0, 100]")
+            return v
+
+        return {
+            "t": (F, True),
+            "scenario": (S, True),
+            "seed": (I, True),
+            "t0_unix": (F, True),
+            "speed": (speed, False),
+            "source": (S, False),
         }
     if cls is m.Event:
         return {

@@ -31,6 +31,19 @@ DETECTION_DIMS: dict[str, int] = {
 TRACK_STATUSES = ("tentative", "confirmed", "coasting", "deleted")
 ROBOT_ACTIONS = ("goto_track", "goto_point", "patrol", "stop", "estop", "home", "nudge", "verify_voice")
 REPLY_STATES = ("accepted", "refused", "running", "done", "failed")
+#: Lifecycle of a process, in its AgentStatus: starting (heavy start-up work, not yet measuring), ready
+#: (working at its rate), degraded (working, but behind, dropping or missing a part; ``reason`` says what),
+#: failed (cannot work; ``reason`` says why; the process may exit right after).
+AGENT_STATES = ("starting", "ready", "degraded", "failed")
+#: Coverage kinds an agent declares (Measurement ``attrs["coverage"]``, AgentStatus ``extra["coverage"]``):
+#: whether a target at a given place *could* have been detected by that sensor, so that the fusion server
+#: counts a miss only from a sensor that could have seen the target.
+#:   {"kind": "sector", "range_m": R, "fov_rad": F}  - within R of the sensor pose and |bearing - heading| <= F/2
+#:                                                    (F = 2 pi: a disc; an omnidirectional camera)
+#:   {"kind": "audible"}                             - detects only targets that make a sound: its silence is
+#:                                                    never a miss (acoustic arrays)
+#: No coverage: the sensor is assumed to see the whole site.
+COVERAGE_KINDS = ("sector", "audible")
 
 
 @dataclass
@@ -107,6 +120,8 @@ class AgentStatus:
     counters: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
     extra: dict[str, Any] = field(default_factory=dict)
+    state: str = "ready"  # one of AGENT_STATES
+    reason: str = ""  # why the state is not "ready", in words a guard understands
 
 
 @dataclass
@@ -197,9 +212,26 @@ class AudioChunk:
     attrs: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class ScenarioStart:
+    """Simulator only: the scenario clock of a run (scenario second ``t_s`` is UNIX ``t0_unix + t_s / speed``).
+
+    Published by ``dps sim`` once every simulated agent it started is ready, and repeated every second, so
+    that simulated agents whose config leaves ``t0_unix`` unset start rendering at the same instant."""
+
+    TYPE: ClassVar[str] = "ScenarioStart"
+    t: float  # publication time, UNIX s
+    scenario: str
+    seed: int
+    t0_unix: float
+    speed: float = 1.0
+    source: str = ""
+
+
 #: Top-level message types by wire name.
 MESSAGE_TYPES: dict[str, type] = {
     cls.TYPE: cls
-    for cls in (Measurement, Track, AgentStatus, Event, RobotCommand, RobotReply, GroundTruth, Image, AudioChunk)
+    for cls in (Measurement, Track, AgentStatus, Event, RobotCommand, RobotReply, GroundTruth, Image, AudioChunk,
+                ScenarioStart)
 }
 

@@ -11,7 +11,9 @@
         return 0
 
 A :class:`Node` opens the Zenoh session, declares the process's liveliness token (others see it join and
-leave), starts the NTP clock, publishes an :class:`~common.messages.AgentStatus` every ``status_period_s``,
+leave), starts the NTP clock, publishes an :class:`~common.messages.AgentStatus` every ``status_period_s``
+(and at once when :meth:`Node.set_state` changes the lifecycle state: ``starting`` until the agent calls
+``set_state("ready")``),
 turns SIGINT/SIGTERM into ``stop_event``, and decodes every subscribed payload through the validating codec:
 a bad payload is counted by reason, logged once per reason per interval, and never reaches the callback
 nor stops the subscriber.
@@ -20,10 +22,11 @@ nor stops the subscriber.
 from __future__ import annotations
 
 import logging
+import math
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
@@ -33,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from common import codec
 from common.bus import BusConfig, Keys, check_name, open_session
 from common.clock import ClockConfig, NtpClock
-from common.messages import AgentStatus
+from common.messages import AGENT_STATES, AgentStatus
 
 log = logging.getLogger("dps")
 
@@ -47,7 +50,9 @@ class NodeConfig(BaseModel):
     site: str = Field("default", description="site namespace: every key is dps/<site>/...")
     bus: BusConfig = Field(default_factory=BusConfig)
     clock: ClockConfig = Field(default_factory=ClockConfig)
-    status_period_s: float = Field(1.0, gt=0.01, le=3600, description="period of the status message")
+    status_period_s: float = Field(
+        0.5, gt=0.01, le=3600,
+        description="period of the status message, s (the monitor shows a process offline after 2 s without one)")
     max_time_skew_s: float = Field(120.0, gt=0, description="refuse messages whose t is farther than this from now")
     max_payload_bytes: int = Field(4 * 1024 * 1024, gt=0, description="refuse larger payloads before decoding")
     log_interval_s: float = Field(10.0, gt=0, description="a rejection reason is logged at most once per interval")
@@ -96,6 +101,32 @@ class RateMeter:
             return dict(self._rates)
 
 
+class LatencyMeter:
+    """Capture-to-publication latencies of the last ``window_s`` seconds, as p50/p95 in milliseconds."""
+
+    def __init__(self, window_s: float = 10.0, max_samples: int = 2000) -> None:
+        self.window_s = window_s
+        self._lock = threading.Lock()
+        self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)  # (monotonic s, latency s)
+
+    def observe(self, latency_s: float) -> None:
+        if math.isfinite(latency_s):
+            with self._lock:
+                self._samples.append((time.monotonic(), float(latency_s)))
+
+    def summary(self) -> dict[str, float] | None:
+        """``{"p50": ms, "p95": ms, "max": ms, "n": count}`` over the window, or None without samples."""
+        horizon = time.monotonic() - self.window_s
+        with self._lock:
+            while self._samples and self._samples[0][0] < horizon:
+                self._samples.popleft()
+            vals = sorted(v for _, v in self._samples)
+        if not vals:
+            return None
+        q = lambda f: vals[min(len(vals) - 1, int(f * len(vals)))] * 1e3  # noqa: E731 (nearest rank)
+        return {"p50": q(0.50), "p95": q(0.95), "max": vals[-1] * 1e3, "n": len(vals)}
+
+
 class Node:
     """A running DPS process on the bus (see the module docstring for the skeleton)."""
 
@@ -116,6 +147,9 @@ class Node:
         self.counters: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.status_extra: Callable[[], dict[str, Any]] | None = None
+        self.latency = LatencyMeter()  # capture -> publication of this agent's measurements
+        self.state = "starting"
+        self.reason = "starting up"
         self._install_signals = install_signals
         self._log_once = _OncePerInterval(cfg.log_interval_s)
         self._lock = threading.Lock()
@@ -133,6 +167,7 @@ class Node:
         if self._install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, lambda *_: self.stop_event.set())
+        self._publish_status()  # others see "starting" at once
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
         self._status_thread.start()
         log.info("%s '%s' on site '%s' joined the bus (%s)", self.role, self.cfg.agent_id, self.cfg.site, self.cfg.bus.mode)
@@ -155,6 +190,20 @@ class Node:
         if self.session is not None:
             self.session.close()
         log.info("%s '%s' left the bus", self.role, self.cfg.agent_id)
+
+    def set_state(self, state: str, reason: str = "") -> None:
+        """Set the lifecycle state (``starting``/``ready``/``degraded``/``failed``, with a reason in words);
+        a change is logged and published at once."""
+        if state not in AGENT_STATES:
+            raise ValueError(f"state '{state}' not in {AGENT_STATES}")
+        with self._lock:
+            changed = (state, reason) != (self.state, self.reason)
+            self.state, self.reason = state, reason
+        if changed:
+            level = logging.WARNING if state in ("degraded", "failed") else logging.INFO
+            log.log(level, "%s '%s' is %s%s", self.role, self.cfg.agent_id, state, f": {reason}" if reason else "")
+            if self.session is not None:
+                self._publish_status()
 
     def wait(self, timeout_s: float | None = None) -> bool:
         """Block until stopped (or ``timeout_s``); True when stopping."""
@@ -233,7 +282,10 @@ class Node:
         """The status message this process publishes."""
         with self._lock:
             counters, rejected = dict(self.counters), dict(self.rejected)
-        extra = self.status_extra() if self.status_extra is not None else {}
+        extra = dict(self.status_extra()) if self.status_extra is not None else {}
+        lat = self.latency.summary()
+        if lat is not None:
+            extra.setdefault("capture_latency_ms", lat)
         return AgentStatus(
             agent=self.cfg.agent_id,
             role=self.role,
@@ -243,12 +295,16 @@ class Node:
             counters=counters,
             rejected=rejected,
             extra=extra,
+            state=self.state,
+            reason=self.reason,
         )
 
+    def _publish_status(self) -> None:
+        try:
+            self.publish(self.keys.status(self.cfg.agent_id), self.status())
+        except Exception as e:  # never let status reporting kill the process
+            self._log_once("status_error", "status publication failed: %r", e)
+
     def _status_loop(self) -> None:
-        key = self.keys.status(self.cfg.agent_id)
         while not self.stop_event.wait(self.cfg.status_period_s):
-            try:
-                self.publish(key, self.status())
-            except Exception as e:  # never let status reporting kill the process
-                self._log_once("status_error", "status publication failed: %r", e)
+            self._publish_status()

@@ -7,14 +7,17 @@ A simulated agent renders its own raw sensor stream in-process from the same det
       type: sim
       scenario: one_intruder
       seed: 0
-      t0_unix: 1765530000.0   # scenario start, UNIX s (None = the agent's start time)
+      t0_unix: 1765530000.0   # scenario start, UNIX s (None = the agent's start time, or see await_start)
+      await_start: false      # true: t0_unix comes from the simulator's ScenarioStart on dps/<site>/sim/start
       speed: 1.0              # scenario seconds per wall-clock second
       sensor: cam1            # id of the sensor placement in the scenario
 """
 
 from __future__ import annotations
 
+import math
 import time
+from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -31,6 +34,9 @@ class SimSourceConfig(BaseModel):
     t0_unix: float | None = Field(None, description="scenario start, UNIX s; None = now when the source starts")
     speed: float = Field(1.0, gt=0.0, le=100.0, description="scenario seconds per wall-clock second")
     sensor: str = Field(min_length=1, description="id of the sensor placement in the scenario")
+    await_start: bool = Field(
+        False, description="take t0_unix from the simulator's ScenarioStart message (sent once every agent is "
+                           "ready) instead of t0_unix; the agent reports ready, then waits for it")
 
 
 class ScenarioClock:
@@ -43,6 +49,16 @@ class ScenarioClock:
     def __init__(self, cfg: SimSourceConfig, now_unix: float | None = None):
         self.speed = cfg.speed
         self.t0_unix = cfg.t0_unix if cfg.t0_unix is not None else (time.time() if now_unix is None else now_unix)
+        if cfg.await_start and cfg.t0_unix is None:
+            self.t0_unix = math.inf  # scenario time stays -inf until start(); sources wait for it
+
+    @property
+    def started(self) -> bool:
+        return math.isfinite(self.t0_unix)
+
+    def start(self, t0_unix: float) -> None:
+        """Fix the scenario start (from :class:`StartSignal`) of a clock created with ``await_start``."""
+        self.t0_unix = float(t0_unix)
 
     def scenario_time(self, now_unix: float) -> float:
         """Scenario seconds at wall-clock ``now_unix`` (negative before the start)."""
@@ -51,6 +67,54 @@ class ScenarioClock:
     def unix_at(self, t_s: float) -> float:
         """Wall-clock UNIX time at which scenario time ``t_s`` happens."""
         return self.t0_unix + t_s / self.speed
+
+
+class StartSignal:
+    """The scenario start of a simulated agent: ``t0_unix`` of its config, or, with ``await_start``, the
+    ``t0_unix`` of the first :class:`~common.messages.ScenarioStart` for its scenario on the bus::
+
+        start = StartSignal(cfg.source)
+        node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
+        src = open_source(cfg.source, ...)          # heavy start-up work first
+        node.set_state("ready", start.waiting_reason())
+        t0 = start.wait(node.stop_event)            # None when stopped first
+        src.clock.start(t0)
+
+    Later ScenarioStart messages (the simulator repeats it every second) do not move a start already taken.
+    """
+
+    def __init__(self, cfg: SimSourceConfig):
+        import threading
+
+        self.scenario = cfg.scenario
+        self._event = threading.Event()
+        self.t0_unix: float | None = None
+        if not cfg.await_start:
+            self.t0_unix = cfg.t0_unix if cfg.t0_unix is not None else time.time()
+            self._event.set()
+
+    def on_start(self, msg) -> None:
+        if self._event.is_set():
+            return
+        names = {self.scenario, Path(self.scenario).stem}
+        if msg.scenario in names or Path(msg.scenario).stem in names:
+            self.t0_unix = float(msg.t0_unix)
+            self._event.set()
+
+    @property
+    def known(self) -> bool:
+        return self._event.is_set()
+
+    def waiting_reason(self) -> str:
+        return "" if self.known else "waiting for the scenario to start"
+
+    def wait(self, stop_event, timeout_s: float | None = None) -> float | None:
+        """Block until the start is known (polling ``stop_event``); its t0_unix, or None if stopped first."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._event.wait(0.1):
+            if stop_event.is_set() or (deadline is not None and time.monotonic() > deadline):
+                return None
+        return self.t0_unix
 
 
 class LiveRobotPose:

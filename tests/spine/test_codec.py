@@ -31,7 +31,7 @@ def samples(rng: np.random.Generator) -> list:
                 attrs={"speaker": "alice", "speaker_score": -41.5}),
         m.AgentStatus(agent="mic0", role="acoustic", t=T, clock=m.ClockState(True, -0.25, 0.001, "127.0.0.1:123", T),
                       rates_hz={"pub:Measurement": 10.0}, counters={"frames": 100}, rejected={"not_spd": 2},
-                      extra={"latency_ms": {"p50": 1.5}}),
+                      extra={"latency_ms": {"p50": 1.5}}, state="degraded", reason="array1 is 4 s behind"),
         m.Event(t=T, kind="track_started", track_id=4, text="track 4 started", attrs={"x_m": 1.0}),
         m.RobotCommand(request_id="r-1", sender="operator", t=T, action="goto_track", args={"track_id": 4}),
         m.RobotReply(request_id="r-1", t=T, state="running", detail="on the way", progress=0.5, robot="robot"),
@@ -39,6 +39,7 @@ def samples(rng: np.random.Generator) -> list:
         m.Image(agent="robot", t=T, kind="closeup", jpeg=bytes(range(256)), width=16, height=16,
                 attrs={"match_score": 0.9}),
         m.AudioChunk(agent="mic0", t=T, track_id=4, rate_hz=16000, pcm=b"\x01\x00" * 64),
+        m.ScenarioStart(t=T, scenario="one_intruder", seed=3, t0_unix=T + 1.5, speed=2.0, source="sim"),
     ]
 
 
@@ -125,3 +126,19 @@ def test_limits_time_skew_size_and_expected_type():
         with pytest.raises(codec.MessageError) as e:
             codec.decode(junk, now=T)
         assert e.value.reason == "malformed"
+
+
+@pytest.mark.parametrize(
+    "index, mutate, field",
+    [
+        (2, lambda d: d.update(state="sleepy"), "state"),  # AgentStatus
+        (9, lambda d: d.update(speed=0.0), "speed"),  # ScenarioStart
+        (9, lambda d: d.update(speed=1e9), "speed"),
+    ],
+)
+def test_status_state_and_scenario_start_refuse_values_outside_their_set(index, mutate, field):
+    d = codec.to_dict(samples(np.random.default_rng(4))[index])
+    mutate(d)
+    with pytest.raises(codec.MessageError) as e:
+        codec.from_dict(d, now=T)
+    assert (e.value.reason, e.value.field) == ("bad_value", field), str(e.value)
