@@ -2,6 +2,16 @@
 
 One instance is owned by one thread (the service's owner thread, or the offline replay loop). Bad input
 never raises: it is counted in :attr:`Fuser.rejected` by reason and the rest keeps being processed.
+
+Two clocks. The tracker itself runs on the measurement clock (the newest measurement time): offline
+(``dps fusion replay``) that is the only clock, and tracks coast and die as measurements advance it. The
+live server also ages the tracks on its own clock (:meth:`Fuser.age`, called with the server's corrected
+UNIX time): a track without a measurement for ``coast_after_s + clock_grace_s`` is published ``coasting``,
+beyond ``delete_after_s + clock_grace_s`` (tentative: ``tentative_delete_after_s``, known entity:
+``entity_delete_after_s``) it is published ``deleted`` with a ``track_lost`` event and leaves
+:meth:`Fuser.live_ids`, even when no measurement at all arrives. Such a track may still be in the
+checkpointed tracker state (the window is never edited from outside, so re-runs stay exact); it stays
+hidden until a measurement newer than its last update updates it again.
 """
 
 from __future__ import annotations
@@ -14,6 +24,8 @@ import numpy as np
 
 from common.messages import Event, Measurement, Track
 from fusion_server import measurement_models as mm
+from fusion_server.motion import cv_F, cv_Q
+from fusion_server.coverage import BadCoverage, parse_coverage
 from fusion_server.oosm import DUPLICATE, TOO_LATE, ReorderingWindow
 from fusion_server.tracker import Scan, TrackerCore, TrackerState, TrackMeta
 from fusion_server.tracker_config import TrackerConfig
@@ -29,10 +41,12 @@ class IngestResult:
     deleted: list[Track] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
     reason: str = ""
+    kinds: list[str] = field(default_factory=list)  # class of each measurement, in input order
 
 
 def scan_from_measurement(meas: Measurement, rejected: Counter) -> Scan:
-    """Validate a Measurement into a :class:`Scan`; bad detections are dropped and counted by reason.
+    """Validate a Measurement into a :class:`Scan`; bad detections are dropped and counted by reason, a
+    malformed ``attrs["coverage"]`` is ignored (whole site) and counted as ``bad_coverage``.
     Raises :class:`measurement_models.Rejected` when the measurement itself is unusable."""
     if not isinstance(meas, Measurement):
         raise mm.Rejected("unexpected_type", "", type(meas).__name__)
@@ -47,16 +61,27 @@ def scan_from_measurement(meas: Measurement, rejected: Counter) -> Scan:
     if not isinstance(meas.detections, list):
         raise mm.Rejected("wrong_type", "detections")
     sensor, cov = mm.prepare_sensor(meas)
+    try:
+        cover = parse_coverage(meas.attrs, sensor)
+    except BadCoverage:
+        rejected["bad_coverage"] += 1  # ignored: the sensor is taken to see the whole site; measurement kept
+        cover = None
     groups = mm.prepare_detections(meas.detections, sensor, cov, rejected)
     plain = [g for g in groups if g.entity is None]
-    return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None])
+    return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None], cover)
 
 
 def track_message(
-    m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: str | None = None, copy: bool = True
+    m: TrackMeta, x: np.ndarray, P: np.ndarray, t: float, status: str | None = None, copy: bool = True,
+    now: float | None = None,
 ) -> Track:
-    """Build the Track message of one track row (``copy=False``: x, P are already the message's own)."""
+    """Build the Track message of one track row (``copy=False``: x, P are already the message's own).
+
+    ``attrs["age_s"]`` = ``now`` (default: the state time ``t``) minus the track's last update, s (>= 0; a
+    measurement stamped slightly ahead of the server clock gives 0)."""
+    age_s = (t if now is None else now) - m.t_last
     attrs: dict = {"n_updates": m.n_updates, "t_start": m.t_start, "t_last_update": m.t_last,
+                   "age_s": age_s if age_s > 0.0 else 0.0,
                    "kinds": sorted(m.kinds), "born": list(m.birth), "last_meas": list(m.last)}
     if m.colours is not None:
         attrs["colours"] = [[int(round(min(255.0, max(0.0, v)))) for v in c] for c in m.colours]
@@ -71,8 +96,9 @@ def track_message(
 class Fuser:
     """Owner of the tracker state. ``ingest(meas)`` per arrival; ``tracks()`` for the live picture."""
 
-    def __init__(self, cfg: TrackerConfig | None = None, max_future_s: float = 5.0):
+    def __init__(self, cfg: TrackerConfig | None = None, max_future_s: float = 5.0, clock_grace_s: float = 0.5):
         self.cfg = cfg or TrackerConfig()
+        self.clock_grace_s = float(clock_grace_s)  # :meth:`age`: allowance for capture -> arrival latency, s
         self.core = TrackerCore(self.cfg)
         self.window = ReorderingWindow(TrackerState(), self.core.step, self.cfg.window_s, self.cfg.checkpoint_period_s)
         self.max_future_s = max_future_s
@@ -81,6 +107,7 @@ class Fuser:
         self._emitted: dict[int, set[str]] = {}  # track id -> event kinds already published
         self._deleted_ids: dict[int, float] = {}  # track id -> time its deletion was published
         self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}  # last published state
+        self._aged_out: dict[int, float] = {}  # track id -> its t_last when deleted by the server clock
         self._n_ingest = 0
 
     @property
@@ -100,7 +127,9 @@ class Fuser:
         """Process measurements that arrived together (at most one rollback). The result merges them:
         ``status`` is the class of the last one (or "batch" for several)."""
         scans, last_status, reason = [], "rejected", ""
-        for meas in measurements:
+        per_meas = ["rejected"] * len(measurements)
+        index = []  # position in ``measurements`` of each scan
+        for i, meas in enumerate(measurements):
             try:
                 scan = scan_from_measurement(meas, self.rejected)
             except mm.Rejected as e:
@@ -116,11 +145,13 @@ class Fuser:
                 last_status, reason = "rejected", "time_out_of_range"
                 continue
             scans.append(scan)
+            index.append(i)
         if not scans:
-            return IngestResult(last_status, reason=reason)
+            return IngestResult(last_status, reason=reason, kinds=per_meas)
         live_before = {m.id for m in self.window.state.meta}
         kinds = self.window.push_many([((s.t, s.agent, s.seq), s) for s in scans])
-        for kind in kinds:
+        for i, kind in zip(index, kinds):
+            per_meas[i] = kind
             if kind in (TOO_LATE, DUPLICATE):
                 self.rejected[kind] += 1
             else:
@@ -131,30 +162,39 @@ class Fuser:
         else:
             last_status = "batch"
         if all(k in (TOO_LATE, DUPLICATE) for k in kinds):
-            return IngestResult(last_status, reason=reason)
+            return IngestResult(last_status, reason=reason, kinds=per_meas)
         st = self.window.state
-        res = IngestResult(last_status, reason=reason)
+        res = IngestResult(last_status, reason=reason, kinds=per_meas)
         for ev_kind, tid, t, text in st.log:
             done = self._emitted.setdefault(tid, set())
             if ev_kind not in done:
                 done.add(ev_kind)
                 res.events.append(Event(t=t, kind=ev_kind, track_id=tid, text=text, source="fusion"))
         live = {m.id: i for i, m in enumerate(st.meta)}
+        aged = self._aged_out
+        if aged:  # deleted by the server clock: back only when a newer measurement updated it
+            for tid in [i for i in live if i in aged]:
+                m = st.meta[live[tid]]
+                if m.t_last > aged[tid] and (now is None or now - m.t_last <= self._clock_limit_s(m)):
+                    del aged[tid]
+                    self._deleted_ids.pop(tid, None)
+                    self._emitted.get(tid, set()).discard("track_lost")  # a later loss is reported again
+                    st.changed.add(tid)
         for m, x, P, t in st.deleted:
             if m.id not in live and m.id not in self._deleted_ids:
                 self._deleted_ids[m.id] = t
-                res.deleted.append(track_message(m, x, P, t, status="deleted"))
+                res.deleted.append(track_message(m, x, P, t, status="deleted", now=now))
         deleted_ids = self._deleted_ids  # (iterate over the few live ids, never over this long dict)
         for tid in sorted(i for i in live_before if i not in live and i not in deleted_ids):  # vanished in a re-run
             self._deleted_ids[tid] = st.t
             if tid in self._last:
                 m, x, P, t = self._last[tid]
-                res.deleted.append(track_message(m, x, P, t, status="deleted"))
-        for tid in [i for i in live if i in deleted_ids]:  # a re-run revived a deleted track
+                res.deleted.append(track_message(m, x, P, t, status="deleted", now=now))
+        for tid in [i for i in live if i in deleted_ids and i not in aged]:  # a re-run revived a deleted track
             del self._deleted_ids[tid]
         for tr in res.deleted:
             self._last.pop(tr.id, None)
-        res.changed = sorted(i for i in st.changed if i in live)
+        res.changed = sorted(i for i in st.changed if i in live and i not in aged)
         if res.changed:
             rows = [live[tid] for tid in res.changed]
             Xc, Pc = st.X[rows], st.P[rows]  # one gather, then a small own copy per track (bounded memory)
@@ -165,33 +205,96 @@ class Fuser:
         if self._n_ingest % 256 == 0:  # bounded memory: forget what can no longer be re-run
             old = self.window.horizon_t() - self.cfg.window_s
             self.core.forget_births_before(old)
-            gone = [i for i, t in self._deleted_ids.items() if t < old]
+            if aged:  # forget clock deletions of tracks that left the state before the re-run horizon
+                for i in [i for i, t_last in aged.items() if t_last < old and i not in live]:
+                    del aged[i]
+            gone = [i for i, t in self._deleted_ids.items() if t < old and i not in aged]
             for i in gone:
                 del self._deleted_ids[i]
                 self._emitted.pop(i, None)
         return res
 
-    def live_ids(self) -> list[int]:
-        """Ids of the live tracks, in row order."""
-        return [m.id for m in self.window.state.meta]
+    # -- the server clock ------------------------------------------------------------------------------
+    def _clock_limit_s(self, m: TrackMeta) -> float:
+        """Time without update after which the server clock deletes this track, s (grace included)."""
+        cfg = self.cfg
+        if m.entity is not None:
+            limit = cfg.entity_delete_after_s
+        elif m.status == "tentative":
+            limit = cfg.tentative_delete_after_s
+        else:
+            limit = cfg.delete_after_s
+        return limit + self.clock_grace_s
 
-    def track_messages(self, ids: list[int] | None = None) -> list[Track]:
-        """Track messages of the live tracks (all, or those in ``ids``) at the tracker clock."""
+    def age(self, now: float) -> IngestResult:
+        """Age the tracks on the server clock ``now`` (UNIX s): every live track whose last update is older
+        than its deletion time + ``clock_grace_s`` is deleted from the published picture (a Track with
+        status ``deleted`` at ``now``, its state predicted to ``now`` with the CV model, and a
+        ``track_lost`` event for an established or entity track). Returns them in ``deleted``/``events``."""
+        res = IngestResult("aged")
+        if not math.isfinite(now):
+            return res
+        st = self.window.state
+        aged = self._aged_out
+        q = self.cfg.q_m2ps3
+        for row, m in enumerate(st.meta):
+            if m.id in aged:
+                continue
+            age_s = now - m.t_last
+            if age_s <= self._clock_limit_s(m):
+                continue
+            aged[m.id] = m.t_last
+            self._deleted_ids[m.id] = now
+            self._last.pop(m.id, None)
+            dt = now - st.t
+            x, P = st.X[row].copy(), st.P[row].copy()
+            if dt > 0:
+                F = cv_F(dt)
+                x, P = F @ x, F @ P @ F.T + cv_Q(dt, q)  # x = F x, P = F P F' + Q
+            res.deleted.append(track_message(m, x, P, now, status="deleted", copy=False, now=now))
+            if m.status != "tentative" or m.entity is not None:
+                done = self._emitted.setdefault(m.id, set())
+                if "track_lost" not in done:
+                    done.add("track_lost")
+                    res.events.append(Event(t=now, kind="track_lost", track_id=m.id, source="fusion",
+                                            text=f"track {m.id} lost: no measurement for {age_s:.1f} s"))
+        return res
+
+    def live_ids(self) -> list[int]:
+        """Ids of the live tracks, in row order (without those the server clock deleted)."""
+        aged = self._aged_out
+        return [m.id for m in self.window.state.meta if m.id not in aged]
+
+    def track_messages(self, ids: list[int] | None = None, now: float | None = None) -> list[Track]:
+        """Track messages of the live tracks (all, or those in ``ids``) at the tracker clock.
+
+        With ``now`` (the server clock, UNIX s): ``attrs["age_s"]`` is measured from ``now``, and an
+        established track without update for more than ``coast_after_s + clock_grace_s`` is ``coasting``
+        (the tracker itself only knows the measurement clock). Tracks deleted by :meth:`age` are left out."""
         st = self.window.state
         meta = st.meta
+        aged = self._aged_out
         if ids is None:
-            rows = list(range(len(meta)))
+            rows = [i for i, m in enumerate(meta) if m.id not in aged] if aged else list(range(len(meta)))
         else:
             want = set(ids)
-            rows = [i for i, m in enumerate(meta) if m.id in want]
+            rows = [i for i, m in enumerate(meta) if m.id in want and m.id not in aged]
         if not rows:
             return []
         X, P = st.X[rows], st.P[rows]  # copies: the messages own them
-        return [track_message(meta[i], X[k], P[k], st.t, copy=False) for k, i in enumerate(rows)]
+        if now is None:
+            return [track_message(meta[i], X[k], P[k], st.t, copy=False) for k, i in enumerate(rows)]
+        coast_s = self.cfg.coast_after_s + self.clock_grace_s
+        out = []
+        for k, i in enumerate(rows):
+            m = meta[i]
+            status = "coasting" if m.status == "confirmed" and now - m.t_last > coast_s else None
+            out.append(track_message(m, X[k], P[k], st.t, status=status, copy=False, now=now))
+        return out
 
     def counters(self) -> dict[str, int]:
         c = dict(self.window.counters)
         c["accepted"] = self.accepted
-        c["live_tracks"] = len(self.window.state.meta)
+        c["live_tracks"] = len(self.live_ids())
         c["buffered_scans"] = len(self.window)
         return c

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fusion_server.coverage import could_see
 from fusion_server.track_state import Scan, TrackerState
 from fusion_server.tracker_config import TrackerConfig
 
@@ -15,9 +16,12 @@ from fusion_server.tracker_config import TrackerConfig
 def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> None:
     """Confirmation, coasting and deletion.
 
-    Tentative: M-of-N over the scans that carried detections (every sensor is assumed to cover the
-    site and to report all it sees in one Measurement; a sensor reporting one object per message
-    would starve tentative tracks); deleted after N such scans without M hits, or
+    Tentative: M-of-N over the scans that carried detections and *could have seen the track*: a scan
+    that updated it is a hit; one that did not is a miss only when its sensor's coverage
+    (``scan.cover``, :mod:`fusion_server.coverage`) holds the track's predicted position (no coverage:
+    the whole site; ``audible``: never a miss), otherwise the scan does not count for that track (each
+    sensor is assumed to report all it sees in one Measurement; a sensor reporting one object per
+    message would starve tentative tracks); deleted after N such scans without M hits, or
     ``tentative_delete_after_s`` without update. Established: coasting after
     ``coast_after_s`` without update, deleted after ``delete_after_s``, or when fewer than
     ``quality_min_updates`` updates fell in the last ``quality_window_s`` (tracks kept alive by clutter).
@@ -29,6 +33,9 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     var = (st.P[:, 0, 0] + st.P[:, 1, 1]).tolist()  # var(x) + var(y) per row
     vmax = cfg.max_position_var_m2
     opportunity = bool(scan.groups)
+    cover = scan.cover
+    whole_site = cover is None
+    xy = None  # predicted (or updated) positions, only when a sector has to be evaluated
     confirm_m, confirm_n = cfg.confirm_m, cfg.confirm_n
     t_del, t_coast, t_tent, t_ent = cfg.delete_after_s, cfg.coast_after_s, cfg.tentative_delete_after_s, cfg.entity_delete_after_s
     wq = cfg.quality_window_s
@@ -38,8 +45,16 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
             dead = t - m.t_last > t_ent
         elif status == "tentative":
             if opportunity and m.t_start < t:
-                m.hits = ((m.hits << 1) | (row in updated)) & mask_c
-                m.n_opp += 1
+                hit = row in updated
+                if not (hit or whole_site):  # a miss only from a sensor that could have seen it
+                    if xy is None:
+                        xy = st.X[:, 0:2].tolist()
+                    counts = could_see(cover, *xy[row])
+                else:
+                    counts = True
+                if counts:
+                    m.hits = ((m.hits << 1) | hit) & mask_c
+                    m.n_opp += 1
             if m.hits.bit_count() >= confirm_m:
                 m.status = "confirmed"
                 st.changed.add(m.id)

@@ -49,6 +49,7 @@ class Scan:
     seq: int
     groups: list  # list[Group] of unknown-target detections, one per kind
     entity_groups: list  # list[Group] of known-entity detections (one detection each)
+    cover: object = None  # the sensor's coverage (fusion_server.coverage): None (whole site), AUDIBLE or a Sector
 
 
 @dataclass
