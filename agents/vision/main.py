@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import time
 from typing import Annotated, Union
 
@@ -30,12 +31,14 @@ import numpy as np
 from pydantic import Field
 
 from agents.sim.source import SimSourceConfig
+from agents.vision.budget import BudgetConfig, RealTimeBudget
 from agents.vision.calibration import CalibrationError, load_camera
+from agents.vision.coverage import floor_range_m, sector_coverage
 from agents.vision.detect import DetectConfig, FrameResult, VisionDetector, label_known_entities
 from agents.vision.omnicam import OmniCameraModel
 from agents.vision.sources import LiveSourceConfig, SourceError, VideoSourceConfig, open_source
 from common.config import ConfigError, load_config
-from common.messages import GroundTruth, Image, Track
+from common.messages import GroundTruth, Image, ScenarioStart, Track
 from common.node import Node, NodeConfig
 
 log = logging.getLogger("dps.vision")
@@ -59,6 +62,7 @@ class VisionAgentConfig(NodeConfig):
     entity_gate: float = Field(9.21, gt=0, description="chi2(2) gate for labelling a known entity")
     entity_max_age_s: float = Field(2.0, gt=0, description="ignore known-entity tracks older than this, s")
     sim_robot_id: str = Field("robot", description="simulator only: id of the robot whose true pose the camera renders")
+    budget: BudgetConfig = Field(default_factory=BudgetConfig)
 
 
 def monitor_image(frame: np.ndarray, result: FrameResult, history_u8: np.ndarray, width_px: int) -> np.ndarray:
@@ -86,23 +90,80 @@ def resolve_camera(cfg: VisionAgentConfig) -> OmniCameraModel:
     if isinstance(cfg.source, SimSourceConfig):
         from agents.sim.world import World
 
-        return World(cfg.source.scenario, seed=cfg.source.seed).scenario.camera(cfg.source.sensor).model
+        try:
+            return World(cfg.source.scenario, seed=cfg.source.seed).scenario.camera(cfg.source.sensor).model
+        except (KeyError, ValueError, OSError) as exc:
+            raise SourceError(f"source: simulator {cfg.source.scenario!r}/{cfg.source.sensor!r}: {exc}") from exc
     raise CalibrationError("calibration: required for video and live sources")
 
 
+def camera_coverage(cam: OmniCameraModel, detect: DetectConfig) -> dict:
+    """The agent's coverage (common/messages.py COVERAGE_KINDS): all bearings, out to the floor radius at which
+    the camera model still resolves a standing person as a blob the detector keeps (agents/vision/coverage.py)."""
+    rng = floor_range_m(cam, detect.blobs.min_area_px, detect.max_range_m, margin_px=detect.ring_margin_px)
+    return sector_coverage(rng, 2.0 * math.pi)
+
+
+def _fail(node: Node, reason: str, code: int) -> int:
+    """Report state "failed" with the reason (others see why), print it, and return the exit code."""
+    print(f"dps vision run: {reason}", flush=True)
+    log.error("%s", reason)
+    node.set_state("failed", reason)
+    node.wait(0.2)  # let the status with the reason leave before the session closes
+    return code
+
+
+def _warm_up_before_start(src, det: VisionDetector, node: Node) -> None:
+    """Learn the background from the scenario's first frames (rendered at scenario times k / fps before it
+    starts), so the agent detects from the first frame of the run; progress in the state's reason."""
+    n = det.background.config.warmup_frames
+    for k in range(n):
+        if node.stop_event.is_set():
+            return
+        if k % 5 == 0:
+            node.set_state("starting", f"learning the background, {k} of {n} frames")
+        det.process(src.render(k / src.fps, frame_index=-1 - k))
+
+
 def run(cfg: VisionAgentConfig, node: Node) -> int:
-    """The agent loop inside an open Node; returns the exit code."""
-    cam = resolve_camera(cfg)
+    """The agent loop inside an open Node; returns the exit code (failures are reported as state "failed").
+
+    States: ``starting`` (loading the camera and the source, learning the background: the reason counts the
+    frames) -> ``ready`` (``waiting for the scenario to start`` while a simulated source awaits the
+    simulator's ScenarioStart) -> ``degraded`` when behind (``budget.py``) -> ``ready`` when it recovers.
+    """
+    node.set_state("starting", "loading the camera model")
+    try:
+        cam = resolve_camera(cfg)
+    except (CalibrationError, SourceError) as exc:
+        return _fail(node, str(exc), 2)
     robot_pose = None
+    start = None
     if isinstance(cfg.source, SimSourceConfig):
         # The simulated camera sees the robot where the robot agent has driven it (its true pose on the truth key).
-        from agents.sim.source import LiveRobotPose
+        from agents.sim.source import LiveRobotPose, StartSignal
 
         follower = LiveRobotPose(cfg.sim_robot_id)
         node.subscribe(node.keys.truth, follower.on_truth, GroundTruth)
         robot_pose = follower.pose
-    src = open_source(cfg.source, now=node.clock.now, robot_pose=robot_pose)
+        if cfg.source.await_start:
+            start = StartSignal(cfg.source)
+            node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
+    node.set_state("starting", "opening the camera source")
+    try:
+        src = open_source(cfg.source, now=node.clock.now, robot_pose=robot_pose, stop_event=node.stop_event)
+    except SourceError as exc:
+        return _fail(node, str(exc), 2)
+    try:
+        return _loop(cfg, node, cam, src, start)
+    finally:
+        src.close()
+
+
+def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src, start) -> int:
     det = VisionDetector(cam, cfg.detect)
+    coverage = camera_coverage(cam, cfg.detect)
+    budget = RealTimeBudget(cfg.budget)
     key_meas = node.keys.measurement(cfg.agent_id)
     key_img = node.keys.image(cfg.agent_id)
     known: dict[str, Track] = {}  # latest fused track of each known entity (the robot)
@@ -115,60 +176,99 @@ def run(cfg: VisionAgentConfig, node: Node) -> int:
                 known[tr.entity] = tr
 
     node.subscribe(node.keys.tracks, on_track, Track)
+
+    def extra() -> dict:
+        proc_fps, src_fps = budget.rates(time.monotonic())
+        return {"frames": det.n_frames, "camera": {"x_m": cam.x_m, "y_m": cam.y_m}, "coverage": coverage,
+                "fps": {"processed": round(proc_fps, 2), "source": round(src_fps, 2),
+                        "nominal": round(float(getattr(src, "rate_hz", 0.0)), 2)},
+                "dropped_frames": int(src.dropped)}
+
+    node.status_extra = extra
+    is_sim = isinstance(cfg.source, SimSourceConfig)
+    if is_sim and (start is not None or src.clock.scenario_time(node.clock.now()) < 0):
+        _warm_up_before_start(src, det, node)  # the scenario has not begun: its first frames are known
+    if start is not None:
+        node.set_state("ready", start.waiting_reason())
+        t0 = start.wait(node.stop_event)
+        if t0 is None:
+            return 0
+        src.clock.start(t0)
+        log.info("scenario started at %.3f (in %.2f s)", t0, t0 - node.clock.now())
+    warm = det.background.warmed_up
+    node.set_state("ready" if warm else "starting",
+                   "" if warm else f"learning the background, 0 of {det.background.config.warmup_frames} frames")
     seq = 0
     errors = 0
+    dropped_seen = 0
     last_monitor = -1e18
-    node.status_extra = lambda: {"frames": det.n_frames, "camera": {"x_m": cam.x_m, "y_m": cam.y_m}}
-    try:
-        while not node.stop_event.is_set():
-            item = src.read()
-            if item is None:
-                if isinstance(cfg.source, LiveSourceConfig):
-                    errors += 1
-                    node.count("frame_errors")
-                    if errors >= cfg.max_frame_errors:
-                        log.error("source: %d consecutive unreadable frames, stopping", errors)
-                        return 1
-                    node.wait(0.05)
-                    continue
-                log.info("source ended after %d frames", det.n_frames)
+    next_assess = 0.0
+    while not node.stop_event.is_set():
+        item = src.read()
+        if item is None:
+            if node.stop_event.is_set():
                 break
-            errors = 0
-            frame, t_capture = item
-            try:
-                res = det.process(frame)
-            except (ValueError, cv2.error) as exc:
-                node.count("bad_frames")
-                log.warning("frame rejected: %s", exc)
+            if isinstance(cfg.source, LiveSourceConfig):
+                if getattr(src, "ended", False):
+                    return _fail(node, f"camera {cfg.source.device!r} stopped delivering frames", 1)
+                errors += 1
+                node.count("frame_errors")
+                if errors >= cfg.max_frame_errors:
+                    return _fail(node, f"camera {cfg.source.device!r}: {errors} reads without a frame", 1)
+                node.set_state("degraded", f"camera {cfg.source.device!r} delivers no frames")
                 continue
-            node.count("frames")
-            if res.detections and known:
-                ent = {}
-                for name, tr in list(known.items()):
-                    dt = float(t_capture) - tr.t
-                    if abs(dt) <= cfg.entity_max_age_s:
-                        # constant-velocity prediction of the entity's track to the capture time
-                        ent[name] = (tr.x[:2] + dt * tr.x[2:4], tr.P[:2, :2] + dt * dt * tr.P[2:4, 2:4])
-                node.count("entity_detections", label_known_entities(
-                    res.detections, ent, cfg.entity_radius_m, cfg.entity_gate))
-            if res.detections:
-                node.publish(key_meas, det.measurement(cfg.agent_id, seq, t_capture, res))
-                seq += 1
-                node.count("detections", len(res.detections))
-            now = time.monotonic()
-            if cfg.monitor_period_s > 0 and now - last_monitor >= cfg.monitor_period_s and det.background.history is not None:
-                last_monitor = now
-                img = monitor_image(frame, res, det.background.background_image(), cfg.monitor_width_px)
-                ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.monitor_jpeg_quality])
-                if ok:
-                    node.publish(key_img, Image(
-                        agent=cfg.agent_id, t=float(t_capture), kind="thumbnail", jpeg=jpg.tobytes(),
-                        width=int(img.shape[1]), height=int(img.shape[0]),
-                        attrs={"view": "sva", "panels": ["frame", "foreground", "history"],
-                               "n_blobs": len(res.blobs)},
-                    ))
-    finally:
-        src.close()
+            log.info("source ended after %d frames", det.n_frames)
+            break
+        errors = 0
+        frame, t_capture = item
+        n_drop = int(src.dropped) - dropped_seen
+        dropped_seen += n_drop
+        if n_drop:
+            node.count("dropped_frames", n_drop)
+        try:
+            res = det.process(frame)
+        except (ValueError, cv2.error) as exc:
+            node.count("bad_frames")
+            log.warning("frame rejected: %s", exc)
+            continue
+        node.count("frames")
+        if res.detections and known:
+            ent = {}
+            for name, tr in list(known.items()):
+                dt = float(t_capture) - tr.t
+                if abs(dt) <= cfg.entity_max_age_s:
+                    # constant-velocity prediction of the entity's track to the capture time
+                    ent[name] = (tr.x[:2] + dt * tr.x[2:4], tr.P[:2, :2] + dt * dt * tr.P[2:4, 2:4])
+            node.count("entity_detections", label_known_entities(
+                res.detections, ent, cfg.entity_radius_m, cfg.entity_gate))
+        if res.detections:
+            m = det.measurement(cfg.agent_id, seq, t_capture, res)
+            m.attrs["coverage"] = coverage
+            node.publish(key_meas, m)
+            node.latency.observe(node.clock.now() - t_capture)
+            seq += 1
+            node.count("detections", len(res.detections))
+        now = time.monotonic()
+        budget.frame(now, n_drop, node.clock.now() - t_capture)
+        if not det.background.warmed_up:
+            k, n = det.background.n_frames, det.background.config.warmup_frames
+            if k % 5 == 0:
+                node.set_state("starting", f"learning the background, {k} of {n} frames")
+        elif now >= next_assess:
+            next_assess = now + 0.5
+            degraded, why = budget.assess(now)
+            node.set_state("degraded" if degraded else "ready", why)
+        if cfg.monitor_period_s > 0 and now - last_monitor >= cfg.monitor_period_s and det.background.history is not None:
+            last_monitor = now
+            img = monitor_image(frame, res, det.background.background_image(), cfg.monitor_width_px)
+            ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.monitor_jpeg_quality])
+            if ok:
+                node.publish(key_img, Image(
+                    agent=cfg.agent_id, t=float(t_capture), kind="thumbnail", jpeg=jpg.tobytes(),
+                    width=int(img.shape[1]), height=int(img.shape[0]),
+                    attrs={"view": "sva", "panels": ["frame", "foreground", "history"],
+                           "n_blobs": len(res.blobs)},
+                ))
     return 0
 
 

@@ -9,9 +9,28 @@
 
 ``read`` returns ``(bgr (H, W, 3) uint8, t_capture UNIX s)`` or None at the end of the stream.
 Opening a source that cannot deliver frames raises ``SourceError`` with a message naming it.
+
+Newest data first
+-----------------
+A real-time source never queues: when its consumer is slower than its frame rate, ``read`` returns
+the newest frame and counts the frames it skipped in ``source.dropped`` (the agent reports them as
+``dropped_frames``); ``source.delivered`` counts the frames returned.
+
+- ``SimFrameSource`` (realtime): frame ``k`` is due at scenario time ``k / fps``; ``read`` renders the
+  frame of the current wall time, ``floor(scenario_time(now) * fps)``, skipping (not rendering) the ones
+  in between, and waits for the next one when the consumer is ahead. With ``await_start`` the clock has
+  no start yet: ``read`` then blocks (polling ``stop_event``) until ``clock.start(t0)`` is called - the
+  vision agent calls it from :class:`~agents.sim.source.StartSignal` before its first read.
+- ``VideoFileSource`` with ``realtime``: frames that are already late are skipped with ``grab()`` (no
+  decode) or, for an image directory, not read at all.
+- ``LiveSource``: a grabber thread reads the device continuously and keeps only the latest frame and its
+  grab time (NTP clock); a frame overwritten before ``read`` took it is counted as dropped. ``read``
+  returns the newest frame not returned yet, waiting up to ``wait_s`` for one, and never queues.
 """
 from __future__ import annotations
 
+import math
+import threading
 import time
 from pathlib import Path
 from typing import Callable, Literal, Protocol
@@ -30,6 +49,9 @@ class SourceError(RuntimeError):
 
 
 class FrameSource(Protocol):
+    dropped: int  # frames skipped because the consumer was behind
+    delivered: int  # frames returned by read()
+
     def read(self) -> tuple[np.ndarray, float] | None: ...
 
     def close(self) -> None: ...
@@ -44,7 +66,8 @@ class VideoSourceConfig(BaseModel):
     path: str = Field(min_length=1, description="video file or directory of images")
     fps: float | None = Field(None, gt=0, le=1000, description="frame rate; None = from the file (else 15)")
     t0_unix: float = Field(0.0, description="capture time of frame 0, UNIX s")
-    realtime: bool = Field(False, description="pace frames at fps (agent) instead of as fast as possible")
+    realtime: bool = Field(False, description="pace frames at fps (agent) instead of as fast as possible; "
+                                              "frames that are already late are skipped and counted")
 
 
 class LiveSourceConfig(BaseModel):
@@ -56,13 +79,30 @@ class LiveSourceConfig(BaseModel):
     device: int | str = Field(description="camera index (0, 1, ...) or stream URL")
     width_px: int | None = Field(None, gt=0, le=8192, description="requested width, px")
     height_px: int | None = Field(None, gt=0, le=8192, description="requested height, px")
+    wait_s: float = Field(1.0, gt=0, le=60, description="read() waits this long for a new frame, s")
+    max_grab_failures: int = Field(
+        50, ge=1, description="consecutive failed grabs (20 ms apart) after which the stream counts as ended")
 
 
 SourceConfig = SimSourceConfig | VideoSourceConfig | LiveSourceConfig
 
 
+def _sleep(seconds: float, stop_event: threading.Event | None) -> bool:
+    """Sleep ``seconds`` (interrupted by ``stop_event``); True when stopped."""
+    if seconds <= 0:
+        return stop_event is not None and stop_event.is_set()
+    if stop_event is None:
+        time.sleep(seconds)
+        return False
+    return stop_event.wait(seconds)
+
+
 class SimFrameSource:
-    """Simulated camera: renders frame k at scenario time k / fps until the scenario ends."""
+    """Simulated camera: renders frame k at scenario time k / fps until the scenario ends.
+
+    ``realtime``: newest frame first (module docstring), else every frame in order as fast as asked.
+    ``dropped`` / ``delivered``: frames skipped / returned. ``rate_hz``: frames per wall second.
+    """
 
     def __init__(
         self,
@@ -71,9 +111,11 @@ class SimFrameSource:
         now: Callable[[], float] = time.time,
         noise: bool = True,
         robot_pose: Callable[[], object] | None = None,
+        stop_event: threading.Event | None = None,
     ) -> None:
         """``robot_pose``: the live robot's true pose (``LiveRobotPose.pose``) in a run where the robot agent
-        drives the simulated robot; None renders the robot at its scripted/home pose."""
+        drives the simulated robot; None renders the robot at its scripted/home pose. ``stop_event``: ends a
+        wait for the scenario start or the next frame (read then returns None)."""
         from agents.sim.camera_render import render_frame
         from agents.sim.world import World
 
@@ -86,28 +128,54 @@ class SimFrameSource:
         self.config = config
         self.camera = self.placement.model
         self.fps = float(getattr(self.placement, "fps", 15.0))
+        self.rate_hz = self.fps * config.speed
         self.clock = ScenarioClock(config, now_unix=now())
         self.realtime = realtime
         self.noise = noise
         self._now = now
         self._robot_pose = robot_pose
+        self._stop = stop_event
         self.index = 0
+        self.dropped = 0
+        self.delivered = 0
         self.last_mask: np.ndarray | None = None  # ground-truth person mask of the last frame
 
+    def render(self, t_s: float, frame_index: int) -> np.ndarray:
+        """The frame (H, W, 3) uint8 at scenario time ``t_s`` (noise seeded by ``frame_index``), outside the
+        stream: the agent learns its background from the scenario's first frames before the start."""
+        pose = self._robot_pose() if self._robot_pose is not None else None
+        bgr, _ = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=frame_index,
+                              noise=self.noise)
+        return bgr
+
+    def _wait_start(self) -> bool:
+        """Block until the clock has a start (polling the stop event); False when stopped first."""
+        while not self.clock.started:
+            if _sleep(0.05, self._stop):
+                return False
+        return True
+
     def read(self) -> tuple[np.ndarray, float] | None:
+        if self.realtime:
+            if not self._wait_start():
+                return None
+            # newest frame first: the frame due at the current wall time, skipping the ones in between
+            due = math.floor(self.clock.scenario_time(self._now()) * self.fps + 1e-9)
+            if due > self.index:
+                self.dropped += due - self.index
+                self.index = due
         t_s = self.index / self.fps
         if t_s > self.world.duration_s:
             return None
         t_unix = self.clock.unix_at(t_s)
-        if self.realtime:
-            wait = t_unix - self._now()
-            if wait > 0:
-                time.sleep(wait)
+        if self.realtime and _sleep(t_unix - self._now(), self._stop):
+            return None
         pose = self._robot_pose() if self._robot_pose is not None else None
         bgr, mask = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=self.index,
                                  noise=self.noise)
         self.last_mask = mask
         self.index += 1
+        self.delivered += 1
         return bgr, t_unix
 
     def close(self) -> None:
@@ -115,9 +183,13 @@ class SimFrameSource:
 
 
 class VideoFileSource:
-    """Frames of a video file or an image directory, stamped ``t0_unix + index / fps``."""
+    """Frames of a video file or an image directory, stamped ``t0_unix + index / fps``.
 
-    def __init__(self, config: VideoSourceConfig, now: Callable[[], float] = time.time) -> None:
+    With ``realtime`` frame k is due ``k / fps`` after the first read; late frames are skipped (``dropped``).
+    """
+
+    def __init__(self, config: VideoSourceConfig, now: Callable[[], float] = time.time,
+                 stop_event: threading.Event | None = None) -> None:
         self.config = config
         p = Path(config.path)
         self._files: list[Path] | None = None
@@ -136,11 +208,32 @@ class VideoFileSource:
             self._cap = cap
             fps = config.fps or (cap.get(cv2.CAP_PROP_FPS) or 0.0) or 15.0
         self.fps = float(fps)
+        self.rate_hz = self.fps
         self.index = 0
+        self.dropped = 0
+        self.delivered = 0
         self._now = now
+        self._stop = stop_event
         self._start_wall: float | None = None
 
+    def _skip_late(self) -> bool:
+        """Skip the frames already due before now (grab without decode); False at the end of the file."""
+        if self._start_wall is None:
+            self._start_wall = self._now()
+        due = math.floor((self._now() - self._start_wall) * self.fps + 1e-9)
+        while self.index < due:
+            if self._files is not None:
+                if self.index >= len(self._files):
+                    return False
+            elif not self._cap.grab():
+                return False
+            self.index += 1
+            self.dropped += 1
+        return True
+
     def read(self) -> tuple[np.ndarray, float] | None:
+        if self.config.realtime and not self._skip_late():
+            return None
         if self._files is not None:
             if self.index >= len(self._files):
                 return None
@@ -151,14 +244,11 @@ class VideoFileSource:
             ok, frame = self._cap.read()
             if not ok or frame is None:
                 return None
-        if self.config.realtime:
-            if self._start_wall is None:
-                self._start_wall = self._now()
-            wait = self._start_wall + self.index / self.fps - self._now()
-            if wait > 0:
-                time.sleep(wait)
+        if self.config.realtime and _sleep(self._start_wall + self.index / self.fps - self._now(), self._stop):
+            return None
         t = self.config.t0_unix + self.index / self.fps
         self.index += 1
+        self.delivered += 1
         return frame, t
 
     def close(self) -> None:
@@ -167,7 +257,13 @@ class VideoFileSource:
 
 
 class LiveSource:
-    """A camera index or stream URL; frames stamped with ``now()`` (the NTP clock) at the grab."""
+    """A camera index or stream URL read by a grabber thread that keeps only the latest frame.
+
+    Frames are stamped with ``now()`` (the NTP clock) at the grab. ``grabbed``: frames the thread read;
+    ``dropped``: frames overwritten before ``read`` took them; ``delivered``: frames returned;
+    ``failures``: failed grabs; ``ended``: the stream stopped delivering (``max_grab_failures`` in a row).
+    ``rate_hz``: measured grab rate (frames per second over the last few seconds).
+    """
 
     def __init__(self, config: LiveSourceConfig, now: Callable[[], float] = time.time) -> None:
         self.config = config
@@ -183,33 +279,92 @@ class LiveSource:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, config.width_px)
         if config.height_px:
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, config.height_px)
+        try:  # a driver queue of one frame where the backend supports it (V4L2, some RTSP backends)
+            cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        except cv2.error:
+            pass
         self._cap = cap
         self._now = now
+        self._cond = threading.Condition()
+        self._latest: tuple[np.ndarray, float] | None = None
+        self._seq = 0  # frames stored by the grabber
+        self._taken = 0  # seq of the last frame read() returned
+        self._grab_times: list[float] = []  # monotonic times of the last grabs (rate)
+        self.grabbed = 0
+        self.dropped = 0
+        self.delivered = 0
         self.failures = 0
+        self.ended = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._grab_loop, name="grabber", daemon=True)
+        self._thread.start()
+
+    @property
+    def rate_hz(self) -> float:
+        with self._cond:
+            ts = list(self._grab_times)
+        return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) >= 2 and ts[-1] > ts[0] else 0.0
+
+    def _grab_loop(self) -> None:
+        consecutive = 0
+        while not self._stop.is_set():
+            ok = self._cap.grab()
+            t = self._now()
+            frame = None
+            if ok:
+                ok, frame = self._cap.retrieve()
+            if not ok or frame is None:
+                self.failures += 1
+                consecutive += 1
+                if consecutive >= self.config.max_grab_failures:
+                    break
+                self._stop.wait(0.02)
+                continue
+            consecutive = 0
+            mono = time.monotonic()
+            with self._cond:
+                if self._seq > self._taken:
+                    self.dropped += 1  # the previous frame was never read: overwritten
+                self._latest = (frame, t)
+                self._seq += 1
+                self.grabbed += 1
+                self._grab_times.append(mono)
+                while self._grab_times and mono - self._grab_times[0] > 3.0:
+                    self._grab_times.pop(0)
+                self._cond.notify_all()
+        with self._cond:
+            self.ended = True
+            self._cond.notify_all()
 
     def read(self) -> tuple[np.ndarray, float] | None:
-        ok = self._cap.grab()
-        t = self._now()
-        if not ok:
-            self.failures += 1
-            return None
-        ok, frame = self._cap.retrieve()
-        if not ok or frame is None:
-            self.failures += 1
-            return None
-        return frame, t
+        """The newest frame not returned yet, waiting up to ``wait_s`` for one; None when none came (or the
+        stream ended: see ``ended``)."""
+        deadline = time.monotonic() + self.config.wait_s
+        with self._cond:
+            while self._seq == self._taken:
+                left = deadline - time.monotonic()
+                if self.ended or left <= 0:
+                    return None
+                self._cond.wait(left)
+            self._taken = self._seq
+            self.delivered += 1
+            return self._latest
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
         self._cap.release()
 
 
 def open_source(config: SourceConfig, now: Callable[[], float] = time.time, realtime: bool = True,
-                robot_pose: Callable[[], object] | None = None) -> FrameSource:
-    """The source a config describes (sim / video / live); ``robot_pose`` only concerns the simulator."""
+                robot_pose: Callable[[], object] | None = None,
+                stop_event: threading.Event | None = None) -> FrameSource:
+    """The source a config describes (sim / video / live); ``robot_pose`` only concerns the simulator;
+    ``stop_event`` interrupts the waits of the sim and video sources."""
     if isinstance(config, SimSourceConfig):
-        return SimFrameSource(config, realtime=realtime, now=now, robot_pose=robot_pose)
+        return SimFrameSource(config, realtime=realtime, now=now, robot_pose=robot_pose, stop_event=stop_event)
     if isinstance(config, VideoSourceConfig):
-        return VideoFileSource(config, now=now)
+        return VideoFileSource(config, now=now, stop_event=stop_event)
     if isinstance(config, LiveSourceConfig):
         return LiveSource(config, now=now)
     raise SourceError(f"source: unknown source config {type(config).__name__}")

@@ -65,3 +65,69 @@ def test_live_source_that_cannot_open_is_a_clear_error(tmp_path):
         LiveSource(LiveSourceConfig(device=57))
     with pytest.raises(SourceError, match="cannot open stream"):
         LiveSource(LiveSourceConfig(device="rtsp://127.0.0.1:9/none"))
+
+
+def test_agent_states_coverage_and_capture_latency_in_its_status(router, tmp_path):
+    """await_start: starting (learning the background, with progress) -> ready "waiting for the scenario to
+    start" -> ScenarioStart on the bus -> ready, measurements carrying the coverage, latency in the status."""
+    from agents.vision.coverage import floor_range_m
+    from agents.vision.detect import DetectConfig
+    from common import codec
+    from common.messages import AgentStatus, ScenarioStart
+
+    session = bus_session(router)
+    status = Collector(session, "dps/test/status/vision1")
+    meas = Collector(session, "dps/test/meas/vision1")
+    cfg = write_config(tmp_path / "vision.yaml", "vision1", router.bus(), monitor_period_s=0,
+                       source={"type": "sim", "scenario": "one_intruder", "sensor": "cam1", "seed": 0,
+                               "await_start": True})
+    proc = spawn(["-m", "common.cli", "vision", "run", "--config", str(cfg)])
+    try:
+        _, waiting = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "ready", 90.0)
+        assert waiting.reason == "waiting for the scenario to start"
+        seen = [m for m in status.messages() if isinstance(m, AgentStatus)]
+        assert seen[0].state == "starting"
+        assert any(m.state == "starting" and m.reason.startswith("learning the background, ") and " of 30 frames"
+                   in m.reason for m in seen)
+        cam = World("one_intruder", seed=0).scenario.camera("cam1").model
+        d = DetectConfig()
+        coverage = waiting.extra["coverage"]
+        assert coverage == {"kind": "sector", "fov_rad": 2 * np.pi,
+                            "range_m": round(floor_range_m(cam, d.blobs.min_area_px, d.max_range_m), 2)}
+        assert not meas.messages()  # nothing is measured before the scenario starts
+        t0 = time.time()
+        pub = session.declare_publisher("dps/test/sim/start")
+        pub.put(codec.encode(ScenarioStart(t=t0, scenario="one_intruder", seed=0, t0_unix=t0, speed=1.0)))
+        status.wait_for(lambda m: isinstance(m, AgentStatus) and m.t > t0 and m.state in ("ready", "degraded")
+                        and m.reason != waiting.reason, 20.0)
+        _, m = meas.wait_for(lambda x: isinstance(x, Measurement) and x.detections, 30.0)
+        assert m.attrs["coverage"] == coverage and m.t >= t0
+        _, st = status.wait_for(lambda x: isinstance(x, AgentStatus) and "capture_latency_ms" in x.extra, 20.0)
+        lat = st.extra["capture_latency_ms"]
+        assert lat["n"] >= 1 and 0 <= lat["p50"] <= lat["p95"] <= lat["max"]
+        fps = st.extra["fps"]
+        assert fps["nominal"] == 15.0 and 0 < fps["processed"] <= fps["source"] + 1e-6
+        # every frame due since the start was processed or counted as dropped (none queued)
+        assert st.counters.get("frames", 0) >= 1
+        assert proc.poll() is None
+    finally:
+        session.close()
+        stop(proc)
+
+
+def test_agent_with_a_bad_scenario_camera_reports_failed_with_the_reason(router, tmp_path):
+    from common.messages import AgentStatus
+
+    session = bus_session(router)
+    status = Collector(session, "dps/test/status/vision1")
+    cfg = write_config(tmp_path / "vision.yaml", "vision1", router.bus(),
+                       source={"type": "sim", "scenario": "one_intruder", "sensor": "nocam"})
+    proc = spawn(["-m", "common.cli", "vision", "run", "--config", str(cfg)], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=90)
+        assert proc.returncode == 2 and "nocam" in out
+        _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "failed", 10.0)
+        assert "nocam" in st.reason
+    finally:
+        session.close()
+        stop(proc)
