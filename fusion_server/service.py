@@ -6,7 +6,14 @@ only stamp the arrival time and enqueue. The owner drains the queue, ingests eac
 out-of-order handling), then publishes at once the tracks that changed and any deletions (low latency), and
 every live track not already published within the last period at ``publish_rate_hz``; events go on the
 events key. The status percentiles are computed every 0.25 s, not per message. The status message carries rates,
-arrival-to-publication latency percentiles, rejected measurements by reason and the too-late count.
+arrival-to-publication latency percentiles, rejected measurements by reason and the too-late count, and per
+agent the measurement counts, lag and last arrival (``extra["agents"]``, :mod:`fusion_server.agent_health`).
+
+Tracks age on the server's own clock (``node.clock.now()``), not only when measurements arrive: at each
+publication tick the owner calls :meth:`Fuser.age`, so with every sensor silent a track is published
+``coasting`` after ``coast_after_s + clock_grace_s`` and ``deleted`` (with ``track_lost``) after
+``delete_after_s + clock_grace_s``; every published track carries ``attrs["age_s"]``. The node is ``ready``
+once serving, ``degraded`` ("no measurements for 5 s") when measurements stopped, ready again when they resume.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from pydantic import Field
 from common.config import ConfigError, load_config
 from common.messages import Measurement
 from common.node import Node, NodeConfig
+from fusion_server.agent_health import AgentHealth
 from fusion_server.fuser import Fuser
 from fusion_server.tracker_config import TrackerConfig
 
@@ -45,6 +53,15 @@ class FusionConfig(NodeConfig):
     gil_switch_interval_s: float = Field(
         0.0005, gt=0, le=0.1, description="Python thread switch interval (short = the owner thread waits less)"
     )
+    clock_grace_s: float = Field(
+        0.5, ge=0, le=10,
+        description="server-clock aging: a track is published coasting / deleted this long after the tracker's "
+        "coast_after_s / delete_after_s without update, s (allowance for capture -> arrival latency)",
+    )
+    silent_degraded_s: float = Field(
+        5.0, gt=0, description="state 'degraded' (no measurements for this long) once measurements stop, s"
+    )
+    agent_lag_window_s: float = Field(10.0, gt=0, description="per-agent lag percentiles over this window, s")
 
 
 class FusionServer:
@@ -53,20 +70,24 @@ class FusionServer:
     def __init__(self, cfg: FusionConfig, node: Node):
         self.cfg = cfg
         self.node = node
-        self.fuser = Fuser(cfg.tracker, max_future_s=cfg.max_future_s)
+        self.fuser = Fuser(cfg.tracker, max_future_s=cfg.max_future_s, clock_grace_s=cfg.clock_grace_s)
+        self.health = AgentHealth(window_s=cfg.agent_lag_window_s)
         self.inbox: queue.Queue = queue.Queue(maxsize=cfg.queue_max)
         self.latencies_s: deque = deque(maxlen=cfg.latency_samples)
         self._reported: Counter = Counter()
         self._snapshot: dict = {}
         self._next_tick = time.monotonic()
         self._published: dict[int, float] = {}  # track id -> monotonic time of its last publication
+        self._dropped: deque = deque(maxlen=10_000)  # (agent, t, arrival) of measurements the full inbox refused
 
     # -- subscriber side (zenoh threads): enqueue only -------------------------------------------------
     def on_measurement(self, msg: Measurement) -> None:
+        arrival = (time.perf_counter(), time.monotonic(), self.node.clock.now())
         try:
-            self.inbox.put_nowait((time.perf_counter(), msg))
+            self.inbox.put_nowait((arrival, msg))
         except queue.Full:
             self.node.reject("queue_full", "fusion inbox full, measurement dropped")
+            self._dropped.append((msg.agent, msg.t, arrival))  # counted per agent by the owner thread
 
     # -- owner thread ----------------------------------------------------------------------------------
     def run(self) -> None:
@@ -74,6 +95,9 @@ class FusionServer:
         node.status_extra = lambda: self._snapshot
         period = 1.0 / self.cfg.publish_rate_hz if self.cfg.publish_rate_hz > 0 else None
         last_snapshot = 0.0
+        next_age = time.monotonic()
+        self._snapshot = self.status_extra()
+        node.set_state("ready")
         while not node.stop_event.is_set():
             timeout = 0.1 if period is None else max(0.0, min(0.1, self._next_tick - time.monotonic()))
             try:
@@ -89,24 +113,53 @@ class FusionServer:
                         break
                 self._process(batch)
             now_m = time.monotonic()
-            if period is not None and now_m >= self._next_tick:
+            tick = period is not None and now_m >= self._next_tick
+            if tick or (period is None and now_m >= next_age):
+                self._age(node.clock.now())  # the server clock: coasting / deleted without measurements
+                next_age = now_m + 0.1
+            if tick:
                 # every live track at least once per period: those not published on change since
                 stale = now_m - 0.9 * period
                 pub = self._published
                 due = [i for i in self.fuser.live_ids() if pub.get(i, -math.inf) <= stale]
-                for tr in self.fuser.track_messages(due) if due else ():
+                for tr in self.fuser.track_messages(due, now=node.clock.now()) if due else ():
                     node.publish(node.keys.tracks, tr)
                     pub[tr.id] = now_m
                 self._next_tick = max(self._next_tick + period, now_m)
             if now_m - last_snapshot >= 0.25:
                 self._snapshot = self.status_extra()
                 last_snapshot = now_m
+                self._update_state(now_m)
+
+    def _age(self, now: float) -> None:
+        """Publish the deletions (and track_lost events) of tracks the server clock aged out."""
+        r = self.fuser.age(now)
+        for tr in r.deleted:
+            self.node.publish(self.node.keys.tracks, tr)
+            self._published.pop(tr.id, None)
+        for ev in r.events:
+            self.node.publish(self.node.keys.events, ev)
+
+    def _update_state(self, now_m: float) -> None:
+        """ready while measurements arrive (or none ever did); degraded after ``silent_degraded_s`` without."""
+        age = self.health.last_measurement_age_s(now_m)
+        if age is not None and age > self.cfg.silent_degraded_s:
+            self.node.set_state("degraded", f"no measurements for {self.cfg.silent_degraded_s:g} s")
+        else:
+            self.node.set_state("ready")
 
     def _process(self, batch: list) -> None:
         node, f = self.node, self.fuser
         changed: set[int] = set()
         deleted, events = [], []
-        r = f.ingest_many([msg for _, msg in batch], now=node.clock.now())  # one rollback at most
+        now = node.clock.now()
+        r = f.ingest_many([msg for _, msg in batch], now=now)  # one rollback at most
+        health = self.health
+        for ((_, arr_m, arr_c), msg), kind in zip(batch, r.kinds):
+            health.observe(getattr(msg, "agent", None), getattr(msg, "t", None), arr_m, arr_c, kind)
+        while self._dropped:
+            agent, t, (_, arr_m, arr_c) = self._dropped.popleft()
+            health.observe(agent, t, arr_m, arr_c, "rejected")
         changed.update(r.changed)
         deleted += r.deleted
         events += r.events
@@ -120,7 +173,7 @@ class FusionServer:
             todo = sorted(changed - gone)
             if todo:
                 now_m = time.monotonic()
-                for tr in f.track_messages(todo):
+                for tr in f.track_messages(todo, now=now):
                     node.publish(node.keys.tracks, tr)
                     self._published[tr.id] = now_m
         for tr in deleted:
@@ -129,9 +182,10 @@ class FusionServer:
         for ev in events:
             node.publish(node.keys.events, ev)
         t_pub = time.perf_counter()
-        self.latencies_s.extend(t_pub - t_arr for t_arr, _ in batch)
+        self.latencies_s.extend(t_pub - t_arr for (t_arr, _, _), _ in batch)
 
     def status_extra(self) -> dict:
+        now_m = time.monotonic()
         lat = np.array(self.latencies_s) if self.latencies_s else None
         c = self.fuser.counters()
         return {
@@ -149,6 +203,8 @@ class FusionServer:
                 n=len(lat),
             ),
             "tracker_t": self.fuser.t if np.isfinite(self.fuser.t) else None,
+            "agents": self.health.summary(now_m),
+            "last_measurement_age_s": self.health.last_measurement_age_s(now_m),
         }
 
 
