@@ -14,6 +14,21 @@ Every localization window becomes one Measurement on ``dps/<site>/meas/<agent_id
 capture time the window's bearing belongs to (its in-band power-weighted mean time, timing.py),
 NTP-corrected (local-clock sources); a moving source's spread over the window is in R. The status carries block,
 frame and measurement rates and the localizer counters.
+
+Real time (issue 18):
+
+- start-up: the status says ``starting`` with the step in words ("computing room impulse responses
+  12/160"; heavy work is cached on disk, agents/sim/acoustics.py), then ``ready``. A simulated source with
+  ``await_start`` reports ready with "waiting for the scenario to start" and starts its scenario clock at
+  the simulator's ScenarioStart (agents/sim/source.py ``StartSignal``). A fatal start-up error (e.g.
+  "espeak-ng missing: simulated voices cannot be rendered (apt-get install espeak-ng)") is published as
+  ``failed`` with that reason before the process exits with code 2.
+- newest data first: a source more than ``max_lag_s`` behind skips to its newest block
+  (``dropped_blocks`` counter); while the agent cannot keep up (agents/acoustic/realtime.py) it localizes
+  with less work and pauses the beams, and reports ``degraded`` with the reason, ``ready`` once it recovers.
+  Capture -> publication latency of every measurement is in ``extra["capture_latency_ms"]``.
+- coverage: measurements and status carry ``{"kind": "audible"}`` (silence is never a miss); the status
+  says whether the array hears anything (``extra["hearing"]``, ``extra["last_sound_age_s"]``).
 """
 
 from __future__ import annotations
@@ -21,6 +36,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from typing import Annotated, Union
 
 from pydantic import Field
@@ -47,31 +63,67 @@ class AcousticAgentConfig(NodeConfig):
     beamform: bool = Field(True, description="MVDR beams toward the fused tracks, AudioChunks on the audio key")
     speaker_db: str | None = Field(None, description="speaker database directory (None = no identification)")
     track_audio: TrackAudioConfig = Field(default_factory=TrackAudioConfig)
+    max_lag_s: float = Field(0.25, ge=0.0, le=10.0, description="audio older than this when the agent gets to "
+                             "it is skipped: the source delivers its newest block (s)")
+    hearing_window_s: float = Field(5.0, gt=0.0, description="the status says the array hears nothing after "
+                                    "this long without a sound above the noise floor (s)")
 
 
-def open_source(cfg: AcousticAgentConfig):
-    """The configured source (raises SourceError / ValueError with a clear message)."""
+#: a degraded agent refreshes the numbers in its reason this often (s)
+REASON_REFRESH_S = 2.0
+
+#: coverage of an acoustic array (common/messages.py COVERAGE_KINDS): it detects only what makes a sound
+COVERAGE = {"kind": "audible"}
+
+
+class StartupCancelled(Exception):
+    """The agent was asked to stop during its start-up work."""
+
+
+class StartupProgress:
+    """Start-up steps -> the status reason (state ``starting``) and the log, at most every ``min_interval_s``
+    (a new step name always shows). Raises StartupCancelled once the node is stopping."""
+
+    def __init__(self, node, min_interval_s: float = 0.5):
+        self.node = node
+        self.min_interval_s = min_interval_s
+        self._t = -1e9
+        self._step = ""
+
+    def __call__(self, text: str) -> None:
+        if self.node.stop_event.is_set():
+            raise StartupCancelled()
+        step = text.split(" ")[:3]
+        now = time.monotonic()
+        if step != self._step or now - self._t >= self.min_interval_s:
+            self._t, self._step = now, step
+            self.node.set_state("starting", text)
+
+
+def open_source(cfg: AcousticAgentConfig, progress=None):
+    """The configured source and whether its stamps are on the local clock (raises SourceError /
+    ValueError / VoiceSynthesisError with a clear message). ``progress(text)``: start-up steps."""
     s = cfg.source
     if s.type == "sim":
         from agents.acoustic.sources import SimAudioSource
 
-        return SimAudioSource(s, block=cfg.block_len, pace=True, quiet=False), True
+        return SimAudioSource(s, block=cfg.block_len, pace=True, quiet=True, max_lag_s=cfg.max_lag_s,
+                              progress=progress), True
     if cfg.array is None:
         raise ValueError(f"array: required for a {s.type!r} source")
     if s.type == "file":
         from agents.acoustic.sources import FileAudioSource
 
-        return FileAudioSource(s.path, cfg.array, cfg.block_len, s.t0_unix, s.realtime), False
+        return FileAudioSource(s.path, cfg.array, cfg.block_len, s.t0_unix, s.realtime, cfg.max_lag_s), False
     from agents.acoustic.sources import DeviceAudioSource
 
-    return DeviceAudioSource(cfg.array, s.device, cfg.block_len), True
+    return DeviceAudioSource(cfg.array, s.device, cfg.block_len, cfg.max_lag_s), True
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="agents.acoustic.main", description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True, help="AcousticAgentConfig YAML")
     args = p.parse_args(argv)
-    from agents.acoustic.cli import fix_to_measurement
     from common.config import ConfigError, load_config
     from common.node import Node
 
@@ -80,57 +132,131 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"acoustic agent: {exc}", file=sys.stderr)
         return 2
-    try:
-        source, local_clock = open_source(cfg)
-        array = source.array
-        loc = Localizer(array, cfg.localizer)
-        ta = open_track_audio(cfg, array)  # None when beamform is off
-    except (SourceError, ValueError) as exc:
-        print(f"acoustic agent {cfg.agent_id}: {exc}", file=sys.stderr)
-        return 2
-    seq = 0
     with Node(cfg, role="acoustic") as node:
-        node.status_extra = lambda: {
-            "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
-            "frames_active": loc.frames_active, "fixes": loc.fixes, "incoherent": loc.rejected,
-            **({"track_audio": dict(ta.counters)} if ta is not None else {}),
-        }
-        if ta is not None:
-            from common.messages import Track
+        return run(node, cfg)
 
-            node.subscribe(node.keys.tracks, ta.update_track, Track)
-        key = node.keys.measurement(cfg.agent_id)
-        while not node.stop_event.is_set():
-            try:
-                x, t = source.read_block()
-            except Exception as exc:  # a bad block never kills the agent
-                node.reject("source_error", str(exc))
-                continue
-            if x is None:
-                log.info("source ended")
-                break
-            node.rates.tick("blocks")
-            t_cap = node.clock.correct(t) if local_clock else t
-            try:
-                fixes = loc.process(x, t_cap)
-            except ValueError as exc:
-                node.reject("bad_block", str(exc))
-                continue
-            if ta is not None:
-                publish_block(ta, node, x, t_cap)
-            for f in fixes:
-                seq += 1
-                m = fix_to_measurement(f, array, cfg.agent_id, seq)
-                if ta is not None:
-                    ta.attach(m)
-                node.publish(key, m)
-                node.rates.tick("measurements")
-        for f in loc.finish():
+
+def _start(node, cfg: AcousticAgentConfig):
+    """The heavy start-up work, with progress in the status: (source, local_clock, localizer, track audio)."""
+    progress = StartupProgress(node)
+    progress("opening the audio source")
+    source, local_clock = open_source(cfg, progress)
+    loc = Localizer(source.array, cfg.localizer)
+    if cfg.speaker_db and cfg.beamform:
+        progress("loading the speaker database")
+    ta = open_track_audio(cfg, source.array)  # None when beamform is off
+    return source, local_clock, loc, ta
+
+
+def run(node, cfg: AcousticAgentConfig) -> int:
+    """The agent on an open node: start-up, then blocks -> measurements until stopped or the source ends."""
+    from agents.acoustic.cli import fix_to_measurement
+    from agents.acoustic.realtime import Hearing, LoadMonitor, reduced_localizer
+    from agents.sim.source import StartSignal
+    from common.messages import ScenarioStart
+
+    start = None
+    if cfg.source.type == "sim":
+        start = StartSignal(cfg.source)
+        node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
+    node.status_extra = lambda: {"coverage": dict(COVERAGE)}
+    try:
+        source, local_clock, loc, ta = _start(node, cfg)
+    except StartupCancelled:
+        return 0
+    except Exception as exc:  # noqa: BLE001 - any start-up failure is reported, by name, before exiting
+        from agents.sim.acoustics import VoiceSynthesisError
+
+        known = isinstance(exc, (SourceError, ValueError, VoiceSynthesisError))
+        reason = str(exc) if known else f"start-up failed: {type(exc).__name__}: {exc}"
+        log.error("acoustic agent %s cannot start: %s", cfg.agent_id, reason, exc_info=not known)
+        print(f"acoustic agent {cfg.agent_id}: {reason}", file=sys.stderr, flush=True)
+        node.set_state("failed", reason)
+        node.wait(1.0)  # a few statuses carry "failed" before the liveliness token goes
+        return 2
+    array = source.array
+    full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)
+    load = LoadMonitor()
+    hearing = Hearing(cfg.hearing_window_s)
+    node.status_extra = lambda: {
+        "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
+        "frames_active": loc.frames_active, "fixes": loc.fixes, "incoherent": loc.rejected,
+        "coverage": dict(COVERAGE), **hearing.status(node.clock.now()),
+        "load": round(load.load, 2), "work": "reduced" if load.behind else "full",
+        **({"track_audio": dict(ta.counters)} if ta is not None else {}),
+    }
+    if ta is not None:
+        from common.messages import Track
+
+        node.subscribe(node.keys.tracks, ta.update_track, Track)
+    if start is not None:
+        if not start.known:
+            node.set_state("ready", start.waiting_reason())
+        t0 = start.wait(node.stop_event)
+        if t0 is None:
+            return 0
+        source.start(t0)
+    node.set_state("ready")
+    key = node.keys.measurement(cfg.agent_id)
+    seq = 0
+    dropped_seen = 0
+    t_reason = 0.0
+
+    def publish(fixes) -> None:
+        nonlocal seq
+        for f in fixes:
             seq += 1
-            node.publish(key, fix_to_measurement(f, array, cfg.agent_id, seq))
-        source.close()
-        if ta is not None:
-            ta.close()
+            m = fix_to_measurement(f, array, cfg.agent_id, seq)
+            m.attrs["coverage"] = dict(COVERAGE)
+            if ta is not None:
+                ta.attach(m)
+            node.publish(key, m)
+            node.latency.observe(node.clock.now() - m.t)
+            node.rates.tick("measurements")
+
+    while not node.stop_event.is_set():
+        t_iter = time.monotonic()
+        try:
+            x, t = source.read_block()
+        except Exception as exc:  # a bad block never kills the agent
+            node.reject("source_error", str(exc))
+            node.wait(0.05)
+            continue
+        if x is None:
+            log.info("source ended")
+            break
+        skipped = source.dropped_blocks - dropped_seen
+        if skipped:
+            dropped_seen = source.dropped_blocks
+            node.count("dropped_blocks", skipped)
+        node.rates.tick("blocks")
+        t_cap = node.clock.correct(t) if local_clock else t
+        try:
+            publish(loc.process(x, t_cap))
+        except ValueError as exc:
+            node.reject("bad_block", str(exc))
+            continue
+        audio_s = x.shape[1] / array.sample_rate_hz
+        hearing.update(loc.frames_active, t_cap + audio_s)
+        if ta is not None and not load.behind:
+            publish_block(ta, node, x, t_cap)
+        work_s = time.monotonic() - t_iter - source.last_wait_s
+        was_behind = load.behind
+        now = time.monotonic()
+        if load.observe(now, audio_s, work_s, skipped) != was_behind:
+            loc.cfg = low_cfg if load.behind else full_cfg
+            if load.behind:
+                node.set_state("degraded", load.reason())
+            else:
+                node.set_state("ready")
+            t_reason = now
+        elif load.behind and now - t_reason >= REASON_REFRESH_S:  # the numbers of the reason, now and then
+            node.set_state("degraded", load.reason())
+            t_reason = now
+    publish(loc.finish())
+    source.close()
+    if ta is not None:
+        ta.close()
     return 0
 
 

@@ -8,6 +8,12 @@
   ``SourceError`` when the package or the device is missing).
 ``t_capture`` is the UNIX time (local clock) of the block's first sample; ``None`` at end of stream.
 Blocks are microphone-ordered (the array's channel map applied).
+
+Newest data first (issue 18): a real-time source (simulated and paced, file with ``realtime``, device)
+whose consumer is more than ``max_lag_s`` behind skips the late whole blocks and delivers the newest
+complete one (:func:`blocks_to_skip`); ``dropped_blocks`` counts what it skipped (the agent reports it
+as the ``dropped_blocks`` counter). Nothing queues without bound. ``last_wait_s`` is the time the last
+``read_block`` spent waiting for its audio (the rest of a loop iteration is work: agents/acoustic/realtime.py).
 """
 
 from __future__ import annotations
@@ -34,6 +40,17 @@ class AudioSource(Protocol):
     def close(self) -> None: ...
 
 
+def blocks_to_skip(lag_samples: float, block: int, max_lag_samples: float) -> int:
+    """Whole blocks to skip so that the next block delivered is the newest complete one.
+
+    lag_samples: samples already captured beyond the end of the next block to deliver (>= 0 when the
+    consumer is behind); nothing is skipped while that lag is at most ``max_lag_samples``. After
+    skipping k blocks the delivered block ends less than one block before "now"."""
+    if not lag_samples > max_lag_samples or block <= 0:
+        return 0
+    return int(lag_samples // block)
+
+
 class FileSourceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     type: Literal["file"] = "file"
@@ -52,7 +69,7 @@ class FileAudioSource:
     """Blocks from a multichannel audio file; checks channel count and sample rate against the array."""
 
     def __init__(self, path: str | Path, array: ArrayConfig, block: int = 1024, t0_unix: float = 0.0,
-                 realtime: bool = False):
+                 realtime: bool = False, max_lag_s: float = 0.25):
         import soundfile as sf
 
         self.path = Path(path)
@@ -73,19 +90,36 @@ class FileAudioSource:
             raise SourceError(f"{self.path}: " + "; ".join(problems))
         self.t0 = t0_unix
         self.realtime = realtime
+        self.max_lag_s = max_lag_s
+        self.dropped_blocks = 0
+        self.last_wait_s = 0.0
         self._n = 0
-        self._wall0 = time.monotonic()
+        self._wall0: float | None = None  # realtime: wall clock of sample 0, set by the first read
 
     def read_block(self) -> tuple[np.ndarray | None, float | None]:
+        fs = self.array.sample_rate_hz
+        if self.realtime:
+            if self._wall0 is None:
+                self._wall0 = time.monotonic()
+            # the "captured" samples are those the wall clock has reached: skip to the newest block
+            lag = (time.monotonic() - self._wall0) * fs - (self._n + self.block)
+            k = min(blocks_to_skip(lag, self.block, self.max_lag_s * fs),
+                    max(0, (self._f.frames - self._n) // self.block - 1))
+            if k > 0:
+                self._f.seek(self._n + k * self.block)
+                self._n += k * self.block
+                self.dropped_blocks += k
         x = self._f.read(self.block, dtype="float32", always_2d=True)
         if x.shape[0] == 0:
             return None, None
-        t = self.t0 + self._n / self.array.sample_rate_hz
+        t = self.t0 + self._n / fs
         self._n += x.shape[0]
+        self.last_wait_s = 0.0
         if self.realtime:
-            lag = self._wall0 + self._n / self.array.sample_rate_hz - time.monotonic()
-            if lag > 0:
-                time.sleep(lag)
+            wait = self._wall0 + self._n / fs - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+                self.last_wait_s = wait
         return apply_channel_map(x.T, self.array), t
 
     def close(self) -> None:
@@ -93,10 +127,18 @@ class FileAudioSource:
 
 
 class SimAudioSource:
-    """Blocks rendered from the simulated world for one array placement (same code as offline)."""
+    """Blocks rendered from the simulated world for one array placement (same code as offline).
+
+    ``progress(text)`` receives the start-up steps (voice synthesis, room impulse responses i/n; cached on
+    disk for the next start, agents/sim/acoustics.py). With ``await_start`` in the config the scenario
+    clock is not started yet: call :meth:`start` with the simulator's t0 before the first ``read_block``.
+    Paced (``pace``): a block is returned once the scenario clock has reached its end; a consumer more
+    than ``max_lag_s`` behind gets the newest complete block, the skipped ones are not rendered and are
+    counted in ``dropped_blocks``.
+    """
 
     def __init__(self, sim_cfg, block: int = 1024, pace: bool = True, quiet: bool = True,
-                 max_lag_s: float = 2.0):
+                 max_lag_s: float = 0.25, progress=None):
         from agents.sim.acoustics import SceneRenderer
         from agents.sim.source import ScenarioClock
         from agents.sim.world import World
@@ -104,33 +146,57 @@ class SimAudioSource:
         self.cfg = sim_cfg
         self.clock = ScenarioClock(sim_cfg)
         self.world = World(sim_cfg.scenario, sim_cfg.seed)
-        t_start = max(0.0, self.clock.scenario_time(time.time()))
-        self.renderer = SceneRenderer(self.world, sim_cfg.sensor, t_start_s=t_start, quiet=quiet)
-        self.array = self.renderer.array
         self.block = -(-block // 256) * 256
+        self.renderer = SceneRenderer(self.world, sim_cfg.sensor, t_start_s=0.0, quiet=quiet, progress=progress)
+        self.array = self.renderer.array
         self.pace = pace
         self.max_lag_s = max_lag_s
-        self.skipped_s = 0.0
+        self.dropped_blocks = 0
+        self.last_wait_s = 0.0
+        if self.clock.started:
+            self._seek(self.clock.scenario_time(time.time()))
+
+    @property
+    def started(self) -> bool:
+        return self.clock.started
+
+    def start(self, t0_unix: float) -> None:
+        """Start the scenario clock at UNIX ``t0_unix`` (from the simulator's ScenarioStart); a start in
+        the past begins at the current scenario time (joining late is not dropping)."""
+        self.clock.start(t0_unix)
+        self._seek(self.clock.scenario_time(time.time()))
+
+    def _seek(self, t_s: float) -> None:
+        """Continue rendering at scenario time ``t_s`` (rounded down to whole blocks; never backwards)."""
+        r = self.renderer.renderer
+        target = int(max(0.0, t_s) * self.array.sample_rate_hz) // self.block * self.block
+        if target > r.sample:
+            r.sample = target
+            r._tail = r._tail[:, :0]
 
     def read_block(self) -> tuple[np.ndarray | None, float | None]:
+        if not self.clock.started:
+            raise SourceError("simulated audio: the scenario has not started (call start(t0) first)")
+        fs = self.array.sample_rate_hz
+        r = self.renderer.renderer
         if self.pace:
-            # overloaded (e.g. --fast on a busy machine): drop audio like a real capture would
-            behind = self.clock.scenario_time(time.time()) - self.renderer.t_s
-            if behind > self.max_lag_s:
-                r = self.renderer.renderer
-                jump = int(behind * self.array.sample_rate_hz) // 256 * 256
-                r.sample += jump
+            lag = self.clock.scenario_time(time.time()) * fs - (r.sample + self.block)
+            k = blocks_to_skip(lag, self.block, self.max_lag_s * fs)
+            if k > 0:  # overloaded consumer (or --fast on a busy machine): drop audio like a real capture
+                r.sample += k * self.block
                 r._tail = r._tail[:, :0]
-                self.skipped_s += jump / self.array.sample_rate_hz
+                self.dropped_blocks += k
         t_s = self.renderer.t_s
         if t_s >= self.world.duration_s:
             return None, None
         x = self.renderer.read(self.block)
-        t_end_unix = self.clock.unix_at(t_s + self.block / self.array.sample_rate_hz)
+        t_end_unix = self.clock.unix_at(t_s + self.block / fs)
+        self.last_wait_s = 0.0
         if self.pace:
             wait = t_end_unix - time.time()
             if wait > 0:
                 time.sleep(wait)
+                self.last_wait_s = wait
         return x, self.clock.unix_at(t_s)
 
     def close(self) -> None:
@@ -138,9 +204,13 @@ class SimAudioSource:
 
 
 class DeviceAudioSource:
-    """Live capture through PortAudio (``sounddevice``)."""
+    """Live capture through PortAudio (``sounddevice``).
 
-    def __init__(self, array: ArrayConfig, device=None, block: int = 1024):
+    PortAudio keeps captured audio in its own ring buffer; a consumer more than ``max_lag_s`` behind
+    reads and discards the late whole blocks (``dropped_blocks``; an input overflow, audio PortAudio
+    itself lost, counts one more) and gets the newest one."""
+
+    def __init__(self, array: ArrayConfig, device=None, block: int = 1024, max_lag_s: float = 0.25):
         try:
             import sounddevice as sd  # noqa: F401  (optional dependency)
         except (ImportError, OSError) as exc:
@@ -150,6 +220,9 @@ class DeviceAudioSource:
             ) from exc
         self.array = array
         self.block = block
+        self.max_lag_s = max_lag_s
+        self.dropped_blocks = 0
+        self.last_wait_s = 0.0
         try:
             self._stream = sd.InputStream(device=device, channels=array.channels,
                                           samplerate=array.sample_rate_hz, blocksize=block, dtype="float32")
@@ -159,8 +232,18 @@ class DeviceAudioSource:
                               f"{array.sample_rate_hz} Hz ({exc})") from exc
 
     def read_block(self) -> tuple[np.ndarray | None, float | None]:
-        x, _overflow = self._stream.read(self.block)
-        t = time.time() - self.block / self.array.sample_rate_hz
+        fs = self.array.sample_rate_hz
+        k = blocks_to_skip(self._stream.read_available - self.block, self.block, self.max_lag_s * fs)
+        if k > 0:
+            self._stream.read(k * self.block)
+            self.dropped_blocks += k
+        t_read = time.monotonic()
+        x, overflow = self._stream.read(self.block)
+        self.last_wait_s = time.monotonic() - t_read
+        if overflow:
+            self.dropped_blocks += 1
+        # the block's first sample: the block and what is already buffered after it lie before "now"
+        t = time.time() - (self._stream.read_available + self.block) / fs
         return apply_channel_map(np.asarray(x).T, self.array), t
 
     def close(self) -> None:

@@ -17,7 +17,9 @@ Signal model at microphone m for emitter e at position p_e(t) (site frame, metre
   exactly; for the grid also minus the vertical images above, computed by pra in the same room with
   absorbing walls so they cancel exactly too) is precomputed once on a grid of source positions,
   cached on disk (key: hash of room, absorption, array, grid) under ``$DPS_CACHE_DIR/rir`` or
-  ``~/.cache/dps/rir``, and blended bilinearly between grid points per block (a crossfade between
+  ``~/.cache/dps/rir`` (as are the designed absorption and the synthesised voices; every cache file is
+  written to a temporary name and renamed, so a killed process never leaves a half-written one, and an
+  unreadable file is recomputed), and blended bilinearly between grid points per block (a crossfade between
   neighbouring RIRs). A static emitter with ``exact_static`` uses its exact full reflections instead.
 - RT60: inverse Sabine gives an absorption that overshoots once images are truncated; the
   absorption is corrected iteratively until pyroomacoustics' ``measure_rt60`` (T30) on a test RIR
@@ -32,9 +34,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -70,6 +72,35 @@ def cache_dir() -> Path:
     return d
 
 
+#: what a simulated agent reports when it cannot render its voices (the guard sees it as the failure reason)
+ESPEAK_MISSING = "espeak-ng missing: simulated voices cannot be rendered (apt-get install espeak-ng)"
+
+#: progress(text): a start-up step in words ("computing room impulse responses 12/160"), or None
+Progress = Callable[[str], None] | None
+
+
+class VoiceSynthesisError(RuntimeError):
+    """espeak-ng is missing or failed: the scenario's voices cannot be rendered (message says which)."""
+
+
+def atomic_write(path: Path, write: Callable[[object], None]) -> None:
+    """Write a cache file so that no reader (nor a process killed meanwhile) ever sees it half-written:
+    ``write(f)`` fills a temporary file in the same directory (binary file object), which is flushed,
+    synced and renamed over ``path`` (``os.replace``, atomic on POSIX). A failed write leaves ``path``
+    as it was and removes the temporary file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _progress(msg: str, i: int, n: int, quiet: bool) -> None:
     if not quiet and (i == n or i % max(1, n // 20) == 0):
         print(f"\r{msg}: {i}/{n}", end="\n" if i == n else "", file=sys.stderr, flush=True)
@@ -78,24 +109,49 @@ def _progress(msg: str, i: int, n: int, quiet: bool) -> None:
 # ---------------------------------------------------------------------------------------------
 # signals
 # ---------------------------------------------------------------------------------------------
+def speech_cached(text: str, voice: str) -> bool:
+    """True when the voice of ``text`` is in the disk cache (no espeak-ng run needed)."""
+    return _speech_path(text, voice).exists()
+
+
+def _speech_path(text: str, voice: str) -> Path:
+    key = hashlib.sha1(json.dumps([text, voice]).encode()).hexdigest()[:16]
+    return cache_dir().parent / "speech" / f"{key}.wav"
+
+
+def _synthesise(text: str, voice: str, path: Path) -> None:
+    """espeak-ng's WAV of ``text`` into the cache file ``path`` (atomically)."""
+    exe = shutil.which("espeak-ng")
+    if exe is None:
+        raise VoiceSynthesisError(ESPEAK_MISSING)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.wav")
+    try:
+        subprocess.run([exe, "-v", voice, "-w", str(tmp), text], check=True, capture_output=True, timeout=60)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except (OSError, subprocess.SubprocessError) as exc:
+        detail = exc.stderr.decode(errors="replace").strip() if getattr(exc, "stderr", None) else str(exc)
+        raise VoiceSynthesisError(f"espeak-ng failed for voice {voice!r}: {detail}") from exc
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def speech_signal(text: str, voice: str, fs_hz: int, level_pa: float) -> np.ndarray:
     """Speech from espeak-ng (``espeak-ng -v VOICE -w out.wav TEXT``), resampled to fs, scaled so
-    the RMS over voiced samples is ``level_pa`` at 1 m. (n,) float32 Pa. Cached on disk."""
+    the RMS over voiced samples is ``level_pa`` at 1 m. (n,) float32 Pa. Cached on disk (an unreadable
+    cache file is synthesised again). Raises VoiceSynthesisError (``ESPEAK_MISSING`` without espeak-ng)."""
     import soundfile as sf
 
-    key = hashlib.sha1(json.dumps([text, voice]).encode()).hexdigest()[:16]
-    path = cache_dir().parent / "speech" / f"{key}.wav"
+    path = _speech_path(text, voice)
     if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            with tempfile.TemporaryDirectory() as td:
-                tmp = Path(td) / "s.wav"
-                subprocess.run(["espeak-ng", "-v", voice, "-w", str(tmp), text], check=True,
-                               capture_output=True, timeout=60)
-                os.replace(tmp, path)
-        except (OSError, subprocess.SubprocessError) as exc:
-            raise RuntimeError(f"espeak-ng failed for voice {voice!r}: {exc}") from exc
-    x, fs0 = sf.read(str(path), dtype="float64")
+        _synthesise(text, voice, path)
+    try:
+        x, fs0 = sf.read(str(path), dtype="float64")
+    except Exception:  # noqa: BLE001 - a damaged cache file (e.g. from an old version): render it again
+        _synthesise(text, voice, path)
+        x, fs0 = sf.read(str(path), dtype="float64")
     if x.ndim > 1:
         x = x.mean(axis=1)
     g = np.gcd(int(fs_hz), int(fs0))
@@ -137,6 +193,24 @@ class _NoHPF:
         import pyroomacoustics as pra
 
         pra.constants.set("rir_hpf_enable", self._old)
+
+
+def design_absorption_cached(dims_m, rt60_s: float, fs_hz: int) -> tuple[float, float]:
+    """:func:`design_absorption` with its result cached on disk (``absorption-<key>.json`` beside the
+    RIR grids): the same (alpha, measured_rt60_s)."""
+    import pyroomacoustics as pra
+
+    spec = dict(dims=[float(d) for d in dims_m], rt60=float(rt60_s), fs=int(fs_hz), pra=pra.__version__, v=1)
+    path = cache_dir() / f"absorption-{hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:20]}.json"
+    try:
+        d = json.loads(path.read_text())
+        return float(d["alpha"]), float(d["rt60_measured_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    alpha, meas = design_absorption(dims_m, rt60_s, fs_hz)
+    text = json.dumps({"alpha": alpha, "rt60_measured_s": meas, **spec})
+    atomic_write(path, lambda f: f.write(text.encode()))
+    return alpha, meas
 
 
 def design_absorption(dims_m, rt60_s: float, fs_hz: int, tol: float = 0.05, max_iter: int = 8,
@@ -187,7 +261,7 @@ class RoomAcoustics:
 
     def __post_init__(self) -> None:
         if self.rt60_s > 0:
-            self.absorption, self.rt60_measured_s = design_absorption(self.dims_m, self.rt60_s, self.fs_hz)
+            self.absorption, self.rt60_measured_s = design_absorption_cached(self.dims_m, self.rt60_s, self.fs_hz)
             self.max_order = int(self.max_order_cap)
 
     @property
@@ -267,21 +341,32 @@ class RoomAcoustics:
                     dx=self.grid_spacing_m, rt60=self.rt60_s, v=4, vertical_order=VERTICAL_ORDER)
         return hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:20]
 
-    def grid(self, z_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _grid_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        dx = self.grid_spacing_m
+        return (np.arange(0.5 * dx, self.dims_m[0] - 0.25 * dx, dx),
+                np.arange(0.5 * dx, self.dims_m[1] - 0.25 * dx, dx))
+
+    def grid_points(self, z_m: float) -> int:
+        """Number of RIRs :meth:`grid` computes at height z (0 when cached in memory or on disk)."""
+        key = self.grid_key(z_m)
+        if key in self._grids or _load_grid(cache_dir() / f"{key}.npy") is not None:
+            return 0
+        xs, ys = self._grid_axes()
+        return len(xs) * len(ys)
+
+    def grid(self, z_m: float, progress: Callable[[int, int], None] | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(xs (nx,), ys (ny,), H (nx, ny, M, L) float16) reflections on the grid at height z, without
-        the vertical images (rendered exactly per emitter position, :meth:`vertical_images`)."""
+        the vertical images (rendered exactly per emitter position, :meth:`vertical_images`).
+        Computed once and cached on disk; ``progress(i, n)`` after each of the n RIRs computed."""
         key = self.grid_key(z_m)
         if key in self._grids:
             return self._grids[key]
-        dx = self.grid_spacing_m
-        xs = np.arange(0.5 * dx, self.dims_m[0] - 0.25 * dx, dx)
-        ys = np.arange(0.5 * dx, self.dims_m[1] - 0.25 * dx, dx)
+        xs, ys = self._grid_axes()
         path = cache_dir() / f"{key}.npy"
-        if path.exists():
-            H = np.load(path, mmap_mode="r")
-        else:
+        H = _load_grid(path)
+        if H is None:
             n = len(xs) * len(ys)
-            H = None
             for i, (ix, iy) in enumerate(np.ndindex(len(xs), len(ys))):
                 h = self._rirs(np.array([xs[ix], ys[iy], z_m]), vertical=False)
                 if H is None:
@@ -289,10 +374,10 @@ class RoomAcoustics:
                 L = min(h.shape[1], H.shape[-1])
                 H[ix, iy, :, :L] = h[:, :L]
                 _progress(f"RIR grid z={z_m:.2f} m ({len(xs)}x{len(ys)})", i + 1, n, self.quiet)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-            np.save(tmp, H)
-            os.replace(tmp, path)
-            H = np.load(path, mmap_mode="r")
+                if progress is not None:
+                    progress(i + 1, n)
+            atomic_write(path, lambda f, H=H: np.save(f, H))
+            H = _load_grid(path)
         self._grids[key] = (xs, ys, H)
         return self._grids[key]
 
@@ -314,6 +399,17 @@ class RoomAcoustics:
         h = ((1 - wx) * (1 - wy) * H[ix, iy].astype(np.float32) + wx * (1 - wy) * H[ix1, iy].astype(np.float32)
              + (1 - wx) * wy * H[ix, iy1].astype(np.float32) + wx * wy * H[ix1, iy1].astype(np.float32))
         return h
+
+
+def _load_grid(path: Path) -> np.ndarray | None:
+    """The cached grid at ``path`` (memory-mapped), or None when absent or unreadable (recomputed)."""
+    if not path.exists():
+        return None
+    try:
+        H = np.load(path, mmap_mode="r")
+    except (OSError, ValueError, EOFError):
+        return None
+    return H if H.ndim == 4 else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -392,11 +488,47 @@ def fractional_delay_gather(sig: np.ndarray, start: int, n: int, delay_samples: 
         return np.zeros((len(delay_samples), n))
     seg[ia - a : ib - a] = sig[ia:ib]
     nfft = 1 << int(np.ceil(np.log2(2 * len(seg))))
-    f = np.fft.rfftfreq(nfft)
     S = np.fft.rfft(seg, nfft)
     adv = hi - delay_samples  # y_m[i] = seg[i + adv_m]
-    Y = S[None, :] * np.exp(2j * np.pi * f[None, :] * adv[:, None])
+    Y = S[None, :] * _phase_ramp(adv, nfft, len(S))
     return np.fft.irfft(Y, nfft, axis=1)[:, :n]
+
+
+def fractional_delay_sum(sig: np.ndarray, start: int, n: int, delay_samples: np.ndarray, gains: np.ndarray,
+                         pad: int = 64) -> np.ndarray:
+    """sum_i gains[i, m] * sig[start + i - delay[i, m]] for i < n: :func:`fractional_delay_gather` of several
+    images of one signal at once (one FFT of the segment, one inverse FFT per microphone).
+    delay_samples, gains: (I, M). Returns (M, n)."""
+    d = np.asarray(delay_samples, dtype=float)
+    lo = int(np.floor(d.min())) - pad
+    hi = int(np.ceil(d.max())) + pad
+    a, b = start - hi, start + n - lo
+    ia, ib = max(a, 0), min(b, len(sig))
+    if ib <= ia:
+        return np.zeros((d.shape[1], n))
+    seg = np.zeros(b - a)
+    seg[ia - a : ib - a] = sig[ia:ib]
+    nfft = 1 << int(np.ceil(np.log2(2 * len(seg))))
+    S = np.fft.rfft(seg, nfft)
+    I, M = d.shape
+    ramps = _phase_ramp((hi - d).ravel(), nfft, len(S)).reshape(I, M, -1)
+    g = np.asarray(gains, dtype=float)
+    Y = ramps[0] * g[0][:, None]
+    for i in range(1, I):
+        Y += ramps[i] * g[i][:, None]
+    Y *= S[None, :]
+    return np.fft.irfft(Y, nfft, axis=1)[:, :n]
+
+
+def _phase_ramp(adv: np.ndarray, nfft: int, n_bins: int, fine: int = 64) -> np.ndarray:
+    """exp(2j pi k adv_m / nfft) for bins k < n_bins: (M, n_bins) complex128. Factored as k = a*fine + b,
+    exp(..a*fine..) * exp(..b..), so only M * (n_bins/fine + fine) complex exponentials are evaluated
+    (the complex exponential dominated the renderer's time)."""
+    n_coarse = -(-n_bins // fine)
+    w = (2j * np.pi / nfft) * adv[:, None]
+    coarse = np.exp(w * (fine * np.arange(n_coarse))[None])            # (M, A)
+    finer = np.exp(w * np.arange(fine)[None])                          # (M, B)
+    return (coarse[:, :, None] * finer[:, None, :]).reshape(len(adv), -1)[:, :n_bins]
 
 
 class BlockRenderer:
@@ -432,11 +564,10 @@ class BlockRenderer:
         ramp = np.arange(n) / n
         for k in (0, n):
             xy = e.position_fn((s0 + k) / self.fs)
-            y = np.zeros((len(self.mics), n))
-            for z_img, gain in images:
-                p = np.array([*xy, e.z_m if z_img is None else z_img])
-                d = np.linalg.norm(self.mics - p, axis=1)
-                y += fractional_delay_gather(e.signal, s0 - e0, n, d / C_MPS * self.fs) * (gain / d)[:, None]
+            p = np.array([[*xy, e.z_m if z_img is None else z_img] for z_img, _ in images])  # (I, 3)
+            d = np.linalg.norm(self.mics[None] - p[:, None], axis=2)  # (I, M)
+            g = np.array([gain for _, gain in images])[:, None] / d
+            y = fractional_delay_sum(e.signal, s0 - e0, n, d / C_MPS * self.fs, g)
             if e.static:
                 return y
             out += y * (ramp if k else 1.0 - ramp)
@@ -483,9 +614,10 @@ class BlockRenderer:
                 break
             if e.t1_s(self.fs) + max_delay_s < t0:
                 continue
-            acc[:, :n] += self._direct(e, s0, n).astype(np.float32)
+            images = ((None, 1.0),)  # the direct path, and the floor / ceiling images rendered exactly
             if self.room is not None and self._grid_reflections(e):
-                acc[:, :n] += self._direct(e, s0, n, tuple(self.room.vertical_images(e.z_m))).astype(np.float32)
+                images += tuple(self.room.vertical_images(e.z_m))
+            acc[:, :n] += self._direct(e, s0, n, images).astype(np.float32)
             if self.room is not None:
                 y = self._reflections(e, s0, n, 0.5 * (t0 + t1))
                 if y.shape[1] > acc.shape[1]:
@@ -536,6 +668,15 @@ def room_box(scenario) -> tuple[np.ndarray, tuple[float, float, float]]:
     poly = np.asarray(scenario.room.polygon_m, dtype=float)
     lo, hi = poly.min(axis=0), poly.max(axis=0)
     return lo, (float(hi[0] - lo[0]), float(hi[1] - lo[1]), float(scenario.room.wall_height_m))
+
+
+def scenario_voices(scenario) -> list[tuple[str, str]]:
+    """(text, espeak-ng voice) of every utterance a scenario renders (intruders and interferer)."""
+    out = [(p.voice.text, p.voice.voice) for p in scenario.intruders if p.voice is not None]
+    itf = scenario.acoustics.interferer
+    if itf is not None and itf.kind == "speech":
+        out.append((itf.text, itf.voice))
+    return out
 
 
 def emissions_from_world(world, fs_hz: int, origin_xy=(0.0, 0.0)) -> list[Emission]:
@@ -605,7 +746,8 @@ class SceneRenderer:
     """
 
     def __init__(self, world, array_id: str, t_start_s: float = 0.0, grid_spacing_m: float = 0.75,
-                 rt60_s: float | None = None, snr_db: float | None = None, quiet: bool = False):
+                 rt60_s: float | None = None, snr_db: float | None = None, quiet: bool = False,
+                 progress: Progress = None):
         from agents.acoustic.array import mic_positions_site
 
         sc = world.scenario
@@ -615,11 +757,21 @@ class SceneRenderer:
         self.origin = origin
         mics = np.c_[mic_positions_site(self.array) - origin, np.full(self.array.n_mics, self.array.height_m)]
         rt60 = sc.room.rt60_s if rt60_s is None else rt60_s
+        say = progress or (lambda text: None)
+        if rt60 > 0:
+            say("designing the room's absorption")
         room = RoomAcoustics(dims, rt60, mics, self.fs, grid_spacing_m=grid_spacing_m, quiet=quiet) if rt60 > 0 else None
+        if not all(speech_cached(t, v) for t, v in scenario_voices(sc)):
+            say("rendering the simulated voices (espeak-ng)")
         self.emissions = emissions_from_world(world, self.fs, origin)
         if room is not None:  # precompute (or load) the grids up front, with progress
-            for z in sorted({grid_height(e.z_m) for e in self.emissions if e.kind != "interferer"}):
-                room.grid(z)
+            heights = sorted({grid_height(e.z_m) for e in self.emissions if e.kind != "interferer"})
+            todo = [room.grid_points(z) for z in heights]
+            total, done = sum(todo), 0
+            for z, n in zip(heights, todo):
+                room.grid(z, progress=lambda i, n, d=done: say(
+                    f"computing room impulse responses {d + i}/{total} (first start; cached for the next)"))
+                done += n
         snr = sc.acoustics.background_snr_db if snr_db is None else snr_db
         from agents.sim.world import stable_rng
 

@@ -1,0 +1,110 @@
+"""Real-time bookkeeping of the acoustic agent (issue 18): is it keeping up, and does it hear anything.
+
+- :class:`LoadMonitor`: per block, the seconds of work it took (rendering a simulated block included,
+  the source's waiting for audio excluded) against the seconds of audio it holds, and the blocks the
+  source skipped because the agent was late (newest data first, agents/acoustic/sources.py). Over the
+  last ``window_s``::
+
+      load = sum(work_s) / sum(audio_s)          (1.0 = exactly real time)
+      dropped = skipped / (delivered + skipped)  (fraction of the audio never processed)
+
+  ``behind`` turns on when ``dropped > enter_dropped`` or ``load > enter_load`` and turns off only after
+  ``recover_s`` without a skipped block and with ``load < leave_load`` (hysteresis: no flapping).
+- :func:`reduced_localizer`: the cheaper localization used while behind (8 microphone pairs of 002
+  Table 1 instead of all 120, no emitter-height scan of the echo range cue).
+- :class:`Hearing`: the capture time of the last block with sound above the noise floor, for the
+  status (``extra["hearing"]``, ``extra["last_sound_age_s"]``): an acoustic array's silence is never a
+  miss (coverage ``{"kind": "audible"}``), so a monitor needs to be told when it hears nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from agents.acoustic.localize import LocalizerConfig
+
+#: 002 Table 1 configuration used while behind real time (8 pairs of the 16 facing microphones)
+REDUCED_PAIR_CONFIG = 1
+
+
+def reduced_localizer(cfg: LocalizerConfig) -> LocalizerConfig:
+    """The cheaper localization of an agent behind real time: 8 pairs (002 Table 1 config 1) instead of
+    all pairs, emitter height assumed instead of scanned (range_cues.height_scan)."""
+    return cfg.model_copy(update={"pair_config": cfg.pair_config or REDUCED_PAIR_CONFIG,
+                                  "echo_height_search_sigmas": 0.0})
+
+
+class LoadMonitor:
+    """Whether the agent keeps up with its audio (see the module docstring), with hysteresis.
+
+    ``observe(t_s, audio_s, work_s, skipped)`` after each block (``t_s`` a monotonic clock, s;
+    ``audio_s`` the block's duration; ``work_s`` the seconds spent on it; ``skipped`` blocks the source
+    dropped before it); ``behind`` and :meth:`reason` then describe the last ``window_s``."""
+
+    def __init__(self, window_s: float = 2.0, enter_dropped: float = 0.05, enter_load: float = 1.0,
+                 leave_load: float = 0.8, recover_s: float = 5.0):
+        self.window_s = window_s
+        self.enter_dropped = enter_dropped
+        self.enter_load = enter_load
+        self.leave_load = leave_load
+        self.recover_s = recover_s
+        self.behind = False
+        self._items: deque[tuple[float, float, float, int]] = deque()  # (t_s, audio_s, work_s, skipped)
+        self._last_trouble = -math.inf  # t_s of the last block that was skipped or over budget
+
+    def observe(self, t_s: float, audio_s: float, work_s: float, skipped: int = 0) -> bool:
+        """Record one block; returns ``behind`` after it."""
+        self._items.append((t_s, audio_s, work_s, skipped))
+        while self._items and self._items[0][0] < t_s - self.window_s:
+            self._items.popleft()
+        load, dropped = self.load, self.dropped
+        if skipped > 0 or load >= self.leave_load:
+            self._last_trouble = t_s
+        if not self.behind and (dropped > self.enter_dropped or load > self.enter_load):
+            self.behind = True
+        elif self.behind and t_s - self._last_trouble >= self.recover_s:
+            self.behind = False
+        return self.behind
+
+    @property
+    def load(self) -> float:
+        """Work seconds per audio second over the window (0 before any block)."""
+        audio = sum(a for _, a, _, _ in self._items)
+        return sum(w for _, _, w, _ in self._items) / audio if audio > 0 else 0.0
+
+    @property
+    def dropped(self) -> float:
+        """Fraction of the blocks over the window that the source skipped."""
+        skipped = sum(s for _, _, _, s in self._items)
+        n = len(self._items) + skipped
+        return skipped / n if n else 0.0
+
+    def reason(self) -> str:
+        """Why the agent is behind, in words (empty when it is not)."""
+        if not self.behind:
+            return ""
+        return (f"cannot keep up with real time: {100 * self.dropped:.0f} % of the audio skipped in the last "
+                f"{self.window_s:g} s (processing takes {self.load:.1f}x the audio's duration); "
+                "localizing with less work")
+
+
+class Hearing:
+    """The last time the array heard a sound (a frame above the noise floor), from the localizer's
+    ``frames_active`` counter after each block."""
+
+    def __init__(self, window_s: float = 5.0):
+        self.window_s = window_s
+        self.t_last_sound: float | None = None  # capture time (UNIX s) of the end of the last block with sound
+        self._active = 0
+
+    def update(self, frames_active: int, t_block_end: float) -> None:
+        if frames_active > self._active:
+            self.t_last_sound = t_block_end
+        self._active = frames_active
+
+    def status(self, now: float) -> dict:
+        """{"hearing": bool (a sound within window_s), "last_sound_age_s": float | None}."""
+        age = None if self.t_last_sound is None else max(0.0, now - self.t_last_sound)
+        return {"hearing": age is not None and age <= self.window_s,
+                "last_sound_age_s": None if age is None else round(age, 2)}
