@@ -2,7 +2,10 @@
 
 Starts a router, the fusion server, the simulator (which starts the simulated agents), and the monitor page;
 prints what runs where; stops everything on Ctrl-C (or after ``--duration``) leaving no process behind.
-With ``--headless --duration S`` it ends with a one-line score of the fused tracks against ground truth.
+The scenario starts once every simulated agent reports ``ready`` (their start-up work done); state changes
+are printed as they happen, and an agent that fails (or is not ready within ``--ready-timeout``) is named with
+its reason and makes the exit status 1. With ``--headless --duration S`` it ends with a one-line score of the
+fused tracks against ground truth, S seconds after the scenario's start.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from typing import Any
 import yaml
 
 from common.cli import module_exists
-from common.messages import GroundTruth, Track
+from common.messages import AgentStatus, GroundTruth, ScenarioStart, Track
 from common.net import free_port, wait_tcp
 
 SITE = "demo"
@@ -100,12 +103,40 @@ class Launcher:
 
 
 class Recorder:
-    """The demo's own bus node: keeps truth and tracks for the closing score."""
+    """The demo's own bus node: keeps truth and tracks for the closing score, and follows every process's
+    lifecycle state (printed when it changes) and the scenario's start."""
 
     def __init__(self) -> None:
         self.truth: list[GroundTruth] = []
         self.tracks: list[Track] = []
         self.lock = threading.Lock()
+        self.states: dict[str, tuple[str, str]] = {}  # agent -> (state, reason)
+        self.t_first_status: dict[str, float] = {}  # agent -> monotonic time of its first status
+        self.started = threading.Event()  # a scenario round has started
+        self._t0_seen: set[float] = set()
+
+    def on_status(self, st: AgentStatus) -> None:
+        now = time.monotonic()
+        with self.lock:
+            first = self.t_first_status.setdefault(st.agent, now)
+            before = self.states.get(st.agent)
+            self.states[st.agent] = (st.state, st.reason)
+        if before != (st.state, st.reason) and st.role not in ("launcher",):
+            note = f": {st.reason}" if st.reason else ""
+            since = f" ({now - first:.1f} s after its first status)" if st.state == "ready" and before else ""
+            print(f"  {st.agent} ({st.role}) is {st.state}{note}{since}", flush=True)
+
+    def on_start(self, msg: ScenarioStart) -> None:
+        with self.lock:
+            new = msg.t0_unix not in self._t0_seen
+            self._t0_seen.add(msg.t0_unix)
+        if new:
+            print(f"scenario '{msg.scenario}' (seed {msg.seed}) starts in {msg.t0_unix - time.time():.1f} s", flush=True)
+            self.started.set()
+
+    def failed(self) -> list[str]:
+        with self.lock:
+            return [f"{a} failed: {r}" if r else f"{a} failed" for a, (s, r) in self.states.items() if s == "failed"]
 
     def on_truth(self, msg: GroundTruth) -> None:
         with self.lock:
@@ -132,6 +163,25 @@ def score_line(rec: Recorder, workdir: Path) -> str:
 
     summary = score.score_files(workdir / "truth.jsonl", workdir / "tracks.jsonl")
     return "score: " + score.one_line(summary) + f" | {base}"
+
+
+def _failure_lines(sim_log: Path) -> list[str]:
+    """The simulator's lines (every round's) that name an agent that failed or was not ready in time."""
+    try:
+        text = sim_log.read_text(errors="replace")
+    except OSError:
+        return []
+    keys = (" failed at start ", " failed (exit code ", " was not ready within ")
+    return [ln.strip().lstrip("- ") for ln in text.splitlines() if any(k in ln for k in keys)]
+
+
+def missing_tools() -> list[str]:
+    """What the simulated site needs from Debian and this machine lacks, in words."""
+    out = []
+    if shutil.which("espeak-ng") is None:
+        out.append("espeak-ng is not installed: the simulated acoustic agent cannot render voices "
+                   "(bash deploy/install.sh installs it)")
+    return out
 
 
 def _chronyd(workdir: Path) -> tuple[Component, str] | None:
@@ -166,7 +216,6 @@ def run(args: argparse.Namespace) -> int:
     port = free_port(7447)
     endpoint = f"tcp/127.0.0.1:{port}"
     bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False}
-    t0 = time.time() + 3.0  # scenario start: leaves the agents time to join
     token = secrets.token_urlsafe(12)  # the demo's operator token, printed below
     launcher = Launcher(workdir, quiet=args.headless)
     stop = threading.Event()
@@ -174,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
 
     print(f"DPS demo: scenario '{args.scenario}' seed {args.seed}, site '{SITE}', work dir {workdir}", flush=True)
+    for line in missing_tools():
+        print(f"  ! {line}", flush=True)
     rc = 0
     try:
         launcher.start(Component("router", "common.router", ["router", "--listen", endpoint], where=endpoint))
@@ -191,17 +242,19 @@ def run(args: argparse.Namespace) -> int:
             "fusion", "fusion_server.service", ["fusion", "run"],
             config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock, "tracker": {"motion": "imm"}},
         ))
-        def sim(t0_s: float, round_no: int) -> Component:
-            # The scenario runs to its end, then the demo starts it again (a fresh intruder) until stopped.
+        def sim(round_no: int) -> Component:
+            # The scenario starts once every simulated agent is ready, runs to its end, then the demo starts it
+            # again (a fresh intruder) until stopped.
             return Component(
                 "sim", "agents.sim.runner",
                 ["sim", "--scenario", args.scenario, "--seed", str(args.seed + round_no), "--site", SITE,
-                 "--connect", endpoint, "--t0", f"{t0_s:.3f}", "--exit-at-end", *ntp_args,
+                 "--connect", endpoint, "--exit-at-end", "--ready-timeout-s", f"{args.ready_timeout:g}", *ntp_args,
+                 "--workdir", str(workdir / "sim" / f"round-{round_no}"),
                  "--record", str(workdir / "record" / f"round-{round_no}")],
             )
 
         round_no = 0
-        launcher.start(sim(t0, round_no))
+        launcher.start(sim(round_no))
         if not args.headless:
             web_port = free_port(args.port)
             if web_port != args.port:
@@ -222,31 +275,52 @@ def run(args: argparse.Namespace) -> int:
         cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus), clock=ClockConfig(**clock),
                          log_level="WARNING")
         with Node(cfg, role="launcher", install_signals=False) as node:
+            node.set_state("ready")
             node.subscribe(node.keys.truth, rec.on_truth, GroundTruth)
             node.subscribe(node.keys.tracks, rec.on_track, Track)
+            node.subscribe(node.keys.status_all, rec.on_status, AgentStatus)
+            node.subscribe(node.keys.sim_start, rec.on_start, ScenarioStart)
             if not args.headless:
                 print(f"open http://{args.bind}:{web_port} in a browser (operator token: {token}); "
                       "Ctrl-C stops everything", flush=True)
-            deadline = time.monotonic() + args.duration if args.duration else None
-            while not stop.wait(0.5):
+            print("waiting for every agent to be ready (the scenario starts then)...", flush=True)
+            deadline = None  # --duration counts from the scenario's first start
+            said: set[str] = set()
+            while not stop.wait(0.2):
+                for line in _failure_lines(workdir / "sim.log"):  # the simulator names failed or slow agents
+                    if line not in said:
+                        said.add(line)
+                        print(f"FAILED: {line}", flush=True)
+                        rc = 1
+                if deadline is None and args.duration and rec.started.is_set():
+                    deadline = time.monotonic() + args.duration
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 dead = launcher.dead()
-                ended = [c for c in dead if c.name == "sim" and c.proc.returncode == 0]
-                for c in ended:
+                rounds = [c for c in dead if c.name == "sim" and c.proc.returncode in (0, 1)]
+                for c in rounds:
+                    if c.proc.returncode == 1:  # a round in which an agent failed: say who, and go on
+                        rc = 1
                     launcher.components.remove(c)
                     round_no += 1
                     print(f"scenario ended; starting it again (round {round_no})", flush=True)
-                    launcher.start(sim(time.time() + 3.0, round_no))
-                dead = [c for c in dead if c not in ended]
+                    launcher.start(sim(round_no))
+                dead = [c for c in dead if c not in rounds]
                 if dead:
                     for c in dead:
-                        print(f"{c.name} exited with code {c.proc.returncode}; see {workdir / (c.name + '.log')}",
-                              flush=True)
+                        print(f"FAILED: {c.name} exited with code {c.proc.returncode}; see "
+                              f"{workdir / (c.name + '.log')}", flush=True)
                     rc = 1
                     break
         print("stopping...", flush=True)
         launcher.stop_all()
+        for line in _failure_lines(workdir / "sim.log"):
+            if line not in said:
+                print(f"FAILED: {line}", flush=True)
+                rc = 1
+        for line in rec.failed():
+            print(f"FAILED: {line}", flush=True)
+            rc = 1
         if args.duration or args.headless:
             print(score_line(rec, workdir), flush=True)
     finally:
@@ -262,7 +336,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the whole system simulated on this machine", description=__doc__)
     p.add_argument("--scenario", default="one_intruder", help="simulator scenario (see 'dps sim list')")
     p.add_argument("--seed", type=int, default=1, help="random seed of the scenario")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop S seconds after the scenario starts (it starts once every agent is ready)")
+    p.add_argument("--ready-timeout", type=float, default=300.0, metavar="S",
+                   help="stop (exit 1, naming the agent) when an agent is not ready S seconds after its start")
     p.add_argument("--headless", action="store_true", help="no monitor page (scripted runs)")
     p.add_argument("--port", type=int, default=8080, help="monitor port")
     p.add_argument("--bind", default="127.0.0.1", help="monitor bind address")

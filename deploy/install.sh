@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install DPS into ./.venv (created if missing) on a Debian machine with Python >= 3.11.
-#   bash deploy/install.sh            # the system
-#   bash deploy/install.sh test       # the system + test tools + Debian packages the tests use
+#   bash deploy/install.sh            # the system + the Debian packages `dps demo` needs (espeak-ng, chrony)
+#   bash deploy/install.sh test       # the same + test tools + Debian's chromium for the browser tests
 set -euo pipefail
 cd "$(dirname "$0")/.."
 extra="${1:-}"
@@ -21,12 +21,17 @@ apt_install() {
 
 need=()
 "$PY" -c "import ensurepip, venv" 2>/dev/null || need+=("python3-venv")
+# The demo simulates the whole site: espeak-ng renders the talkers' voices for the acoustic agent and chronyd is
+# the site's NTP server. Both are small Debian packages; without them the demo would lack an agent or clock sync.
+{ command -v chronyd >/dev/null || [ -x /usr/sbin/chronyd ]; } || need+=(chrony)
+command -v espeak-ng >/dev/null || need+=(espeak-ng)
 if [ "$extra" = "test" ]; then
   command -v chromium >/dev/null || need+=(chromium)
-  { command -v chronyd >/dev/null || [ -x /usr/sbin/chronyd ]; } || need+=(chrony)
-  command -v espeak-ng >/dev/null || need+=(espeak-ng)
 fi
-apt_install "${need[@]}"
+if ! apt_install "${need[@]}"; then
+  echo "WARNING: could not install ${need[*]}: 'dps demo' will say which agent cannot run without them"
+  [ "$extra" = "test" ] && exit 1
+fi
 
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null

@@ -201,3 +201,43 @@ def one_line(res: dict) -> str:
         f"switches {res['track_switches']} | missed {res['missed_track_s']:.1f} s | "
         f"false {res['false_track_s']:.1f} s | NEES {res['nees_mean']:.2f}"
     )
+
+
+def first_confirmations(truth: Iterable[GroundTruth], tracks: Iterable[Track], gate_m: float = 1.0,
+                        truth_kinds: tuple[str, ...] = ("person",)) -> dict[str, dict]:
+    """Per truth object: when it first appeared, when a confirmed intruder track within ``gate_m`` of it was
+    first *seen* (``attrs["rx_t"]`` of a recorded track, else its ``t``), and the ids of the confirmed tracks
+    that followed it (a confirmed or coasting track is attributed to the nearest object within ``gate_m`` of it
+    at the track's time).
+
+    Returns ``{object_id: {"appeared_t": s, "confirmed_t": s or None, "delay_s": s or inf, "track_ids": [...]}}``.
+    """
+    truth = sorted(truth, key=lambda g: g.t)
+    ts = np.array([g.t for g in truth])
+    out: dict[str, dict] = {}
+    for g in truth:
+        for o in g.objects:
+            if o.kind in truth_kinds and o.id not in out:
+                out[o.id] = {"appeared_t": g.t, "confirmed_t": None, "delay_s": math.inf, "track_ids": set()}
+    if not len(ts):
+        return out
+    for tr in sorted(tracks, key=lambda t: t.attrs.get("rx_t", t.t)):
+        if tr.entity is not None or tr.status not in ("confirmed", "coasting"):
+            continue
+        i = int(np.clip(np.searchsorted(ts, tr.t), 1, len(ts) - 1)) if len(ts) > 1 else 0
+        g = truth[i - 1] if len(ts) > 1 and abs(ts[i - 1] - tr.t) < abs(ts[i] - tr.t) else truth[i]
+        objs = [o for o in g.objects if o.kind in truth_kinds]
+        if not objs:
+            continue
+        d = [math.hypot(o.x_m - tr.x[0], o.y_m - tr.x[1]) for o in objs]
+        k = int(np.argmin(d))
+        if d[k] > gate_m:
+            continue
+        rec = out[objs[k].id]
+        rec["track_ids"].add(tr.id)
+        if tr.status == "confirmed" and rec["confirmed_t"] is None:
+            rec["confirmed_t"] = float(tr.attrs.get("rx_t", tr.t))
+            rec["delay_s"] = rec["confirmed_t"] - rec["appeared_t"]
+    for rec in out.values():
+        rec["track_ids"] = sorted(rec["track_ids"])
+    return out

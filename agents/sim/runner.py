@@ -10,14 +10,16 @@ in-process from the same deterministic world and runs exactly the code of a real
 Time: scenario second ``t_s`` happens at UNIX ``t0_unix + t_s / speed`` for every process; truth messages
 carry that time and velocities in metres per *wall-clock* second (scenario velocity x speed).
 
-``--record DIR`` writes ``truth.jsonl``, ``measurements.jsonl``, ``tracks.jsonl`` and ``events.jsonl`` (JSON
-Lines of the messages) for ``dps fusion replay`` and ``dps score``.
+``--record DIR`` writes ``truth.jsonl``, ``measurements.jsonl``, ``tracks.jsonl``, ``events.jsonl`` and
+``status.jsonl`` (JSON Lines of the messages) for ``dps fusion replay``, ``dps score`` and the live benchmark;
+each recorded measurement and track carries ``attrs["rx_t"]``, the UNIX time it reached the recorder.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 
 import os
 import signal
@@ -37,6 +39,7 @@ from agents.sim.source import ScenarioClock, SimSourceConfig
 from agents.sim.world import World
 from common.cli import module_exists
 from common.clock import ClockConfig
+from common.messages import AgentStatus, Event, ScenarioStart
 from common.net import free_port
 
 FAST_SPEED = 4.0
@@ -78,18 +81,24 @@ def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, so
 class JsonlRecorder:
     """Appends messages to ``<dir>/<name>.jsonl`` from any thread."""
 
+    STAMPED = ("measurements", "tracks")  # their messages get attrs["rx_t"] (arrival, UNIX s)
+
     def __init__(self, out_dir: Path):
         from common.codec import to_json_line
 
         self._line = to_json_line
         out_dir.mkdir(parents=True, exist_ok=True)
         self._files = {n: open(out_dir / f"{n}.jsonl", "a", encoding="utf-8")
-                       for n in ("truth", "measurements", "tracks", "events")}
+                       for n in ("truth", "measurements", "tracks", "events", "status")}
         self._lock = threading.Lock()
         self.counts = {n: 0 for n in self._files}
 
     def writer(self, name: str) -> Callable[[Any], None]:
+        stamp = name in self.STAMPED
+
         def write(msg: Any) -> None:
+            if stamp:
+                msg.attrs["rx_t"] = time.time()
             line = self._line(msg)
             with self._lock:
                 self._files[name].write(line + "\n")
@@ -122,9 +131,134 @@ def truth_message(world: World, clock: ScenarioClock, t_s: float, with_robot: bo
     return g
 
 
+class AgentWatcher:
+    """The last status of every agent on the bus (the simulator waits for its agents to be ready)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.last: dict[str, Any] = {}  # agent id -> AgentStatus
+
+    def on_status(self, st: Any) -> None:
+        with self._lock:
+            self.last[st.agent] = st
+
+    def state(self, agent: str) -> tuple[str, str]:
+        """(state, reason) of an agent's last status; ("unknown", "no status yet") before one."""
+        with self._lock:
+            st = self.last.get(agent)
+        return ("unknown", "no status yet") if st is None else (st.state, st.reason)
+
+    def not_ready(self, agents: list[str]) -> list[str]:
+        return [a for a in agents if self.state(a)[0] not in ("ready", "degraded")]
+
+
+def describe(agent: str, watcher: AgentWatcher, workdir: Path) -> str:
+    """Why an agent is not working, in words: its last state and reason, else the last line of its log."""
+    state, reason = watcher.state(agent)
+    if state in ("failed", "starting", "degraded") and reason:
+        return f"{state}: {reason}"
+    log_path = workdir / f"{agent}.log"
+    try:
+        lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        lines = []
+    return f"{state} ({reason})" + (f"; last log line: {lines[-1][-200:]}" if lines else "")
+
+
+def report_failure(node: Any, agent_id: str, proc: subprocess.Popen, watcher: AgentWatcher, workdir: Path,
+                   at_start: bool) -> None:
+    """Say by name that a spawned agent exited: in the terminal and as an ``agent_failed`` Event on the bus (the
+    monitor's timeline shows it: a killed agent cannot say it itself)."""
+    code = proc.returncode
+    how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+    what = f"{agent_id} failed{' at start' if at_start else ''} ({how}): {describe(agent_id, watcher, workdir)}"
+    print(f"  - {what}; see {workdir / (agent_id + '.log')}", flush=True)
+    try:
+        node.publish(node.keys.events, Event(t=node.clock.now(), kind="agent_failed", text=what,
+                                             attrs={"agent": agent_id, "exit_code": code, "at_start": at_start},
+                                             source=node.cfg.agent_id))
+    except Exception:  # the terminal line above is what counts; the bus may be gone
+        pass
+
+
+def wait_until_ready(node: Any, watcher: AgentWatcher, children: list[tuple[str, subprocess.Popen]],
+                     workdir: Path, timeout_s: float) -> tuple[float, set[str]]:
+    """Wait until every spawned agent reports ready (or degraded), or has exited, or ``timeout_s`` passed.
+
+    Returns the scenario's t0_unix and the agents that failed (exited, said by name as they go) or were not ready
+    in time (said by name): the scenario then runs with the others."""
+    t_start = time.monotonic()
+    next_note = t_start + 5.0
+    failed: set[str] = set()
+    while not node.stop_event.is_set():
+        for agent_id, proc in children:
+            if agent_id not in failed and proc.poll() is not None:
+                failed.add(agent_id)
+                report_failure(node, agent_id, proc, watcher, workdir, at_start=True)
+        waiting = [a for a in watcher.not_ready([a for a, _ in children]) if a not in failed]
+        if not waiting:
+            if len(failed) < len(children):
+                print(f"every agent is ready after {time.monotonic() - t_start:.1f} s", flush=True)
+            break
+        now = time.monotonic()
+        if now - t_start > timeout_s:
+            for a in waiting:
+                print(f"  - {a} was not ready within {timeout_s:g} s: {describe(a, watcher, workdir)}", flush=True)
+            failed.update(waiting)
+            break
+        if now >= next_note:
+            next_note = now + 5.0
+            print("waiting for " + ", ".join(f"{a} ({describe(a, watcher, workdir)})" for a in waiting), flush=True)
+        node.wait(0.1)
+    return time.time() + 1.0, failed  # the ScenarioStart reaches every agent before t0
+
+
+def _run_truth(node: Any, args: argparse.Namespace, sc: Scenario, world: World, clock: ScenarioClock, t0: float,
+               start: Any, children: list[tuple[str, subprocess.Popen]], workdir: Path,
+               recorder: JsonlRecorder | None, robot_agent: bool, watcher: AgentWatcher,
+               exited: set[str]) -> int:
+    """Publish ground truth at ``truth_rate_hz`` (and the ScenarioStart every second) until the end; an agent
+    that exits meanwhile (not in ``exited`` yet) is reported by name and makes the return code 1."""
+    period = 1.0 / args.truth_rate_hz
+    rc = 0
+    next_start = 0.0
+    k = max(0, int((time.time() - t0) / period))  # joining late: start at the current tick
+    while not node.stop_event.is_set():
+        if time.monotonic() >= next_start:
+            start.t = time.time()
+            node.publish(node.keys.sim_start, start)
+            next_start = time.monotonic() + 1.0
+        t_wall = t0 + k * period
+        wait = t_wall - time.time()
+        if wait > 0 and node.wait(min(wait, 1.0)):
+            break
+        if wait > 1.0:
+            continue
+        t_s = (t_wall - t0) * clock.speed
+        if t_s > sc.duration_s:
+            if args.exit_at_end:
+                break
+            t_s = sc.duration_s  # hold the final state until stopped
+        g = truth_message(world, clock, t_s, with_robot=not robot_agent)
+        g.t = t_wall
+        g.source = TRUTH_SOURCE
+        node.publish(node.keys.truth, g)
+        if recorder is not None:
+            recorder.writer("truth")(g)
+            if k % 10 == 0:
+                recorder.flush()
+        for agent_id, proc in children:
+            if agent_id not in exited and proc.poll() is not None:
+                exited.add(agent_id)
+                report_failure(node, agent_id, proc, watcher, workdir, at_start=False)
+                rc = 1
+        k += 1
+    return rc
+
+
 def run(args: argparse.Namespace) -> int:
     from common.bus import BusConfig
-    from common.messages import Event, GroundTruth, Measurement, Track
+    from common.messages import GroundTruth, Measurement, Track
     from common.node import Node, NodeConfig
 
     try:
@@ -142,8 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if not connect and not listen:
         listen = [f"tcp/127.0.0.1:{free_port()}"]
     bus = {"mode": "peer", "connect": connect + listen, "multicast_scouting": False}
-    t0 = args.t0 if args.t0 is not None else time.time() + args.start_delay_s
-    clock = ScenarioClock(SimSourceConfig(scenario=sc.name, sensor="-", t0_unix=t0, speed=speed))
+    t0 = args.t0 if args.t0 is not None else math.nan  # without --t0: once every agent is ready
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-sim-"))
     workdir.mkdir(parents=True, exist_ok=True)
     modules = dict(AGENT_MODULES)
@@ -158,15 +291,23 @@ def run(args: argparse.Namespace) -> int:
     if args.no_agents:
         roles = set()
 
+    when = f"t0 {t0:.3f}" if args.t0 is not None else "starts when every agent is ready"
     print(f"dps sim: scenario '{sc.name}' seed {args.seed} speed {speed:g} site '{site}' "
-          f"t0 {t0:.3f} ({sc.duration_s:g} s); bus {', '.join(bus['connect'])}; work dir {workdir}", flush=True)
+          f"{when} ({sc.duration_s:g} s); bus {', '.join(bus['connect'])}; work dir {workdir}", flush=True)
     children: list[tuple[str, subprocess.Popen]] = []
     recorder = JsonlRecorder(Path(args.record)) if args.record else None
     node_cfg = NodeConfig(agent_id=args.agent_id, site=site,
                           bus=BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False),
                           clock=ClockConfig(servers=args.ntp or []), log_level=args.log_level)
     rc = 0
+    await_start = args.t0 is None
     with Node(node_cfg, role="sim") as node:
+        watcher = AgentWatcher()
+        if recorder is not None:
+            write_status = recorder.writer("status")
+            node.subscribe(node.keys.status_all, lambda st: (watcher.on_status(st), write_status(st)), AgentStatus)
+        else:
+            node.subscribe(node.keys.status_all, watcher.on_status, AgentStatus)
         if recorder is not None:
             node.subscribe(node.keys.measurements_all, recorder.writer("measurements"), Measurement)
             node.subscribe(node.keys.tracks, recorder.writer("tracks"), Track)
@@ -183,7 +324,8 @@ def run(args: argparse.Namespace) -> int:
             if not module_exists(module):
                 print(f"  - {role} {agent_id}: skipped ({module} has not landed)", flush=True)
                 continue
-            src = SimSourceConfig(scenario=scen_ref, seed=args.seed, t0_unix=t0, speed=speed, sensor=sensor)
+            src = SimSourceConfig(scenario=scen_ref, seed=args.seed, t0_unix=None if await_start else t0,
+                                  speed=speed, sensor=sensor, await_start=await_start)
             path = workdir / f"{agent_id}.yaml"
             path.write_text(yaml.safe_dump(
                 agent_config(role, agent_id, sensor, site, bus, src, args.log_level, args.ntp), sort_keys=False))
@@ -194,34 +336,25 @@ def run(args: argparse.Namespace) -> int:
             children.append((agent_id, proc))
             robot_agent = robot_agent or role == "robot"
             print(f"  - {role} {agent_id}: pid {proc.pid} (config {path}, log {logf.name})", flush=True)
-        period = 1.0 / args.truth_rate_hz
-        node.status_extra = lambda: {"scenario": sc.name, "children": len(children)}
-        exited: set[str] = set()
-        k = max(0, int((time.time() - t0) / period))  # joining late: start at the current tick
-        while not node.stop_event.is_set():
-            t_wall = t0 + k * period
-            wait = t_wall - time.time()
-            if wait > 0 and node.wait(wait):
-                break
-            t_s = (t_wall - t0) * speed
-            if t_s > sc.duration_s:
-                if args.exit_at_end:
-                    break
-                t_s = sc.duration_s  # hold the final state until stopped
-            g = truth_message(world, clock, t_s, with_robot=not robot_agent)
-            g.t = t_wall
-            g.source = TRUTH_SOURCE
-            node.publish(node.keys.truth, g)
-            if recorder is not None:
-                recorder.writer("truth")(g)
-                if k % 10 == 0:
-                    recorder.flush()
-            for agent_id, proc in children:
-                if agent_id not in exited and proc.poll() is not None:
-                    exited.add(agent_id)
-                    print(f"  - {agent_id} exited with code {proc.returncode}; see {workdir / (agent_id + '.log')}",
-                          flush=True)
-            k += 1
+        node.status_extra = lambda: {"scenario": sc.name, "children": len(children),
+                                     "waiting_for": watcher.not_ready([a for a, _ in children])}
+        failed: set[str] = set()
+        if await_start:
+            node.set_state("starting", "waiting for the simulated agents to be ready")
+            t0, failed = wait_until_ready(node, watcher, children, workdir, args.ready_timeout_s)
+        if not node.stop_event.is_set():
+            if failed:
+                node.set_state("degraded", "running without " + ", ".join(sorted(failed)))
+            else:
+                node.set_state("ready")
+            start = ScenarioStart(t=time.time(), scenario=scen_ref, seed=args.seed, t0_unix=t0, speed=speed,
+                                  source=args.agent_id)
+            print(f"scenario starts at {t0:.3f} (UNIX s)" + (f" without {', '.join(sorted(failed))}" if failed else ""),
+                  flush=True)
+            rc = _run_truth(node, args, sc, world, ScenarioClock(SimSourceConfig(
+                scenario=sc.name, sensor="-", t0_unix=t0, speed=speed)), t0, start, children, workdir, recorder,
+                robot_agent, watcher, failed)
+        rc = 1 if failed else rc
     for agent_id, proc in children:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -253,9 +386,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to listen on (repeatable; default without --connect: "
                         "tcp/127.0.0.1:7447, or a free port when that is taken)")
     p.add_argument("--t0", type=float, default=None, metavar="UNIX_S",
-                   help="scenario start time (default: now + delay)")
-    p.add_argument("--start-delay-s", type=float, default=2.0,
-                   help="delay before the scenario starts when --t0 is not given")
+                   help="scenario start time (default: 1 s after every spawned agent reports ready)")
+    p.add_argument("--ready-timeout-s", type=float, default=300.0, metavar="S",
+                   help="give up (naming the slow agent, exit 1) when an agent is not ready after S seconds")
     p.add_argument("--ntp", action="append", metavar="HOST:PORT",
                    help="NTP server the spawned agents sync with (repeatable; default: none, unsynchronised)")
     p.add_argument("--truth-rate-hz", type=float, default=10.0, help="ground-truth publishing rate")

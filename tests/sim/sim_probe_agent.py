@@ -1,17 +1,21 @@
 """A minimal simulated agent for the runner test: loads the generated config (NodeConfig + sim source) and
-publishes, every 0.2 s, one position Measurement at the truth position of the first intruder."""
+publishes, every 0.2 s, one position Measurement at the truth position of the first intruder.
+
+Start-up, for the readiness tests: ``DPS_PROBE_READY_DELAY_S`` seconds in state "starting" before "ready";
+``DPS_PROBE_FAIL=<reason>`` reports "failed" with that reason and exits 3 instead."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 
-from agents.sim.source import ScenarioClock, SimSourceConfig
+from agents.sim.source import ScenarioClock, SimSourceConfig, StartSignal
 from agents.sim.world import World
 from common.config import load_config
-from common.messages import Detection, Measurement, Pose2D
+from common.messages import Detection, Measurement, Pose2D, ScenarioStart
 from common.node import Node, NodeConfig
 
 
@@ -27,7 +31,22 @@ def main(argv: list[str] | None = None) -> int:
     world = World(cfg.source.scenario, cfg.source.seed)
     clock = ScenarioClock(cfg.source)
     seq = 0
+    start = StartSignal(cfg.source)
     with Node(cfg, role="probe") as node:
+        node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
+        delay_s = float(os.environ.get("DPS_PROBE_READY_DELAY_S", "0"))
+        node.set_state("starting", f"probe start-up work ({delay_s:g} s)")
+        if node.wait(delay_s):
+            return 0
+        if os.environ.get("DPS_PROBE_FAIL"):
+            node.set_state("failed", os.environ["DPS_PROBE_FAIL"])
+            return 3
+        node.set_state("ready", start.waiting_reason())
+        t0 = start.wait(node.stop_event)
+        if t0 is None:
+            return 0
+        clock.start(t0)
+        node.set_state("ready")
         while not node.wait(0.2):
             t = time.time()
             t_s = clock.scenario_time(t)

@@ -1,6 +1,7 @@
 """`dps sim --scenario`: truth on the bus equals the world's truth; agents get a SimSourceConfig; --record."""
 
 import subprocess
+import sys
 import time
 
 import pytest
@@ -71,3 +72,77 @@ def test_runner_publishes_world_truth_and_spawns_agents(router, tmp_path):
     rec_truth = list(read_jsonl(rec / "truth.jsonl"))
     assert len(rec_truth) == len(got)
     assert len(list(read_jsonl(rec / "measurements.jsonl"))) >= 1
+
+
+def _run_sim(router, tmp_path, scen, env_extra: dict, timeout_s: float = 90.0, extra: tuple = ()):
+    import os
+
+    from tests.conftest import child_env
+
+    env = dict(child_env(), **env_extra)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "common.cli", "sim", "--scenario", str(scen), "--seed", "1",
+         "--connect", router.endpoint, "--exit-at-end", "--agents", "acoustic",
+         "--agent-module", "acoustic=tests.sim.sim_probe_agent", "--workdir", str(tmp_path / "work"), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=os.getcwd())
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        stop(proc)
+    return proc.returncode, out
+
+
+def test_scenario_starts_only_once_every_agent_is_ready(router, tmp_path):
+    """Without --t0 the scenario's t0 comes after the slow agent's ready (its start-up took 4 s here), and the
+    agent renders from that t0: its first measurement's scenario time is near 0, not 4 s into the scenario."""
+    scen = _short_scenario(tmp_path)
+    session = open_session(BusConfig(**router.bus()))
+    try:
+        starts = Collector(session, "dps/simtest/sim/start")
+        meas = Collector(session, "dps/simtest/meas/*")
+        status = Collector(session, "dps/simtest/status/array1")
+        rc, out = _run_sim(router, tmp_path, scen, {"DPS_PROBE_READY_DELAY_S": "4"})
+        time.sleep(0.3)
+    finally:
+        session.close()
+    assert rc == 0, out
+    assert "every agent is ready" in out, out
+    from common.messages import AgentStatus, ScenarioStart
+
+    st = [m for m in starts.messages() if isinstance(m, ScenarioStart)]
+    assert st and len({m.t0_unix for m in st}) == 1, out  # repeated, never moved
+    t0 = st[0].t0_unix
+    ready_t = min(m.t for m in status.messages() if isinstance(m, AgentStatus) and m.state == "ready")
+    starting_t = min(m.t for m in status.messages() if isinstance(m, AgentStatus) and m.state == "starting")
+    assert ready_t - starting_t >= 3.5  # the probe's start-up delay, seen on the bus
+    assert t0 >= ready_t  # the scenario did not start before the agent was ready
+    ms = [m for m in meas.messages() if isinstance(m, Measurement)]
+    assert ms, out
+    assert min(m.attrs["t_s"] for m in ms) < 0.6  # measured from the scenario's start (probe period 0.2 s)
+
+
+def test_agent_failing_at_start_is_named_with_its_reason_and_the_run_fails(router, tmp_path):
+    """The failure is said in the terminal and as an agent_failed Event (for the monitor's timeline); the
+    scenario still runs (without that agent) and the exit status is 1."""
+    scen = _short_scenario(tmp_path)
+    session = open_session(BusConfig(**router.bus()))
+    try:
+        events = Collector(session, "dps/simtest/events")
+        rc, out = _run_sim(router, tmp_path, scen, {"DPS_PROBE_FAIL": "espeak-ng missing"})
+        time.sleep(0.3)
+    finally:
+        session.close()
+    assert rc == 1, out
+    assert "array1 failed at start (exit code 3): failed: espeak-ng missing" in out, out
+    assert "scenario starts at" in out and "without array1" in out, out
+    from common.messages import Event
+
+    ev = [e for e in events.messages() if isinstance(e, Event) and e.kind == "agent_failed"]
+    assert len(ev) == 1 and ev[0].attrs["agent"] == "array1" and "espeak-ng missing" in ev[0].text, ev
+
+
+def test_agent_not_ready_in_time_is_named(router, tmp_path):
+    scen = _short_scenario(tmp_path)
+    rc, out = _run_sim(router, tmp_path, scen, {"DPS_PROBE_READY_DELAY_S": "60"}, extra=("--ready-timeout-s", "3"))
+    assert rc == 1, out
+    assert "array1 was not ready within 3 s: starting: probe start-up work (60 s)" in out, out
