@@ -41,10 +41,10 @@ from agents.robot.pose import PoseConfig, PoseEstimator
 from agents.robot.recognition import (ColourBackground, RecognitionConfig, closeup_jpeg, encode_jpeg,
                                       people_exclusion_mask, recognise, upright_crop)
 from agents.robot.voice import VoiceConfig, VoiceVerifier
-from agents.sim.source import ScenarioClock, SimSourceConfig
+from agents.sim.source import ScenarioClock, SimSourceConfig, StartSignal
 from common.config import load_config
 from common.messages import (Detection, Event, GroundTruth, Image, Measurement, Pose2D, RobotCommand, RobotReply,
-                             Track, TruthObject)
+                             ScenarioStart, Track, TruthObject)
 from common.node import Node, NodeConfig
 
 log = logging.getLogger("dps.robot")
@@ -74,6 +74,63 @@ class RobotConfig(NodeConfig):
 
 
 
+def pose_coverage(radius_m: float) -> dict:
+    """Coverage of the robot's pose Measurement: it detects only the robot itself (one ``position`` detection,
+    entity robot), so it covers the robot's body - a disc of the body radius around its pose - and no intruder
+    track nearby ever counts a miss from it (common/messages.py COVERAGE_KINDS)."""
+    return {"kind": "sector", "range_m": round(float(radius_m), 2), "fov_rad": 2.0 * math.pi}
+
+
+def robot_camera_coverage(cam, recognition: RecognitionConfig) -> dict:
+    """Coverage of the robot's omnidirectional camera at its pose (heading = robot heading): all bearings, out
+    to the floor radius at which its camera model still resolves a standing person as a blob of the
+    recognition's smallest area (agents/vision/coverage.py)."""
+    from agents.vision.coverage import floor_range_m, sector_coverage
+
+    return sector_coverage(floor_range_m(cam, recognition.blobs.min_area_px), 2.0 * math.pi)
+
+
+class ControlRate:
+    """Achieved control-loop rate over the last ``window_s`` and the ready/degraded verdict with hysteresis:
+    degraded below ``min_fraction`` of the configured rate for ``enter_s``, ready again above
+    ``min_fraction / 0.8`` of it for ``exit_s``."""
+
+    def __init__(self, rate_hz: float, min_fraction: float = 0.5, window_s: float = 3.0,
+                 enter_s: float = 2.0, exit_s: float = 3.0):
+        self.target_hz, self.min_fraction, self.window_s = rate_hz, min_fraction, window_s
+        self.enter_s, self.exit_s = enter_s, exit_s
+        self._steps: list[float] = []
+        self._lock = threading.Lock()
+        self.degraded = False
+        self._since: float | None = None
+
+    def step(self, t_mono: float) -> None:
+        with self._lock:
+            self._steps.append(t_mono)
+            while self._steps and self._steps[0] < t_mono - self.window_s:
+                self._steps.pop(0)
+
+    def rate_hz(self, t_mono: float) -> float:
+        with self._lock:
+            steps = [t for t in self._steps if t >= t_mono - self.window_s]
+        return (len(steps) - 1) / max(t_mono - steps[0], 1e-3) if len(steps) >= 2 else 0.0
+
+    def assess(self, t_mono: float) -> tuple[bool, str]:
+        hz = self.rate_hz(t_mono)
+        bad = hz < self.min_fraction * self.target_hz
+        good = hz > min(1.0, self.min_fraction / 0.8) * self.target_hz
+        flip = bad if not self.degraded else good
+        if flip:
+            self._since = t_mono if self._since is None else self._since
+            if t_mono - self._since >= (self.enter_s if not self.degraded else self.exit_s):
+                self.degraded, self._since = not self.degraded, None
+        else:
+            self._since = None
+        why = (f"control loop at {hz:.0f} of {self.target_hz:.0f} steps/s: the robot reacts late"
+               if self.degraded else "")
+        return self.degraded, why
+
+
 def track_view(tr: Track, received_s: float) -> TrackView:
     """The behaviour's view of a fused track; its data time is the last measurement update when given."""
     t_upd = tr.attrs.get("t_last_update") if isinstance(tr.attrs, dict) else None
@@ -96,7 +153,7 @@ class RobotAgent:
         home = self.world.robot.home
         start = np.array([home.x_m, home.y_m, home.heading_rad])
         now = node.clock.now()
-        t_s = self.sclock.scenario_time(now)
+        t_s = self.sclock.scenario_time(now) if self.sclock.started else 0.0  # await_start: the site at t = 0
         self._boxes = boxes_key(self.world, t_s)
         self.drive = SimHolonomicDrive(cfg.drive, start)
         self.pose = PoseEstimator(start, now, cfg.pose)
@@ -119,6 +176,9 @@ class RobotAgent:
         self._target_colours: dict[int, list] = {}
         self._last_recognition: dict[int, tuple[float, bool | None]] = {}
         self._first_fused_s: float | None = None
+        self.coverage = pose_coverage(self.world.robot.radius_m)
+        self.camera_coverage = robot_camera_coverage(self.senses.cam, cfg.recognition)
+        self.control = ControlRate(cfg.control_rate_hz)
 
     # ------------------------------------------------------------------ bus callbacks (other threads)
     def on_track(self, tr: Track) -> None:
@@ -209,8 +269,9 @@ class RobotAgent:
                          "heading_rad": float(x[2])}, entity=self.cfg.robot_entity)
         self.node.publish(self.node.keys.measurement(self.cfg.agent_id), Measurement(
             agent=self.cfg.agent_id, seq=self.seq, t=now, sensor=Pose2D(float(x[0]), float(x[1]), float(x[2])),
-            detections=[det], attrs={"role": "robot", "mode": self.beh.status.mode},
+            detections=[det], attrs={"role": "robot", "mode": self.beh.status.mode, "coverage": self.coverage},
             sensor_cov=self.pose.pose_cov()))
+        self.node.latency.observe(self.node.clock.now() - now)
         tp, tv = self.drive.true_pose(), self.drive.true_velocity_site() * self.time_scale
         rid = self.world.robot.id
         self.node.publish(self.node.keys.truth, GroundTruth(t=now, objects=[TruthObject(
@@ -267,6 +328,11 @@ class RobotAgent:
 
     def _camera_job(self, t_s, now, true_pose, target, learn, people) -> None:
         from agents.vision.omnicam import valid_pixel_mask
+        if self.node.clock.now() - now > self.cfg.camera_period_s:
+            # newest first: a frame requested more than a camera period ago (the worker was busy with a voice
+            # job) is not rendered; the control loop asks for the frame of now
+            self.node.count("dropped_frames")
+            return
         frame = self.senses.frame(t_s, true_pose)
         cam = self.senses.cam
         valid = valid_pixel_mask(cam)
@@ -359,7 +425,10 @@ class RobotAgent:
         return {"mode": st.mode, "state": st.state, "progress": round(st.progress, 3), "detail": st.detail,
                 "pose": [round(float(v), 3) for v in x], "estop": self.beh.estopped,
                 "pose_corrections": self.pose.corrections, "pose_rejected": self.pose.rejected,
-                "background_frames": self.background.frames}
+                "background_frames": self.background.frames, "coverage": self.coverage,
+                "camera": {"coverage": self.camera_coverage, "period_s": self.cfg.camera_period_s},
+                "control_hz": round(self.control.rate_hz(time.monotonic()), 2),
+                "tracks": sorted(int(k) for k, v in list(self.beh.tracks.items()) if v.entity is None)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -386,37 +455,72 @@ def load_world(cfg: RobotConfig):
 
 
 def run(cfg: RobotConfig) -> int:
+    """The agent process: states ``starting`` (loading the world, the planner and the camera renderer) ->
+    ``ready`` (``waiting for the scenario to start`` with ``source.await_start``, until the simulator's
+    ScenarioStart) -> ``degraded`` while the control loop runs below half its rate -> ``ready``; ``failed``
+    with the reason when the world cannot be loaded (exit 2)."""
     try:
         world = load_world(cfg)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return _report_failed(cfg, str(e))
     with Node(cfg, role="robot") as node:
+        node.set_state("starting", "loading the site map and the camera")
+        start = StartSignal(cfg.source)
+        if cfg.source.await_start:
+            node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
         agent = RobotAgent(cfg, node, world)
         node.status_extra = agent.status_extra
         node.subscribe(node.keys.tracks, agent.on_track, Track)
         node.subscribe(node.keys.robot_cmd(cfg.agent_id), agent.on_command, RobotCommand)
+        agent.senses.frame(0.0, agent.drive.true_pose())  # build the camera renderer now, not at the first job
+        if cfg.source.await_start:
+            node.set_state("ready", start.waiting_reason())
+            print("ready", flush=True)
+            t0 = start.wait(node.stop_event)
+            if t0 is None:
+                return 0
+            agent.sclock.start(t0)
+        node.set_state("ready")
+        if not cfg.source.await_start:
+            print("ready", flush=True)
         worker = threading.Thread(target=agent.worker, name="perception", daemon=True)
         worker.start()
         period = 1.0 / cfg.control_rate_hz
         pub_period = 1.0 / cfg.publish_rate_hz
         t_prev = time.monotonic()
         next_pub = t_prev
-        print("ready", flush=True)
+        next_assess = t_prev + 1.0
         while not node.stop_event.is_set():
             t_mono = time.monotonic()
             dt = min(max(t_mono - t_prev, 1e-3), 5 * period)
             t_prev = t_mono
             now = node.clock.now()
             agent.step(now, dt)
+            agent.control.step(t_mono)
             if t_mono >= next_pub:
                 agent.publish_pose(now)
                 next_pub += pub_period
                 if next_pub < t_mono:
                     next_pub = t_mono + pub_period
+            if t_mono >= next_assess:
+                next_assess = t_mono + 0.5
+                degraded, why = agent.control.assess(t_mono)
+                node.set_state("degraded" if degraded else "ready", why)
             node.wait(max(0.0, period - (time.monotonic() - t_mono)))
         worker.join(timeout=5)
     return 0
+
+
+def _report_failed(cfg: RobotConfig, reason: str) -> int:
+    """State "failed" with the reason on the bus (others see why the robot is missing); exit code 2."""
+    try:
+        with Node(cfg, role="robot") as node:
+            node.set_state("failed", reason)
+            node.wait(0.2)  # let the status leave before the session closes
+    except Exception as e:  # the bus itself may be the problem: the terminal has the reason already
+        log.warning("could not report the failure on the bus: %r", e)
+    return 2
 
 
 if __name__ == "__main__":

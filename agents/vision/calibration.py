@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.optimize import least_squares
 
 from agents.vision.omnicam import OmniCameraModel, pixel_to_floor, project
 
@@ -202,6 +201,8 @@ def calibrate(
     x0 = np.clip(x0, lo + 1e-9 * (np.isfinite(lo)), hi - 1e-9 * (np.isfinite(hi)))
     scale = np.array([{"xi": 0.1, "gamma_x": 50.0, "gamma_y": 50.0, "cx": 5.0, "cy": 5.0,
                        "height_m": 0.5, "yaw_rad": 0.1}.get(p, 0.5) for p in free])
+    from scipy.optimize import least_squares  # here: scipy.optimize costs the agents ~0.7 s of start-up
+
     sol = least_squares(residual, x0, bounds=(lo, hi), x_scale=scale, method="trf",
                         xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=2000)
     fitted = make(sol.x)

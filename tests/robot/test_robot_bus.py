@@ -32,16 +32,39 @@ DATA = Path(__file__).parent / "data"
 STALE_S = 1.0
 
 
+STATUS_PERIOD_S = 1.0
+
+
 def _start_robot(tmp_path, router, scenario, t0, **extra):
-    cfg = {"agent_id": "robot", "site": "test", "bus": router.bus(), "status_period_s": 1.0,
+    """The robot process, started; ``proc.startup_s`` is its measured spawn -> ready time on this machine."""
+    cfg = {"agent_id": "robot", "site": "test", "bus": router.bus(), "status_period_s": STATUS_PERIOD_S,
            "source": {"scenario": str(scenario), "t0_unix": t0, "sensor": "robot_cam"},
            "behaviour": {"stale_stop_s": STALE_S}, "commands": {"allowed_senders": ["monitor"]}, **extra}
     path = tmp_path / "robot.yaml"
     path.write_text(yaml.safe_dump(cfg))
+    t_spawn = time.monotonic()
     proc = spawn(["-m", "agents.robot.main", "--config", str(path)], stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     assert line.strip() == "ready", f"robot did not start: {line!r}"
+    proc.startup_s = time.monotonic() - t_spawn
     return proc
+
+
+def wait_robot_sees(status: Collector, robot, track_ids, after_s: float = 0.0):
+    """Until the robot's status lists every track of ``track_ids`` among the tracks it knows (a goto_track sent
+    earlier is refused: "unknown track"). Deadline, from what this run measures: ``after_s`` (when the tracks
+    begin to exist) + the fuser's period and one status period of the robot, each stretched by the machine's
+    load as measured by the robot's own start-up time (``startup_s``: ~1.5 s idle), + two status periods."""
+    from common.messages import AgentStatus
+    deadline_s = after_s + (0.1 + STATUS_PERIOD_S) * max(1.0, robot.startup_s) + 2 * STATUS_PERIOD_S
+    want = set(track_ids)
+    try:
+        return status.wait_for(lambda m: isinstance(m, AgentStatus) and want <= set(m.extra.get("tracks", [])),
+                               deadline_s)
+    except TimeoutError:
+        last = [m.extra.get("tracks") for m in status.messages() if isinstance(m, AgentStatus)][-3:]
+        raise TimeoutError(f"the robot did not see tracks {sorted(want)} within {deadline_s:.1f} s "
+                           f"(start-up {robot.startup_s:.1f} s); its last statuses list {last}") from None
 
 
 class Bus:
@@ -88,14 +111,14 @@ def bus(router):
 def test_goto_walking_intruder_standoff_duplicates_malformed_and_stale_stop(tmp_path, router, bus):
     t0 = time.time()
     world = World(str(DATA / "walker.yaml"))
+    status = Collector(bus.s, "dps/test/status/robot")
     robot = _start_robot(tmp_path, router, DATA / "walker.yaml", t0)
     fuser = FakeFuser(bus.s, "test", world, t0)
     try:
         bus.meas.wait_for(lambda m: True, 15)
-        time.sleep(1.0)  # a few tracks in
+        wait_robot_sees(status, robot, [1])  # the walker's track (there from t = 0) has reached the robot
         # garbage on the command key is counted and dropped by the node; the robot keeps serving
         import msgpack
-        status = Collector(bus.s, "dps/test/status/robot")
         bus.cmd.put(b"\x00garbage")
         bus.cmd.put(msgpack.packb({"type": "RobotCommand", "v": 1, "request_id": 5}))
         # malformed / unauthorised: refused with reasons, nothing moves
@@ -180,11 +203,13 @@ def test_recognition_closeup_and_voice_verification(tmp_path, router, bus, speak
     robot = _start_robot(tmp_path, router, DATA / "two_people.yaml", t0,
                          voice={"speaker_db": str(speaker_db_dir), "authorized": AUTHORIZED,
                                 "cache_dir": str(CACHE_DIR / "robot_voices")})
+    status = Collector(bus.s, "dps/test/status/robot")
     fuser = FakeFuser(bus.s, "test", world, t0)
     try:
         bus.meas.wait_for(lambda m: True, 15)
         people = {p.id: p for p in world.scenario.intruders}
-        time.sleep(max(0.0, t0 + 2.5 - time.time()))  # the people appear at t = 2 s
+        appear_s = max(p.start_s for p in world.scenario.intruders)  # the people appear at t = 2 s
+        wait_robot_sees(status, robot, [fuser.ids[p] for p in people], after_s=max(0.0, t0 + appear_s - time.time()))
         for pid, rid in (("p1", "g1"), ("p2", "g2")):
             tid = fuser.ids[pid]
             bus.send(rid, "goto_track", {"track_id": tid})
@@ -307,6 +332,7 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         _, tr = tracks.wait_for(person_track, 20)
         assert "colours" in tr.attrs
         _, rtr = tracks.wait_for(lambda m: isinstance(m, Track) and m.entity == "robot", 20)
+        wait_robot_sees(status, robot, [int(tr.id)])
         bus.send("f-1", "goto_track", {"track_id": int(tr.id)})
         bus.reply("f-1", "accepted", 10)
         _, done = bus.reply("f-1", "done", 60)
