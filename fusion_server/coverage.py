@@ -38,7 +38,10 @@ def _positive(d: dict, name: str) -> float:
     v = d.get(name)
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise BadCoverage(f"coverage '{name}' missing or not a number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # an integer beyond float range
+        raise BadCoverage(f"coverage '{name}' out of range") from None
     if math.isnan(v) or v <= 0:
         raise BadCoverage(f"coverage '{name}' must be > 0, got {v}")
     return v

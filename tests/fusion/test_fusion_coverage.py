@@ -124,7 +124,7 @@ def test_coverage_keeps_out_of_order_processing_exact():
     {"kind": "sector", "fov_rad": 1.0}, {"kind": "sector", "range_m": -1.0, "fov_rad": 1.0},
     {"kind": "sector", "range_m": 5.0, "fov_rad": 0.0}, {"kind": "sector", "range_m": float("nan"), "fov_rad": 1.0},
     {"kind": "sector", "range_m": "far", "fov_rad": 1.0}, {"kind": "sector", "range_m": True, "fov_rad": 1.0},
-    {"range_m": 5.0},
+    {"range_m": 5.0}, {"kind": "sector", "range_m": 10**400, "fov_rad": 1.0},
 ])
 def test_malformed_coverage_is_counted_and_ignored(bad):
     with pytest.raises(BadCoverage):

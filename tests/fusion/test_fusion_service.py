@@ -98,10 +98,12 @@ def test_silent_sensors_coast_then_delete_the_track_on_the_server_clock(router, 
             t = time.time()
             z = np.array([2.0, 3.0]) + rng.normal(0, 0.05, 2)
             cam1.put(codec.encode(Measurement(agent="cam1", seq=k, t=t, sensor=Pose2D(0, 0, 0),
-                                              detections=[Detection("position", z, np.eye(2) * 0.0025)])))
-            if k % 4 == 0:  # a sensor 0.8 s behind (inside the 1 s window), seeing nothing
+                                              detections=[Detection("position", z, np.eye(2) * 0.0025)],
+                                              attrs={"coverage": {"kind": "sector", "range_m": 10.0,
+                                                                  "fov_rad": 2 * np.pi}})))
+            if k % 4 == 0:  # a sensor 0.8 s behind (inside the 1 s window), seeing nothing, bad coverage
                 cam2.put(codec.encode(Measurement(agent="cam2", seq=k, t=t - 0.8, sensor=Pose2D(0, 0, 0),
-                                                  detections=[])))
+                                                  detections=[], attrs={"coverage": {"kind": "cone"}})))
             time.sleep(0.05)
         t_last = t
         junk.put(codec.encode(Measurement(agent="junk", seq=0, t=t_last - 5.0, sensor=Pose2D(0, 0, 0),
@@ -115,7 +117,8 @@ def test_silent_sensors_coast_then_delete_the_track_on_the_server_clock(router, 
         _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and "junk" in m.extra.get("agents", {}))
         ag = st.extra["agents"]
         assert (ag["cam1"]["measurements"], ag["cam1"]["too_late"], ag["cam1"]["rejected"]) == (20, 0, 0)
-        assert (ag["cam2"]["measurements"], ag["cam2"]["too_late"]) == (5, 0)
+        assert (ag["cam2"]["measurements"], ag["cam2"]["too_late"], ag["cam2"]["rejected"]) == (5, 0, 0)
+        assert st.rejected.get("bad_coverage") == 5  # counted, the measurements kept
         assert (ag["junk"]["measurements"], ag["junk"]["too_late"]) == (1, 1)
         # lag = server arrival clock - capture t: at least the injected lag, plus delivery (< SLACK)
         assert 0.0 <= ag["cam1"]["lag_ms_p50"] <= ag["cam1"]["lag_ms_p95"] < SLACK * 1e3
