@@ -35,10 +35,10 @@ STALE_S = 1.0
 STATUS_PERIOD_S = 1.0
 
 
-def _start_robot(tmp_path, router, scenario, t0, **extra):
+def _start_robot(tmp_path, router, scenario, t0, await_start=False, **extra):
     """The robot process, started; ``proc.startup_s`` is its measured spawn -> ready time on this machine."""
     cfg = {"agent_id": "robot", "site": "test", "bus": router.bus(), "status_period_s": STATUS_PERIOD_S,
-           "source": {"scenario": str(scenario), "t0_unix": t0, "sensor": "robot_cam"},
+           "source": {"scenario": str(scenario), "t0_unix": t0, "sensor": "robot_cam", "await_start": await_start},
            "behaviour": {"stale_stop_s": STALE_S}, "commands": {"allowed_senders": ["monitor"]}, **extra}
     path = tmp_path / "robot.yaml"
     path.write_text(yaml.safe_dump(cfg))
@@ -389,3 +389,34 @@ def test_with_real_fusion_server(tmp_path, router, bus):
         sensor.close()
         assert stop(robot) == 0
         stop(fusion)
+
+
+def test_robot_awaits_the_scenario_start_and_reports_state_coverage_and_latency(tmp_path, router, bus):
+    """await_start: starting -> ready "waiting for the scenario to start" (no pose published yet) ->
+    ScenarioStart on the bus -> ready; pose measurements carry the coverage of the robot's body; the status
+    carries the camera's coverage and the capture latency."""
+    from agents.robot.recognition import RecognitionConfig
+    from agents.vision.coverage import floor_range_m
+    from common.messages import AgentStatus, ScenarioStart
+    status = Collector(bus.s, "dps/test/status/robot")
+    world = World(str(DATA / "walker.yaml"))
+    robot = _start_robot(tmp_path, router, DATA / "walker.yaml", None, await_start=True)
+    try:
+        _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "ready", 30)
+        assert st.reason == "waiting for the scenario to start"
+        assert [m for m in status.messages() if isinstance(m, AgentStatus)][0].state == "starting"
+        assert not bus.meas.messages()
+        assert st.extra["coverage"] == {"kind": "sector", "range_m": world.robot.radius_m, "fov_rad": 2 * math.pi}
+        cam = world.scenario.camera("robot_cam").model
+        assert st.extra["camera"]["coverage"]["range_m"] == round(
+            floor_range_m(cam, RecognitionConfig().blobs.min_area_px), 2)
+        t0 = time.time()
+        pub = bus.s.declare_publisher("dps/test/sim/start")
+        pub.put(codec.encode(ScenarioStart(t=t0, scenario="walker", seed=0, t0_unix=t0)))
+        _, m = bus.meas.wait_for(lambda x: isinstance(x, Measurement), 20)
+        assert m.t >= t0 and m.attrs["coverage"] == st.extra["coverage"]
+        _, st2 = status.wait_for(lambda x: isinstance(x, AgentStatus) and "capture_latency_ms" in x.extra, 20)
+        assert st2.state in ("ready", "degraded") and st2.extra["capture_latency_ms"]["n"] >= 1
+        assert st2.state == "degraded" or st2.reason == ""
+    finally:
+        assert stop(robot) == 0
