@@ -133,6 +133,22 @@ def absorption_frames(step_y: float, alpha: float, threshold_y: float) -> float:
     return math.log(threshold_y / step_y) / math.log(1.0 - alpha)
 
 
+def median_mad_u8(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel temporal median and median absolute deviation of (N, H, W) uint8 frames, (H, W) float32 each.
+
+    Equal to ``np.median(stack, 0)`` and ``np.median(|stack - median|, 0)`` but about twice as fast (integer
+    sorts on doubled values: ``2 median`` and ``|2 stack - 2 median|`` are exact int16), which is most of the
+    end of the warm-up, i.e. of the agent's start-up.
+    """
+    n = stack.shape[0]
+    lo, hi = (n - 1) // 2, n // 2  # the middle element(s) of a sorted column
+    s = np.sort(stack, axis=0)
+    med2 = s[lo].astype(np.int16) + s[hi]  # 2 * median
+    d = np.abs(2 * stack.astype(np.int16) - med2)  # 2 * |stack - median|
+    d.sort(axis=0)
+    return 0.5 * med2.astype(np.float32), 0.25 * (d[lo].astype(np.float32) + d[hi])
+
+
 class HistoricalBackground:
     """Per-pixel history and variance state (002 Eq. 1-2); call ``apply`` once per frame."""
 
@@ -209,8 +225,7 @@ class HistoricalBackground:
     def _restart_from_median(self) -> None:
         stack = np.stack(self._warm)  # (N, H, W) uint8
         self._warm = []
-        med = np.median(stack, axis=0).astype(np.float32)
-        mad = np.median(np.abs(stack.astype(np.float32) - med), axis=0)
+        med, mad = median_mad_u8(stack)
         self.history[:] = med
         np.maximum((1.4826 * mad) ** 2, self.config.init_std_y**2, out=self.var)
 

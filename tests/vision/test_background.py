@@ -139,3 +139,15 @@ def test_global_lighting_drift_is_not_foreground_with_gain_compensation():
     # Eq. 1 alone lags a ramp by slope / alpha = (0.3 * 110 / 150) / 0.005 ~ 44 grey levels: it fires
     assert fired[False] > 0.2
     assert fired[True] < 0.01
+
+
+def test_fast_median_and_mad_equal_numpy_for_even_and_odd_frame_counts():
+    from agents.vision.background import median_mad_u8
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 30):
+        stack = rng.integers(0, 256, (n, 9, 11), dtype=np.uint8)
+        med, mad = median_mad_u8(stack)
+        ref = np.median(stack, axis=0)
+        assert med.dtype == np.float32 and np.array_equal(med, ref)
+        assert np.array_equal(mad, np.median(np.abs(stack.astype(np.float64) - ref), axis=0))
