@@ -24,7 +24,9 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     message would starve tentative tracks); deleted after N such scans without M hits, or
     ``tentative_delete_after_s`` without update. Established: coasting after
     ``coast_after_s`` without update, deleted after ``delete_after_s``, or when fewer than
-    ``quality_min_updates`` updates fell in the last ``quality_window_s`` (tracks kept alive by clutter).
+    ``quality_min_updates`` (k) updates fell in the last ``quality_window_s`` although at least k scans that
+    could have seen it (same coverage rule) did (tracks kept alive by clutter; a target seen only by a
+    slow sensor, e.g. a camera at 2 frames/s, is not one of them).
     """
     t = scan.t
     mask_c = (1 << cfg.confirm_n) - 1
@@ -36,6 +38,8 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     cover = scan.cover
     whole_site = cover is None
     xy = None  # predicted (or updated) positions, only when a sector has to be evaluated
+    if kq > 0 and opportunity and whole_site:  # an opportunity for every track: kept once, not per track
+        st.site_opps = (st.site_opps + (t,))[-kq:]
     confirm_m, confirm_n = cfg.confirm_m, cfg.confirm_n
     t_del, t_coast, t_tent, t_ent = cfg.delete_after_s, cfg.coast_after_s, cfg.tentative_delete_after_s, cfg.entity_delete_after_s
     wq = cfg.quality_window_s
@@ -55,14 +59,29 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
                 if counts:
                     m.hits = ((m.hits << 1) | hit) & mask_c
                     m.n_opp += 1
+                    if kq > 0 and not whole_site:
+                        m.opps = (m.opps + (t,))[-kq:]
             if m.hits.bit_count() >= confirm_m:
                 m.status = "confirmed"
                 st.changed.add(m.id)
                 st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
             dead = (m.n_opp >= confirm_n and m.status == "tentative") or t - m.t_last > t_tent
         else:
+            if kq > 0 and opportunity and not whole_site:
+                if row in updated:
+                    m.opps = (m.opps + (t,))[-kq:]
+                else:
+                    if xy is None:
+                        xy = st.X[:, 0:2].tolist()
+                    if could_see(cover, *xy[row]):
+                        m.opps = (m.opps + (t,))[-kq:]
             age = t - m.t_last
-            dead = age > t_del or (kq > 0 and len(m.recent) >= kq and t - m.recent[0] > wq)
+            dead = age > t_del
+            if not dead and kq > 0 and len(m.recent) >= kq and t - m.recent[0] > wq:
+                # clutter-fed: the k-th last update is older than the window, the k-th last opportunity is not
+                # (opportunities before its birth never matter here: it had k updates since, so they are older)
+                opps = sorted(m.opps + st.site_opps) if m.opps else st.site_opps
+                dead = len(opps) >= kq and t - opps[-kq] <= wq
             if not dead:
                 new_status = "coasting" if age > t_coast else "confirmed"
                 if new_status != status:

@@ -32,11 +32,13 @@ class TrackMeta:
     kinds: frozenset = frozenset()
     birth: tuple = ()  # (t, agent, seq, kind, index) of the detection that started it, or ("entity", name)
     last: tuple = ()  # (agent, seq) of the last measurement that updated it
+    opps: tuple = ()  # times of the last quality_min_updates scans *with a coverage* that could have seen it
 
     def clone(self) -> TrackMeta:
         return TrackMeta(
             self.id, self.status, self.entity, self.t_start, self.t_last, self.n_updates, self.hits, self.n_opp,
             self.recent, self.sources, self.colours, self.n_colours, self.speakers, self.kinds, self.birth, self.last,
+            self.opps,
         )
 
 
@@ -70,12 +72,13 @@ class TrackerState:
     log: list = field(default_factory=list)  # (kind, track_id, t, text) events in processing order
     changed: set = field(default_factory=set)  # ids updated since the owner last cleared it
     deleted: list = field(default_factory=list)  # (meta, x, P, t) of deleted tracks
+    site_opps: tuple = ()  # times of the last quality_min_updates scans with detections of whole-site sensors
 
     def clone(self) -> TrackerState:
         imm = (None, None, None) if self.mu is None else (self.Xm.copy(), self.Pm.copy(), self.mu.copy())
         return TrackerState(
             self.t, self.t_prev, self.X.copy(), self.P.copy(), list(map(TrackMeta.clone, self.meta)), *imm, self.pool,
-            [], set(), [],
+            [], set(), [], self.site_opps,
         )
 
     def append_rows(self, X: np.ndarray, P: np.ndarray, mu0: np.ndarray | None) -> None:

@@ -157,3 +157,58 @@ def test_sector_geometry():
     assert could_see(far, 1e6, 1e4) and not could_see(far, 1e6, 2e5)
     assert parse_coverage({"coverage": {"kind": "audible"}}, pose) == AUDIBLE and not could_see(AUDIBLE, 1.0, 2.0)
     assert parse_coverage({}, pose) is None and parse_coverage(None, pose) is None and could_see(None, 1e9, 1e9)
+
+
+def _slow_camera(cam2_cover, rate_hz=2.0, duration_s=20.0, seed=4, t0=1000.0):
+    """cam1 at ``rate_hz`` (frame jitter 0-40 ms) sees a person; cam2 at 10 Hz sees another one elsewhere."""
+    rng = np.random.default_rng(seed)
+    pose1, p1 = CAMERAS["cam1"]
+    pose2, p2 = CAMERAS["cam2"]
+    ms = []
+    for k in range(int(duration_s * rate_hz)):
+        ms.append(Measurement(agent="cam1", seq=k, t=t0 + k / rate_hz + rng.uniform(0, 0.04), sensor=Pose2D(*pose1),
+                              detections=[Detection("position", np.array(p1) + rng.normal(0, SIGMA_M, 2),
+                                                    np.eye(2) * SIGMA_M**2)], attrs={"coverage": SECTOR}))
+    for k in range(int(duration_s * 10)):
+        ms.append(Measurement(agent="cam2", seq=k, t=t0 + 0.1 * k + 0.03, sensor=Pose2D(*pose2),
+                              detections=[Detection("position", np.array(p2) + rng.normal(0, SIGMA_M, 2),
+                                                    np.eye(2) * SIGMA_M**2)],
+                              attrs={} if cam2_cover is None else {"coverage": cam2_cover}))
+    return sorted(ms, key=lambda m: (m.t, m.agent, m.seq))
+
+
+@pytest.mark.parametrize("rate_hz", [2.0, 2.5])
+def test_a_person_seen_only_by_a_slow_camera_keeps_one_track(rate_hz):
+    """A camera at 2-2.5 frames/s (a busy vision agent) gives fewer than 4 updates in 1.5 s: the clutter rule
+    counts that against the opportunities to see the person (its own scans only, the other camera looks
+    elsewhere), so the person keeps one confirmed track for 20 s instead of one every few seconds."""
+    f, confirmed = run(_slow_camera(SECTOR, rate_hz))
+    ids = [tid for tid, (_, xy) in confirmed.items() if math.dist(xy, CAMERAS["cam1"][1]) < 0.5]
+    assert len(ids) == 1
+    assert ids[0] in f.live_ids() and f.track_messages([ids[0]])[0].status == "confirmed"
+
+
+def test_the_clutter_rule_still_ends_a_track_its_sensor_keeps_missing():
+    """cam1 (10 Hz, sector holding both people) sees A in every scan for 2 s, then only in every 6th scan
+    while it keeps seeing B: fewer than 4 updates in 1.5 s against 15 opportunities -> A's track is deleted
+    (with a slow camera, above, the same update rate keeps the track)."""
+    rng = np.random.default_rng(6)
+    a, b = np.array([5.0, 1.0]), np.array([6.0, -1.5])
+    cover = {"kind": "sector", "range_m": 8.0, "fov_rad": math.radians(90)}
+    f = Fuser(TrackerConfig())
+    lost = {}  # track id -> time of its track_lost
+    for k in range(60):
+        dets = [Detection("position", b + rng.normal(0, SIGMA_M, 2), np.eye(2) * SIGMA_M**2)]
+        if k < 20 or k % 6 == 0:
+            dets.append(Detection("position", a + rng.normal(0, SIGMA_M, 2), np.eye(2) * SIGMA_M**2))
+        r = f.ingest(Measurement(agent="cam1", seq=k, t=1000.0 + 0.1 * k, sensor=Pose2D(0.0, 0.0, 0.0),
+                                 detections=dets, attrs={"coverage": cover}))
+        if k == 19:
+            ids = {t.id: t for t in f.track_messages() if t.status == "confirmed"}
+            (tid_a,) = [i for i, t in ids.items() if math.dist(t.x[:2], a) < 0.5]
+        for e in r.events:
+            if e.kind == "track_lost":
+                lost.setdefault(e.track_id, e.t)
+    assert list(lost) == [tid_a] and tid_a not in f.live_ids()
+    # by the clutter rule (last full-rate update at 1001.9, then updates every 0.6 s), before the 3 s time-out
+    assert 1000.0 + 1.9 + 0.6 < lost[tid_a] < 1000.0 + 1.9 + 3.0
