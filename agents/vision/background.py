@@ -229,6 +229,45 @@ class HistoricalBackground:
         self.history[:] = med
         np.maximum((1.4826 * mad) ** 2, self.config.init_std_y**2, out=self.var)
 
+    def state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """The whole state as (arrays by name, JSON-able scalars) to store it (``load_state`` restores it);
+        the learned background of a deterministic warm-up is cached across runs this way (``warmup_cache.py``)."""
+        arrays, scalars = {}, {}
+        for k, v in self.__dict__.items():
+            if k == "config":
+                continue
+            if isinstance(v, np.ndarray):
+                arrays[f"a.{k}"] = v
+            elif isinstance(v, dict):
+                arrays.update({f"d.{k}.{n}": a for n, a in v.items()})
+                scalars.setdefault("dicts", []).append(k)
+            elif isinstance(v, list):
+                arrays.update({f"l.{k}.{i:04d}": a for i, a in enumerate(v)})
+                scalars.setdefault("lists", []).append(k)
+            else:
+                scalars[k] = v
+        return arrays, scalars
+
+    def load_state(self, arrays: dict[str, np.ndarray], scalars: dict) -> None:
+        """Restore a state from :meth:`state` (same config)."""
+        for k in scalars.get("dicts", []):
+            setattr(self, k, {})
+        for k in scalars.get("lists", []):
+            setattr(self, k, [])
+        for k, v in scalars.items():
+            if k not in ("dicts", "lists"):
+                setattr(self, k, v)
+        for name in sorted(arrays):
+            kind, rest = name.split(".", 1)
+            v = np.array(arrays[name])
+            if kind == "a":
+                setattr(self, rest, v)
+            elif kind == "d":
+                k, n = rest.split(".", 1)
+                getattr(self, k)[n] = v
+            else:
+                getattr(self, rest.split(".", 1)[0]).append(v)
+
     def _init(self, y: np.ndarray) -> None:
         cfg = self.config
         self._warm = [cv2.convertScaleAbs(y)] if cfg.warmup_median else []

@@ -115,14 +115,33 @@ def _fail(node: Node, reason: str, code: int) -> int:
 
 def _warm_up_before_start(src, det: VisionDetector, node: Node) -> None:
     """Learn the background from the scenario's first frames (rendered at scenario times k / fps before it
-    starts), so the agent detects from the first frame of the run; progress in the state's reason."""
+    starts), so the agent detects from the first frame of the run; progress in the state's reason. The learned
+    state is cached across runs (``warmup_cache.py``) when the robot is at its scripted pose (no live pose)."""
+    from agents.vision import warmup_cache
+
     n = det.background.config.warmup_frames
+    key = None
+    if src.render_pose() is None:
+        key = warmup_cache.warmup_key(src.world.scenario.model_dump_json(), src.config.seed, src.config.sensor,
+                                      det.cam.model_dump_json(), det.config.model_dump_json(), n)
+        hit = warmup_cache.load(key)
+        if hit is not None:
+            try:
+                det.background.load_state(*hit)
+                det.n_frames = det.background.n_frames
+                log.info("background of the first %d frames from the cache (%s)", n, key)
+                return
+            except (ValueError, KeyError, AttributeError, TypeError) as exc:
+                log.warning("cached background %s unusable (%s): learning it again", key, exc)
+                det.background = type(det.background)(det.background.config)
     for k in range(n):
         if node.stop_event.is_set():
             return
         if k % 5 == 0:
             node.set_state("starting", f"learning the background, {k} of {n} frames")
         det.process(src.render(k / src.fps, frame_index=-1 - k))
+    if key is not None and det.background.warmed_up:
+        warmup_cache.save(key, *det.background.state())
 
 
 def run(cfg: VisionAgentConfig, node: Node) -> int:

@@ -140,6 +140,10 @@ class SimFrameSource:
         self.delivered = 0
         self.last_mask: np.ndarray | None = None  # ground-truth person mask of the last frame
 
+    def render_pose(self):
+        """The live robot pose the next frame would draw, or None (scripted/home pose)."""
+        return self._robot_pose() if self._robot_pose is not None else None
+
     def render(self, t_s: float, frame_index: int) -> np.ndarray:
         """The frame (H, W, 3) uint8 at scenario time ``t_s`` (noise seeded by ``frame_index``), outside the
         stream: the agent learns its background from the scenario's first frames before the start."""
