@@ -129,6 +129,7 @@ def _warm_up_before_start(src, det: VisionDetector, node: Node) -> None:
             try:
                 det.background.load_state(*hit)
                 det.n_frames = det.background.n_frames
+                node.set_state("starting", f"background of the first {n} frames from the cache")
                 log.info("background of the first %d frames from the cache (%s)", n, key)
                 return
             except (ValueError, KeyError, AttributeError, TypeError) as exc:

@@ -67,9 +67,10 @@ def test_live_source_that_cannot_open_is_a_clear_error(tmp_path):
         LiveSource(LiveSourceConfig(device="rtsp://127.0.0.1:9/none"))
 
 
-def test_agent_states_coverage_and_capture_latency_in_its_status(router, tmp_path):
+def test_agent_states_coverage_and_capture_latency_in_its_status(router, tmp_path, monkeypatch):
     """await_start: starting (learning the background, with progress) -> ready "waiting for the scenario to
     start" -> ScenarioStart on the bus -> ready, measurements carrying the coverage, latency in the status."""
+    monkeypatch.setenv("DPS_CACHE_DIR", str(tmp_path / "cache"))  # cold: no learned background to reuse
     from agents.vision.coverage import floor_range_m
     from agents.vision.detect import DetectConfig
     from common import codec
