@@ -132,3 +132,38 @@ def test_agent_with_a_bad_scenario_camera_reports_failed_with_the_reason(router,
     finally:
         session.close()
         stop(proc)
+
+
+def test_agent_on_a_live_stream_reports_ready_drops_and_failed_when_the_stream_ends(router, tmp_path):
+    """A video file opened as a live 'device' (the grabber reads it faster than the agent): the agent becomes
+    ready, counts dropped frames, and when the stream stops it reports failed with the reason and exits 1."""
+    from agents.vision.omnicam import static_camera_default
+    from common.messages import AgentStatus
+
+    cam = static_camera_default()
+    calib = tmp_path / "calib.yaml"
+    cam.save_yaml(calib)
+    video = tmp_path / "stream.avi"
+    rng = np.random.default_rng(0)
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15, (cam.width_px, cam.height_px))
+    for _ in range(300):
+        w.write(np.clip(120 + rng.normal(0, 2, (cam.height_px, cam.width_px, 3)), 0, 255).astype(np.uint8))
+    w.release()
+    session = bus_session(router)
+    status = Collector(session, "dps/test/status/vision1")
+    cfg = write_config(tmp_path / "vision.yaml", "vision1", router.bus(), calibration=str(calib), monitor_period_s=0,
+                       source={"type": "live", "device": str(video), "wait_s": 0.5, "max_grab_failures": 3})
+    proc = spawn(["-m", "common.cli", "vision", "run", "--config", str(cfg)], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 1 and "stopped delivering frames" in out, out
+        sts = [m for m in status.messages() if isinstance(m, AgentStatus)]
+        assert sts and sts[-1].state == "failed" and "stopped delivering frames" in sts[-1].reason
+        last = sts[-1]
+        frames, dropped = last.counters.get("frames", 0), last.counters.get("dropped_frames", 0)
+        print(f"live stream of 300 frames: {frames} processed, {dropped} dropped")
+        # every frame of the stream was processed or counted as dropped (at most the last unread one missing)
+        assert 299 <= frames + dropped <= 300 and frames >= 1 and dropped >= 1, last.counters
+    finally:
+        session.close()
+        stop(proc)
