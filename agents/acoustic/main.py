@@ -25,7 +25,7 @@ Real time (issue 18):
   ``failed`` with that reason before the process exits with code 2.
 - newest data first: a source more than ``max_lag_s`` behind skips to its newest block
   (``dropped_blocks`` counter); while the agent cannot keep up (agents/acoustic/realtime.py) it localizes
-  with less work and pauses the beams, and reports ``degraded`` with the reason, ``ready`` once it recovers.
+  with less work and reports ``degraded`` with the reason, ``ready`` once it recovers.
   Capture -> publication latency of every measurement is in ``extra["capture_latency_ms"]``.
 - coverage: measurements and status carry ``{"kind": "audible"}`` (silence is never a miss); the status
   says whether the array hears anything (``extra["hearing"]``, ``extra["last_sound_age_s"]``).
@@ -63,7 +63,7 @@ class AcousticAgentConfig(NodeConfig):
     beamform: bool = Field(True, description="MVDR beams toward the fused tracks, AudioChunks on the audio key")
     speaker_db: str | None = Field(None, description="speaker database directory (None = no identification)")
     track_audio: TrackAudioConfig = Field(default_factory=TrackAudioConfig)
-    max_lag_s: float = Field(0.25, ge=0.0, le=10.0, description="audio older than this when the agent gets to "
+    max_lag_s: float = Field(0.5, ge=0.0, le=10.0, description="audio older than this when the agent gets to "
                              "it is skipped: the source delivers its newest block (s)")
     hearing_window_s: float = Field(5.0, gt=0.0, description="the status says the array hears nothing after "
                                     "this long without a sound above the noise floor (s)")
@@ -177,6 +177,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
     array = source.array
     full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)
     load = LoadMonitor()
+    speed = float(getattr(cfg.source, "speed", 1.0))  # a simulated scenario may run faster than real time
     hearing = Hearing(cfg.hearing_window_s)
     node.status_extra = lambda: {
         "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
@@ -189,13 +190,13 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         from common.messages import Track
 
         node.subscribe(node.keys.tracks, ta.update_track, Track)
-    if start is not None:
-        if not start.known:
-            node.set_state("ready", start.waiting_reason())
+    if start is not None and not source.started:  # await_start: the simulator says when the scenario starts
+        node.set_state("ready", start.waiting_reason() or "waiting for the scenario to start")
         t0 = start.wait(node.stop_event)
         if t0 is None:
             return 0
         source.start(t0)
+    node.count("dropped_blocks", 0)  # shown as 0 until the first skipped block
     node.set_state("ready")
     key = node.keys.measurement(cfg.agent_id)
     seq = 0
@@ -236,9 +237,9 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         except ValueError as exc:
             node.reject("bad_block", str(exc))
             continue
-        audio_s = x.shape[1] / array.sample_rate_hz
-        hearing.update(loc.frames_active, t_cap + audio_s)
-        if ta is not None and not load.behind:
+        audio_s = x.shape[1] / array.sample_rate_hz / speed  # wall-clock seconds of audio
+        hearing.update(loc.frames_active, t_cap + audio_s)  # stamps are wall-clock at any speed
+        if ta is not None:
             publish_block(ta, node, x, t_cap)
         work_s = time.monotonic() - t_iter - source.last_wait_s
         was_behind = load.behind

@@ -8,7 +8,8 @@
       load = sum(work_s) / sum(audio_s)          (1.0 = exactly real time)
       dropped = skipped / (delivered + skipped)  (fraction of the audio never processed)
 
-  ``behind`` turns on when ``dropped > enter_dropped`` or ``load > enter_load`` and turns off only after
+  ``behind`` turns on when ``dropped > enter_dropped`` or ``load > enter_load`` (the load only once the
+  window holds ``min_audio_s`` of audio: the first blocks pay one-off costs) and turns off only after
   ``recover_s`` without a skipped block and with ``load < leave_load`` (hysteresis: no flapping).
 - :func:`reduced_localizer`: the cheaper localization used while behind (8 microphone pairs of 002
   Table 1 instead of all 120, no emitter-height scan of the echo range cue).
@@ -43,8 +44,9 @@ class LoadMonitor:
     dropped before it); ``behind`` and :meth:`reason` then describe the last ``window_s``."""
 
     def __init__(self, window_s: float = 2.0, enter_dropped: float = 0.05, enter_load: float = 1.0,
-                 leave_load: float = 0.8, recover_s: float = 5.0):
+                 leave_load: float = 0.8, recover_s: float = 5.0, min_audio_s: float = 1.0):
         self.window_s = window_s
+        self.min_audio_s = min_audio_s
         self.enter_dropped = enter_dropped
         self.enter_load = enter_load
         self.leave_load = leave_load
@@ -52,13 +54,16 @@ class LoadMonitor:
         self.behind = False
         self._items: deque[tuple[float, float, float, int]] = deque()  # (t_s, audio_s, work_s, skipped)
         self._last_trouble = -math.inf  # t_s of the last block that was skipped or over budget
+        self._t = -math.inf  # t_s of the last block
 
     def observe(self, t_s: float, audio_s: float, work_s: float, skipped: int = 0) -> bool:
         """Record one block; returns ``behind`` after it."""
+        self._t = t_s
         self._items.append((t_s, audio_s, work_s, skipped))
         while self._items and self._items[0][0] < t_s - self.window_s:
             self._items.popleft()
-        load, dropped = self.load, self.dropped
+        judged = sum(a for _, a, _, _ in self._items) >= self.min_audio_s
+        load, dropped = (self.load if judged else 0.0), self.dropped
         if skipped > 0 or load >= self.leave_load:
             self._last_trouble = t_s
         if not self.behind and (dropped > self.enter_dropped or load > self.enter_load):
@@ -84,6 +89,9 @@ class LoadMonitor:
         """Why the agent is behind, in words (empty when it is not)."""
         if not self.behind:
             return ""
+        if self._t - self._last_trouble >= 1.0:
+            return (f"recovering: behind real time until {self._t - self._last_trouble:.0f} s ago; "
+                    "localizing with less work")
         return (f"cannot keep up with real time: {100 * self.dropped:.0f} % of the audio skipped in the last "
                 f"{self.window_s:g} s (processing takes {self.load:.1f}x the audio's duration); "
                 "localizing with less work")

@@ -69,7 +69,7 @@ class FileAudioSource:
     """Blocks from a multichannel audio file; checks channel count and sample rate against the array."""
 
     def __init__(self, path: str | Path, array: ArrayConfig, block: int = 1024, t0_unix: float = 0.0,
-                 realtime: bool = False, max_lag_s: float = 0.25):
+                 realtime: bool = False, max_lag_s: float = 0.5):
         import soundfile as sf
 
         self.path = Path(path)
@@ -138,7 +138,7 @@ class SimAudioSource:
     """
 
     def __init__(self, sim_cfg, block: int = 1024, pace: bool = True, quiet: bool = True,
-                 max_lag_s: float = 0.25, progress=None):
+                 max_lag_s: float = 0.5, progress=None):
         from agents.sim.acoustics import SceneRenderer
         from agents.sim.source import ScenarioClock
         from agents.sim.world import World
@@ -210,7 +210,7 @@ class DeviceAudioSource:
     reads and discards the late whole blocks (``dropped_blocks``; an input overflow, audio PortAudio
     itself lost, counts one more) and gets the newest one."""
 
-    def __init__(self, array: ArrayConfig, device=None, block: int = 1024, max_lag_s: float = 0.25):
+    def __init__(self, array: ArrayConfig, device=None, block: int = 1024, max_lag_s: float = 0.5):
         try:
             import sounddevice as sd  # noqa: F401  (optional dependency)
         except (ImportError, OSError) as exc:

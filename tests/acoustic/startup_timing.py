@@ -33,7 +33,7 @@ def _legacy(path: Path) -> bool:
     return "StartSignal" not in (ROOT / "agents" / "acoustic" / "main.py").read_text()
 
 
-def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0) -> dict:
+def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: bool = False) -> dict:
     from agents.sim.runner import agent_config
     from agents.sim.source import SimSourceConfig
     from common import codec
@@ -65,6 +65,9 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0) -> dict
             st = codec.decode(sample.payload.to_bytes(), AgentStatus, codec.FILE_LIMITS)
             now = time.time()
             with lock:
+                out["last_status"] = st
+                if st.state == "degraded":
+                    out.setdefault("degraded", []).append(st.reason)
                 out.setdefault("first_status_s", now - t_spawn)
                 if st.state == "starting" and (not out["reasons"] or out["reasons"][-1] != st.reason):
                     out["reasons"].append(st.reason)
@@ -90,7 +93,7 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0) -> dict
         try:
             while time.monotonic() < deadline and agent.poll() is None:
                 with lock:
-                    done = "first_meas_s" in out or "failed" in out
+                    done = ("first_meas_s" in out and not full) or "failed" in out
                     ready = "ready_s" in out
                 if done:
                     break
@@ -122,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cold", action="store_true", help="empty cache directory")
     p.add_argument("--busy", type=int, default=0, help="busy processes beside the agent")
     p.add_argument("--runs", type=int, default=1)
+    p.add_argument("--full", action="store_true", help="run the whole scenario; print the agent's final "
+                   "counters (dropped blocks, latency, degraded reasons)")
     p.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "dps-startup-cache"))
     a = p.parse_args(argv)
     print(f"{'cache':5} {'busy':>4} {'status':>7} {'ready':>7} {'1st meas':>8} {'(scen. s)':>9}  rc  "
@@ -129,12 +134,17 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(a.runs):
         with tempfile.TemporaryDirectory() as td:
             cache = Path(td) / "cache" if a.cold else Path(a.cache)
-            r = run_once(cache, a.busy, Path(td))
+            r = run_once(cache, a.busy, Path(td), full=a.full)
             f = lambda k: f"{r[k]:7.2f}" if k in r else "      -"  # noqa: E731
             print(f"{'cold' if a.cold else 'warm':5} {a.busy:4d} {f('first_status_s')} {f('ready_s')} "
                   f"{f('first_meas_s'):>8} {f('first_meas_scenario_s'):>9}  {r.get('rc')!s:3} "
                   f"{os.getloadavg()[0]:4.1f}  {len(r['reasons'])} reasons: {r['reasons'][:3]}..{r['reasons'][-2:]}"
                   + (f"  FAILED: {r['failed']}" if "failed" in r else ""), flush=True)
+            st = r.get("last_status")
+            if a.full and st is not None:
+                print(f"      final status: {st.state} {st.reason!r}; counters {st.counters}; "
+                      f"capture latency ms {st.extra.get('capture_latency_ms')}; rates {st.rates_hz}; "
+                      f"degraded {len(r.get('degraded', []))} statuses, e.g. {r.get('degraded', [''])[:1]}", flush=True)
     return 0
 
 
