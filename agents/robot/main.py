@@ -328,11 +328,14 @@ class RobotAgent:
 
     def _camera_job(self, t_s, now, true_pose, target, learn, people) -> None:
         from agents.vision.omnicam import valid_pixel_mask
-        if self.node.clock.now() - now > self.cfg.camera_period_s:
+        t_pick = self.node.clock.now()
+        if t_pick - now > self.cfg.camera_period_s:
             # newest first: a frame requested more than a camera period ago (the worker was busy with a voice
-            # job) is not rendered; the control loop asks for the frame of now
+            # job) is not rendered - its target and people are old too; the control loop asks again
             self.node.count("dropped_frames")
             return
+        # the frame of the moment the worker takes the job (not of the request): scenario time and true pose now
+        now, t_s, true_pose = t_pick, self.sclock.scenario_time(t_pick), self.drive.true_pose()
         frame = self.senses.frame(t_s, true_pose)
         cam = self.senses.cam
         valid = valid_pixel_mask(cam)
