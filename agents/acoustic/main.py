@@ -151,7 +151,7 @@ def _start(node, cfg: AcousticAgentConfig):
 def run(node, cfg: AcousticAgentConfig) -> int:
     """The agent on an open node: start-up, then blocks -> measurements until stopped or the source ends."""
     from agents.acoustic.cli import fix_to_measurement
-    from agents.acoustic.realtime import Hearing, LoadMonitor, reduced_localizer
+    from agents.acoustic.realtime import Hearing, LoadMonitor
     from agents.sim.source import StartSignal
     from common.messages import ScenarioStart
 
@@ -175,7 +175,6 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         node.wait(1.0)  # a few statuses carry "failed" before the liveliness token goes
         return 2
     array = source.array
-    full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)
     load = LoadMonitor()
     speed = float(getattr(cfg.source, "speed", 1.0))  # a simulated scenario may run faster than real time
     hearing = Hearing(cfg.hearing_window_s)
@@ -200,8 +199,6 @@ def run(node, cfg: AcousticAgentConfig) -> int:
     node.set_state("ready")
     key = node.keys.measurement(cfg.agent_id)
     seq = 0
-    dropped_seen = 0
-    t_reason = 0.0
 
     def publish(fixes) -> None:
         nonlocal seq
@@ -215,6 +212,30 @@ def run(node, cfg: AcousticAgentConfig) -> int:
             node.latency.observe(node.clock.now() - m.t)
             node.rates.tick("measurements")
 
+    try:
+        _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed)
+    except Exception as exc:  # noqa: BLE001 - an unexpected crash is reported before the process exits
+        reason = f"crashed: {type(exc).__name__}: {exc}"
+        log.exception("acoustic agent %s %s", cfg.agent_id, reason)
+        node.set_state("failed", reason)
+        node.wait(1.0)
+        return 1
+    publish(loc.finish())
+    source.close()
+    if ta is not None:
+        ta.close()
+    return 0
+
+
+def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed) -> None:
+    """Blocks -> localization -> measurements, newest audio first, with the real-time budget (``load``,
+    a LoadMonitor: degraded while behind, with the reduced localizer)."""
+    from agents.acoustic.realtime import reduced_localizer
+
+    array = source.array
+    full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)
+    dropped_seen = 0
+    t_reason = 0.0
     while not node.stop_event.is_set():
         t_iter = time.monotonic()
         try:
@@ -238,7 +259,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
             node.reject("bad_block", str(exc))
             continue
         audio_s = x.shape[1] / array.sample_rate_hz / speed  # wall-clock seconds of audio
-        hearing.update(loc.frames_active, t_cap + audio_s)  # stamps are wall-clock at any speed
+        hearing.update(loc.frames_active, node.clock.now())  # when it was heard (file stamps may be anything)
         if ta is not None:
             publish_block(ta, node, x, t_cap)
         work_s = time.monotonic() - t_iter - source.last_wait_s
@@ -254,11 +275,6 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         elif load.behind and now - t_reason >= REASON_REFRESH_S:  # the numbers of the reason, now and then
             node.set_state("degraded", load.reason())
             t_reason = now
-    publish(loc.finish())
-    source.close()
-    if ta is not None:
-        ta.close()
-    return 0
 
 
 if __name__ == "__main__":
