@@ -224,7 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         gc.collect()
         gc.freeze()  # start-up objects (modules, bus, config) leave the collector's generations: shorter pauses
         log.info("fusion server '%s' tracking site '%s'", cfg.agent_id, cfg.site)
-        server.run()
+        try:
+            server.run()
+        except Exception as e:  # a bug: say so on the bus (state failed, with the reason) before exiting
+            node.set_state("failed", f"fusion server crashed: {type(e).__name__}: {e}")
+            raise
     return 0
 
 

@@ -140,6 +140,9 @@ def test_silent_sensors_coast_then_delete_the_track_on_the_server_clock(router, 
         assert DELETE + GRACE < gone.attrs["age_s"] <= DELETE + GRACE + PERIOD + SLACK
         assert DELETE + GRACE < gone.t - t_last <= DELETE + GRACE + PERIOD + SLACK  # deletion time: server clock
         assert DELETE + GRACE - 0.01 < t_del - t_last <= DELETE + GRACE + PERIOD + 2 * SLACK
+        print(f"coasting received {t_co - t_last:.3f} s after the last measurement (age_s {co.attrs['age_s']:.3f}, "
+              f"threshold {COAST + GRACE:.2f}); deleted {t_del - t_last:.3f} s (age_s {gone.attrs['age_s']:.3f}, "
+              f"threshold {DELETE + GRACE:.2f})")
         _, ev = events.wait_for(lambda m: isinstance(m, Event) and m.kind == "track_lost" and m.track_id == tid)
         assert abs(ev.t - gone.t) < 1e-6
         # statuses in between: tentative / confirmed until the coast time, coasting until the deletion
