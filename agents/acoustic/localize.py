@@ -25,10 +25,8 @@ from __future__ import annotations
 import functools
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from agents.acoustic import covariance as cov
 from agents.acoustic import range_cues as rc
@@ -38,98 +36,9 @@ from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_se
 from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
 from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steering_matrix
 from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
+from agents.acoustic.settings import LocalizerConfig  # noqa: F401  (re-exported)
 from agents.acoustic.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var, range_rate,
                                     window_time)
-
-
-class LocalizerConfig(BaseModel):
-    """Localization settings (002 4.1). Defaults: the paper's best speech settings."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    method: Literal["geometric", "nn"] = Field("geometric", description="position estimator")
-    nn_model: str | None = Field(None, description="model file (.npz) for method 'nn'")
-    rho: float = Field(1.0, ge=0.0, le=1.0, description="MCSP exponent (002 Eq. 5); the paper found 0.5 best with 8 pairs, 1 (PHAT) is best with all pairs in reverberant simulations")
-    frame_len: int = Field(1024, ge=64, le=16384, description="frame length (samples)")
-    hop: int | None = Field(None, ge=16, le=16384, description="frame hop (samples); default frame_len")
-    band_low_hz: float = Field(150.0, ge=0.0, description="GCC band lower edge (Hz)")
-    band_high_hz: float = Field(7500.0, gt=0.0, description="GCC band upper edge (Hz)")
-    frame_strategy: Literal["first", "max_energy", "average", "every"] = Field(
-        "average", description="002 4.1: first detected frame / max-energy frame / average / every frame"
-    )
-    average_spectrum: bool = Field(True, description="'average': weight the frame-averaged cross-spectrum")
-    window_s: float = Field(0.5, gt=0.0, le=10.0, description="max duration of one localization window (s)")
-    pair_config: int = Field(0, ge=0, le=8, description="002 Table 1 configuration 1-8, or 0 = all 120 "
-                             "pairs of the 16 (default: 8 pairs leave ~2.5 deg of reverberation bias)")
-    steered_search: bool = Field(True, description="pick each pair's peak near the lags of the best "
-                                 "steered hypothesis (sum of the 8 GCCs) instead of its global maximum")
-    pick_halfwidth_samples: float = Field(1.0, gt=0.0, description="search half-width around the steered lag")
-    hint_max_age_s: float = Field(0.6, ge=0.0, description="a fix younger than this selects the next 16 mics "
-                                  "directly (0 = always search all around)")
-    reselect_by_bearing: bool = Field(True, description="re-centre the 16 mics on the first bearing")
-    threshold_db: float = Field(5.0, gt=0.0, description="activity threshold above the noise floor (dB)")
-    min_peak: float = Field(0.15, ge=0.0, le=1.0, description="reject pairs' mean GCC peak below this")
-    tdoa_sigma_floor_samples: float = Field(0.05, gt=0.0, description="TDOA std floor per pair (samples); the fit residual sets the std above it")
-    delay_scale_std: float = Field(0.1, ge=0.0, le=0.5, description="prior std of a common delay scale "
-                                   "(unknown elevation, reverberation pull); 0 = none")
-    max_tdoa_sigma_samples: float = Field(0.6, gt=0.0, description="drop fixes whose pair delays disagree "
-                                          "more than this (rms residual, samples): reverberant tails")
-    variance_inflation: float = Field(1.0, gt=0.0, le=100.0, description="multiplies the Fisher covariance "
-                                      "(calibration against simulator truth)")
-    bearing_floor_deg: float = Field(0.05, ge=0.0, le=30.0, description="bearing std added in quadrature: "
-                                     "reverberation bias common to all pairs, invisible in the residuals, and "
-                                     "microphone placement errors of a real array (raise it per installation). "
-                                     "0.05 is calibrated on the simulator, whose floor and ceiling echoes of moving "
-                                     "talkers are exact (live-path NEES, tests/acoustic/test_live_path_nees.py)")
-    max_rel_range_std: float = Field(0.15, gt=0.0, description="publish 'position' if sigma_r/r below")
-    range_min_m: float = Field(0.5, gt=0.0, description="lower bound on source range (m)")
-    range_max_m: float = Field(15.0, gt=0.0, description="upper bound on source range (m)")
-    source_height_m: float = Field(1.5, ge=0.0, le=5.0, description="assumed emitter height, speech (m)")
-    rate_max_age_s: float = Field(1.0, ge=0.0, description="a fix younger than this gives the bearing rate "
-                                  "for the motion term of the next one (timing.py)")
-    range_rate_prior_mps: float = Field(1.0, ge=0.0, description="range rate assumed without a recent ranged "
-                                        "fix (m/s, a walker), for the motion term of a window's range")
-    max_range_rate_mps: float = Field(2.5, gt=0.0, description="cap on the measured range rate (m/s)")
-    bearing_rate_prior_dps: float = Field(10.0, ge=0.0, description="bearing rate assumed without a recent fix "
-                                          "(deg/s): a walker at 1.3 m/s, 4-7 m away")
-    max_block_gap_s: float = Field(0.005, gt=0.0, description="a block whose capture time is off the "
-                                   "buffered stream's end by more than this restarts framing (s)")
-    stamp_sigma_s: float = Field(0.015, ge=0.0, le=1.0, description="std of the stamp against the emission "
-                                 "time: propagation r/c (3-15 ms in a room) and onset picking (s)")
-    motion_spread_factor: float = Field(1.0, ge=0.0, le=3.0, description="bearing std from motion = factor "
-                                        "x rate x time spread of the window (1: the bearings mixed in the window)")
-    max_bearing_rate_dps: float = Field(90.0, gt=0.0, description="cap on the measured bearing rate (deg/s)")
-    impulsive_height_m: float = Field(0.1, ge=0.0, le=5.0, description="assumed height of impulsive sounds, "
-                                      "footsteps (m): the shoe's contact with the floor")
-    impulsive_max_frames: int = Field(0, ge=0, description="class 'impulsive' (height impulsive_height_m): "
-                                      "segments of at most this many active frames whose power-weighted time "
-                                      "spread is below impulsive_max_spread_s; 0 = off (every sound is 'voiced')")
-    impulsive_max_spread_s: float = Field(0.02, gt=0.0, description="time spread of an impulsive window (s)")
-    voiced_min_frames: int = Field(5, ge=1, description="class 'voiced' (height source_height_m) needs a segment "
-                                   "of at least this many active frames; shorter non-impulsive ones are 'unknown'")
-    range_cue: Literal["none", "echo"] = Field("none", description="range beyond the (unobservable) wavefront "
-                                               "curvature: 'echo' = floor/ceiling image sources at the known "
-                                               "bearing (range_cues.py, Ribeiro et al. 2010); needs "
-                                               "ceiling_height_m and a known class (voiced / impulsive)")
-    ceiling_height_m: float | None = Field(None, gt=0.5, le=20.0, description="floor-to-ceiling height of the "
-                                           "array's room (m), for range_cue 'echo'")
-    echo_sigma_samples: float = Field(0.25, gt=0.0, description="std of the echo lag (samples), calibrated on "
-                                      "simulated rooms; sigma_r = sigma / |dT/dr| (range_cues.py Eq. 1)")
-    source_height_std_m: float = Field(0.06, ge=0.0, description="std of the voiced emitter height (m; adults' "
-                                       "mouth heights differ by about this much), "
-                                       "propagated into the echo range std")
-    impulsive_height_std_m: float = Field(0.03, ge=0.0, description="std of the impulsive emitter height (m)")
-    echo_min_prominence: float = Field(4.0, gt=0.0, description="echo peak over the robust spread of the "
-                                       "echo score; below: no range (bearing)")
-    echo_max_second_ratio: float = Field(0.7, gt=0.0, le=1.0, description="a second echo peak farther than 0.3 m "
-                                         "this close to the best makes the range ambiguous (bearing)")
-    echo_range_floor_m: float = Field(0.01, ge=0.0, description="echo range std added in quadrature (m): what "
-                                      "the image model does not know - in the simulator its own approximations "
-                                      "(1 cm); on a real site raise it to the precision of the measured ceiling and "
-                                      "array heights, the speed of sound (temperature) and the floor's evenness")
-    echo_height_search_sigmas: float = Field(2.5, ge=0.0, le=5.0, description="scan the emitter height over "
-                                             "+- this many height stds (range_cues.height_scan); 0 = assume it")
-    echo_range_max_m: float = Field(6.0, gt=0.5, description="largest horizontal range searched by the echo cue (m)")
 
 
 @dataclass

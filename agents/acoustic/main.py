@@ -42,9 +42,8 @@ from typing import Annotated, Union
 from pydantic import Field
 
 from agents.acoustic.array import ArrayConfig
-from agents.acoustic.localize import Localizer, LocalizerConfig
+from agents.acoustic.settings import LocalizerConfig, TrackAudioConfig
 from agents.acoustic.sources import DeviceSourceConfig, FileSourceConfig, SourceError
-from agents.acoustic.track_audio import TrackAudioConfig, open_track_audio, publish_block
 from agents.sim.source import SimSourceConfig
 from common.node import NodeConfig
 
@@ -139,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
 def _start(node, cfg: AcousticAgentConfig):
     """The heavy start-up work, with progress in the status: (source, local_clock, localizer, track audio)."""
     progress = StartupProgress(node)
+    progress("loading the signal processing")
+    from agents.acoustic.localize import Localizer
+    from agents.acoustic.track_audio import open_track_audio
+
     progress("opening the audio source")
     source, local_clock = open_source(cfg, progress)
     loc = Localizer(source.array, cfg.localizer)
@@ -231,6 +234,7 @@ def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed
     """Blocks -> localization -> measurements, newest audio first, with the real-time budget (``load``,
     a LoadMonitor: degraded while behind, with the reduced localizer)."""
     from agents.acoustic.realtime import reduced_localizer
+    from agents.acoustic.track_audio import publish_block
 
     array = source.array
     full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)

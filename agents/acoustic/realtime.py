@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from agents.acoustic.localize import LocalizerConfig
+from agents.acoustic.settings import LocalizerConfig
 
 #: 002 Table 1 configuration used while behind real time (8 pairs of the 16 facing microphones)
 REDUCED_PAIR_CONFIG = 1

@@ -33,42 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from agents.acoustic.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.array import ArrayConfig, mic_positions_site
+from agents.acoustic.settings import TrackAudioConfig  # noqa: F401  (re-exported)
 from agents.acoustic.speaker import UNKNOWN, Identification, TrackListener
 
 log = logging.getLogger("dps.acoustic.track_audio")
-
-
-class TrackAudioConfig(BaseModel):
-    """Beamforming toward fused tracks and speaker identification on the beams."""
-
-    model_config = ConfigDict(extra="forbid")
-    window_s: float = Field(3.0, gt=0.2, le=30.0, description="identification window (s)")
-    hop_s: float = Field(1.0, gt=0.05, le=30.0, description="identification period (s)")
-    max_tracks: int = Field(4, ge=1, le=32, description="beams at most (most recent tracks first)")
-    track_timeout_s: float = Field(5.0, gt=0.0, description="drop a track not updated for this long (s)")
-    max_predict_s: float = Field(2.0, ge=0.0, description="longest constant-velocity prediction (s)")
-    label_max_age_s: float = Field(10.0, gt=0.0, description="a speaker decision older than this is "
-                                   "not attached to measurements (s)")
-    gate_chi2_1d: float = Field(6.63, gt=0.0, description="bearing gate (chi-square 1 dof, 99 %)")
-    gate_chi2_2d: float = Field(9.21, gt=0.0, description="position gate (chi-square 2 dof, 99 %)")
-    score_scale_npf: float = Field(0.5, gt=0.0, description="logistic scale of speaker_score "
-                                   "(nats/frame)")
-    pcm_full_scale: float = Field(1.0, gt=0.0, description="sample value mapped to int16 32767 "
-                                  "(sim audio is in Pa: 1 Pa = 94 dB SPL)")
-    activity_threshold_db: float = Field(5.0, gt=0.0, description="activity threshold above the "
-                                         "noise floor (dB); blocks without activity train the noise "
-                                         "covariance")
-    activity_frame_len: int = Field(1024, ge=64, le=16384, description="activity frame (samples)")
-    silent_steer_s: float = Field(0.5, ge=0.0, le=10.0, description="while the target is silent, "
-                                  "re-steer the beam at most this often (s); 0 = every block")
-    source_height_m: float | None = Field(None, ge=0.0, le=5.0, description="talker mouth height "
-                                          "(m) for 3-D steering; None = array plane")
-    wav_dir: str | None = Field(None, description="save each track's beamformed stream as "
-                                "WAV_DIR/<agent>_track<id>.wav (None = off)")
 
 
 @dataclass
