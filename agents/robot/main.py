@@ -16,6 +16,12 @@ A perception worker thread renders the robot camera (simulator), learns the colo
 kind ``closeup`` + ``recognition`` event) and runs voice verifications (``voice_verification`` event on the
 track). Results come back through a queue.
 
+States (``AgentStatus.state``): ``starting`` -> ``ready`` (with ``source.await_start``: "waiting for the scenario
+to start" until the simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate ->
+``ready``; ``failed`` with the reason when the world cannot be loaded. The status lists the tracks the robot knows
+(``extra["tracks"]``), the coverage of its pose measurement (its body) and of its camera (``extra["camera"]``).
+A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frames``), never rendered late.
+
 Simulator speed ``source.speed = k``: the drive advances ``k`` scenario seconds per wall second, like the
 people; speeds and limits are per scenario second, message times and timeouts stay on the wall clock.
 """

@@ -16,7 +16,14 @@ Config (YAML)::
     # source: {type: video, path: run.avi, fps: 15}
     # source: {type: live, device: 0}     or  {type: live, device: rtsp://cam/stream}
     detect: {background: {alpha: 0.005, c: 3.0}}
+    budget: {min_fps_fraction: 0.34, max_latency_s: 1.0}   # when to report "degraded" (budget.py)
     monitor_period_s: 1.0
+
+Real time: the source delivers the newest frame and counts the skipped ones (``sources.py``), so an agent
+slower than its camera processes fewer frames instead of queueing them; ``dropped_frames`` in the status
+counters, processed / source frame rates in ``extra["fps"]``, capture -> publication latency of each
+measurement in ``extra["capture_latency_ms"]``, coverage (``coverage.py``) in each measurement's
+``attrs["coverage"]`` and in ``extra["coverage"]``. States: see :func:`run`.
 """
 from __future__ import annotations
 
@@ -278,7 +285,8 @@ def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src, start) 
             next_assess = now + 0.5
             degraded, why = budget.assess(now)
             node.set_state("degraded" if degraded else "ready", why)
-        if cfg.monitor_period_s > 0 and now - last_monitor >= cfg.monitor_period_s and det.background.history is not None:
+        if (cfg.monitor_period_s > 0 and now - last_monitor >= cfg.monitor_period_s
+                and det.background.history is not None):
             last_monitor = now
             img = monitor_image(frame, res, det.background.background_image(), cfg.monitor_width_px)
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cfg.monitor_jpeg_quality])

@@ -77,7 +77,7 @@ def test_sim_source_behind_renders_the_frame_of_now_and_counts_the_skipped_ones(
     cfg = SimSourceConfig(scenario="one_intruder", sensor="cam1", t0_unix=1000.0)
     src = SimFrameSource(cfg, realtime=True, now=clock)
     fps = src.fps
-    f1, t1 = src.read()
+    _, t1 = src.read()
     assert t1 == pytest.approx(1000.0 + 30 / fps)  # frame 30 is due at 2.0 s: frames 0..29 skipped
     assert (src.dropped, src.delivered) == (30, 1)
     clock.t += 0.5  # slow consumer: half a second of processing
