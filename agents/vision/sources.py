@@ -357,7 +357,8 @@ class LiveSource:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self._cap.release()
+        if not self._thread.is_alive():  # a grab blocked on a dead stream: never release under it (the process ends)
+            self._cap.release()
 
 
 def open_source(config: SourceConfig, now: Callable[[], float] = time.time, realtime: bool = True,
