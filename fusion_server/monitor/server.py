@@ -7,7 +7,9 @@ the view) ingests it and the resulting updates are pushed to every browser over 
 no tick). HTTP:
 
 - ``GET /`` the page, ``/static/*`` its assets (all local: no CDN, no external fonts);
-- ``GET /api/state`` the full view (JSON), ``GET /api/image/<agent>/<kind>`` the latest JPEG;
+- ``GET /api/state`` the full view (JSON; ``health`` = the problems in words, ``agents`` = the rows with
+  ``online``, ``state``, ``reason``), ``GET /api/health`` the problems alone, ``GET /api/image/<agent>/<kind>``
+  the latest JPEG;
 - ``GET /api/tracks/<id>/audio.wav`` the track's recent beamformed audio (last ``audio_ring_s``) as a WAV;
 - ``GET /api/whoami`` role of the caller (``X-DPS-Token`` header or ``Authorization: Bearer``);
 - ``POST /api/robot/command`` ``{"action", "args"}``: operators only (403 otherwise); publishes a
@@ -75,7 +77,13 @@ class MonitorConfig(NodeConfig):
     operators: list[OperatorConfig] = Field(default_factory=list, description="who may command the robot")
     command_log: str | None = Field(None, description="JSON Lines file appended with every command and refusal")
     trail_len: int = Field(150, ge=2, le=5000, description="points kept per track trail")
-    track_timeout_s: float = Field(10.0, gt=0, description="drop a track not updated for this long")
+    track_timeout_s: float = Field(6.0, gt=0, description="drop a track not republished for this long (s)")
+    track_stale_s: float = Field(
+        1.0, gt=0, description="draw a track stale (never as confirmed) when not republished for this long (s); "
+        "the fusion server republishes every live track at 10 Hz")
+    status_timeout_s: float = Field(
+        1.75, gt=0, le=60, description="an agent is online only if its last status arrived within this (s); "
+        "agents publish one every 0.5 s")
     nudge_max_m: float = Field(1.0, gt=0, le=2.0, description="largest manual nudge step")
     nudge_step_m: float = Field(0.5, gt=0, le=2.0, description="step of the nudge arrows on the page")
     patrol_waypoints_m: list[tuple[float, float]] | None = Field(
@@ -181,9 +189,16 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         ticker.cancel()
 
     async def _tick() -> None:
+        # 10 Hz: an agent whose status stopped goes offline within status_timeout_s + 0.1 s, a track not
+        # republished turns stale; once a second tracks expire and rates refresh.
+        k = 0
         while True:
-            await asyncio.sleep(1.0)
-            hub.state.expire(time.time())
+            await asyncio.sleep(0.1)
+            k += 1
+            if k % 10 == 0:
+                hub.state.expire(time.time())
+            else:
+                hub.state.check(time.time())
             hub.flush()
 
     app = FastAPI(title="DPS monitoring station", lifespan=lifespan, docs_url=None, redoc_url=None)
@@ -210,6 +225,12 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     @app.get("/api/state")
     async def api_state() -> JSONResponse:
         return JSONResponse(dict(hub.state.snapshot(), robot=cfg.robot_id, nudge_step_m=cfg.nudge_step_m))
+
+    @app.get("/api/health")
+    async def api_health() -> dict:
+        agents = {a: {k: r.get(k) for k in ("online", "state", "reason", "role", "last_status_rx_t")}
+                  for a, r in hub.state.agents.items()}
+        return {"t": time.time(), "items": list(hub.state.health), "agents": agents}
 
     @app.get("/api/whoami")
     async def whoami(request: Request) -> dict:
@@ -427,6 +448,7 @@ def serve(cfg: MonitorConfig) -> int:
     robot_agents = tuple(cfg.robot_pose_agents if cfg.robot_pose_agents is not None
                          else (cfg.robot_id, f"{cfg.robot_id}_cam"))
     state = MonitorState(site=site, trail_len=cfg.trail_len, track_timeout_s=cfg.track_timeout_s,
+                         track_stale_s=cfg.track_stale_s, status_timeout_s=cfg.status_timeout_s,
                          robot_agents=robot_agents, audio_ring_s=cfg.audio_ring_s)
     hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m})
     if not cfg.operators:

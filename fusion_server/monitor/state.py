@@ -11,9 +11,16 @@ Update types (the browser's ``app.js`` applies them):
 
 - ``track``      one fused track (``data`` as in ``snapshot()["tracks"][id]`` minus the full trail,
                  ``data.trail_add`` = the new trail point or null)
+                 ``data.age_s`` = seconds since the track's last measurement when it was received (the fusion
+                 server's ``attrs["age_s"]``, else receive time - ``attrs["t_last_update"]``; the page adds the
+                 time since ``rx_t``); ``data.stale`` = True once the track has not been republished for
+                 ``track_stale_s`` (fusion stopped or restarted: drawn stale, never as confirmed)
 - ``track_del``  ``id`` - a track deleted by the fusion server or expired here
 - ``meas``       one agent's latest raw measurement (positions with ellipses, bearings as site angles)
-- ``agent``      one agent's health row (online, rates, clock, rejects); throttled per agent
+- ``agent``      one agent's health row (online, state, reason, rates, clock, capture latency, drops, rejects);
+                 throttled per agent, at once when online or state change. ``online`` comes from the status
+                 age and the liveliness token together (:func:`fusion_server.monitor.health.agent_online`)
+- ``health``     the list of problems in words, worst first (:mod:`fusion_server.monitor.health`)
 - ``event``      one timeline event (also local ones: robot commands and their outcome)
 - ``image``      metadata of the latest image of (agent, kind); the JPEG is served by HTTP
 - ``command``    one robot command and its latest state
@@ -39,6 +46,7 @@ import numpy as np
 
 from fusion_server.monitor.audio import AudioStore, check_chunk
 from fusion_server.monitor.convert import CHI2_2DOF_95, ellipse_from_cov, finite, jsonable, rgb_list
+from fusion_server.monitor.health import DISCARD_WINDOW_S, STATUS_TIMEOUT_S, agent_online, health_items
 
 __all__ = ["CHI2_2DOF_95", "MonitorState", "apply_update", "ellipse_from_cov"]
 
@@ -58,6 +66,9 @@ class MonitorState:
         trail_len: points kept per track trail; the robot path keeps ``4 * trail_len``.
         trail_min_step_m: a new trail point is added only after the track moved this far.
         track_timeout_s: a track not updated for this long (receive time) is dropped.
+        track_stale_s: a track not republished for this long is marked stale (the fusion server republishes
+            every live track at 10 Hz: silence means it stopped).
+        status_timeout_s: an agent is online only if its last status arrived within this (status every 0.5 s).
         max_events: timeline length kept.
         agent_update_period_s: at most one ``agent`` update per agent per period (rates, ages).
         rate_window_s: window of the message-rate estimate.
@@ -71,6 +82,8 @@ class MonitorState:
         trail_len: int = 150,
         trail_min_step_m: float = 0.05,
         track_timeout_s: float = 10.0,
+        track_stale_s: float = 1.0,
+        status_timeout_s: float = STATUS_TIMEOUT_S,
         max_events: int = 300,
         agent_update_period_s: float = 0.5,
         rate_window_s: float = 5.0,
@@ -88,6 +101,12 @@ class MonitorState:
         self.trail_len = trail_len
         self.trail_min_step_m = trail_min_step_m
         self.track_timeout_s = track_timeout_s
+        self.track_stale_s = track_stale_s
+        self.status_timeout_s = status_timeout_s
+        self.health: list[dict] = []
+        self._now: float | None = None  # latest time seen by check() (health ages)
+        self._fusion_agent: str | None = None
+        self._fusion_hist: dict[str, deque] = {}  # sensor agent -> (rx_t, too_late, measurements) of fusion statuses
         self.agent_update_period_s = agent_update_period_s
         self.rate_window_s = rate_window_s
         self.tracks: dict[int, dict] = {}
@@ -192,10 +211,12 @@ class MonitorState:
             "speaker": attrs.get("speaker") if isinstance(attrs, dict) else None,
             "speaker_score": jsonable(attrs.get("speaker_score")) if isinstance(attrs, dict) else None,
             "heading_rad": None if heading is None else float(heading),
+            "age_s": _track_age_s(attrs, rx_t),
+            "stale": False,
             "attrs": jsonable({k: v for k, v in attrs.items() if k != "colours"}) if isinstance(attrs, dict) else {},
         }
         self.tracks[tid] = data
-        self._push({"type": "track", "data": data, "trail_add": trail_add, "robot": entity == "robot"})
+        self._push({"type": "track", "data": dict(data), "trail_add": trail_add, "robot": entity == "robot"})
         self._update_track_stats(rx_t)
 
     def _delete_track(self, tid: int) -> None:
@@ -239,10 +260,32 @@ class MonitorState:
         """Drop tracks not heard for ``track_timeout_s`` and refresh agent rows (call ~1 Hz)."""
         for tid in [tid for tid, d in self.tracks.items() if now - d["rx_t"] > self.track_timeout_s]:
             self._delete_track(tid)
+        self.check(now)
         for agent in list(self.agents):
             self._refresh_agent(agent, now, force=False)
         self._update_track_stats(now)
         self._push({"type": "status", "data": self.status_view()})
+
+    def check(self, now: float) -> None:
+        """Time-driven changes (call ~10 Hz): agents whose status stopped go offline, tracks not republished
+        turn stale, and the health list follows."""
+        self._now = now
+        for tid, d in self.tracks.items():
+            if not d.get("stale") and now - d["rx_t"] > self.track_stale_s:
+                d["stale"] = True
+                self._push({"type": "track", "data": dict(d), "trail_add": None, "robot": d.get("entity") == "robot"})
+        for agent in list(self.agents):
+            self._decide(agent, now)
+        self._update_health(now)
+
+    def _update_health(self, now: float) -> None:
+        fusion = self.status.get("fusion") or {}
+        items = health_items(self.agents, self._fusion_agent, fusion.get("extra"),
+                             {a: list(q) for a, q in self._fusion_hist.items()},
+                             bool(self.status.get("bus_connected")), now)
+        if items != self.health:
+            self.health = items
+            self._push({"type": "health", "data": items})
 
     # ----------------------------------------------------------------------------------- measurements
     def on_measurement(self, msg: Any, rx_t: float) -> None:
@@ -320,6 +363,15 @@ class MonitorState:
                 "rejected": {},
                 "rates_hz": {},
                 "status_t": None,
+                "last_status_rx_t": None,
+                "alive_gone_t": None,
+                "online_change_t": None,
+                "state": None,
+                "reason": "",
+                "was_ready": False,
+                "capture_latency_ms": None,
+                "dropped_frames": 0,
+                "dropped_blocks": 0,
             }
             self.agents[agent] = row
         return row
@@ -344,12 +396,30 @@ class MonitorState:
             self._agent_sent_t[agent] = now
             self._push({"type": "agent", "data": dict(row)})
 
+    def _decide(self, agent: str, now: float) -> None:
+        """Recompute the row's ``online`` (status age + liveliness); push the row at once when it changes."""
+        row = self._agent_row(agent)
+        online = agent_online(row, now, self.status_timeout_s)
+        if online != row["online"]:
+            row["online"] = online
+            row["online_change_t"] = now
+            self._refresh_agent(agent, now, force=True)
+            self._update_health(now)
+
     def on_alive(self, agent: str, online: bool, rx_t: float) -> None:
-        """Liveliness token of ``agent`` appeared (``online``) or vanished (process died or left)."""
-        row = self._agent_row(str(agent))
-        row["online"] = bool(online)
+        """Liveliness token of ``agent`` appeared (``online``) or vanished (process died or left).
+
+        The token alone never makes a row online (a stopped process keeps it for the lease, 10 s): a vanished
+        token makes it offline unless a status arrives after it (a restarted process under the same id).
+        """
+        agent = str(agent)
+        row = self._agent_row(agent)
+        row["link"] = "up" if online else "gone"
+        row["alive_gone_t"] = None if online else rx_t
         row["alive_change_t"] = rx_t
-        self._refresh_agent(str(agent), rx_t, force=True)
+        self._decide(agent, rx_t)
+        self._refresh_agent(agent, rx_t, force=True)
+        self._update_health(rx_t)
 
     def on_status(self, msg: Any, rx_t: float) -> None:
         """Ingest an ``AgentStatus``: clock offset/sync, stream rates, rejects by reason."""
@@ -369,18 +439,49 @@ class MonitorState:
         row["rates_hz"] = jsonable(dict(getattr(msg, "rates_hz", None) or {}))
         row["counters"] = jsonable(dict(getattr(msg, "counters", None) or {}))
         row["status_t"] = jsonable(getattr(msg, "t", None))
+        row["last_status_rx_t"] = rx_t
+        if row["alive_gone_t"] is not None and rx_t > row["alive_gone_t"]:
+            row["alive_gone_t"] = None  # a status after the token vanished: a new instance is publishing
+        state = getattr(msg, "state", None)
+        state = str(state) if isinstance(state, str) and state else None
+        prev_state = row["state"]
+        row["state"] = state
+        row["reason"] = str(getattr(msg, "reason", "") or "")[:300]
+        row["was_ready"] = bool(row["was_ready"] or state in ("ready", "degraded"))
+        extra = getattr(msg, "extra", None)
+        extra = extra if isinstance(extra, dict) else {}
+        row["capture_latency_ms"] = _latency(extra.get("capture_latency_ms"))
+        counters = row["counters"] if isinstance(row["counters"], dict) else {}
+        row["dropped_frames"] = _count(counters.get("dropped_frames"))
+        row["dropped_blocks"] = _count(counters.get("dropped_blocks"))
         if role:
             row["role"] = role
-        if role == "fusion" or agent.startswith("fusion"):
-            extra = getattr(msg, "extra", None) or {}
+        if role == "fusion" or (not role and agent.startswith("fusion")):
+            self._fusion_agent = agent
             self.status["fusion"] = {
                 "agent": agent,
                 "rates_hz": row["rates_hz"],
                 "extra": jsonable(dict(extra)),
             }
+            self._fusion_history(extra.get("agents"), rx_t)
             self._push({"type": "status", "data": self.status_view()})
         self._seen(agent, rx_t, role or None)
+        self._decide(agent, rx_t)
         self._refresh_agent(agent, rx_t, force=True)
+        if state != prev_state or self._fusion_agent == agent:
+            self._update_health(rx_t)
+
+    def _fusion_history(self, per_agent: Any, rx_t: float) -> None:
+        """Keep the fusion server's cumulative per-agent counts of the last ``DISCARD_WINDOW_S`` (refusal rates)."""
+        if not isinstance(per_agent, dict):
+            return
+        for agent, st in list(per_agent.items())[:200]:
+            if not isinstance(st, dict):
+                continue
+            q = self._fusion_hist.setdefault(str(agent), deque(maxlen=100))
+            q.append((rx_t, float(_count(st.get("too_late"))), float(_count(st.get("measurements")))))
+            while len(q) > 2 and q[1][0] <= rx_t - DISCARD_WINDOW_S:
+                q.popleft()
 
     def on_truth(self, msg: Any, rx_t: float) -> None:
         """Ingest simulator ``GroundTruth`` (shown as an optional overlay, per publishing source)."""
@@ -511,6 +612,8 @@ class MonitorState:
         if self.status["bus_connected"] != connected:
             self.status["bus_connected"] = connected
             self._push({"type": "status", "data": self.status_view()})
+            if self._now is not None:
+                self._update_health(self._now)
 
     def set_bus_rejected(self, rejected: dict) -> None:
         """Payloads the bus node's codec refused, by reason (``Node.rejected``: never reached ``on_*``)."""
@@ -520,6 +623,7 @@ class MonitorState:
 
     def status_view(self) -> dict:
         return dict(self.status, rejected=dict(self.rejected))
+
 
     def snapshot(self) -> dict:
         """The full JSON-ready view (what a newly connected browser starts from)."""
@@ -540,7 +644,31 @@ class MonitorState:
             "commands": dict(self.commands),
             "status": self.status_view(),
             "audio": self.audio.view(),
+            "health": list(self.health),
         }
+
+
+def _track_age_s(attrs: Any, rx_t: float) -> float | None:
+    """Seconds since the track's last measurement, as of its reception (None when the track does not say)."""
+    if not isinstance(attrs, dict):
+        return None
+    for key, f in (("age_s", lambda v: v), ("t_last_update", lambda v: rx_t - v)):
+        v = attrs.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            return max(0.0, float(f(v)))
+    return None
+
+
+def _latency(v: Any) -> dict | None:
+    """``{"p50", "p95", "max", "n"}`` of a status' ``capture_latency_ms`` (finite numbers only), else None."""
+    if not isinstance(v, dict):
+        return None
+    out = {k: jsonable(v.get(k)) for k in ("p50", "p95", "max", "n")}
+    return out if isinstance(out["p50"], (int, float)) and not isinstance(out["p50"], bool) else None
+
+
+def _count(v: Any) -> int:
+    return int(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else 0
 
 
 def _fmt_args(args: Any) -> str:
@@ -585,6 +713,8 @@ def apply_update(view: dict, upd: dict) -> None:
     elif kind == "audio_del":
         for k in upd["keys"]:
             view["audio"].pop(k, None)
+    elif kind == "health":
+        view["health"] = upd["data"]
     elif kind == "robot_pose":
         view["robot_pose"] = upd["data"]
         if upd.get("path_add") is not None:

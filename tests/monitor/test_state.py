@@ -109,25 +109,145 @@ def test_measurement_bearing_site_angle_and_relpos_transform():
     assert a == pytest.approx(0.2 * math.sqrt(CHI2_2DOF_95)) and abs(math.sin(ang)) == pytest.approx(1.0)
 
 
-def test_agents_liveliness_status_and_rate():
+def _status(agent, t, role="vision", state="ready", reason="", extra=None, counters=None):
+    return AgentStatus(agent=agent, role=role, t=t, clock=ClockState(synced=True, offset_s=0.0021, delay_s=0.001),
+                       state=state, reason=reason, extra=extra or {}, counters=counters or {})
+
+
+def test_agents_rate_clock_and_rejects():
     st = MonitorState(rate_window_s=5.0, agent_update_period_s=0.5)
     st.on_alive("cam1", True, 0.0)
     for i in range(50):  # 10 Hz for 5 s
         st.on_measurement(Measurement(agent="cam1", seq=i, t=0.1 * i, sensor=Pose2D(0, 0, 0), detections=[]),
                           0.1 * i + 0.05)
     row = st.snapshot()["agents"]["cam1"]
-    assert row["online"] is True
+    assert row["online"] is None  # a token and measurements, no status yet: undecided, not green, not red
     assert row["rate_hz"] == pytest.approx(10.0, abs=0.21)
     st.on_status(AgentStatus(agent="cam1", role="vision", t=5.0,
                              clock=ClockState(synced=True, offset_s=0.0021, delay_s=0.001),
-                             rejected={"schema": 3}), 5.0)
+                             rejected={"schema": 3}, counters={"dropped_frames": 7},
+                             extra={"capture_latency_ms": {"p50": 41.0, "p95": 90.5, "max": 120.0, "n": 30}}), 5.0)
+    row = st.snapshot()["agents"]["cam1"]
+    assert row["online"] is True and row["clock_offset_s"] == pytest.approx(0.0021)
+    assert row["clock_synced"] is True and row["rejected"] == {"schema": 3} and row["role"] == "vision"
+    assert row["dropped_frames"] == 7 and row["dropped_blocks"] == 0
+    assert row["capture_latency_ms"] == {"p50": 41.0, "p95": 90.5, "max": 120.0, "n": 30}
     st.on_alive("cam1", False, 6.0)
     row = st.snapshot()["agents"]["cam1"]
-    assert row["online"] is False and row["clock_offset_s"] == pytest.approx(0.0021)
-    assert row["clock_synced"] is True and row["rejected"] == {"schema": 3} and row["role"] == "vision"
+    assert row["online"] is False
     ups = [u for u in st.drain() if u["type"] == "agent"]
     assert ups[-1]["data"]["online"] is False
     assert len(ups) < 20  # throttled: 50 measurements did not make 50 agent rows
+
+
+def test_online_follows_status_age_not_only_liveliness():
+    st = MonitorState(status_timeout_s=1.75)
+    st.on_alive("cam1", True, 0.0)
+    for k in range(6):  # statuses every 0.5 s up to t = 2.5
+        st.on_status(_status("cam1", 0.5 * k), 0.5 * k)
+    st.check(2.6)
+    assert st.agents["cam1"]["online"] is True
+    # SIGSTOP: the token stays (Zenoh lease 10 s) but the statuses stop
+    st.check(2.5 + 1.7)
+    assert st.agents["cam1"]["online"] is True
+    st.check(2.5 + 1.8)
+    row = st.agents["cam1"]
+    assert row["online"] is False and row["online_change_t"] == pytest.approx(4.3)
+    assert [h["text"] for h in st.health if h["agent"] == "cam1"] == ["cam1 is offline: no status for 2 s"]
+    st.check(6.6)
+    assert [h["text"] for h in st.health if h["agent"] == "cam1"] == ["cam1 is offline: no status for 4 s"]
+    st.on_status(_status("cam1", 7.0), 7.0)  # SIGCONT
+    assert st.agents["cam1"]["online"] is True
+    assert not [h for h in st.health if h["agent"] == "cam1"]
+
+
+def test_vanished_token_then_statuses_is_online():
+    """The red rows of issue 18: a token DELETE (an earlier instance's lease, a dropped peer link) while the
+    agent keeps publishing statuses must not leave the row offline."""
+    st = MonitorState()
+    st.on_alive("cam1", True, 0.0)
+    st.on_status(_status("cam1", 0.2), 0.2)
+    st.on_alive("cam1", False, 0.3)  # kill -9: the token vanishes, offline at once
+    assert st.agents["cam1"]["online"] is False
+    st.on_status(_status("cam1", 0.7), 0.7)  # ... but statuses keep coming: the agent is publishing
+    assert st.agents["cam1"]["online"] is True
+    st.check(1.0)
+    assert st.agents["cam1"]["online"] is True
+    st.on_alive("cam1", True, 1.1)
+    st.check(1.2)
+    assert st.agents["cam1"]["online"] is True
+
+
+def test_health_in_words():
+    st = MonitorState()
+    st.set_bus_connected(True)
+    st.on_status(_status("array1", 1.0, role="acoustic", state="starting", reason="computing room responses"), 1.0)
+    assert [h["text"] for h in st.health if h["agent"] == "array1"] == [
+        "array1 is starting: computing room responses"]
+    st.on_status(_status("array1", 1.5, role="acoustic", state="failed", reason="espeak-ng missing"), 1.5)
+    st.on_status(_status("robot", 1.5, role="robot", state="degraded", reason="odometry drift 0.4 m"), 1.5)
+    st.on_status(_status("cam1", 1.5), 1.5)
+    texts = [h["text"] for h in st.health]
+    assert "array1 failed at start: espeak-ng missing" in texts
+    assert "robot is degraded: odometry drift 0.4 m" in texts
+    assert "fusion is offline: no status received" in texts
+    assert st.health[0]["level"] == "bad"  # worst first
+    # a failed agent that exits stays failed (not merely offline), named with its reason
+    st.check(10.0)
+    assert [h["text"] for h in st.health if h["agent"] == "array1"] == ["array1 failed at start: espeak-ng missing"]
+    st.on_status(_status("cam2", 11.0, state="ready"), 11.0)
+    st.on_status(_status("cam2", 11.5, state="failed", reason="camera unplugged"), 11.5)
+    assert "cam2 failed: camera unplugged" in [h["text"] for h in st.health]
+
+
+def test_health_from_the_fusion_status():
+    st = MonitorState()
+    st.set_bus_connected(True)
+    st.on_status(_status("fusion", 0.0, role="fusion", extra={"live_tracks": 0}), 0.0)  # no "agents": nothing
+    st.on_status(_status("cam1", 0.0), 0.0)
+    assert st.health == []
+    for k in range(1, 12):  # cam1 12 s behind, every measurement refused; array1 fine
+        t = 0.5 * k
+        per = {"cam1": {"measurements": 10 * k, "too_late": 10 * k, "rejected": 0, "lag_ms_p50": 12000.0,
+                        "lag_ms_p95": 14000.0, "last_arrival_age_s": 0.1},
+               "array1": {"measurements": 10 * k, "too_late": 0, "rejected": 0, "lag_ms_p50": 80.0,
+                          "lag_ms_p95": 120.0, "last_arrival_age_s": 0.1}}
+        st.on_status(_status("fusion", t, role="fusion", extra={"agents": per, "last_measurement_age_s": 0.1}), t)
+        st.on_status(_status("cam1", t), t)
+    texts = [h["text"] for h in st.health]
+    assert texts == ["cam1 is 12 s behind: its detections are being discarded"], texts
+    # the refusals stop (cam1 caught up): the item goes once the window has passed
+    for k in range(12, 30):
+        t = 0.5 * k
+        per = {"cam1": {"measurements": 110 + 10 * k, "too_late": 110, "lag_ms_p50": 150.0, "lag_ms_p95": 300.0}}
+        st.on_status(_status("fusion", t, role="fusion", extra={"agents": per, "last_measurement_age_s": 6.2}), t)
+        st.on_status(_status("cam1", t), t)
+    assert [h["text"] for h in st.health] == ["fusion: no measurements for 6 s"]
+    # junk in the fusion status never raises
+    for junk in ({"agents": "x"}, {"agents": {"cam1": None}}, {"agents": {"cam1": {"lag_ms_p50": "nan"}}},
+                 {"last_measurement_age_s": float("nan")}, {"agents": {"cam1": {"too_late": True}}}):
+        st.on_status(_status("fusion", 20.0, role="fusion", extra=junk), 20.0)
+    # the fusion server stopped
+    st.check(20.0 + 1.8)
+    assert [h["text"] for h in st.health if h["agent"] == "fusion"] == ["fusion is offline: no status for 2 s"]
+
+
+def test_track_age_stale_and_dropped():
+    st = MonitorState(track_stale_s=1.0, track_timeout_s=5.0)
+    st.on_track(_track(1, 10.0, 0, 0, status="coasting", attrs={"age_s": 1.25}), 10.0)
+    st.on_track(_track(2, 10.0, 1, 1, attrs={"t_last_update": 9.5}), 10.2)
+    assert st.tracks[1]["age_s"] == pytest.approx(1.25) and st.tracks[2]["age_s"] == pytest.approx(0.7)
+    st.check(10.9)
+    assert not st.tracks[1]["stale"]
+    st.on_track(_track(2, 11.0, 1, 1), 11.0)  # track 2 republished, track 1 not
+    st.check(11.05)
+    assert st.tracks[1]["stale"] and not st.tracks[2]["stale"]
+    ups = [u for u in st.drain() if u["type"] == "track" and u["data"]["stale"]]
+    assert [u["data"]["id"] for u in ups] == [1]
+    st.expire(15.1)
+    assert 1 not in st.tracks and 2 in st.tracks
+    st.expire(16.1)
+    assert st.tracks == {}
 
 
 def test_command_reply_lifecycle_and_events():
@@ -172,11 +292,16 @@ def test_replaying_updates_reproduces_snapshot():
                                       detections=[Detection("position", rng.normal(size=2), np.eye(2))]), t)
         st.on_event(Event(t=t, kind="x", track_id=1), t)
         st.on_truth(GroundTruth(t=t, objects=[TruthObject("p1", "person", *rng.normal(size=2))], source="sim"), t)
+        if k < 40:
+            st.on_status(AgentStatus(agent="cam", role="vision", t=t, clock=ClockState(synced=True, offset_s=0.0,
+                                                                                       delay_s=0.001)), t)
+        st.check(t)
     view = copy.deepcopy(view0)
     for u in st.drain():
         apply_update(view, json.loads(json.dumps(u)))
     final = json.loads(json.dumps(st.snapshot()))
-    for key in ("tracks", "lost", "robot_path", "robot_pose", "truth", "meas", "events", "images", "commands"):
+    for key in ("tracks", "lost", "robot_path", "robot_pose", "truth", "meas", "events", "images", "commands",
+                "health"):
         assert view[key] == final[key], key
 
 
