@@ -108,6 +108,35 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_prepare(args) -> int:
+    """Fill the disk caches a simulated acoustic agent needs (voices, absorption, room impulse responses)."""
+    import time
+
+    from agents.sim.acoustics import SceneRenderer, VoiceSynthesisError
+    from agents.sim.scenario import ScenarioError, load_scenario
+    from agents.sim.world import World
+
+    try:
+        sc = load_scenario(args.scenario)
+        ids = args.array_id or [a.id for a in sc.sensors.arrays]
+        world = World(sc, 0)
+        for array_id in ids:
+            t = time.monotonic()
+            last = [""]
+
+            def show(text: str, array_id=array_id) -> None:
+                if text != last[0]:
+                    last[0] = text
+                    print(f"\r{array_id}: {text}\033[K", end="", file=sys.stderr, flush=True)
+
+            SceneRenderer(world, array_id, quiet=True, progress=show)
+            print(f"\r{array_id}: ready in {time.monotonic() - t:.1f} s\033[K", file=sys.stderr, flush=True)
+    except (ScenarioError, ValueError, KeyError, VoiceSynthesisError) as exc:
+        print(f"\ndps acoustic prepare: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_run(args) -> int:
     from agents.acoustic.main import main
 
@@ -162,6 +191,14 @@ def add_commands(subparsers) -> None:
     tr.add_argument("--epochs", type=int, default=None, help="Rprop epochs / LM iterations")
     tr.add_argument("--out", required=True, metavar="MODEL.npz")
     tr.set_defaults(func=cmd_train)
+
+    pr = sub.add_parser("prepare", help="fill the caches a simulated acoustic agent starts from",
+                        description="Synthesise the scenario's voices (espeak-ng) and compute its rooms' "
+                                    "impulse responses once (cached under $DPS_CACHE_DIR or ~/.cache/dps), so "
+                                    "that simulated acoustic agents start in seconds.")
+    pr.add_argument("--scenario", required=True, help="scenario name or YAML")
+    pr.add_argument("--array-id", action="append", help="array id (repeatable; default: every array)")
+    pr.set_defaults(func=cmd_prepare)
 
     ru = sub.add_parser("run", help="run the acoustic agent (publishes Measurements on the bus)",
                         description="The static acoustic agent process: source -> localization -> bus.")

@@ -299,3 +299,26 @@ def test_unreadable_cache_files_are_recomputed(tmp_path, monkeypatch):
     a1 = ac.design_absorption_cached((8.0, 6.0, 2.8), 0.45, 16000)
     assert list((tmp_path / "rir").glob("absorption-*.json"))
     assert ac.design_absorption_cached((8.0, 6.0, 2.8), 0.45, 16000) == a1
+
+
+def test_prepare_fills_the_cache_and_names_a_bad_scenario(tmp_path, scenario_rir_cache):
+    """`dps acoustic prepare` computes what a simulated agent starts from (then nothing is left to compute)."""
+    from agents.acoustic.array import mic_positions_site
+    from agents.sim.acoustics import RoomAcoustics, acoustic_array_config, grid_height, room_box
+    from agents.sim.scenario import load_scenario
+
+    def prepare(scenario: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "common.cli", "acoustic", "prepare", "--scenario", scenario],
+                              env=child_env(), cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+    r = prepare("no_such_scenario")
+    assert r.returncode == 2 and "no_such_scenario" in r.stderr
+    path = _scenario(tmp_path)
+    r = prepare(str(path))
+    assert r.returncode == 0 and "array1: ready in" in r.stderr, r.stderr
+    sc = load_scenario(str(path))
+    arr = acoustic_array_config(sc, "array1")
+    origin, dims = room_box(sc)
+    mics = np.c_[mic_positions_site(arr) - origin, np.full(arr.n_mics, arr.height_m)]
+    room = RoomAcoustics(dims, sc.room.rt60_s, mics, arr.sample_rate_hz, grid_spacing_m=0.75, quiet=True)
+    assert room.grid_points(grid_height(0.1)) == 0  # the footstep grid is on disk
