@@ -90,6 +90,7 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: b
                                  env=env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         pub = sess.declare_publisher(keys.sim_start)
         deadline = time.monotonic() + 300
+        t_pub = 0.0
         try:
             while time.monotonic() < deadline and agent.poll() is None:
                 with lock:
@@ -97,7 +98,8 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: b
                     ready = "ready_s" in out
                 if done:
                     break
-                if ready and not legacy:
+                if ready and not legacy and time.monotonic() - t_pub >= 1.0:  # repeated every second, as dps sim
+                    t_pub = time.monotonic()
                     if not t0_box:
                         t0_box.append(time.time())
                     pub.put(codec.encode(ScenarioStart(t=time.time(), scenario="one_intruder", seed=0,
