@@ -84,7 +84,8 @@ class RealTimeBudget:
         if src > 0 and share < cfg.min_fps_fraction:
             reasons.append(f"processing {proc:.0f} of {src:.0f} frames/s; the rest are dropped")
         if p95 is not None and p95 > cfg.max_latency_s:
-            reasons.append(f"measurements are {p95:.1f} s old when published")
+            reasons.append(f"measurements are {p95:.1f} s old when published" if p95 >= 1.0 else
+                           f"measurements are {p95:.2f} s old when published")
         good = (share > min(1.0, cfg.min_fps_fraction / cfg.recover_margin) or src == 0) and \
                (p95 is None or p95 < cfg.recover_margin * cfg.max_latency_s)
         if reasons:

@@ -167,3 +167,22 @@ def test_agent_on_a_live_stream_reports_ready_drops_and_failed_when_the_stream_e
     finally:
         session.close()
         stop(proc)
+
+
+def test_agent_behind_its_budget_reports_degraded_with_the_reason(router, tmp_path):
+    """A latency budget no agent can meet (1 ms): the status turns degraded, saying how old its measurements are."""
+    from common.messages import AgentStatus
+
+    session = bus_session(router)
+    status = Collector(session, "dps/test/status/vision1")
+    cfg = write_config(tmp_path / "vision.yaml", "vision1", router.bus(), monitor_period_s=0,
+                       budget={"max_latency_s": 0.001, "enter_s": 0.5},
+                       source={"type": "sim", "scenario": "one_intruder", "sensor": "cam1", "t0_unix": time.time()})
+    proc = spawn(["-m", "common.cli", "vision", "run", "--config", str(cfg)])
+    try:
+        _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "degraded", 60.0)
+        assert st.reason.startswith("measurements are ") and st.reason.endswith(" s old when published")
+        assert float(st.reason.split()[2]) > 0.001
+    finally:
+        session.close()
+        stop(proc)
