@@ -114,6 +114,9 @@ class Recorder:
         self.t_first_status: dict[str, float] = {}  # agent -> monotonic time of its first status
         self.started = threading.Event()  # a scenario round has started
         self._t0_seen: set[float] = set()
+        self._said: dict[str, float] = {}  # agent -> monotonic time its state was last printed
+
+    REASON_REPEAT_S = 15.0  # a new reason within the same state is printed at most this often per agent
 
     def on_status(self, st: AgentStatus) -> None:
         now = time.monotonic()
@@ -121,7 +124,11 @@ class Recorder:
             first = self.t_first_status.setdefault(st.agent, now)
             before = self.states.get(st.agent)
             self.states[st.agent] = (st.state, st.reason)
-        if before != (st.state, st.reason) and st.role not in ("launcher",):
+            new_state = before is None or before[0] != st.state
+            say = new_state or (before[1] != st.reason and now - self._said.get(st.agent, -1e9) >= self.REASON_REPEAT_S)
+            if say:
+                self._said[st.agent] = now
+        if say and st.role != "launcher":
             note = f": {st.reason}" if st.reason else ""
             since = f" ({now - first:.1f} s after its first status)" if st.state == "ready" and before else ""
             print(f"  {st.agent} ({st.role}) is {st.state}{note}{since}", flush=True)

@@ -101,8 +101,12 @@ def score(
     max_age_s: float = 1.0, truth_kinds: tuple[str, ...] = ("person",), include_entities: bool = False,
     q_m2ps3: float = 0.0,
 ) -> dict:
-    """Score published tracks against ground truth. Returns a JSON-friendly dict (see module doc)."""
-    truth = sorted(truth, key=lambda g: g.t)
+    """Score published tracks against ground truth. Returns a JSON-friendly dict (see module doc).
+
+    Only truth from sources that ever report an object of ``truth_kinds`` is a snapshot of those objects: in a
+    live run the robot agent publishes truth of its own pose alone (source ``robot``), which must not read as
+    "no intruder here" between the simulator's messages."""
+    truth = truth_snapshots(truth, truth_kinds)
     msgs = sorted(enumerate(tracks), key=lambda it: (it[1].t, it[0]))
     latest: dict[int, Track] = {}
     k = 0
@@ -203,6 +207,13 @@ def one_line(res: dict) -> str:
     )
 
 
+def truth_snapshots(truth: Iterable[GroundTruth], truth_kinds: tuple[str, ...] = ("person",)) -> list[GroundTruth]:
+    """The truth messages, in time order, of the sources that ever report an object of ``truth_kinds``."""
+    truth = list(truth)
+    sources = {g.source for g in truth if any(o.kind in truth_kinds for o in g.objects)}
+    return sorted((g for g in truth if g.source in sources), key=lambda g: g.t)
+
+
 def first_confirmations(truth: Iterable[GroundTruth], tracks: Iterable[Track], gate_m: float = 1.0,
                         truth_kinds: tuple[str, ...] = ("person",)) -> dict[str, dict]:
     """Per truth object: when it first appeared, when a confirmed intruder track within ``gate_m`` of it was
@@ -212,7 +223,7 @@ def first_confirmations(truth: Iterable[GroundTruth], tracks: Iterable[Track], g
 
     Returns ``{object_id: {"appeared_t": s, "confirmed_t": s or None, "delay_s": s or inf, "track_ids": [...]}}``.
     """
-    truth = sorted(truth, key=lambda g: g.t)
+    truth = truth_snapshots(truth, truth_kinds)
     ts = np.array([g.t for g in truth])
     out: dict[str, dict] = {}
     for g in truth:

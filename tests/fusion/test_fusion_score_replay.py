@@ -60,6 +60,22 @@ def test_score_of_truth_itself_is_perfect():
     assert res2["missed_track_s"] == pytest.approx(5.0, abs=0.11)
 
 
+def test_truth_of_the_robot_alone_does_not_read_as_no_intruder():
+    """A live run's truth file also holds the robot agent's own pose (source 'robot', no person): between the
+    simulator's messages it must not count every intruder track as false; a perfect track stays perfect."""
+    from common.messages import GroundTruth, Track, TruthObject
+
+    sc = generate(2, 5.0, seed=3)
+    tracks = [Track(id=k + 1, t=g.t, x=np.array([o.x_m, o.y_m, o.vx_mps, o.vy_mps]), P=np.eye(4) * 0.01,
+                    status="confirmed") for g in sc.truth for k, o in enumerate(g.objects)]
+    robot = [GroundTruth(t=g.t + 0.05, objects=[TruthObject("robot", "robot", 0.5, 0.5)], source="robot")
+             for g in sc.truth]
+    sim = [GroundTruth(t=g.t, objects=g.objects, source="sim") for g in sc.truth]
+    res = score(sim + robot, tracks)
+    assert res["gospa_mean_m"] < 1e-9 and res["false_track_s"] == 0
+    assert res["n_times"] == len(sim)
+
+
 def _dps(*args):
     return subprocess.run([sys.executable, "-m", "common.cli", *args], cwd=ROOT, env=child_env(),
                           capture_output=True, text=True, timeout=120)
