@@ -33,6 +33,15 @@ def _legacy(path: Path) -> bool:
     return "StartSignal" not in (ROOT / "agents" / "acoustic" / "main.py").read_text()
 
 
+def _cpu_s(pid_box: list[int]) -> float | None:
+    """CPU seconds (user + system) the process has used so far (/proc; None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid_box[0]}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: bool = False) -> dict:
     from agents.sim.runner import agent_config
     from agents.sim.source import SimSourceConfig
@@ -73,6 +82,7 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: b
                     out["reasons"].append(st.reason)
                 if st.state in ("ready", "degraded") and "ready_s" not in out:
                     out["ready_s"] = now - t_spawn
+                    out["ready_cpu_s"] = _cpu_s(agent_pid)
                 if st.state == "failed":
                     out["failed"] = st.reason
 
@@ -81,13 +91,16 @@ def run_once(cache: Path, busy: int, workdir: Path, lead_s: float = 3.0, full: b
             with lock:
                 if "first_meas_s" not in out and t0_box:
                     out["first_meas_s"] = time.time() - t_spawn
+                    out["meas_cpu_s"] = _cpu_s(agent_pid)
                     out["first_meas_scenario_s"] = m.t - t0_box[0]
 
+        agent_pid = [0]
         subs = [sess.declare_subscriber(keys.status("array1"), on_status),
                 sess.declare_subscriber(keys.measurement("array1"), on_meas)]
         log = open(workdir / "array1.log", "wb")
         agent = subprocess.Popen([sys.executable, "-m", "agents.acoustic.main", "--config", str(cfg_path)],
                                  env=env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        agent_pid[0] = agent.pid
         pub = sess.declare_publisher(keys.sim_start)
         deadline = time.monotonic() + 300
         t_pub = 0.0
@@ -131,15 +144,16 @@ def main(argv: list[str] | None = None) -> int:
                    "counters (dropped blocks, latency, degraded reasons)")
     p.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "dps-startup-cache"))
     a = p.parse_args(argv)
-    print(f"{'cache':5} {'busy':>4} {'status':>7} {'ready':>7} {'1st meas':>8} {'(scen. s)':>9}  rc  "
-          f"load  progress", flush=True)
+    print(f"{'cache':5} {'busy':>4} {'status':>7} {'ready':>7} {'1st meas':>8} {'(scen. s)':>9} {'cpu@rdy':>7} "
+          f"{'cpu@1st':>7}  rc  load  progress", flush=True)
     for _ in range(a.runs):
         with tempfile.TemporaryDirectory() as td:
             cache = Path(td) / "cache" if a.cold else Path(a.cache)
             r = run_once(cache, a.busy, Path(td), full=a.full)
-            f = lambda k: f"{r[k]:7.2f}" if k in r else "      -"  # noqa: E731
+            f = lambda k: f"{r[k]:7.2f}" if r.get(k) is not None else "      -"  # noqa: E731
             print(f"{'cold' if a.cold else 'warm':5} {a.busy:4d} {f('first_status_s')} {f('ready_s')} "
-                  f"{f('first_meas_s'):>8} {f('first_meas_scenario_s'):>9}  {r.get('rc')!s:3} "
+                  f"{f('first_meas_s'):>8} {f('first_meas_scenario_s'):>9} {f('ready_cpu_s')} {f('meas_cpu_s')}  "
+                  f"{r.get('rc')!s:3} "
                   f"{os.getloadavg()[0]:4.1f}  {len(r['reasons'])} reasons: {r['reasons'][:3]}..{r['reasons'][-2:]}"
                   + (f"  FAILED: {r['failed']}" if "failed" in r else ""), flush=True)
             st = r.get("last_status")
