@@ -26,7 +26,7 @@ import math
 from typing import Any
 
 #: an agent is online only if its last status arrived less than this long ago (status period 0.5 s)
-STATUS_TIMEOUT_S = 1.75
+STATUS_TIMEOUT_S = 1.6
 #: a per-agent lag above this (median arrival - capture, s) is reported as "behind"
 BEHIND_WARN_S = 1.0
 #: too-late refusals counted over this window (s) of fusion statuses

@@ -82,7 +82,7 @@ class MonitorConfig(NodeConfig):
         1.0, gt=0, description="draw a track stale (never as confirmed) when not republished for this long (s); "
         "the fusion server republishes every live track at 10 Hz")
     status_timeout_s: float = Field(
-        1.75, gt=0, le=60, description="an agent is online only if its last status arrived within this (s); "
+        1.6, gt=0, le=60, description="an agent is online only if its last status arrived within this (s); "
         "agents publish one every 0.5 s")
     nudge_max_m: float = Field(1.0, gt=0, le=2.0, description="largest manual nudge step")
     nudge_step_m: float = Field(0.5, gt=0, le=2.0, description="step of the nudge arrows on the page")
@@ -469,6 +469,7 @@ def serve(cfg: MonitorConfig) -> int:
 
         def on_startup(loop: asyncio.AbstractEventLoop) -> None:
             wire_bus(node, hub)
+            node.set_state("ready")  # serving the page and subscribed to the bus
 
             async def watch_bus() -> None:
                 while True:

@@ -46,11 +46,28 @@ def jpeg(seed: int) -> bytes:
     return buf.tobytes()
 
 
-def publish_extras(node: Node, agent: str, k: int, t: float, n_tracks: int) -> None:
+def sva_jpeg(seed: int) -> bytes:
+    """A 384 x 96 three-pane image like the vision agent's (frame | foreground | history), panes tinted R, G, B."""
+    import cv2
+
+    img = np.zeros((96, 384, 3), np.uint8)
+    for i, bgr in enumerate(((40, 40, 220), (40, 220, 40), (220, 40, 40))):
+        img[:, 128 * i:128 * (i + 1)] = bgr
+        cv2.circle(img, (128 * i + 20 + (seed * 7) % 90, 48), 14, (255, 255, 255), -1)
+    ok, buf = cv2.imencode(".jpg", img)
+    return buf.tobytes()
+
+
+def publish_extras(node: Node, agent: str, k: int, t: float, n_tracks: int, sva: bool = False) -> None:
     """The rest of a test site: a bearing from a microphone array, images every 10th tick, events every 20th."""
     node.publish(node.keys.measurement(agent + "_mic"), Measurement(
         agent=agent + "_mic", seq=k, t=t, sensor=Pose2D(2.0, 3.0, 0.5),
         detections=[Detection("bearing", np.array([0.3]), np.array([[0.01]]))]))
+    if k % 10 == 0 and sva:
+        node.publish(node.keys.image(agent), Image(agent=agent, t=t, kind="thumbnail", jpeg=sva_jpeg(k),
+                                                   width=384, height=96,
+                                                   attrs={"view": "sva", "panels": ["frame", "foreground", "history"]}))
+        return
     if k % 10 == 0:
         node.publish(node.keys.image(agent), Image(agent=agent, t=t, kind="thumbnail", jpeg=jpeg(k),
                                                    width=128, height=96))
@@ -133,11 +150,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--exit-after-audio", action="store_true")
     p.add_argument("--delete-on-exit", action="store_true", help="publish the audio tracks as deleted when stopped")
     p.add_argument("--speaker", help="speaker label on the first audio track")
+    p.add_argument("--state", default="ready", help="lifecycle state reported in the status (AGENT_STATES)")
+    p.add_argument("--reason", default="", help="reason of the state, in words")
+    p.add_argument("--exit-after-s", type=float, default=None,
+                   help="leave after this long (exit code 1 when --state failed: a crashed agent)")
+    p.add_argument("--at", help="X,Y: tracks stand still at (X + 0.6 i, Y)")
+    p.add_argument("--coast", action="store_true",
+                   help="tracks are 'coasting' with attrs age_s = time since the publisher started")
+    p.add_argument("--sva", action="store_true", help="thumbnails are three-pane SVA images (384 x 96, panels attr)")
     a = p.parse_args(argv)
     cfg = NodeConfig(agent_id=a.agent, site=a.site, bus=BusConfig(mode="client", connect=[a.connect]),
                      status_period_s=0.5)
     truth = open(a.truth_file, "a", buffering=1) if a.truth_file else None
     with Node(cfg, role="testpub") as node:
+        node.set_state(a.state, a.reason)
+        if a.exit_after_s is not None:
+            node.stop_event.wait(a.exit_after_s)
+            return 1 if a.state == "failed" else 0
         if a.audio:
             run_audio(node, a)
             return 0
@@ -163,16 +192,21 @@ def main(argv: list[str] | None = None) -> int:
             if not a.no_tracks:
                 for i in range(a.tracks):
                     x, y, vx, vy = circle_xy(i, ts)
-                    if a.still:
+                    if a.at:
+                        x, y = (float(v) for v in a.at.split(","))
+                        x += 0.6 * i
+                    if a.still or a.at:
                         vx = vy = 0.0
                     t = node.clock.now()
                     dets.append(Detection("position", np.array([x + 0.05, y - 0.03]), np.diag([0.03, 0.05])))
                     if a.meas_only:
                         continue
                     node.publish(node.keys.tracks, Track(
-                        id=a.id_base + i, t=t, x=np.array([x, y, vx, vy]), P=cov, status="tentative" if i == 2 else "confirmed",
+                        id=a.id_base + i, t=t, x=np.array([x, y, vx, vy]), P=cov,
+                        status="coasting" if a.coast else "tentative" if i == 2 else "confirmed",
                         sources=[a.agent], attrs={"colours": [[200, 40, 40], [40, 60, 140], [230, 200, 40]],
-                                                  **({"speaker": "alice", "speaker_score": 0.91} if i == 0 else {})}))
+                                                  **({"speaker": "alice", "speaker_score": 0.91} if i == 0 else {}),
+                                                  **({"age_s": time.time() - t0} if a.coast else {})}))
                     if truth:
                         truth.write(json.dumps({"id": a.id_base + i, "t": t, "x_m": x, "y_m": y}) + "\n")
                 if a.robot and not a.meas_only:
@@ -184,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             node.publish(node.keys.measurement(a.agent), Measurement(
                 agent=a.agent, seq=k, t=t, sensor=Pose2D(5.5, 2.5, 0.0), detections=dets))
             if not a.meas_only:
-                publish_extras(node, a.agent, k, t, a.tracks)
+                publish_extras(node, a.agent, k, t, a.tracks, a.sva)
             k += 1
             node.stop_event.wait(max(0.0, t0 + k / a.rate_hz - time.time()))
     return 0

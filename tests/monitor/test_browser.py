@@ -43,6 +43,20 @@ def pixel_at_site(page, x_m: float, y_m: float) -> list[int]:
         [x_m, y_m])
 
 
+def brightest_near_site(page, x_m: float, y_m: float) -> list[int]:
+    """RGBA of the brightest canvas pixel in the 3 x 3 block around site point (x_m, y_m): a 1.2 px line drawn
+    through the point covers at least one of them fully, whatever its antialiasing at the centre pixel."""
+    return page.evaluate(
+        """([x, y]) => { const c = document.getElementById('map'), g = c.getContext('2d');
+             const dpr = window.devicePixelRatio || 1, [px, py] = window.dps.toScreen(x, y);
+             const d = g.getImageData(Math.round(px * dpr) - 1, Math.round(py * dpr) - 1, 3, 3).data;
+             let best = [0, 0, 0, 0];
+             for (let i = 0; i < d.length; i += 4) if (d[i] + d[i + 1] + d[i + 2] > best[0] + best[1] + best[2])
+               best = [d[i], d[i + 1], d[i + 2], d[i + 3]];
+             return best; }""",
+        [x_m, y_m])
+
+
 def track_on_screen(page, tid: int) -> list[float]:
     """CSS-pixel position of track ``tid`` on the map canvas, as the page maps it."""
     return page.evaluate("(id) => { const t = window.dps.view.tracks[String(id)]; "
@@ -115,11 +129,11 @@ def test_raw_bearing_ray_drawn_at_sensor_heading_plus_z(page, scene):
     a = 0.8
     on_ray = [(2.0 + r * math.cos(a), 3.0 + r * math.sin(a)) for r in (1.6, 2.2, 2.6)]
     off_ray = [(2.0 + r * math.cos(a + 0.5), 3.0 + r * math.sin(a + 0.5)) for r in (1.6, 2.2, 2.6)]
-    before = [pixel_at_site(page, *p) for p in on_ray]
+    before = [brightest_near_site(page, *p) for p in on_ray]
     page.check("#raw-cam1_mic")
     wait_draws(page)
-    after = [pixel_at_site(page, *p) for p in on_ray]
-    off = [pixel_at_site(page, *p) for p in off_ray]
+    after = [brightest_near_site(page, *p) for p in on_ray]
+    off = [brightest_near_site(page, *p) for p in off_ray]
 
     def orange(px):  # the ray colour rgb(233, 162, 59), dimmed by antialiasing on a 1-px line
         r, g, b = px[:3]
@@ -248,11 +262,158 @@ def test_operator_go_to_track_publishes_the_command(page, scene, monitor, cmd_wa
     assert status == 400 and "action" in body["detail"]
 
 
-def test_killed_agent_shows_offline(page, publishers, monitor):
+ROW = "#agents tr[data-agent='{}']"
+
+
+def flip_time(page, agent: str, online: bool, timeout_s: float) -> float:
+    """UNIX time at which the page's agents table first showed ``agent`` with ``online`` (recorded by the page
+    when it rendered the change, so the test's polling delay does not count)."""
+    page.wait_for_function(
+        "([a, on]) => window.dps.agentFlips.some((f) => f.agent === a && f.online === on)", arg=[agent, online],
+        timeout=timeout_s * 1000)
+    return page.evaluate("([a, on]) => window.dps.agentFlips.filter((f) => f.agent === a && f.online === on)"
+                         ".slice(-1)[0].t", [agent, online])
+
+
+def test_killed_agent_shows_offline_within_2_s(page, publishers, monitor):
     victim = publishers.start("victim", "--no-tracks", "--rate-hz", "5")
-    row = "#agents tr[data-agent='victim']"
+    row = ROW.format("victim")
     page.wait_for_selector(f"{row}[data-online='true']", timeout=20000)
+    assert page.get_attribute(row, "data-display") == "online"
     os.kill(victim.pid, signal.SIGKILL)
+    t_kill = time.time()
     victim.wait(5)
-    page.wait_for_selector(f"{row}[data-online='false']", timeout=10000)  # liveliness token gone
+    t_off = flip_time(page, "victim", False, 10)
+    assert t_off - t_kill <= 2.0, f"offline shown {t_off - t_kill:.2f} s after kill -9"
     assert "offline" in page.get_attribute(row, "class")
+    page.wait_for_selector("#health .h-item[data-agent='victim'][data-kind='offline']", timeout=5000)
+    assert page.inner_text("#health .h-item[data-agent='victim']").startswith("victim is offline: no status for")
+
+
+def test_stopped_agent_shows_offline_within_2_s_and_its_track_stale(page, publishers, monitor):
+    """SIGSTOP: the liveliness token lingers for Zenoh's 10 s lease; the statuses stop at once."""
+    p = publishers.start("sleeper", "--tracks", "1", "--id-base", "80", "--at", "1.0,5.3", "--rate-hz", "10")
+    row = ROW.format("sleeper")
+    page.wait_for_selector(f"{row}[data-online='true']", timeout=20000)
+    page.wait_for_function("window.dps.view.tracks['80'] && window.dps.trackStyle(window.dps.view.tracks['80']) === 'confirmed'",
+                           timeout=10000)
+    os.kill(p.pid, signal.SIGSTOP)
+    try:
+        t_stop = time.time()
+        t_off = flip_time(page, "sleeper", False, 10)
+        assert t_off - t_stop <= 2.0, f"offline shown {t_off - t_stop:.2f} s after SIGSTOP"
+        assert page.get_attribute(row, "data-display") == "offline"
+        # its track is no longer republished: drawn stale (never as confirmed), then dropped
+        page.wait_for_function("JSON.parse(document.getElementById('map').dataset.trackInfo || '{}')['80']?.style === 'stale'",
+                               timeout=5000)
+        assert "stale" in page.evaluate("JSON.parse(document.getElementById('map').dataset.trackInfo)['80'].label")
+        page.wait_for_function("!window.dps.view.tracks['80']", timeout=15000)  # track_timeout_s 6 s
+        st = monitor.get("/api/health")[1]
+        assert st["agents"]["sleeper"]["online"] is False
+        assert any(i["agent"] == "sleeper" and i["kind"] == "offline" for i in st["items"])
+    finally:
+        os.kill(p.pid, signal.SIGCONT)
+    t_cont = time.time()
+    t_on = flip_time(page, "sleeper", True, 10)
+    assert t_on >= t_cont - 0.05
+    page.wait_for_selector(f"{row}[data-online='true']", timeout=5000)
+    page.wait_for_function("window.dps.view.tracks['80'] && window.dps.trackStyle(window.dps.view.tracks['80']) === 'confirmed'",
+                           timeout=10000)
+
+
+def test_failed_agent_named_with_its_reason(page, publishers, monitor):
+    p = publishers.start("array1", "--no-tracks", "--state", "failed", "--reason", "espeak-ng missing",
+                         "--exit-after-s", "1.5")
+    item = "#health .h-item[data-agent='array1'][data-kind='failed']"
+    page.wait_for_selector(item, timeout=20000)
+    assert page.inner_text(item) == "array1 failed at start: espeak-ng missing"
+    assert page.get_attribute("#health", "data-worst") == "bad"
+    row = ROW.format("array1")
+    assert page.get_attribute(row, "data-display") == "failed"
+    assert "espeak-ng missing" in page.inner_text("#agents tr[data-reason-of='array1']")
+    assert p.wait(20) == 1
+    # the process has gone: still shown failed with its reason (not merely offline)
+    page.wait_for_selector(f"{row}[data-online='false']", timeout=10000)
+    assert page.inner_text(item) == "array1 failed at start: espeak-ng missing"
+    assert page.get_attribute(row, "data-display") == "failed"
+    items = monitor.get("/api/health")[1]["items"]
+    assert {"level": "bad", "agent": "array1", "kind": "failed",
+            "text": "array1 failed at start: espeak-ng missing"} in items
+    assert monitor.state()["health"] == items or any(i["agent"] == "array1" for i in monitor.state()["health"])
+
+
+def test_coasting_track_drawn_as_coasting_with_its_age(page, scene, publishers):
+    pub = publishers.start("fus2", "--tracks", "1", "--id-base", "70", "--at", "6.0,5.2", "--coast", "--sva",
+                           "--rate-hz", "10")
+    info_js = "JSON.parse(document.getElementById('map').dataset.trackInfo || '{}')['70']"
+    page.wait_for_function(f"{info_js}?.style === 'coasting' && {info_js}.age_s > 1.0", timeout=20000)
+    age_js = "[window.dps.trackAge(window.dps.view.tracks['70']), Date.now() / 1000]"
+    a1, w1 = page.evaluate(age_js)
+    label = page.evaluate(f"{info_js}.label")
+    assert label.startswith("#70 coasting ") and label.endswith(" s"), label
+    wait_draws(page, 3)
+    page.wait_for_function(f"{info_js}.age_s > {a1 + 1.0}", timeout=10000)
+    a2, w2 = page.evaluate(age_js)
+    # the age is the publisher's time since its start (attrs age_s) plus the time since reception: it grows
+    # with the wall clock (jitter: the publication period 0.1 s and the server-offset estimate)
+    assert a2 - a1 == pytest.approx(w2 - w1, abs=0.25)
+    # drawn differently: a hollow, dashed amber marker (no filled dot), unlike a confirmed track
+    centre = pixel_at_site(page, 6.0, 5.2)
+    assert sum(centre[:3]) < 200, centre
+    # and the selected text says it
+    x, y = track_on_screen(page, 70)
+    box = page.locator("#map").bounding_box()
+    page.mouse.click(box["x"] + x, box["y"] + y)
+    page.wait_for_function("window.dps.selected === 70")
+    assert "coasting" in page.inner_text("#selected-info")
+    # the three-pane SVA thumbnail shows one pane at a time, switches, and enlarges on a click
+    fig = "figure[data-key='fus2/thumbnail']"
+    page.wait_for_function(f"document.querySelector(\"{fig} img\")?.naturalWidth === 384", timeout=15000)
+    assert page.get_attribute(fig, "data-pane") == "frame"
+    assert page.locator(f"{fig} .panes button").all_inner_texts() == ["frame", "foreground", "history"]
+    page.click(f"{fig} .panes button[data-pane='history']")
+    assert page.get_attribute(fig, "data-pane") == "history"
+    vbox = page.locator(f"{fig} .pane-view").bounding_box()
+    assert vbox["width"] / vbox["height"] == pytest.approx(128 / 96, rel=0.05)  # one 128 x 96 pane, not three
+    page.click(f"{fig} .pane-view")
+    page.wait_for_selector("#lightbox:not([hidden])")
+    lb = page.locator("#lightbox img").bounding_box()
+    assert lb["width"] > 2 * vbox["width"]
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#lightbox", state="hidden")
+    pub.terminate()
+
+
+def test_small_window_keeps_agents_and_events_reachable(browser, monitor, scene):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860})
+    pg = ctx.new_page()
+    try:
+        pg.goto(monitor.url + "/")
+        pg.wait_for_function("window.dps && window.dps.view !== null && window.dps.connected")
+        pg.wait_for_selector("#agents tr[data-agent='cam1']", timeout=10000)
+        pg.set_viewport_size({"width": 1024, "height": 700})
+        # the map is refitted: the whole site plan is inside the canvas again
+        pg.wait_for_function("+document.getElementById('map').dataset.fitW === document.getElementById('map').width")
+        wait_draws(pg)
+        cb = pg.locator("#map").bounding_box()
+        x0, y0, x1, y1 = pg.evaluate("window.dps.view.site.bounds")
+        for cx, cy in ((x0, y0), (x1, y1), (x0, y1), (x1, y0)):
+            px, py = pg.evaluate("([x, y]) => window.dps.toScreen(x, y)", [cx, cy])
+            assert 0 <= px <= cb["width"] and 0 <= py <= cb["height"], (cx, cy, px, py, cb)
+        for sel in ("#agents-panel", "#events-panel", "#agents tr[data-agent='cam1']", "#events li"):
+            loc = pg.locator(sel).first
+            loc.scroll_into_view_if_needed()
+            b = loc.bounding_box()
+            assert b and b["y"] >= 0 and b["y"] + min(b["height"], 40) <= 700 and b["x"] + 40 <= 1024, (sel, b)
+            hit = pg.evaluate("([x, y, s]) => !!document.elementFromPoint(x, y)?.closest(s)",
+                              [b["x"] + 10, b["y"] + min(b["height"], 40) / 2, sel.split(" ")[0]])
+            assert hit, f"{sel} is covered"
+        # the status bar wraps instead of cutting its items off, and names the fusion server once
+        for sp in pg.locator("#statusbar span").all():
+            if sp.inner_text():
+                b = sp.bounding_box()
+                assert b["x"] + b["width"] <= 1024 + 0.5 and b["y"] + b["height"] <= 700 + 0.5, (sp.inner_text(), b)
+        assert "fusion fusion" not in pg.inner_text("#statusbar")
+        pg.screenshot(path=str(artifact("monitor-1024x700.png")))
+    finally:
+        ctx.close()

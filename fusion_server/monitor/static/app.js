@@ -9,8 +9,10 @@
   const dps = (window.dps = {
     view: null, connected: false, selected: null, role: "viewer", operator: null,
     lags: [], draws: 0, drawnT: {}, serverOffsetS: 0, rawOn: {}, lastCommandId: null,
-    cam: { s: 40, ox: 0, oy: 0, fitted: false },
+    cam: { s: 40, ox: 0, oy: 0, fitted: false, userMoved: false },
+    agentFlips: [], imagePane: {},
   });
+  const TRACK_STALE_S = 1.5;  // the page's own check, beside the server's stale flag (track_stale_s)
   const $ = (id) => document.getElementById(id);
   const canvas = $("map"), ctx = canvas.getContext("2d");
   const nowS = () => (performance.timeOrigin + performance.now()) / 1000;
@@ -42,6 +44,7 @@
       case "image": v.images[u.data.key] = u.data; renderImage(u.data); break;
       case "command": v.commands[u.data.request_id] = u.data; renderCommand(); break;
       case "status": v.status = u.data; renderStatus(); break;
+      case "health": v.health = u.data; renderHealth(); break;
       case "truth":
         if (!v.truth[u.data.source]) $("truth-toggle").hidden = false;
         v.truth[u.data.source] = u.data; break;
@@ -60,7 +63,7 @@
     if (!dps.cam.fitted) fit();
     $("site-name").textContent = data.site.name || "";
     $("robot-id").textContent = data.robot || "";
-    renderToggles(); renderAgents(); renderStatus(); renderCommand();
+    renderToggles(); renderAgents(); renderStatus(); renderCommand(); renderHealth();
     $("truth-toggle").hidden = !Object.keys(data.truth || {}).length;
     $("events").innerHTML = ""; data.events.forEach(addEventRow);
     Object.values(data.images).forEach(renderImage);
@@ -95,16 +98,21 @@
 
   // ------------------------------------------------------------------ map transform
   function resize() {
+    // the canvas follows its box (window resize, health banner growing, side panel width); the site plan is
+    // refitted unless the user zoomed or panned since the last fit (the Fit button refits and resets that)
     const r = canvas.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
-    canvas.width = Math.max(1, Math.round(r.width * dpr)); canvas.height = Math.max(1, Math.round(r.height * dpr));
-    if (!dps.cam.fitted) fit();
+    const W = Math.max(1, Math.round(r.width * dpr)), H = Math.max(1, Math.round(r.height * dpr));
+    if (W === canvas.width && H === canvas.height && dps.cam.fitted) return;
+    canvas.width = W; canvas.height = H;
+    if (!dps.cam.fitted || !dps.cam.userMoved) fit();
     schedule();
   }
   function fit() {
     if (!dps.view) return;
     const [x0, y0, x1, y1] = dps.view.site.bounds, W = canvas.width, H = canvas.height;
     const s = Math.min(W / ((x1 - x0) * 1.1 || 1), H / ((y1 - y0) * 1.1 || 1));
-    dps.cam = { s, ox: W / 2 - s * (x0 + x1) / 2, oy: H / 2 + s * (y0 + y1) / 2, fitted: true };
+    dps.cam = { s, ox: W / 2 - s * (x0 + x1) / 2, oy: H / 2 + s * (y0 + y1) / 2, fitted: true, userMoved: false };
+    canvas.dataset.fitW = W; canvas.dataset.fitH = H;
     schedule();
   }
   const sx = (x) => dps.cam.ox + dps.cam.s * x;
@@ -114,14 +122,16 @@
   dps.toScreen = (x, y) => { const dpr = window.devicePixelRatio || 1; return [sx(x) / dpr, sy(y) / dpr]; };
 
   // ------------------------------------------------------------------ drawing
-  let frameStart = 0;
+  let frameStart = 0, placed = [], homeLabel = null;
+  const serverNow = () => Date.now() / 1000 + dps.serverOffsetS;
   function draw() {
-    dirty = false; frameStart = nowS();
+    dirty = false; frameStart = nowS(); placed = [];
     const v = dps.view, W = canvas.width, H = canvas.height, dpr = window.devicePixelRatio || 1;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.fillStyle = "#0e1114"; ctx.fillRect(0, 0, W, H);
     if (!v) return;
     drawGrid(W, H);
+    homeLabel = null;
     drawSite(v.site);
     for (const agent in v.meas) if (dps.rawOn[agent]) drawMeas(v.meas[agent]);
     if ($("show-truth").checked) for (const src in v.truth) drawTruth(v.truth[src], dpr);
@@ -135,6 +145,7 @@
       const near = tracks.some((t) => t.entity === "robot" && Math.hypot(t.x_m - v.robot_pose.x_m, t.y_m - v.robot_pose.y_m) < 0.5);
       drawRobotSelf(v.robot_pose, dpr, !near);
     }
+    if (homeLabel) placeLabel("home", homeLabel[0], homeLabel[1], "#78aaff", 11, [[-9 * dpr - 30 * dpr, 18 * dpr]]);
     // display lag: capture time t -> this frame drew the track (one sample per new track message)
     const now = nowS();
     for (const key of pendingLag) {
@@ -149,6 +160,9 @@
     pendingLag.clear();
     dps.draws++;
     canvas.dataset.tracks = JSON.stringify(tracks.map((t) => [t.id, +t.x_m.toFixed(3), +t.y_m.toFixed(3), t.status]));
+    const info = {};
+    for (const t of tracks) info[t.id] = { style: trackStyle(t), age_s: trackAge(t), label: t._label || "" };
+    canvas.dataset.trackInfo = JSON.stringify(info);
     canvas.dataset.draws = dps.draws;
     if (dps.selected != null) renderSelected();
     $("st-tracks").textContent = "tracks: " + tracks.filter((t) => t.entity !== "robot").length;
@@ -195,12 +209,13 @@
       ctx.beginPath(); ctx.rect(px - 5 * dpr, py - 5 * dpr, 10 * dpr, 10 * dpr); ctx.fill();
       ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath(); ctx.moveTo(px, py);
       ctx.lineTo(px + 14 * dpr * Math.cos(s.heading_rad), py - 14 * dpr * Math.sin(s.heading_rad)); ctx.stroke();
-      label(s.id, px + 8 * dpr, py + 14 * dpr, "#9fc4ff", 11);
+      placeLabel(s.id, px, py, "#9fc4ff", 11, [[8 * dpr, 14 * dpr]]);
     }
     if (site.home) {
       const [hx, hy] = site.home;
       ctx.strokeStyle = "#78aaff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath();
-      ctx.arc(sx(hx), sy(hy), 7 * dpr, 0, 2 * Math.PI); ctx.stroke(); label("home", sx(hx) + 9 * dpr, sy(hy) - 6 * dpr, "#78aaff", 11);
+      ctx.arc(sx(hx), sy(hy), 7 * dpr, 0, 2 * Math.PI); ctx.stroke();
+      homeLabel = [sx(hx), sy(hy)];  // placed after the tracks: they get the best spots
     }
   }
 
@@ -223,21 +238,58 @@
     const dpr = window.devicePixelRatio || 1;
     ctx.font = `${sizePx * dpr}px system-ui, sans-serif`; ctx.fillStyle = color; ctx.fillText(text, x, y);
   }
-
-  function trackColour(t) {
-    if (t.entity === "robot") return "#78aaff";
-    if (t.status === "tentative") return "#9aa4ae";
-    if (t.status === "coasting") return "#d6a85a";
-    return "#ff6a5a";
+  // A label near an anchor (ax, ay) at the first of a few offsets where it overlaps no label placed in this
+  // frame (several things sit at the robot's home: home ring, robot track, the robot's own pose, sensors).
+  function placeLabel(text, ax, ay, color, sizePx, pref) {
+    const dpr = window.devicePixelRatio || 1, h = sizePx * dpr * 1.15;
+    ctx.font = `${sizePx * dpr}px system-ui, sans-serif`;
+    const w = ctx.measureText(text).width, g = 9 * dpr;
+    const cands = (pref || []).concat([[g, -g / 2], [g, h + g / 2], [-g - w, -g / 2], [-g - w, h + g / 2],
+      [g, -g / 2 - h], [g, h * 2 + g / 2], [-g - w, -g / 2 - h], [-g - w, h * 2 + g / 2], [-w / 2, -g - h], [-w / 2, h + g * 1.5]]);
+    let best = cands[0];
+    for (const c of cands) {
+      const r = [ax + c[0], ay + c[1] - h, w, h];
+      if (!placed.some((q) => r[0] < q[0] + q[2] && q[0] < r[0] + r[2] && r[1] < q[1] + q[3] && q[1] < r[1] + r[3])) { best = c; break; }
+    }
+    const x = ax + best[0], y = ay + best[1];
+    placed.push([x, y - h, w, h]);
+    ctx.fillStyle = color; ctx.fillText(text, x, y);
+    return [x, y];
   }
 
+  // How a track is drawn: "confirmed" (filled red), "tentative" (grey, dashed), "coasting" (amber, dashed and
+  // hollow: no measurement lately, the position is a prediction), "stale" (grey, dotted and faded: not
+  // republished by the fusion server for a while, e.g. it stopped; never drawn as confirmed), "robot".
+  function trackStyle(t) {
+    const stale = t.stale || serverNow() - t.rx_t > TRACK_STALE_S;
+    if (stale) return "stale";
+    if (t.entity === "robot") return "robot";
+    if (t.status === "tentative" || t.status === "coasting") return t.status;
+    return "confirmed";
+  }
+  // seconds since the track's last measurement, now (null when neither the fusion server nor the track says)
+  function trackAge(t) {
+    const since = Math.max(0, serverNow() - t.rx_t);
+    return t.age_s == null ? (trackStyle(t) === "stale" ? since : null) : t.age_s + since;
+  }
+  dps.trackStyle = trackStyle; dps.trackAge = trackAge;
+  const STYLE = {
+    confirmed: { col: "#ff6a5a", trail: "rgba(255,106,90,0.55)", fill: "rgba(255,106,90,0.10)", dash: null, hollow: false, alpha: 1 },
+    tentative: { col: "#9aa4ae", trail: "rgba(154,164,174,0.5)", fill: null, dash: [5, 4], hollow: true, alpha: 1 },
+    coasting: { col: "#e0a34a", trail: "rgba(224,163,74,0.45)", fill: null, dash: [7, 5], hollow: true, alpha: 0.8 },
+    stale: { col: "#8a8f96", trail: "rgba(138,143,150,0.35)", fill: null, dash: [2, 4], hollow: true, alpha: 0.5 },
+    robot: { col: "#78aaff", trail: null, fill: "rgba(120,170,255,0.10)", dash: null, hollow: false, alpha: 1 },
+  };
+  function trackColour(t) { return STYLE[trackStyle(t)].col; }
+
   function drawTrack(t, dpr) {
-    const col = trackColour(t), px = sx(t.x_m), py = sy(t.y_m), sel = dps.selected === t.id;
-    const tentative = t.status === "tentative";
+    const style = trackStyle(t), st = STYLE[style], col = st.col, px = sx(t.x_m), py = sy(t.y_m), sel = dps.selected === t.id;
+    const tentative = st.hollow, dash = st.dash ? st.dash.map((d) => d * dpr) : null;
+    ctx.globalAlpha = st.alpha;
     if ($("show-trails").checked && t.entity !== "robot" && t.trail.length > 1)
-      polyline(t.trail, tentative ? "rgba(154,164,174,0.5)" : "rgba(255,106,90,0.55)", 1.5 * dpr, tentative ? [4 * dpr, 4 * dpr] : []);
+      polyline(t.trail, st.trail || "rgba(255,106,90,0.55)", 1.5 * dpr, dash || []);
     ctx.lineWidth = (sel ? 2.5 : 1.5) * dpr;
-    ellipse(t.x_m, t.y_m, t.ellipse, col, tentative ? null : "rgba(255,106,90,0.10)", tentative ? [5 * dpr, 4 * dpr] : null);
+    ellipse(t.x_m, t.y_m, t.ellipse, col, st.fill, dash);
     if (t.entity === "robot") {
       const h = t.heading_rad || 0, r = 11 * dpr;
       ctx.fillStyle = col; ctx.beginPath();
@@ -250,9 +302,11 @@
       if (tentative) { ctx.strokeStyle = col; ctx.stroke(); } else { ctx.fillStyle = col; ctx.fill(); }
     }
     if (sel) { ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5 * dpr; ctx.beginPath(); ctx.arc(px, py, 12 * dpr, 0, 2 * Math.PI); ctx.stroke(); }
-    let lx = px + 9 * dpr, ly = py - 8 * dpr;
-    const name = t.entity === "robot" ? `robot #${t.id}` : `#${t.id}${tentative ? "?" : ""}`;
-    label(name, lx, ly, col, 12);
+    const age = trackAge(t), ageTxt = age == null ? "" : ` ${age < 10 ? age.toFixed(1) : Math.round(age)} s`;
+    const word = style === "coasting" ? " coasting" : style === "stale" ? " stale" : "";
+    const name = (t.entity === "robot" ? `robot #${t.id}` : `#${t.id}${t.status === "tentative" ? "?" : ""}`) + word + ageTxt;
+    t._label = name;
+    const [lx, ly] = placeLabel(name, px, py, col, 12);
     (t.colours || []).forEach((c, i) => {
       ctx.fillStyle = `rgb(${c[0]},${c[1]},${c[2]})`; ctx.fillRect(lx + i * 11 * dpr, ly + 4 * dpr, 10 * dpr, 8 * dpr);
       ctx.strokeStyle = "#000"; ctx.lineWidth = 1; ctx.strokeRect(lx + i * 11 * dpr, ly + 4 * dpr, 10 * dpr, 8 * dpr);
@@ -260,7 +314,10 @@
     if (t.speaker) {
       const sc = typeof t.speaker_score === "number" ? ` ${t.speaker_score.toFixed(2)}` : "";
       label(`voice: ${t.speaker}${sc}`, lx, ly + 24 * dpr, "#e9c46a", 11);
+      placed.push([lx, ly + 12 * dpr, 90 * dpr, 14 * dpr]);
     }
+    if ((t.colours || []).length) placed.push([lx, ly + 4 * dpr, 33 * dpr, 8 * dpr]);
+    ctx.globalAlpha = 1;
   }
 
   function drawLost(t, dpr) {
@@ -269,7 +326,7 @@
     const px = sx(t.x_m), py = sy(t.y_m), r = 7 * dpr;
     ctx.strokeStyle = "#ddd"; ctx.lineWidth = 2 * dpr; ctx.beginPath();
     ctx.moveTo(px - r, py - r); ctx.lineTo(px + r, py + r); ctx.moveTo(px - r, py + r); ctx.lineTo(px + r, py - r); ctx.stroke();
-    label(`#${t.id} lost`, px + 9 * dpr, py - 8 * dpr, "#ddd", 12);
+    placeLabel(`#${t.id} lost`, px, py, "#ddd", 12);
   }
 
   function drawTruth(g, dpr) {
@@ -279,7 +336,7 @@
       const px = sx(o.x_m), py = sy(o.y_m), r = 6 * dpr;
       ctx.strokeStyle = col[o.kind] || "#ccc"; ctx.lineWidth = 1 * dpr; ctx.beginPath();
       ctx.moveTo(px - r, py - r); ctx.lineTo(px + r, py + r); ctx.moveTo(px - r, py + r); ctx.lineTo(px + r, py - r);
-      ctx.stroke(); label(o.id, px + 7 * dpr, py + 12 * dpr, col[o.kind] || "#ccc", 10);
+      ctx.stroke(); placeLabel(o.id, px, py, col[o.kind] || "#ccc", 10, [[7 * dpr, 12 * dpr]]);
     }
   }
 
@@ -291,7 +348,7 @@
     ctx.lineTo(px + r * Math.cos(h + 2.5), py - r * Math.sin(h + 2.5));
     ctx.lineTo(px + r * Math.cos(h - 2.5), py - r * Math.sin(h - 2.5));
     ctx.closePath(); ctx.stroke();
-    if (withLabel) label(`${p.agent} (self)`, px + 10 * dpr, py + 16 * dpr, "#b9d2ff", 11);
+    if (withLabel) placeLabel(`${p.agent} (self)`, px, py, "#b9d2ff", 11, [[10 * dpr, 18 * dpr]]);
     canvas.dataset.robotPose = JSON.stringify([+p.x_m.toFixed(3), +p.y_m.toFixed(3), +h.toFixed(3)]);
   }
 
@@ -320,14 +377,14 @@
     const dpr = window.devicePixelRatio || 1, px = e.offsetX * dpr, py = e.offsetY * dpr;
     const k = Math.exp(-e.deltaY * 0.0015), x = wx(px), y = wy(py);
     dps.cam.s = Math.min(Math.max(dps.cam.s * k, 2), 2000);
-    dps.cam.ox = px - dps.cam.s * x; dps.cam.oy = py + dps.cam.s * y; schedule();
+    dps.cam.ox = px - dps.cam.s * x; dps.cam.oy = py + dps.cam.s * y; dps.cam.userMoved = true; schedule();
   }, { passive: false });
   canvas.addEventListener("mousedown", (e) => { drag = { x: e.clientX, y: e.clientY, moved: false }; });
   window.addEventListener("mousemove", (e) => {
     if (!drag) return;
     const dpr = window.devicePixelRatio || 1, dx = e.clientX - drag.x, dy = e.clientY - drag.y;
     if (Math.abs(dx) + Math.abs(dy) > 2) { drag.moved = true; canvas.classList.add("dragging"); }
-    if (drag.moved) { dps.cam.ox += dx * dpr; dps.cam.oy += dy * dpr; drag.x = e.clientX; drag.y = e.clientY; schedule(); }
+    if (drag.moved) { dps.cam.ox += dx * dpr; dps.cam.oy += dy * dpr; drag.x = e.clientX; drag.y = e.clientY; dps.cam.userMoved = true; schedule(); }
   });
   window.addEventListener("mouseup", (e) => {
     if (drag && !drag.moved && e.target === canvas) pick(e.offsetX, e.offsetY);
@@ -345,7 +402,7 @@
   function select(id, centre) {
     dps.selected = id;
     const t = id == null ? null : dps.view.tracks[String(id)] || dps.view.lost[String(id)];
-    if (t && centre) { dps.cam.ox = canvas.width / 2 - dps.cam.s * t.x_m; dps.cam.oy = canvas.height / 2 + dps.cam.s * t.y_m; }
+    if (t && centre) { dps.cam.ox = canvas.width / 2 - dps.cam.s * t.x_m; dps.cam.oy = canvas.height / 2 + dps.cam.s * t.y_m; dps.cam.userMoved = true; }
     renderSelected();
     schedule();
   }
@@ -358,12 +415,13 @@
       `(${new Date(lost.t * 1000).toLocaleTimeString()})` : `track #${id}: no data`;
     else if (t) {
       const v = Math.hypot(t.vx_mps, t.vy_mps), who = t.speaker ? `, voice ${t.speaker}` : "";
-      txt = `selected #${id} (${t.status}) at ${t.x_m.toFixed(2)}, ${t.y_m.toFixed(2)} m, ${v.toFixed(2)} m/s, ` +
+      const age = trackAge(t), style = trackStyle(t);
+      txt = `selected #${id} (${style === "stale" ? "stale, last " + t.status : t.status}${age == null ? "" : ", " + age.toFixed(1) + " s since measured"}) at ${t.x_m.toFixed(2)}, ${t.y_m.toFixed(2)} m, ${v.toFixed(2)} m/s, ` +
         `95% ${t.ellipse[0].toFixed(2)} x ${t.ellipse[1].toFixed(2)} m${who}, from ${(t.sources || []).join("+") || "?"}`;
     }
     $("selected-info").textContent = txt;
   }
-  $("fit-btn").onclick = fit;
+  $("fit-btn").onclick = () => { dps.cam.userMoved = false; fit(); };
   $("show-trails").onchange = schedule; $("show-fov").onchange = schedule; $("show-truth").onchange = schedule;
 
   // ------------------------------------------------------------------ panels
@@ -380,20 +438,76 @@
     }
   }
   function fmtAge(s) { return s == null ? "-" : s < 10 ? s.toFixed(1) + " s" : s < 120 ? Math.round(s) + " s" : Math.round(s / 60) + " min"; }
+  // One row per agent: online/offline comes from the server (state.py: status age + liveliness); the lifecycle
+  // state (starting/ready/degraded/failed) and its reason from the agent's own status.
+  function agentClass(a) {
+    if (a.state === "failed") return "failed";
+    if (a.online === false) return "offline";
+    if (a.online == null) return "unknown";
+    if (a.state === "degraded" || a.state === "starting") return a.state;
+    return "online";
+  }
+  function fmtMs(v) { return v == null ? "-" : v < 1000 ? v.toFixed(0) : (v / 1000).toFixed(1) + "k"; }
   function renderAgents() {
     if (!dps.view) return;
-    const tb = document.querySelector("#agents tbody"), now = Date.now() / 1000 + dps.serverOffsetS;
+    const tb = document.querySelector("#agents tbody"), now = serverNow();
     const rows = Object.values(dps.view.agents).sort((a, b) => a.agent.localeCompare(b.agent));
-    tb.innerHTML = "";
+    // rows are updated in place (a guard's click or text selection survives the 1 Hz refresh)
+    const want = [];
     for (const a of rows) {
-      const tr = document.createElement("tr"), state = a.online === false ? "offline" : a.online ? "online" : "unknown";
-      tr.className = state; tr.dataset.agent = a.agent; tr.dataset.online = String(a.online);
+      const cls = agentClass(a);
+      const prev = prevOnline[a.agent];
+      if (prev !== undefined && prev !== a.online) dps.agentFlips.push({ agent: a.agent, online: a.online, t: Date.now() / 1000 });
+      prevOnline[a.agent] = a.online;
+      let tr = agentEls[a.agent];
+      if (!tr) { tr = agentEls[a.agent] = document.createElement("tr"); tr.dataset.agent = a.agent; }
+      tr.className = cls + (a.online === false ? " offline" : ""); tr.dataset.online = String(a.online);
+      tr.dataset.state = a.state || ""; tr.dataset.display = cls;
       const rej = Object.entries(a.rejected || {}).filter(([, n]) => n > 0).map(([k, n]) => `${k}: ${n}`).join(", ");
       const clock = a.clock_offset_s == null ? "-" : `${(1000 * a.clock_offset_s).toFixed(1)} ms ${a.clock_synced ? "sync" : "UNSYNCED"}`;
-      const cells = [`<span class="dot ${state}" title="${state}"></span>`, a.agent, a.role || "",
-        fmtAge(a.last_rx_t == null ? null : now - a.last_rx_t), `${a.rate_hz.toFixed(1)} Hz`, clock, rej || "0"];
-      tr.innerHTML = cells.map((c, i) => `<td>${i === 0 ? c : escapeHtml(c)}</td>`).join("");
-      tb.append(tr);
+      const word = a.state === "failed" ? "failed" : a.online === false ? "offline" : a.online == null ? "no status" : (a.state || "online");
+      const lat = a.capture_latency_ms ? `${fmtMs(a.capture_latency_ms.p50)} / ${fmtMs(a.capture_latency_ms.p95)} ms` : "-";
+      const drops = [a.dropped_frames ? `${a.dropped_frames} fr` : "", a.dropped_blocks ? `${a.dropped_blocks} bl` : ""].filter(Boolean).join(", ") || "0";
+      tr.title = a.role ? `${a.agent}: ${a.role}` : a.agent;
+      const cells = [`<span class="dot ${cls}" title="${cls}"></span>`, a.agent, word,
+        fmtAge(a.last_status_rx_t != null ? now - a.last_status_rx_t : a.last_rx_t == null ? null : now - a.last_rx_t),
+        `${a.rate_hz.toFixed(1)} Hz`, lat, drops, clock, rej || "0"];
+      const html = cells.map((c, i) => `<td${i === 2 ? ' class="st"' : ""}>${i === 0 ? c : escapeHtml(c)}</td>`).join("");
+      if (tr._html !== html) { tr.innerHTML = html; tr._html = html; }
+      want.push(tr);
+      const showReason = !!(a.reason && a.state !== "ready");
+      tr.classList.toggle("has-reason", showReason);
+      if (showReason) {
+        let r = reasonEls[a.agent];
+        if (!r) { r = reasonEls[a.agent] = document.createElement("tr"); r.className = "reason"; r.dataset.reasonOf = a.agent; }
+        const rh = `<td></td><td colspan="8">${escapeHtml(a.reason)}</td>`;
+        if (r._html !== rh) { r.innerHTML = rh; r._html = rh; }
+        want.push(r);
+      }
+    }
+    const have = Array.from(tb.children);
+    if (have.length !== want.length || have.some((el, i) => el !== want[i])) {
+      for (const el of have) if (!want.includes(el)) el.remove();
+      want.forEach((el, i) => { if (tb.children[i] !== el) tb.insertBefore(el, tb.children[i] || null); });
+    }
+  }
+  const agentEls = {}, reasonEls = {};
+  const prevOnline = {};
+  // Problems in words, worst first (state.py / health.py): the banner under the top bar.
+  function renderHealth() {
+    if (!dps.view) return;
+    const box = $("health"), items = dps.view.health || [];
+    box.innerHTML = "";
+    box.dataset.count = items.length; box.dataset.worst = items.length ? items[0].level : "ok";
+    if (!items.length) {
+      const s = document.createElement("span"); s.className = "h-ok";
+      s.textContent = Object.keys(dps.view.agents).length ? "all agents working" : "no agent heard yet";
+      box.append(s);
+    }
+    for (const it of items) {
+      const s = document.createElement("span"); s.className = "h-item " + it.level;
+      s.dataset.agent = it.agent; s.dataset.kind = it.kind; s.textContent = it.text;
+      box.append(s);
     }
   }
   function escapeHtml(s) { return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]); }
@@ -408,24 +522,61 @@
   }
   // One figure per (agent, kind): robot close-ups first, then camera thumbnails / foregrounds.
   const KIND_ORDER = { closeup: 0, thumbnail: 1, foreground: 2 };
+  // A camera's SVA image is frame | foreground | history side by side (attrs.panels): one pane at a time with
+  // buttons to switch; a click on any image opens it large (the lightbox), Escape or a click closes it.
+  const PANE_MAX_H_PX = 190;  // an image tile never pushes the agents and events far down
   function renderImage(img) {
     const box = $("images"), id = "fig-" + img.key.replace(/[^A-Za-z0-9_-]/g, "_");
+    const panels = Array.isArray(img.attrs && img.attrs.panels) && img.attrs.panels.length > 1 ? img.attrs.panels.map(String) : null;
     let fig = document.getElementById(id);
     if (!fig) {
       fig = document.createElement("figure"); fig.id = id; fig.dataset.key = img.key; fig.dataset.kind = img.kind;
       fig.dataset.order = (KIND_ORDER[img.kind] ?? 9) + ":" + img.key;
-      fig.innerHTML = `<img alt="${escapeHtml(img.kind)} from ${escapeHtml(img.agent)}"><figcaption></figcaption>`;
+      fig.innerHTML = `<div class="pane-view"><img alt="${escapeHtml(img.kind)} from ${escapeHtml(img.agent)}"></div>` +
+        `<div class="panes"></div><figcaption></figcaption>`;
       const after = Array.from(box.querySelectorAll("figure")).find((f) => f.dataset.order > fig.dataset.order);
       box.insertBefore(fig, after || null);
       const none = $("no-images"); if (none) none.remove();
+      fig.querySelector(".pane-view").onclick = () => openLightbox(img.key);
     }
-    const el = fig.querySelector("img");
+    const el = fig.querySelector("img"), view = fig.querySelector(".pane-view"), bar = fig.querySelector(".panes");
     el.src = img.url; el.dataset.seq = img.seq;
+    const n = panels ? panels.length : 1, w = img.width || 4, h = img.height || 3;
+    let k = panels ? (dps.imagePane[img.key] ?? 0) : 0;
+    if (k >= n) k = 0;
+    fig.dataset.panes = n; fig.dataset.pane = panels ? panels[k] : "";
+    view.style.aspectRatio = `${w / n} / ${h}`;
+    view.style.width = `min(100%, ${Math.round(PANE_MAX_H_PX * (w / n) / h)}px)`; view.style.margin = "0 auto";
+    el.style.width = `${100 * n}%`; el.style.left = `${-100 * k}%`;
+    if (bar.dataset.panels !== String(panels)) {
+      bar.dataset.panels = String(panels); bar.innerHTML = "";
+      (panels || []).forEach((name, i) => {
+        const b = document.createElement("button"); b.type = "button"; b.textContent = name; b.dataset.pane = name;
+        b.onclick = () => { dps.imagePane[img.key] = i; renderImage(dps.view.images[img.key]); };
+        bar.append(b);
+      });
+    }
+    bar.querySelectorAll("button").forEach((b, i) => b.classList.toggle("active", i === k));
     const score = img.score == null ? "" : ` match ${Number(img.score).toFixed(2)}`;
     const what = img.kind === "closeup" ? "close-up" : img.kind;
     fig.querySelector("figcaption").textContent = `${img.agent} ${what} ${new Date(img.t * 1000).toLocaleTimeString()}` +
       `${img.track_id != null ? " #" + img.track_id : ""}${score}`;
+    const lb = $("lightbox");
+    if (!lb.hidden && lb.dataset.key === img.key) openLightbox(img.key);
   }
+  function openLightbox(key) {
+    const img = dps.view && dps.view.images[key], lb = $("lightbox");
+    if (!img) return;
+    lb.dataset.key = key; lb.hidden = false;
+    const el = lb.querySelector("img"), w = img.width || 640, h = img.height || 480;
+    const k = Math.min(0.96 * window.innerWidth / w, 0.84 * window.innerHeight / h);  // as large as the window allows
+    el.src = img.url; el.style.width = `${Math.round(w * k)}px`; el.style.height = `${Math.round(h * k)}px`;
+    const panels = img.attrs && Array.isArray(img.attrs.panels) ? " (" + img.attrs.panels.join(" | ") + ")" : "";
+    lb.querySelector("figcaption").textContent = `${img.agent} ${img.kind}${panels} ${new Date(img.t * 1000).toLocaleTimeString()}`;
+  }
+  dps.openLightbox = openLightbox;
+  $("lightbox").onclick = () => { $("lightbox").hidden = true; };
+  window.addEventListener("keydown", (e) => { if (e.key === "Escape") $("lightbox").hidden = true; });
   function renderCommand() {
     // the latest command sent to the robot (from any operator's browser), with its state until done/failed
     if (!dps.view) return;
@@ -456,7 +607,8 @@
     else if (typeof lat === "number") parts.push(`latency ${lat.toFixed(1)} ms`);
     if (ex.live_tracks != null) parts.push(`${ex.live_tracks} live`);
     if (ex.too_late) parts.push(`${ex.too_late} too late`);
-    setText("st-fusion", f.agent ? `fusion ${f.agent}: ${parts.join(", ") || "up"}` : "fusion: no status");
+    const fname = !f.agent ? "fusion" : f.agent === "fusion" ? "fusion" : `fusion (${f.agent})`;
+    setText("st-fusion", f.agent ? `${fname}: ${parts.join(", ") || "up"}` : "fusion: no status");
     setText("st-lat", s.track_latency_ms_p50 == null ? "track latency: -" : `track in ${s.track_rate_hz.toFixed(1)} Hz, latency p50 ${s.track_latency_ms_p50.toFixed(1)} ms`);
     // the monitor's own rules (state.py, audio.py) and the payloads its bus node's codec refused ("bus ...")
     const rej = Object.entries(s.rejected || {}).concat(Object.entries(s.bus_rejected || {}).map(([k, n]) => ["bus " + k, n]))
@@ -464,7 +616,7 @@
     $("st-rej").textContent = rej ? "rejected: " + rej : "";
   }
   setInterval(() => {
-    renderAgents();
+    renderAgents(); schedule();  // ages in the table and on the map labels
     const st = dps.lagStats();
     if (st.n) setText("st-lag", `display lag p50 ${st.p50.toFixed(0)} ms, p95 ${st.p95.toFixed(0)} ms`, st.p95 <= 100 ? "ok" : "bad");
   }, 1000);
@@ -524,5 +676,6 @@
   });
 
   window.addEventListener("resize", resize);
+  if (window.ResizeObserver) new ResizeObserver(resize).observe($("map-wrap"));
   resize(); whoami(); connect();
 })();
