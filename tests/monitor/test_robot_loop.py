@@ -26,7 +26,7 @@ def world(mod_router, monitor, publishers, tmp_path_factory):
     wd = tmp_path_factory.mktemp("world")
     fusion = start_fusion(mod_router, wd)
     sim = spawn(["-m", "common.cli", "sim", "--scenario", "robot_pursuit", "--site", SITE, "--connect", mod_router,
-                 "--agents", "robot", "--workdir", str(wd / "sim"), "--start-delay-s", "0.5"],
+                 "--agents", "robot", "--workdir", str(wd / "sim")],
                 stdout=open(wd / "sim.out", "w"), stderr=subprocess.STDOUT)
     publishers.start("cam1", "--tracks", "1", "--still", "--meas-only")
     yield wd
