@@ -43,7 +43,7 @@ class LoadMonitor:
     ``audio_s`` the block's duration; ``work_s`` the seconds spent on it; ``skipped`` blocks the source
     dropped before it); ``behind`` and :meth:`reason` then describe the last ``window_s``."""
 
-    def __init__(self, window_s: float = 2.0, enter_dropped: float = 0.05, enter_load: float = 1.0,
+    def __init__(self, window_s: float = 2.0, enter_dropped: float = 0.05, enter_load: float = 1.2,
                  leave_load: float = 0.8, recover_s: float = 5.0, min_audio_s: float = 1.0):
         self.window_s = window_s
         self.min_audio_s = min_audio_s
