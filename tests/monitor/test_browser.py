@@ -112,12 +112,16 @@ def test_tracks_appear_on_the_map_and_move(page, scene):
         rec = truth[(tid, tr["t"])]
         assert (tr["x_m"], tr["y_m"]) == pytest.approx((rec["x_m"], rec["y_m"]), abs=1e-9)
     shot1 = page.locator("#map").screenshot()
-    time.sleep(1.5)
-    wait_draws(page)
+    # the drawn tracks move: 0.5 rad/s on a 1 m circle is a 0.3 m chord after 0.6 s (deadline 10 s)
+    start = json.dumps({str(tid): by_id[tid][1:3] for tid in range(1, N_TRACKS + 1)})
+    page.wait_for_function(
+        """(start) => { const now = Object.fromEntries(JSON.parse(document.getElementById('map').dataset.tracks)
+             .map(([id, x, y]) => [String(id), [x, y]]));
+           return Object.entries(start).every(([id, [x, y]]) => now[id] && Math.hypot(now[id][0] - x, now[id][1] - y) > 0.3); }""",
+        arg=json.loads(start), timeout=10000)
     later = drawn_tracks(page)
     for tid in range(1, N_TRACKS + 1):
-        moved = math.dist(by_id[tid][1:3], later[tid][:2])
-        assert moved > 0.3, (tid, by_id[tid], later[tid])  # 0.5 rad/s on a 1 m circle for >= 1.5 s
+        assert math.dist(by_id[tid][1:3], later[tid][:2]) > 0.3, (tid, by_id[tid], later[tid])
     shot2 = page.locator("#map").screenshot()
     assert shot1 != shot2
     page.screenshot(path=str(artifact("monitor.png")))
@@ -215,10 +219,14 @@ def test_viewer_cannot_command_the_robot(page, scene, monitor, cmd_watcher):
     assert status == 403
     status, _ = monitor.post("/api/robot/command", {"action": "home"}, {"Authorization": "Bearer nope-nope"})
     assert status == 403
-    time.sleep(1.0)
-    assert cmd_watcher.messages() == []  # nothing reached the bus
+    # barrier: an operator's command sent after the refused ones; once it is on the bus, anything the refused
+    # requests had published would have arrived before it (same monitor, same router, in order)
+    status, body = monitor.post("/api/robot/command", {"action": "stop"}, {"X-DPS-Token": OPERATOR["token"]})
+    assert status == 200
+    wait_until(lambda: cmd_watcher.messages(), 10, "the operator's command on the bus")
+    assert [c.request_id for c in cmd_watcher.messages()] == [body["request_id"]]  # nothing else reached the bus
     log = [json.loads(line) for line in monitor.command_log.read_text().splitlines()]
-    assert log and all("refused" in r for r in log)
+    assert log[-1]["request_id"] == body["request_id"] and log[:-1] and all("refused" in r for r in log[:-1])
 
 
 def test_operator_go_to_track_publishes_the_command(page, scene, monitor, cmd_watcher):
@@ -265,14 +273,12 @@ def test_operator_go_to_track_publishes_the_command(page, scene, monitor, cmd_wa
 ROW = "#agents tr[data-agent='{}']"
 
 
-def flip_time(page, agent: str, online: bool, timeout_s: float) -> float:
-    """UNIX time at which the page's agents table first showed ``agent`` with ``online`` (recorded by the page
-    when it rendered the change, so the test's polling delay does not count)."""
-    page.wait_for_function(
-        "([a, on]) => window.dps.agentFlips.some((f) => f.agent === a && f.online === on)", arg=[agent, online],
-        timeout=timeout_s * 1000)
-    return page.evaluate("([a, on]) => window.dps.agentFlips.filter((f) => f.agent === a && f.online === on)"
-                         ".slice(-1)[0].t", [agent, online])
+def flip_time(page, agent: str, online: bool, after: float, timeout_s: float) -> float:
+    """UNIX time at which the page's agents table first showed ``agent`` with ``online`` after ``after``
+    (recorded by the page when it rendered the change, so the test's polling delay does not count)."""
+    js = "([a, on, t0]) => window.dps.agentFlips.filter((f) => f.agent === a && f.online === on && f.t >= t0)"
+    page.wait_for_function(js + ".length > 0", arg=[agent, online, after], timeout=timeout_s * 1000)
+    return page.evaluate(js + "[0].t", [agent, online, after])
 
 
 def test_killed_agent_shows_offline_within_2_s(page, publishers, monitor):
@@ -283,7 +289,8 @@ def test_killed_agent_shows_offline_within_2_s(page, publishers, monitor):
     os.kill(victim.pid, signal.SIGKILL)
     t_kill = time.time()
     victim.wait(5)
-    t_off = flip_time(page, "victim", False, 10)
+    t_off = flip_time(page, "victim", False, t_kill - 0.05, 10)
+    print(f"victim: offline shown {t_off - t_kill:.2f} s after kill -9")
     assert t_off - t_kill <= 2.0, f"offline shown {t_off - t_kill:.2f} s after kill -9"
     assert "offline" in page.get_attribute(row, "class")
     page.wait_for_selector("#health .h-item[data-agent='victim'][data-kind='offline']", timeout=5000)
@@ -300,7 +307,8 @@ def test_stopped_agent_shows_offline_within_2_s_and_its_track_stale(page, publis
     os.kill(p.pid, signal.SIGSTOP)
     try:
         t_stop = time.time()
-        t_off = flip_time(page, "sleeper", False, 10)
+        t_off = flip_time(page, "sleeper", False, t_stop - 0.05, 10)
+        print(f"sleeper: offline shown {t_off - t_stop:.2f} s after SIGSTOP")
         assert t_off - t_stop <= 2.0, f"offline shown {t_off - t_stop:.2f} s after SIGSTOP"
         assert page.get_attribute(row, "data-display") == "offline"
         # its track is no longer republished: drawn stale (never as confirmed), then dropped
@@ -314,8 +322,7 @@ def test_stopped_agent_shows_offline_within_2_s_and_its_track_stale(page, publis
     finally:
         os.kill(p.pid, signal.SIGCONT)
     t_cont = time.time()
-    t_on = flip_time(page, "sleeper", True, 10)
-    assert t_on >= t_cont - 0.05
+    flip_time(page, "sleeper", True, t_cont - 0.05, 10)
     page.wait_for_selector(f"{row}[data-online='true']", timeout=5000)
     page.wait_for_function("window.dps.view.tracks['80'] && window.dps.trackStyle(window.dps.view.tracks['80']) === 'confirmed'",
                            timeout=10000)
