@@ -142,6 +142,8 @@ def fusion_items(fusion_row: dict | None, extra: Any, now: float) -> list[dict]:
         age = "" if ls is None else f": no status for {max(1, round(now - ls))} s"
         return [_item("bad", name, "fusion_offline", f"{name} is offline{age}")]
     out = []
+    if fusion_row.get("state") in ("degraded", "failed"):  # its own reason says it (agent_items)
+        return out
     idle = _num(extra.get("last_measurement_age_s")) if isinstance(extra, dict) else None
     if idle is not None and idle >= FUSION_IDLE_S and fusion_row.get("online"):
         out.append(_item("warn", name, "fusion_idle", f"{name}: no measurements for {max(1, round(idle))} s"))

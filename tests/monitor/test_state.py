@@ -223,6 +223,10 @@ def test_health_from_the_fusion_status():
         st.on_status(_status("fusion", t, role="fusion", extra={"agents": per, "last_measurement_age_s": 6.2}), t)
         st.on_status(_status("cam1", t), t)
     assert [h["text"] for h in st.health] == ["fusion: no measurements for 6 s"]
+    # the fusion server saying so itself (degraded with a reason) is not repeated
+    st.on_status(_status("fusion", 15.0, role="fusion", state="degraded", reason="no measurements for 5 s",
+                         extra={"last_measurement_age_s": 6.5}), 15.0)
+    assert [h["text"] for h in st.health if h["agent"] == "fusion"] == ["fusion is degraded: no measurements for 5 s"]
     # junk in the fusion status never raises
     for junk in ({"agents": "x"}, {"agents": {"cam1": None}}, {"agents": {"cam1": {"lag_ms_p50": "nan"}}},
                  {"last_measurement_age_s": float("nan")}, {"agents": {"cam1": {"too_late": True}}}):
