@@ -176,11 +176,15 @@ def analyse(rec: Path, fusion_cfg: Path | None, gate_m: float) -> dict:
     out["cap_trk_ms"] = (float(np.percentile(lat, 50)), float(np.percentile(lat, 95))) if lat else (math.nan,) * 2
     # -- fusion's too-late count, sources' drops, degraded agents
     last: dict[str, AgentStatus] = {}
-    degraded: set[str] = set()
+    n_status: dict[str, int] = {}
+    bad: dict[str, list[AgentStatus]] = {}
     for st in sorted(status, key=lambda s: s.t):
         last[st.agent] = st
-        if st.state in ("degraded", "failed") and st.role not in ("sim", "launcher", "fusion", "monitor"):
-            degraded.add(f"{st.agent}: {st.reason}"[:70])
+        n_status[st.agent] = n_status.get(st.agent, 0) + 1
+        if st.state in ("degraded", "failed") and st.role not in ("sim", "launcher"):
+            bad.setdefault(st.agent, []).append(st)
+    degraded = [f"{a} {v[-1].state} in {100 * len(v) / n_status[a]:.0f} % of its statuses (last: {v[-1].reason[:60]})"
+                for a, v in sorted(bad.items())]
     fus = [s for s in last.values() if s.role == "fusion"]
     too_late = int(fus[0].extra.get("too_late", 0)) if fus else 0
     out["too_late"] = too_late
