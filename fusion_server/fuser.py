@@ -167,8 +167,13 @@ class Fuser:
         res = IngestResult(last_status, reason=reason, kinds=per_meas)
         for ev_kind, tid, t, text in st.log:
             done = self._emitted.setdefault(tid, set())
-            if ev_kind not in done:
-                done.add(ev_kind)
+            # A track may be lost and re-acquired more than once: a re-acquisition is known by its time, and
+            # it re-arms the loss (a re-run repeats both, both already known then).
+            key = (ev_kind, t) if ev_kind == "track_reacquired" else ev_kind
+            if key not in done:
+                done.add(key)
+                if key is not ev_kind:
+                    done.discard("track_lost")
                 res.events.append(Event(t=t, kind=ev_kind, track_id=tid, text=text, source="fusion"))
         live = {m.id: i for i, m in enumerate(st.meta)}
         aged = self._aged_out
@@ -189,7 +194,9 @@ class Fuser:
             self._deleted_ids[tid] = st.t
             if tid in self._last:
                 m, x, P, t = self._last[tid]
-                res.deleted.append(track_message(m, x, P, t, status="deleted", now=now))
+                msg = track_message(m, x, P, t, status="deleted", now=now)
+                msg.id = tid  # (a re-acquisition renamed that meta: the provisional id is the one that vanished)
+                res.deleted.append(msg)
         for tid in [i for i in live if i in deleted_ids and i not in aged]:  # a re-run revived a deleted track
             del self._deleted_ids[tid]
         for tr in res.deleted:

@@ -1,15 +1,19 @@
 """Track maintenance after each scan: M-of-N confirmation, coasting, deletion (time, clutter quality,
-covariance) and the periodic duplicate-track merge. Pure functions of the tracker state.
+covariance), track continuation (re-acquisition of a lost track's id) and the periodic duplicate-track merge.
+Pure functions of the tracker state.
 
 002 Sec. 5 (track management of the fused tracks).
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import numpy as np
 
 from fusion_server.coverage import could_see
-from fusion_server.track_state import Scan, TrackerState
+from fusion_server.track_state import LostTrack, Scan, TrackerState, TrackMeta
 from fusion_server.tracker_config import TrackerConfig
 
 
@@ -27,6 +31,8 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     ``quality_min_updates`` (k) updates fell in the last ``quality_window_s`` although at least k scans that
     could have seen it (same coverage rule) did (tracks kept alive by clutter; a target seen only by a
     slow sensor, e.g. a camera at 2 frames/s, is not one of them).
+
+    A tentative track confirmed in this scan may instead continue a recently lost one (:func:`reacquire`).
     """
     t = scan.t
     mask_c = (1 << cfg.confirm_n) - 1
@@ -43,6 +49,10 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     confirm_m, confirm_n = cfg.confirm_m, cfg.confirm_n
     t_del, t_coast, t_tent, t_ent = cfg.delete_after_s, cfg.coast_after_s, cfg.tentative_delete_after_s, cfg.entity_delete_after_s
     wq = cfg.quality_window_s
+    confirmed: list[int] = []  # rows confirmed in this scan
+    w_re = cfg.reacquire_window_s
+    if st.lost and t - st.lost[0].t_lost > w_re:
+        st.lost = tuple(lt for lt in st.lost if t - lt.t_lost <= w_re)
     for row, m in enumerate(st.meta):
         status = m.status
         if m.entity is not None:
@@ -64,7 +74,7 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
             if m.hits.bit_count() >= confirm_m:
                 m.status = "confirmed"
                 st.changed.add(m.id)
-                st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
+                confirmed.append(row)  # event (or re-acquisition) once this scan's losses are known
             dead = (m.n_opp >= confirm_n and m.status == "tentative") or t - m.t_last > t_tent
         else:
             if kq > 0 and opportunity and not whole_site:
@@ -93,10 +103,110 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
             st.deleted.append((m, st.X[row].copy(), st.P[row].copy(), t))
             if m.status != "tentative" or m.entity is not None:
                 st.log.append(("track_lost", m.id, t, f"track {m.id} lost"))
+                if m.entity is None and w_re > 0:
+                    st.lost = (st.lost + (_lost_record(m, st.X[row], t),))[-_MAX_LOST:]
         else:
             keep.append(row)
+    for row in confirmed:
+        m = st.meta[row]
+        if m.status == "confirmed" and row in keep:  # (not deleted in the same scan)
+            lt = reacquire(cfg, st, row, t) if st.lost else None
+            if lt is None:
+                st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
     if len(keep) != len(st.meta):
         st.keep_rows(np.array(keep, dtype=int))
+
+
+_MAX_LOST = 64  # lost tracks kept for continuation at most (oldest forgotten first)
+
+
+def _lost_record(m: TrackMeta, x: np.ndarray, t: float) -> LostTrack:
+    """The continuation record of an established track deleted at ``t`` with state ``x`` (4,) predicted to ``t``.
+    Its position at its last update is taken back along the velocity (exact for the CV prediction; with the
+    IMM the stopped model moved it less, by at most |v| (t - t_last): within ``reacquire_margin_m`` for a
+    walker deleted by the quality rule, and the reachability test stays conservative)."""
+    a = t - m.t_last
+    x0, y0, vx, vy = (float(v) for v in x[:4])
+    return LostTrack(m.id, t, m.t_last, x0 - vx * a, y0 - vy * a, m.t_start, m.n_updates, m.sources, m.kinds,
+                     m.colours, m.n_colours, m.speakers)
+
+
+def colour_distance(a: tuple, b: tuple) -> float:
+    """Mean RGB distance (0..441) between two tracks' three principal colours under the best pairing of slots
+    (the vision agent sorts colours by pixel share, which swaps when two shares are close)."""
+    best = math.inf
+    for perm in itertools.permutations(range(len(b))):
+        d = sum(math.dist(a[i], b[j]) for i, j in enumerate(perm)) / len(a)
+        best = min(best, d)
+    return best
+
+
+def reacquire(cfg: TrackerConfig, st: TrackerState, row: int, t: float) -> LostTrack | None:
+    """Track continuation ("track segment association", Bar-Shalom, Willett & Tian, *Tracking and Data
+    Fusion* 2011, ch. 9; Stone Soup's track stitching): the intruder track of ``row``, just confirmed at ``t``,
+    continues a lost one when
+
+    - the lost track was established and deleted without merge at most ``reacquire_window_s`` ago,
+    - the two segments do not overlap in time (the new track was born at or after the lost track's last update:
+      two people observed at the same time are never joined),
+    - the new position is reachable from the lost track's last one: distance <= ``reacquire_max_speed_mps`` x
+      (t - its last update) + ``reacquire_margin_m``,
+    - their colours (when both have some) do not contradict: :func:`colour_distance` <= ``reacquire_max_colour_distance``.
+
+    Of several candidates the one with the smallest distance / reach wins (ties: the later loss, then the lower
+    id). The track then takes the lost track's id, birth time, update count, sources, kinds, colours (means
+    weighted by their counts) and speaker evidence; the lost record is consumed and a ``track_reacquired``
+    event replaces ``track_confirmed``. The provisional id simply leaves the state (the owner publishes it as
+    deleted). Returns the record used, or None. Everything read and written lives in ``st``: exact under re-runs.
+    """
+    m = st.meta[row]
+    if m.entity is not None:
+        return None
+    x, y = float(st.X[row, 0]), float(st.X[row, 1])
+    best = None
+    for lt in st.lost:
+        if m.t_start < lt.t_last or t - lt.t_lost > cfg.reacquire_window_s:
+            continue
+        gap = t - lt.t_last
+        reach = cfg.reacquire_max_speed_mps * gap + cfg.reacquire_margin_m
+        d = math.hypot(x - lt.x_m, y - lt.y_m)
+        if d > reach:
+            continue
+        if m.colours is not None and lt.colours is not None and len(m.colours) == len(lt.colours):
+            if colour_distance(lt.colours, m.colours) > cfg.reacquire_max_colour_distance:
+                continue
+        key = (d / reach if reach > 0 else 0.0, -lt.t_lost, lt.id)
+        if best is None or key < best[0]:
+            best = (key, lt, d)
+    if best is None:
+        return None
+    _, lt, d = best
+    st.lost = tuple(r for r in st.lost if r is not lt)
+    old = m.id
+    st.changed.discard(old)
+    m.id = lt.id
+    m.t_start = lt.t_start
+    m.n_updates += lt.n_updates
+    m.sources = m.sources | lt.sources
+    m.kinds = m.kinds | lt.kinds
+    if lt.colours is not None:
+        if m.colours is None:
+            m.colours, m.n_colours = lt.colours, lt.n_colours
+        else:
+            n = m.n_colours + lt.n_colours
+            wa, wb = lt.n_colours / n, m.n_colours / n
+            m.colours = tuple(tuple(wa * u + wb * v for u, v in zip(ca, cb)) for ca, cb in zip(lt.colours, m.colours))
+            m.n_colours = n
+    if lt.speakers:
+        d_sp = {s[0]: s[1:] for s in m.speakers}
+        for label, best_s, n_s, tot in lt.speakers:
+            b0, n0, t0 = d_sp.get(label, (-math.inf, 0, 0.0))
+            d_sp[label] = (max(b0, best_s), n0 + n_s, t0 + tot)
+        m.speakers = tuple(sorted((k, *v) for k, v in d_sp.items()))
+    st.changed.add(m.id)
+    st.log.append(("track_reacquired", m.id, t,
+                   f"track {m.id} reacquired after {t - lt.t_last:.1f} s, {d:.1f} m away (was tentative {old})"))
+    return lt
 
 
 def merge_duplicates(st: TrackerState, gamma_merge: float) -> None:

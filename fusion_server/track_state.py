@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,6 +43,24 @@ class TrackMeta:
         )
 
 
+class LostTrack(NamedTuple):
+    """An established intruder track the tracker deleted without merge, kept ``reacquire_window_s`` for track
+    continuation (:func:`fusion_server.maintenance.reacquire`). Immutable: checkpoints share it."""
+
+    id: int
+    t_lost: float  # time of the deletion (tracker clock), s
+    t_last: float  # time of its last update, s
+    x_m: float  # estimated position at t_last (site frame), m
+    y_m: float
+    t_start: float  # birth of the id, s
+    n_updates: int
+    sources: frozenset
+    kinds: frozenset
+    colours: tuple | None
+    n_colours: int
+    speakers: tuple
+
+
 @dataclass(slots=True)
 class Scan:
     """One validated Measurement ready for the tracker."""
@@ -73,12 +92,13 @@ class TrackerState:
     changed: set = field(default_factory=set)  # ids updated since the owner last cleared it
     deleted: list = field(default_factory=list)  # (meta, x, P, t) of deleted tracks
     site_opps: tuple = ()  # times of the last quality_min_updates scans with detections of whole-site sensors
+    lost: tuple = ()  # LostTrack records of the last reacquire_window_s, oldest first (track continuation)
 
     def clone(self) -> TrackerState:
         imm = (None, None, None) if self.mu is None else (self.Xm.copy(), self.Pm.copy(), self.mu.copy())
         return TrackerState(
             self.t, self.t_prev, self.X.copy(), self.P.copy(), list(map(TrackMeta.clone, self.meta)), *imm, self.pool,
-            [], set(), [], self.site_opps,
+            [], set(), [], self.site_opps, self.lost,
         )
 
     def append_rows(self, X: np.ndarray, P: np.ndarray, mu0: np.ndarray | None) -> None:
@@ -102,8 +122,21 @@ class TrackerState:
         self.meta = [self.meta[i] for i in k.tolist()]
 
 
+_PERMS3 = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+
+
+def _aligned(means: tuple, c: tuple) -> tuple:
+    """``c`` (three RGB colours) reordered so that the sum of squared RGB distances to ``means`` is smallest
+    (identity first: ties keep the agent's order)."""
+    d = [[sum((u - v) ** 2 for u, v in zip(a, b)) for b in c] for a in means]
+    best = min(_PERMS3, key=lambda p: d[0][p[0]] + d[1][p[1]] + d[2][p[2]])
+    return c if best == (0, 1, 2) else tuple(c[j] for j in best)
+
+
 def accumulate(m: TrackMeta, attrs: dict) -> None:
-    """Fold detection attributes into the track: running mean of the three principal colours (slot-wise);
+    """Fold detection attributes into the track: running mean of the three principal colours (slot-wise, each
+    new colour in the slot of the nearest mean under the best pairing: the vision agent sorts colours by pixel
+    share, which swaps when two shares are close, and slot-wise means of swapped colours are no one's colours);
     per speaker label the best score, the count and the sum of scores (the label with the largest sum is
     the track's speaker)."""
     cols = attrs.get("colours")
@@ -115,6 +148,7 @@ def accumulate(m: TrackMeta, attrs: dict) -> None:
                 if m.colours is None:
                     m.colours = c
                 else:
+                    c = _aligned(m.colours, c)
                     m.colours = tuple(
                         tuple(o + (u - o) / n for o, u in zip(old, new)) for old, new in zip(m.colours, c)
                     )

@@ -40,6 +40,22 @@ class TrackerConfig(BaseModel):
     )
     merge_period_s: float = Field(0.5, gt=0, description="duplicate-track check period on the measurement clock, s")
     init_speed_sigma_mps: float = Field(1.5, gt=0, description="prior std of each velocity component, m/s")
+    reacquire_window_s: float = Field(
+        5.0, ge=0,
+        description="track continuation: a new intruder track confirmed within this long after an established one was "
+        "lost (deleted without merge) takes the lost track's id when reachable and of compatible colours, s (0 = off)",
+    )
+    reacquire_max_speed_mps: float = Field(
+        2.0, gt=0, description="track continuation: fastest plausible target speed over the gap, m/s"
+    )
+    reacquire_margin_m: float = Field(
+        1.0, ge=0, description="track continuation: distance allowed on top of speed x gap (estimation error), m"
+    )
+    reacquire_max_colour_distance: float = Field(
+        60.0, gt=0,
+        description="track continuation: colours contradict beyond this mean RGB distance of the best slot pairing "
+        "(0..255 per channel)",
+    )
     max_position_var_m2: float = Field(8.0, gt=0, description="delete a track whose var(x)+var(y) exceeds this")
     max_tracks: int = Field(1000, ge=1, description="cap on live tracks (initiation stops beyond it)")
     bearing_update_iterations: int = Field(
