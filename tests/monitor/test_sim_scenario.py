@@ -62,9 +62,16 @@ def test_tracks_of_a_simulated_intruder_appear_and_follow_the_truth(page, scenar
     assert len(mine) >= 6
     # (the tracker may overshoot a sharp turn for a moment: that is the fusion's accuracy, scored elsewhere)
     assert errs[len(errs) // 2] < 0.3 and sum(e < 0.5 for e in errs) >= 0.8 * len(errs), errs
-    # and it moves over time: the intruder walks at 1.3 m/s (with one 3 s stop)
+    # and it moves as the person does (1.3 m/s with one 3 s stop; on a busy machine the first confirmed track
+    # may come late, when the person already stands at the end of the walk): the track's path over the samples
+    # against the truth's path at the same times
     path = sum(math.dist(a[2:], b[2:]) for a, b in zip(mine, mine[1:]))
-    assert path > 1.5, mine
+    tp = [next(o for o in world.truth_at(t - t0).objects if o.kind == "person") for _, t, _, _ in mine]
+    truth_path = sum(math.dist((a.x_m, a.y_m), (b.x_m, b.y_m)) for a, b in zip(tp, tp[1:]))
+    print(f"track path {path:.2f} m, truth path {truth_path:.2f} m over {mine[-1][1] - mine[0][1]:.1f} s")
+    if truth_path > 1.5:
+        assert path > 0.6 * truth_path, (path, truth_path, mine)
+    assert path < truth_path + 0.3 * len(mine) ** 0.5 + 0.5, (path, truth_path, mine)  # no wild jumps either
     drawn = page.get_attribute("#map", "data-tracks")
     assert any(s == "confirmed" for _, _, _, s in json.loads(drawn))
     page.wait_for_function("document.querySelector(\"figure[data-key='cam1/thumbnail'] img\")?.naturalWidth > 0")
