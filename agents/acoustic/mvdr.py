@@ -112,9 +112,21 @@ def steering_vector(mic_xy: np.ndarray, src_xy: np.ndarray, freqs_hz: np.ndarray
     r = np.linalg.norm(mic[:, :dim] - src[None, :dim], axis=1)
     if np.any(r < 1e-6):
         raise ValueError("src_xy coincides with a microphone; the near-field model is singular there")
-    f = np.asarray(freqs_hz, dtype=float)[:, None]
+    f = np.asarray(freqs_hz, dtype=float)
     rr = r[ref_mic]
-    return (rr / r)[None, :] * np.exp(-2j * np.pi * f * (r - rr)[None, :] / c)
+    tau = (r - rr) / c                                             # (M,) s
+    gain = (rr / r)[None, :]
+    F = f.size
+    df = f[1] - f[0] if F > 1 else 0.0
+    if F > 64 and np.allclose(f, f[0] + df * np.arange(F), rtol=0.0, atol=1e-9 * max(1.0, abs(f[-1]))):
+        # evenly spaced bins: exp(-j 2 pi (f0 + (a B + b) df) tau) = E_a[a] E_b[b], B*B >= F (2 + 2 sqrt(F)
+        # exponentials instead of F per microphone; same values to ~1e-15)
+        B = int(np.ceil(np.sqrt(F)))
+        k = np.arange(B)[:, None]
+        e_b = np.exp(-2j * np.pi * (f[0] + k * df) * tau[None, :])           # (B, M)
+        e_a = np.exp(-2j * np.pi * (k * B * df) * tau[None, :])               # (B, M)
+        return gain * (e_a[:, None, :] * e_b[None, :, :]).reshape(B * B, -1)[:F]
+    return gain * np.exp(-2j * np.pi * f[:, None] * tau[None, :])
 
 
 def das_weights(d: np.ndarray) -> np.ndarray:
@@ -173,7 +185,7 @@ def loaded_inverse(Rn: np.ndarray, loading: float = DEFAULT_LOADING) -> tuple[np
 def mvdr_weights_inv(Rinv: np.ndarray, power: np.ndarray, d: np.ndarray) -> np.ndarray:
     """MVDR weights (002 Eq. 7) from a precomputed :func:`loaded_inverse`; equals :func:`mvdr_weights`."""
     d = np.asarray(d, dtype=complex)
-    return _normalise(np.einsum("fmn,fn->fm", Rinv, d), d, power)
+    return _normalise(np.matmul(Rinv, d[:, :, None])[:, :, 0], d, power)
 
 
 # ----------------------------------------------------------------------------------- covariance
@@ -301,20 +313,37 @@ class StreamingBeamformer:
         self.d: np.ndarray | None = None
         self._Rn = np.zeros((self.n_fft // 2 + 1, M, M), dtype=complex)
         self._Rinv = None                                    # cached loaded inverse of Rn
-        self._steered_since_update = False
+        self._steered_since_update = 0
         self.n_noise_frames = 0.0
+        # deferred rank update of Rn (see _accumulate_noise): Rn_true = _scale * _Rn + sum_i c_i Y_i Y_i^H
+        self._pending: list[list] = []                       # [[Y_i (F, M, T_i) contiguous, c_i], ...]
+        self._pending_frames = 0
+        self._scale = 1.0
+        self.max_pending_frames = 32                         # fold at least this often (memory: 32 frames)
+        self.steer_tol_m = 0.0                               # 0 = recompute the weights at every steer
+        self._steered_at: tuple | None = None                # (method, path differences (M,), gains (M,))
+        self.n_weight_updates = 0                            # weights actually recomputed
+        self.noise_refresh_s = 0.0                           # weights take new noise frames at most this often
+        self._noise_dirty = False                            # frames accumulated since the weights' Rn
+        self._noise_refresh_n = -1                           # input sample count at the last noise refresh
         self.reset()
 
     @property
     def Rn(self) -> np.ndarray:
         """Noise/interference covariance ``(F, M, M)`` (setting it invalidates the cached inverse)."""
+        self._fold()
         return self._Rn
 
     @Rn.setter
     def Rn(self, value: np.ndarray) -> None:
-        self._Rn = np.asarray(value, dtype=complex)
+        self._Rn = np.array(value, dtype=complex)            # a copy: folding updates it in place
+        self._pending, self._pending_frames, self._scale = [], 0, 1.0
+        self._noise_changed()
+
+    def _noise_changed(self) -> None:
         self._Rinv = None
-        self._steered_since_update = False
+        self._steered_since_update = 0
+        self._steered_at = None
 
     def reset(self) -> None:
         """Forget the signal history (not the weights or noise covariance)."""
@@ -330,19 +359,47 @@ class StreamingBeamformer:
             raise ValueError(f"weights shape {w.shape}, expected {self.w.shape}")
         self.w = w
 
-    def steer(self, src_xy: np.ndarray, method: str = "mvdr") -> None:
-        """Point the beam at ``src_xy`` (m) using the accumulated noise covariance (MVDR) or DAS."""
+    def steer(self, src_xy: np.ndarray, method: str = "mvdr") -> bool:
+        """Point the beam at ``src_xy`` (m) using the accumulated noise covariance (MVDR) or DAS.
+
+        New target-silent frames reach the MVDR weights at the first steer after them, or, with
+        ``noise_refresh_s > 0``, at most that often (s of input; the noise covariance forgets over
+        ``-hop / ln(forget)`` s, 6.4 s by default, so a refresh every second changes little).
+        With ``steer_tol_m > 0`` the weights are kept when the noise covariance has not changed since they
+        were computed and the point moved so little that no microphone's path-length difference to the
+        reference microphone changed by more than ``steer_tol_m`` (m; phase error ``2 pi f tol / c``, 0.07 rad
+        at 4 kHz for 1 mm) nor its 1/r gain by more than ``steer_tol_m / r_ref``. Returns whether the
+        weights were recomputed."""
+        src = np.asarray(src_xy, dtype=float).reshape(-1)
+        dim = min(self.mic_xy.shape[1], src.size)
+        r = np.linalg.norm(self.mic_xy[:, :dim] - src[None, :dim], axis=1)
+        path, gain = r - r[0], r[0] / np.maximum(r, 1e-12)
+        mvdr = method != "das" and self.n_noise_frames != 0
+        if mvdr and self._noise_dirty and (
+                self._noise_refresh_n < 0 or self._steered_at is None
+                or self._n_in - self._noise_refresh_n >= self.noise_refresh_s * self.fs_hz):
+            self._fold()                                  # the weights take the new noise frames now
+            self._noise_changed()
+            self._noise_dirty = False
+            self._noise_refresh_n = self._n_in
+        if (self.steer_tol_m > 0 and self._steered_at is not None and self._steered_at[0] == (method, mvdr)
+                and np.max(np.abs(path - self._steered_at[1])) <= self.steer_tol_m
+                and np.max(np.abs(gain - self._steered_at[2])) <= self.steer_tol_m / max(r[0], 1e-6)):
+            return False
         self.d = steering_vector(self.mic_xy, src_xy, self.freqs_hz, self.c)
-        if method == "das" or self.n_noise_frames == 0:
+        if not mvdr:
             self.w = das_weights(self.d)
         else:
-            if self._Rinv is None and not self._steered_since_update:
+            if self._Rinv is None and self._steered_since_update < 2:
                 self.w = mvdr_weights(self._Rn, self.d, self.loading)   # Rn still changing: one solve
-            else:                                         # Rn settled: invert once, then matvecs
+            else:          # Rn settled (third steer with it; an inversion costs ~2.5 solves): then matvecs
                 if self._Rinv is None:
                     self._Rinv = loaded_inverse(self._Rn, self.loading)
                 self.w = mvdr_weights_inv(*self._Rinv, self.d)
-            self._steered_since_update = True
+            self._steered_since_update += 1
+        self._steered_at = ((method, mvdr), path, gain)
+        self.n_weight_updates += 1
+        return True
 
     def process(self, block: np.ndarray, target_silent: bool = False) -> np.ndarray:
         """Feed ``(M, L)`` samples; return the completed output samples ``(K,)``."""
@@ -383,10 +440,38 @@ class StreamingBeamformer:
         return y
 
     def _accumulate_noise(self, Y: np.ndarray) -> None:
-        """Exponentially weighted mean of ``Y Y^H`` over target-silent frames (``forget`` per frame)."""
+        """Exponentially weighted mean of ``Y Y^H`` over target-silent frames (``forget`` per frame).
+
+        Per call with ``T`` frames: ``Rn <- a Rn + (1 - a) mean_t Y Y^H``, ``a = forget^T`` (0 for the first).
+        The update is linear, so it is deferred: the frames are kept with their coefficient and folded into
+        ``Rn`` as one rank-K update (one batched product, ``Rn`` scaled in place once) when ``Rn`` is needed
+        (steering, reading :attr:`Rn`) or ``max_pending_frames`` are waiting. Same result as updating
+        every call, up to rounding."""
         T = Y.shape[2]
-        Yf = Y.transpose(1, 0, 2)                                             # (F, M, T)
-        R = Yf @ Yf.conj().transpose(0, 2, 1) / T
         a = self.forget ** T if self.n_noise_frames else 0.0
-        self.Rn = a * self.Rn + (1.0 - a) * R
+        if a == 0.0:
+            self._pending, self._pending_frames, self._scale = [], 0, 0.0
+        else:
+            self._scale *= a
+            for p in self._pending:
+                p[1] *= a
+        self._pending.append([np.ascontiguousarray(Y.transpose(1, 0, 2)), (1.0 - a) / T])   # (F, M, T)
+        self._pending_frames += T
         self.n_noise_frames = a * self.n_noise_frames + T
+        self._noise_dirty = True
+        if self._pending_frames >= self.max_pending_frames:
+            self._fold()
+
+    def _fold(self) -> None:
+        """Apply the deferred updates of :meth:`_accumulate_noise` to ``_Rn`` (in place)."""
+        if not self._pending:
+            return
+        Ys = np.concatenate([p[0] * np.sqrt(p[1]) for p in self._pending], axis=2)       # (F, M, K)
+        R = Ys @ Ys.conj().transpose(0, 2, 1)
+        if self._scale == 0.0:
+            self._Rn = R
+        else:
+            if self._scale != 1.0:
+                self._Rn *= self._scale
+            self._Rn += R
+        self._pending, self._pending_frames, self._scale = [], 0, 1.0

@@ -123,6 +123,13 @@ class TrackAudioConfig(BaseModel):
     activity_frame_len: int = Field(1024, ge=64, le=16384, description="activity frame (samples)")
     silent_steer_s: float = Field(0.5, ge=0.0, le=10.0, description="while the target is silent, "
                                   "re-steer the beam at most this often (s); 0 = every block")
+    steer_tolerance_m: float = Field(0.001, ge=0.0, le=0.05, description="keep a beam's weights while "
+                                     "the noise covariance is unchanged and the track moved so little that no "
+                                     "microphone's path-length difference changed by more than this (m; 1 mm = "
+                                     "0.07 rad at 4 kHz); 0 = recompute at every steer")
+    noise_refresh_s: float = Field(1.0, ge=0.0, le=10.0, description="new target-silent frames reach a "
+                                   "beam's MVDR weights at most this often (s; the noise covariance forgets "
+                                   "over 6.4 s); 0 = at the first steer after them")
     source_height_m: float | None = Field(None, ge=0.0, le=5.0, description="talker mouth height "
                                           "(m) for 3-D steering; None = array plane")
     wav_dir: str | None = Field(None, description="save each track's beamformed stream as "
