@@ -326,6 +326,7 @@ class StreamingBeamformer:
         self.noise_refresh_s = 0.0                           # weights take new noise frames at most this often
         self._noise_dirty = False                            # frames accumulated since the weights' Rn
         self._noise_refresh_n = -1                           # input sample count at the last noise refresh
+        self._noise_refresh_frames = 0.0                     # n_noise_frames at the last noise refresh
         self.reset()
 
     @property
@@ -364,7 +365,8 @@ class StreamingBeamformer:
 
         New target-silent frames reach the MVDR weights at the first steer after them, or, with
         ``noise_refresh_s > 0``, at most that often (s of input; the noise covariance forgets over
-        ``-hop / ln(forget)`` s, 6.4 s by default, so a refresh every second changes little).
+        ``-hop / ln(forget)`` s, 6.4 s by default, so a refresh every second changes little) unless the
+        estimate is young (its frame count grew by a quarter since the last refresh).
         With ``steer_tol_m > 0`` the weights are kept when the noise covariance has not changed since they
         were computed and the point moved so little that no microphone's path-length difference to the
         reference microphone changed by more than ``steer_tol_m`` (m; phase error ``2 pi f tol / c``, 0.07 rad
@@ -377,11 +379,13 @@ class StreamingBeamformer:
         mvdr = method != "das" and self.n_noise_frames != 0
         if mvdr and self._noise_dirty and (
                 self._noise_refresh_n < 0 or self._steered_at is None
+                or self.n_noise_frames > 1.25 * self._noise_refresh_frames   # a young estimate: grows fast
                 or self._n_in - self._noise_refresh_n >= self.noise_refresh_s * self.fs_hz):
             self._fold()                                  # the weights take the new noise frames now
             self._noise_changed()
             self._noise_dirty = False
             self._noise_refresh_n = self._n_in
+            self._noise_refresh_frames = self.n_noise_frames
         if (self.steer_tol_m > 0 and self._steered_at is not None and self._steered_at[0] == (method, mvdr)
                 and np.max(np.abs(path - self._steered_at[1])) <= self.steer_tol_m
                 and np.max(np.abs(gain - self._steered_at[2])) <= self.steer_tol_m / max(r[0], 1e-6)):
