@@ -24,8 +24,10 @@ Real time (issue 18):
   "espeak-ng missing: simulated voices cannot be rendered (apt-get install espeak-ng)") is published as
   ``failed`` with that reason before the process exits with code 2.
 - newest data first: a source more than ``max_lag_s`` behind skips to its newest block
-  (``dropped_blocks`` counter); while the agent cannot keep up (agents/acoustic/realtime.py) it localizes
-  with less work and reports ``degraded`` with the reason, ``ready`` once it recovers.
+  (``dropped_blocks`` counter); while the agent cannot keep up (agents/acoustic/realtime.py) it sheds the
+  least important work first: the beams toward tracks (track audio, speaker labels; ``shed_beam_blocks``
+  counter), then, if still behind, part of the localization; it reports ``degraded`` with the reason
+  (what is shed, in words) and ``ready`` once it recovers.
   Capture -> publication latency of every measurement is in ``extra["capture_latency_ms"]``.
 - coverage: measurements and status carry ``{"kind": "audible"}`` (silence is never a miss); the status
   says whether the array hears anything (``extra["hearing"]``, ``extra["last_sound_age_s"]``).
@@ -154,7 +156,7 @@ def _start(node, cfg: AcousticAgentConfig):
 def run(node, cfg: AcousticAgentConfig) -> int:
     """The agent on an open node: start-up, then blocks -> measurements until stopped or the source ends."""
     from agents.acoustic.cli import fix_to_measurement
-    from agents.acoustic.realtime import Hearing, LoadMonitor
+    from agents.acoustic.realtime import Hearing, LoadMonitor, Shedding
     from agents.sim.source import StartSignal
     from common.messages import ScenarioStart
 
@@ -179,13 +181,14 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         return 2
     array = source.array
     load = LoadMonitor()
+    shedding = Shedding(has_beams=ta is not None)
     speed = float(getattr(cfg.source, "speed", 1.0))  # a simulated scenario may run faster than real time
     hearing = Hearing(cfg.hearing_window_s)
     node.status_extra = lambda: {
         "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
         "frames_active": loc.frames_active, "fixes": loc.fixes, "incoherent": loc.rejected,
         "coverage": dict(COVERAGE), **hearing.status(node.clock.now()),
-        "load": round(load.load, 2), "work": "reduced" if load.behind else "full",
+        "load": round(load.load, 2), "work": shedding.describe(),
         **({"track_audio": dict(ta.counters)} if ta is not None else {}),
     }
     if ta is not None:
@@ -216,7 +219,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
             node.rates.tick("measurements")
 
     try:
-        _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed)
+        _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed, shedding)
     except Exception as exc:  # noqa: BLE001 - an unexpected crash is reported before the process exits
         reason = f"crashed: {type(exc).__name__}: {exc}"
         log.exception("acoustic agent %s %s", cfg.agent_id, reason)
@@ -230,7 +233,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
     return 0
 
 
-def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed) -> None:
+def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed, shedding) -> None:
     """Blocks -> localization -> measurements, newest audio first, with the real-time budget (``load``,
     a LoadMonitor: degraded while behind, with the reduced localizer)."""
     from agents.acoustic.realtime import reduced_localizer
@@ -264,20 +267,22 @@ def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed
             continue
         audio_s = x.shape[1] / array.sample_rate_hz / speed  # wall-clock seconds of audio
         hearing.update(loc.frames_active, node.clock.now())  # when it was heard (file stamps may be anything)
-        if ta is not None:
+        if ta is not None and shedding.beams:
             publish_block(ta, node, x, t_cap)
+        elif ta is not None:
+            node.count("shed_beam_blocks", 1)
         work_s = time.monotonic() - t_iter - source.last_wait_s
-        was_behind = load.behind
         now = time.monotonic()
-        if load.observe(now, audio_s, work_s, skipped) != was_behind:
-            loc.cfg = low_cfg if load.behind else full_cfg
+        load.observe(now, audio_s, work_s, skipped)
+        if shedding.update(now, load):
+            loc.cfg = low_cfg if shedding.reduced_localizer else full_cfg
             if load.behind:
-                node.set_state("degraded", load.reason())
+                node.set_state("degraded", load.reason(shedding.describe()))
             else:
                 node.set_state("ready")
             t_reason = now
         elif load.behind and now - t_reason >= REASON_REFRESH_S:  # the numbers of the reason, now and then
-            node.set_state("degraded", load.reason())
+            node.set_state("degraded", load.reason(shedding.describe()))
             t_reason = now
 
 

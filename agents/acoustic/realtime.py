@@ -11,6 +11,8 @@
   ``behind`` turns on when ``dropped > enter_dropped`` or ``load > enter_load`` (the load only once the
   window holds ``min_audio_s`` of audio: the first blocks pay one-off costs) and turns off only after
   ``recover_s`` without a skipped block and with ``load < leave_load`` (hysteresis: no flapping).
+- :class:`Shedding`: while behind, the beams toward tracks (speaker listening) go first, then the
+  localizer is reduced.
 - :func:`reduced_localizer`: the cheaper localization used while behind (8 microphone pairs of 002
   Table 1 instead of all 120, no emitter-height scan of the echo range cue).
 - :class:`Hearing`: the capture time of the last block with sound above the noise floor, for the
@@ -85,16 +87,61 @@ class LoadMonitor:
         n = len(self._items) + skipped
         return skipped / n if n else 0.0
 
-    def reason(self) -> str:
-        """Why the agent is behind, in words (empty when it is not)."""
+    def reason(self, shed: str = "localizing with less work") -> str:
+        """Why the agent is behind, in words (empty when it is not); ``shed``: what it does about it."""
         if not self.behind:
             return ""
         if self._t - self._last_trouble >= 1.0:
-            return (f"recovering: behind real time until {self._t - self._last_trouble:.0f} s ago; "
-                    "localizing with less work")
+            return f"recovering: behind real time until {self._t - self._last_trouble:.0f} s ago; {shed}"
         return (f"cannot keep up with real time: {100 * self.dropped:.0f} % of the audio skipped in the last "
-                f"{self.window_s:g} s (processing takes {self.load:.1f}x the audio's duration); "
-                "localizing with less work")
+                f"{self.window_s:g} s (processing takes {self.load:.1f}x the audio's duration); {shed}")
+
+
+#: what an agent behind real time sheds, least important first (Shedding.level -> words for the guard)
+SHED_LEVELS = {0: "full", 1: "listening to tracks paused (no track audio or speaker labels)",
+               2: "listening to tracks paused and localizing with less work"}
+
+
+class Shedding:
+    """Which work an agent behind real time sheds, least important first (issue 18).
+
+    Level 0: everything. Level 1 (on entering ``behind``): no beams toward the tracks (no AudioChunks, no
+    speaker identification); localization, the agent's measurements, stays whole. Level 2: also the
+    reduced localizer (:func:`reduced_localizer`), once level 1 has lasted ``escalate_s`` and the
+    monitor still sees trouble (load at least ``leave_load`` or skipped audio). Back to 0 when the
+    LoadMonitor recovers. Without beams (``has_beams`` False) level 1 is skipped."""
+
+    def __init__(self, has_beams: bool, escalate_s: float = 2.0):
+        self.has_beams = has_beams
+        self.escalate_s = escalate_s
+        self.level = 0
+        self._t = -math.inf
+
+    @property
+    def beams(self) -> bool:
+        return self.level == 0
+
+    @property
+    def reduced_localizer(self) -> bool:
+        return self.level >= 2
+
+    def update(self, t_s: float, load: LoadMonitor) -> bool:
+        """After ``load.observe``; returns whether the level changed."""
+        new = self.level
+        if not load.behind:
+            new = 0
+        elif self.level == 0:
+            new = 1 if self.has_beams else 2
+        elif (self.level == 1 and t_s - self._t >= self.escalate_s
+              and (load.load >= load.leave_load or load.dropped > 0)):
+            new = 2
+        if new == self.level:
+            return False
+        self.level, self._t = new, t_s
+        return True
+
+    def describe(self) -> str:
+        return SHED_LEVELS[self.level]
 
 
 class Hearing:

@@ -22,7 +22,7 @@ import soundfile as sf
 import yaml
 
 from agents.acoustic.array import ArrayConfig
-from agents.acoustic.realtime import Hearing, LoadMonitor, reduced_localizer
+from agents.acoustic.realtime import Hearing, LoadMonitor, Shedding, reduced_localizer
 from agents.acoustic.sources import FileAudioSource, SimAudioSource, blocks_to_skip
 from agents.sim.source import SimSourceConfig
 from common import codec
@@ -147,6 +147,46 @@ def test_load_monitor_enters_and_recovers_with_hysteresis():
         t += dt
         m.observe(t, dt, 0.3 * dt, skipped=1)
     assert m.behind and m.dropped == pytest.approx(0.5, abs=0.02)
+
+
+def test_shedding_pauses_beams_first_then_reduces_localization_and_says_so():
+    m, t, dt = LoadMonitor(window_s=2.0, recover_s=5.0, min_audio_s=1.0), 0.0, 0.064
+    sh = Shedding(has_beams=True, escalate_s=2.0)
+    for _ in range(40):
+        t += dt
+        m.observe(t, dt, 0.5 * dt)
+        assert not sh.update(t, m) and sh.beams and not sh.reduced_localizer
+    t1 = None
+    while t1 is None:  # 2x real time: beams go first, localization stays whole
+        t += dt
+        m.observe(t, dt, 2.0 * dt)
+        if sh.update(t, m):
+            t1 = t
+    assert m.behind and sh.level == 1 and not sh.beams and not sh.reduced_localizer
+    assert "listening to tracks paused" in m.reason(sh.describe())
+    assert "localizing" not in m.reason(sh.describe())
+    while t + dt - t1 < 1.95:  # without beams still over budget: escalation waits escalate_s
+        t += dt
+        m.observe(t, dt, 1.3 * dt)
+        sh.update(t, m)
+        assert sh.level == 1
+    for _ in range(10):
+        t += dt
+        m.observe(t, dt, 1.3 * dt)
+        sh.update(t, m)
+    assert sh.level == 2 and sh.reduced_localizer and "localizing with less work" in m.reason(sh.describe())
+    while m.behind:  # on budget again: everything back once the monitor recovers
+        t += dt
+        m.observe(t, dt, 0.2 * dt)
+        sh.update(t, m)
+    assert sh.level == 0 and sh.beams and sh.describe() == "full"
+    # without beams, the localizer is what is shed at once
+    m2, sh2, t = LoadMonitor(window_s=2.0, min_audio_s=1.0), Shedding(has_beams=False), 0.0
+    for _ in range(40):
+        t += dt
+        m2.observe(t, dt, 2.0 * dt)
+        sh2.update(t, m2)
+    assert sh2.level == 2
 
 
 def test_reduced_localizer_and_hearing():
