@@ -137,3 +137,25 @@ def test_vectorised_height_scan_equals_per_height_interpolation():
         ref = np.mean([np.interp(Tz[k], T0[k][::-1], S_k[k][::-1], left=S_k[k].min(), right=S_k[k].min())
                        for k in range(S_k.shape[0])], axis=0)
         np.testing.assert_allclose(got[iz], ref, rtol=1e-12, atol=1e-12)
+
+
+def test_diffuse_noise_batched_mix_equals_the_einsum_formula():
+    """agents/sim/acoustics.py DiffuseNoise.block mixes with a batched product: same samples as the
+    einsum of its definition (float32 rounding)."""
+    from agents.sim.acoustics import DiffuseNoise
+
+    mics = np.random.default_rng(3).uniform(-0.2, 0.2, (8, 3))
+    fast, ref = DiffuseNoise(mics, 16000, 0.02, seed=5), DiffuseNoise(mics, 16000, 0.02, seed=5)
+    assert fast.gain == pytest.approx(ref.gain, rel=1e-5)
+    for _ in range(3):
+        x = fast.block(1024)
+        k, F = 1024 // ref.hop, ref.mix.shape[0]
+        Z = ref.rng.standard_normal((k, F, ref.M)) + 1j * ref.rng.standard_normal((k, F, ref.M))
+        S = np.einsum("fij,kfj->kif", ref.mix, Z.astype(np.complex64)) * (ref.shape * ref.gain)
+        y = np.fft.irfft(S, n=ref.frame, axis=-1) * ref.frame * ref.win
+        out = np.zeros((ref.M, 1024 + ref.frame - ref.hop))
+        out[:, : ref._tail.shape[1]] += ref._tail
+        for i in range(k):
+            out[:, i * ref.hop: i * ref.hop + ref.frame] += y[i]
+        ref._tail = out[:, 1024:].astype(np.float32)
+        np.testing.assert_allclose(x, out[:, :1024], rtol=0, atol=1e-5 * np.abs(out).max())
