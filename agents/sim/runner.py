@@ -165,14 +165,20 @@ def describe(agent: str, watcher: AgentWatcher, workdir: Path) -> str:
     return f"{state} ({reason})" + (f"; last log line: {lines[-1][-200:]}" if lines else "")
 
 
+#: agent id -> how it failed ({"text", "exit_code", "at_start"}), in this runner's status extra["failed_agents"]
+#: (a monitor that joins later still learns it) and as one ``agent_failed`` Event each
+FAILED_AGENTS: dict[str, dict] = {}
+
+
 def report_failure(node: Any, agent_id: str, proc: subprocess.Popen, watcher: AgentWatcher, workdir: Path,
                    at_start: bool) -> None:
-    """Say by name that a spawned agent exited: in the terminal and as an ``agent_failed`` Event on the bus (the
-    monitor's timeline shows it: a killed agent cannot say it itself)."""
+    """Say by name that a spawned agent exited: in the terminal, in this runner's status (``failed_agents``)
+    and as an ``agent_failed`` Event on the bus (a killed agent cannot say it itself)."""
     code = proc.returncode
     how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
     what = f"{agent_id} failed{' at start' if at_start else ''} ({how}): {describe(agent_id, watcher, workdir)}"
     print(f"  - {what}; see {workdir / (agent_id + '.log')}", flush=True)
+    FAILED_AGENTS[agent_id] = {"text": what, "exit_code": code, "at_start": at_start}
     try:
         node.publish(node.keys.events, Event(t=node.clock.now(), kind="agent_failed", text=what,
                                              attrs={"agent": agent_id, "exit_code": code, "at_start": at_start},
@@ -337,7 +343,8 @@ def run(args: argparse.Namespace) -> int:
             robot_agent = robot_agent or role == "robot"
             print(f"  - {role} {agent_id}: pid {proc.pid} (config {path}, log {logf.name})", flush=True)
         node.status_extra = lambda: {"scenario": sc.name, "children": len(children),
-                                     "waiting_for": watcher.not_ready([a for a, _ in children])}
+                                     "waiting_for": watcher.not_ready([a for a, _ in children]),
+                                     "failed_agents": dict(FAILED_AGENTS)}
         failed: set[str] = set()
         if await_start:
             node.set_state("starting", "waiting for the simulated agents to be ready")

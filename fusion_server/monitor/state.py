@@ -448,6 +448,7 @@ class MonitorState:
         row["state"] = state
         row["reason"] = str(getattr(msg, "reason", "") or "")[:300]
         row["was_ready"] = bool(row["was_ready"] or state in ("ready", "degraded"))
+        row.pop("failed_by", None)  # its own status counts from now on
         extra = getattr(msg, "extra", None)
         extra = extra if isinstance(extra, dict) else {}
         row["capture_latency_ms"] = _latency(extra.get("capture_latency_ms"))
@@ -470,6 +471,10 @@ class MonitorState:
         self._refresh_agent(agent, rx_t, force=True)
         if state != prev_state or self._fusion_agent == agent:
             self._update_health(rx_t)
+        if role == "sim" and isinstance(extra.get("failed_agents"), dict):  # agents it started that exited
+            for name, how in list(extra["failed_agents"].items())[:50]:
+                if isinstance(how, dict):
+                    self._agent_failed(agent, dict(how, agent=str(name)), rx_t)
 
     def _fusion_history(self, per_agent: Any, rx_t: float) -> None:
         """Keep the fusion server's cumulative per-agent counts of the last ``DISCARD_WINDOW_S`` (refusal rates)."""
@@ -508,8 +513,33 @@ class MonitorState:
         except (AttributeError, TypeError, ValueError):
             self.reject("event_malformed")
             return
-        self._add_event(t, kind, tid, str(getattr(msg, "text", "") or ""), getattr(msg, "attrs", None) or {},
-                        str(getattr(msg, "source", "") or ""))
+        attrs = getattr(msg, "attrs", None) or {}
+        source = str(getattr(msg, "source", "") or "")
+        self._add_event(t, kind, tid, str(getattr(msg, "text", "") or ""), attrs, source)
+        if kind == "agent_failed":
+            self._agent_failed(source, attrs, rx_t)
+
+    def _agent_failed(self, source: str, attrs: Any, rx_t: float) -> None:
+        """The simulator, which started an agent, says it exited (a killed process cannot say it itself): its row
+        turns ``failed`` with the exit, unless the agent itself published a status since. Only a source whose
+        own status says it is the simulator is believed."""
+        src_row = self.agents.get(source)
+        agent = attrs.get("agent") if isinstance(attrs, dict) else None
+        if not (src_row and src_row.get("role") == "sim" and isinstance(agent, str) and agent):
+            return
+        row = self._agent_row(agent[:64])
+        if row["state"] == "failed" and row.get("failed_by") == source:
+            return  # already said (the simulator repeats it in every status)
+        row["failed_by"] = source
+        code = attrs.get("exit_code")
+        how = (f"killed by signal {-code}" if code < 0 else f"exit code {code}") if isinstance(code, int) else "exited"
+        if row["state"] != "failed":
+            row["reason"] = f"{how} ({row['reason']})" if row["reason"] else how
+        row["state"] = "failed"
+        row["alive_gone_t"] = max(rx_t, row.get("last_status_rx_t") or rx_t)
+        self._decide(agent, rx_t)
+        self._refresh_agent(agent, rx_t, force=True)
+        self._update_health(rx_t)
 
     def on_image(self, msg: Any, rx_t: float) -> None:
         """Ingest an ``Image``: the JPEG is kept for the HTTP endpoint, metadata goes to the browser."""

@@ -132,8 +132,9 @@ def _watch_page(demo: subprocess.Popen, port: int) -> dict:
         lags: dict[str, float] = {}
         while demo.poll() is None and not any(ln.startswith("stopping...") for ln in lines):
             try:
-                health.update(page.evaluate(
-                    "() => (window.dps && window.dps.healthLines) ? window.dps.healthLines() : []") or [])
+                text = page.evaluate("() => { const h = document.getElementById('health'); return h ? h.innerText : ''; }")
+                health.update(ln.strip() for ln in (text or "").splitlines()
+                              if ln.strip() and "waiting for the first status" not in ln)
                 for x in page.evaluate("() => (window.dps && window.dps.lags) ? window.dps.lags : []") or []:
                     lags[f"{x.get('id')}@{x.get('t')}"] = float(x["lag_ms"])
             except Exception:

@@ -200,6 +200,38 @@ def test_health_in_words():
     assert "cam2 failed: camera unplugged" in [h["text"] for h in st.health]
 
 
+def test_agent_failed_event_of_the_simulator_marks_its_agent_failed():
+    """A killed agent cannot say it failed: the simulator that started it says so with an agent_failed Event,
+    believed only from a source whose own status says it is the simulator."""
+    st = MonitorState()
+    st.set_bus_connected(True)
+    st.on_status(_status("sim", 1.0, role="sim", state="starting"), 1.0)
+    st.on_status(_status("mallory", 1.0, role="vision"), 1.0)
+    st.on_status(_status("array1", 1.0, role="acoustic", state="starting", reason="computing room responses 3/160"), 1.0)
+    st.on_status(_status("cam1", 1.0, role="vision"), 1.0)
+    st.on_event(Event(t=1.2, kind="agent_failed", text="cam1 failed", attrs={"agent": "cam1", "exit_code": 1},
+                      source="mallory"), 1.2)  # not the simulator: ignored
+    assert st.agents["cam1"]["state"] == "ready"
+    st.on_event(Event(t=1.3, kind="agent_failed", text="array1 failed at start (killed by signal 9)",
+                      attrs={"agent": "array1", "exit_code": -9, "at_start": True}, source="sim"), 1.3)
+    texts = [h["text"] for h in st.health if h["agent"] == "array1"]
+    assert texts == ["array1 failed at start: killed by signal 9 (computing room responses 3/160)"], texts
+    assert st.agents["array1"]["online"] is False
+    st.check(5.0)
+    assert [h["kind"] for h in st.health if h["agent"] == "array1"] == ["failed"]
+    # the next round's instance of the agent publishes again: it is its own state that counts
+    st.on_status(_status("array1", 6.0, role="acoustic", state="ready"), 6.0)
+    assert st.agents["array1"]["state"] == "ready" and st.agents["array1"]["online"] is True
+    # a monitor that joins after the event learns it from the simulator's status
+    late = MonitorState()
+    late.set_bus_connected(True)
+    late.on_status(_status("sim", 7.0, role="sim", extra={"failed_agents": {
+        "array1": {"text": "array1 failed at start (killed by signal 9): starting", "exit_code": -9,
+                   "at_start": True}}}), 7.0)
+    assert [h["text"] for h in late.health if h["agent"] == "array1"] == [
+        "array1 failed at start: killed by signal 9"]
+
+
 def test_health_from_the_fusion_status():
     st = MonitorState()
     st.set_bus_connected(True)
