@@ -188,6 +188,40 @@ def mvdr_weights_inv(Rinv: np.ndarray, power: np.ndarray, d: np.ndarray) -> np.n
     return _normalise(np.matmul(Rinv, d[:, :, None])[:, :, 0], d, power)
 
 
+def loaded_cholesky(Rn: np.ndarray, loading: float = DEFAULT_LOADING) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(L (F, M, M) lower triangular with L L^H = R, power (F,))`` of the loaded covariance of
+    :func:`mvdr_weights` (Hermitian positive definite by the loading), to steer many times with one
+    factorisation (:func:`mvdr_weights_chol`; a batched Cholesky costs about a third of a batched solve).
+    None when the factorisation fails (non-finite covariance): use :func:`mvdr_weights` then."""
+    R, power = _loaded(np.asarray(Rn, dtype=complex), loading)
+    try:
+        L = np.linalg.cholesky(R)
+    except np.linalg.LinAlgError:
+        return None
+    return (L, power) if np.all(np.isfinite(L)) else None
+
+
+def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``x`` with ``L L^H x = b`` per bin: forward then backward substitution, vectorised over bins.
+    L: ``(F, M, M)`` lower triangular; b: ``(F, M)``. Returns ``(F, M)``."""
+    F, M = b.shape
+    y = np.empty_like(b, dtype=complex)
+    for i in range(M):
+        acc = b[:, i] - np.einsum("fj,fj->f", L[:, i, :i], y[:, :i]) if i else b[:, i]
+        y[:, i] = acc / L[:, i, i]
+    x = np.empty_like(y)
+    for i in range(M - 1, -1, -1):      # (L^H)[i, j] = conj(L[j, i]) for j > i
+        acc = y[:, i] - np.einsum("fj,fj->f", L[:, i + 1:, i].conj(), x[:, i + 1:]) if i < M - 1 else y[:, i]
+        x[:, i] = acc / L[:, i, i].conj()
+    return x
+
+
+def mvdr_weights_chol(L: np.ndarray, power: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """MVDR weights (002 Eq. 7) from a :func:`loaded_cholesky` factor; equals :func:`mvdr_weights`."""
+    d = np.asarray(d, dtype=complex)
+    return _normalise(cholesky_solve(L, d), d, power)
+
+
 # ----------------------------------------------------------------------------------- covariance
 def spatial_covariance(Y: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
     """Cross power spectral density ``R(f) = mean_t Y(f,t) Y(f,t)^H``, ``(F, M, M)``.
@@ -313,6 +347,7 @@ class StreamingBeamformer:
         self.d: np.ndarray | None = None
         self._Rn = np.zeros((self.n_fft // 2 + 1, M, M), dtype=complex)
         self._Rinv = None                                    # cached loaded inverse of Rn
+        self._chol = None                                    # cached Cholesky factor of the loaded Rn
         self._steered_since_update = 0
         self.n_noise_frames = 0.0
         # deferred rank update of Rn (see _accumulate_noise): Rn_true = _scale * _Rn + sum_i c_i Y_i Y_i^H
@@ -324,6 +359,8 @@ class StreamingBeamformer:
         self._steered_at: tuple | None = None                # (method, path differences (M,), gains (M,))
         self.n_weight_updates = 0                            # weights actually recomputed
         self.noise_refresh_s = 0.0                           # weights take new noise frames at most this often
+        self.noise_stride = 1                                # use every noise_stride-th target-silent frame
+        self._noise_frame_index = 0
         self._noise_dirty = False                            # frames accumulated since the weights' Rn
         self._noise_refresh_n = -1                           # input sample count at the last noise refresh
         self._noise_refresh_frames = 0.0                     # n_noise_frames at the last noise refresh
@@ -343,6 +380,7 @@ class StreamingBeamformer:
 
     def _noise_changed(self) -> None:
         self._Rinv = None
+        self._chol = None
         self._steered_since_update = 0
         self._steered_at = None
 
@@ -366,7 +404,7 @@ class StreamingBeamformer:
         New target-silent frames reach the MVDR weights at the first steer after them, or, with
         ``noise_refresh_s > 0``, at most that often (s of input; the noise covariance forgets over
         ``-hop / ln(forget)`` s, 6.4 s by default, so a refresh every second changes little) unless the
-        estimate is young (its frame count grew by a quarter since the last refresh).
+        estimate is young (its frame count doubled since the last refresh).
         With ``steer_tol_m > 0`` the weights are kept when the noise covariance has not changed since they
         were computed and the point moved so little that no microphone's path-length difference to the
         reference microphone changed by more than ``steer_tol_m`` (m; phase error ``2 pi f tol / c``, 0.07 rad
@@ -379,7 +417,7 @@ class StreamingBeamformer:
         mvdr = method != "das" and self.n_noise_frames != 0
         if mvdr and self._noise_dirty and (
                 self._noise_refresh_n < 0 or self._steered_at is None
-                or self.n_noise_frames > 1.25 * self._noise_refresh_frames   # a young estimate: grows fast
+                or self.n_noise_frames > 2.0 * self._noise_refresh_frames    # a young estimate: grows fast
                 or self._n_in - self._noise_refresh_n >= self.noise_refresh_s * self.fs_hz):
             self._fold()                                  # the weights take the new noise frames now
             self._noise_changed()
@@ -394,12 +432,20 @@ class StreamingBeamformer:
         if not mvdr:
             self.w = das_weights(self.d)
         else:
-            if self._Rinv is None and self._steered_since_update < 2:
-                self.w = mvdr_weights(self._Rn, self.d, self.loading)   # Rn still changing: one solve
-            else:          # Rn settled (third steer with it; an inversion costs ~2.5 solves): then matvecs
-                if self._Rinv is None:
-                    self._Rinv = loaded_inverse(self._Rn, self.loading)
+            # a noise covariance used for a few steers (silence: refreshed every noise_refresh_s):
+            # one Cholesky factorisation, then two triangular solves per steer; one used longer
+            # (speech: no new noise frames): from the fourth steer on, one inversion, then matvecs
+            if self._Rinv is None and self._steered_since_update >= 3:
+                self._Rinv = loaded_inverse(self._Rn, self.loading)
+            if self._Rinv is not None:
                 self.w = mvdr_weights_inv(*self._Rinv, self.d)
+            else:
+                if self._chol is None:
+                    self._chol = loaded_cholesky(self._Rn, self.loading) or False
+                if self._chol:
+                    self.w = mvdr_weights_chol(*self._chol, self.d)
+                else:                         # factorisation failed (non-finite Rn): the plain solve
+                    self.w = mvdr_weights(self._Rn, self.d, self.loading)
             self._steered_since_update += 1
         self._steered_at = ((method, mvdr), path, gain)
         self.n_weight_updates += 1
@@ -450,9 +496,17 @@ class StreamingBeamformer:
         The update is linear, so it is deferred: the frames are kept with their coefficient and folded into
         ``Rn`` as one rank-K update (one batched product, ``Rn`` scaled in place once) when ``Rn`` is needed
         (steering, reading :attr:`Rn`) or ``max_pending_frames`` are waiting. Same result as updating
-        every call, up to rounding."""
+        every call, up to rounding. With ``noise_stride`` k > 1 only every k-th frame of the stream enters
+        (with ``forget^k`` per frame: the same memory in seconds); frames overlap by 75 %, so little is lost."""
+        if self.noise_stride > 1:  # every noise_stride-th frame of the stream (75 % overlapping frames)
+            T_all = Y.shape[2]
+            first = (-self._noise_frame_index) % self.noise_stride
+            self._noise_frame_index += T_all
+            Y = Y[:, :, first::self.noise_stride]
+            if Y.shape[2] == 0:
+                return
         T = Y.shape[2]
-        a = self.forget ** T if self.n_noise_frames else 0.0
+        a = self.forget ** (T * self.noise_stride) if self.n_noise_frames else 0.0
         if a == 0.0:
             self._pending, self._pending_frames, self._scale = [], 0, 0.0
         else:

@@ -130,6 +130,8 @@ class TrackAudioConfig(BaseModel):
     noise_refresh_s: float = Field(1.0, ge=0.0, le=10.0, description="new target-silent frames reach a "
                                    "beam's MVDR weights at most this often (s; the noise covariance forgets "
                                    "over 6.4 s); 0 = at the first steer after them")
+    noise_frame_stride: int = Field(2, ge=1, le=8, description="the noise covariance takes every k-th "
+                                    "target-silent STFT frame (frames overlap by 75 %; 2 halves its cost)")
     source_height_m: float | None = Field(None, ge=0.0, le=5.0, description="talker mouth height "
                                           "(m) for 3-D steering; None = array plane")
     wav_dir: str | None = Field(None, description="save each track's beamformed stream as "

@@ -666,13 +666,14 @@ class TrackListener:
 
     def __init__(self, mic_xy: np.ndarray, fs_hz: int, identify=None, window_s: float = 3.0,
                  hop_s: float = 1.0, loading: float | None = None, n_fft: int | None = None, hop: int | None = None,
-                 steer_tol_m: float = 0.0, noise_refresh_s: float = 0.0):
+                 steer_tol_m: float = 0.0, noise_refresh_s: float = 0.0, noise_stride: int = 1):
         from agents.acoustic.mvdr import DEFAULT_HOP, DEFAULT_LOADING, DEFAULT_N_FFT, StreamingBeamformer
         n_fft, hop = n_fft or DEFAULT_N_FFT, hop or DEFAULT_HOP
         loading = DEFAULT_LOADING if loading is None else loading
         self.beam = StreamingBeamformer(mic_xy, fs_hz, n_fft=n_fft, hop=hop, loading=loading)
         self.beam.steer_tol_m = float(steer_tol_m)  # StreamingBeamformer.steer: keep weights for tiny moves
         self.beam.noise_refresh_s = float(noise_refresh_s)  # and take new noise frames at most this often
+        self.beam.noise_stride = int(noise_stride)  # every k-th target-silent frame into the noise covariance
         self.fs_hz = int(fs_hz)
         self.stream = SpeakerStream(identify, fs_hz, window_s, hop_s) if identify is not None else None
 

@@ -215,7 +215,8 @@ class TrackAudio:
                 lis = TrackListener(self.mic_xy, self.fs_hz, identify=self.identify,
                                     window_s=self.cfg.window_s, hop_s=self.cfg.hop_s,
                                     steer_tol_m=self.cfg.steer_tolerance_m,
-                                    noise_refresh_s=self.cfg.noise_refresh_s)
+                                    noise_refresh_s=self.cfg.noise_refresh_s,
+                                    noise_stride=self.cfg.noise_frame_stride)
                 b = self._beams[tid] = _Beam(lis, t_capture)
                 b.wav = self._open_wav(tid)
             src = predict_xy(tr, t_mid, self.cfg.max_predict_s)

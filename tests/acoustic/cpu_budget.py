@@ -8,7 +8,7 @@ Runs the agent's pipeline in-process exactly as ``agents.acoustic.main`` builds 
 Localizer -> TrackAudio, with one confirmed fused track per intruder at its true position (as the fusion
 server would publish, refreshed every block) so the beams run as in the demo. Prints the process CPU
 seconds (``time.process_time``) per second of audio for rendering, localization and beams, and their sum.
-``--behind`` runs the work an agent behind real time does (agents/acoustic/realtime.py ``Shedding``).
+``--behind 1|2`` runs the work an agent behind real time does (agents/acoustic/realtime.py ``Shedding``).
 Not a test (never a timed assertion in the suite): a measurement to read.
 """
 
@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 
-def run(scenario: str, seconds: float, start_s: float, behind: bool = False, seed: int = 0) -> dict:
+def run(scenario: str, seconds: float, start_s: float, behind: int = 0, seed: int = 0) -> dict:
     from agents.acoustic.localize import Localizer
     from agents.acoustic.main import AcousticAgentConfig
     from agents.acoustic.sources import SimAudioSource
@@ -39,12 +39,10 @@ def run(scenario: str, seconds: float, start_s: float, behind: bool = False, see
     r._tail = r._tail[:, :0]
     loc = Localizer(source.array, cfg.localizer)
     ta = open_track_audio(cfg, source.array)
-    shed = None
-    if behind:
+    if behind >= 2:
         from agents.acoustic.realtime import reduced_localizer
 
         loc.cfg = reduced_localizer(cfg.localizer)
-        shed = True
     fs = source.array.sample_rate_hz
     world = source.world
     cpu = {"render": 0.0, "localize": 0.0, "beams": 0.0}
@@ -62,8 +60,8 @@ def run(scenario: str, seconds: float, start_s: float, behind: bool = False, see
         for i, p in enumerate(world.people_at(t_s)):
             ta.update_track(Track(id=i + 1, t=t, x=np.array([p.x_m, p.y_m, p.vx_mps, p.vy_mps]),
                                   P=np.diag([0.05, 0.05, 0.01, 0.01]), status="confirmed"))
-        if shed is None or not getattr(ta, "shed", None):
-            res = ta.process(x, t) if shed is None else ta.process(x, t, shed=True)
+        if not behind:  # an agent behind real time sheds the beams first (realtime.Shedding level 1)
+            res = ta.process(x, t)
             n_chunks += sum(r.chunk is not None for r in res)
         c3 = time.process_time()
         cpu["render"] += c1 - c0
@@ -81,11 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", default="one_intruder")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--start", type=float, default=5.0, help="scenario time to start at (s)")
-    p.add_argument("--behind", action="store_true")
+    p.add_argument("--behind", type=int, default=0, choices=(0, 1, 2),
+                   help="shedding level of an agent behind real time (1: no beams, 2: also reduced localizer)")
     a = p.parse_args(argv)
     r = run(a.scenario, a.seconds, a.start, a.behind)
     per = r["cpu_per_audio_s"]
-    print(f"{a.scenario} {r['audio_s']:.1f} s of audio{' (behind: shedding)' if a.behind else ''}: "
+    print(f"{a.scenario} {r['audio_s']:.1f} s of audio{f' (behind: shedding level {a.behind})' if a.behind else ''}: "
           f"CPU-s per audio-s render {per['render']:.3f}  localize {per['localize']:.3f}  "
           f"beams {per['beams']:.3f}  total {per['total']:.3f}; fixes {r['fixes']} chunks {r['chunks']} "
           f"{r['counters']}")

@@ -141,3 +141,44 @@ def test_noise_refresh_period_keeps_the_output_noise_power():
     k = z.shape[1] // 3
     ratio_db = 10 * np.log10(np.sum(np.abs(z[:, k:]) ** 2) / np.sum(np.abs(z_ref[:, k:]) ** 2))
     assert abs(ratio_db) < 0.5, ratio_db
+
+
+def test_cholesky_weights_equal_the_solve():
+    from agents.acoustic.mvdr import loaded_cholesky, mvdr_weights_chol
+
+    rng = np.random.default_rng(4)
+    F, M, K = 65, 8, 12
+    Y = rng.standard_normal((F, M, K)) + 1j * rng.standard_normal((F, M, K))
+    Rn = Y @ Y.conj().transpose(0, 2, 1) / K
+    Rn[3] = 0.0                                     # a bin without noise power: delay-and-sum in both
+    d = np.exp(1j * rng.uniform(0, 2 * np.pi, (F, M)))
+    w_ref = mvdr_weights(Rn, d)
+    w = mvdr_weights_chol(*loaded_cholesky(Rn), d)
+    np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-12 * np.abs(w_ref).max())
+    assert loaded_cholesky(np.full_like(Rn, np.nan)) is None
+
+
+def test_noise_stride_is_the_mean_over_every_other_frame():
+    blocks, silent = _blocks(5, n_blocks=30)
+    silent[:] = True
+    bf = StreamingBeamformer(_mics(), FS, N_FFT, HOP, forget=0.99)
+    bf.noise_stride = 2
+    frames = []
+    buf = np.zeros((8, N_FFT - HOP))
+    for x in blocks:
+        bf.process(x, target_silent=True)
+        buf = np.concatenate([buf, x], axis=1)
+        T = (buf.shape[1] - N_FFT) // HOP + 1
+        idx = np.arange(T)[:, None] * HOP + np.arange(N_FFT)[None, :]
+        frames.extend(np.fft.rfft(buf[:, idx] * bf.wa, axis=-1).transpose(1, 0, 2))  # T x (M, F)
+        buf = buf[:, T * HOP:]
+    # per block the original rule on the kept frames (every 2nd of the stream), forget^2 per kept frame
+    Rn, n, k = 0.0, 0.0, 0
+    per_block = (128 // HOP)
+    for b in range(len(blocks)):
+        kept = [frames[i] for i in range(b * per_block, (b + 1) * per_block) if i % 2 == 0]
+        R = np.mean([np.einsum("mf,nf->fmn", y, y.conj()) for y in kept], axis=0)
+        a = 0.99 ** (2 * len(kept)) if n else 0.0
+        Rn, n = a * Rn + (1 - a) * R, a * n + len(kept)
+    np.testing.assert_allclose(bf.Rn, Rn, rtol=0, atol=1e-11 * np.abs(Rn).max())
+    assert bf.n_noise_frames == pytest.approx(n, rel=1e-12)
