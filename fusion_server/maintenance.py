@@ -17,7 +17,7 @@ from fusion_server.track_state import LostTrack, Scan, TrackerState, TrackMeta
 from fusion_server.tracker_config import TrackerConfig
 
 
-def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> None:
+def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set, prior_id=None) -> None:
     """Confirmation, coasting and deletion.
 
     Tentative: M-of-N over the scans that carried detections and *could have seen the track*: a scan
@@ -32,7 +32,9 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
     could have seen it (same coverage rule) did (tracks kept alive by clutter; a target seen only by a
     slow sensor, e.g. a camera at 2 frames/s, is not one of them).
 
-    A tentative track confirmed in this scan may instead continue a recently lost one (:func:`reacquire`).
+    A tentative track confirmed in this scan may instead continue a recently lost one (:func:`reacquire`);
+    otherwise ``prior_id(meta)`` (the tracker core's id registry) may give it the id an earlier arrival order
+    gave the same target (:meth:`fusion_server.tracker.TrackerCore.prior_id`).
     """
     t = scan.t
     mask_c = (1 << cfg.confirm_n) - 1
@@ -112,6 +114,11 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set) -> 
         if m.status == "confirmed" and row in keep:  # (not deleted in the same scan)
             lt = reacquire(cfg, st, row, t) if st.lost else None
             if lt is None:
+                pid = prior_id(m) if prior_id is not None else None
+                if pid is not None and all(o.id != pid for o in st.meta):
+                    st.changed.discard(m.id)
+                    m.id = pid
+                    st.changed.add(pid)
                 st.log.append(("track_confirmed", m.id, t, f"track {m.id} confirmed"))
     if len(keep) != len(st.meta):
         st.keep_rows(np.array(keep, dtype=int))

@@ -34,12 +34,13 @@ class TrackMeta:
     birth: tuple = ()  # (t, agent, seq, kind, index) of the detection that started it, or ("entity", name)
     last: tuple = ()  # (agent, seq) of the last measurement that updated it
     opps: tuple = ()  # times of the last quality_min_updates scans *with a coverage* that could have seen it
+    early: tuple = ()  # birth keys (t, agent, seq, kind, index) of the detections that updated it while tentative
 
     def clone(self) -> TrackMeta:
         return TrackMeta(
             self.id, self.status, self.entity, self.t_start, self.t_last, self.n_updates, self.hits, self.n_opp,
             self.recent, self.sources, self.colours, self.n_colours, self.speakers, self.kinds, self.birth, self.last,
-            self.opps,
+            self.opps, self.early,
         )
 
 

@@ -95,6 +95,19 @@ class TrackerCore:
             self._next_id += 1
         return tid
 
+    def prior_id(self, m: TrackMeta) -> int | None:
+        """The id an earlier arrival order gave this target: a late measurement re-ran the window and a
+        detection that had started a track (id registered) is now one of this tentative track's early updates
+        (its birth moved to the late, earlier detection). Confirmed under that id, the target keeps the id the
+        guard already saw instead of appearing as a new one. None in-order (a detection is then either a birth
+        or an update, in one history)."""
+        ids = self._ids
+        for key in m.early:
+            tid = ids.get(key)
+            if tid is not None and tid != m.id:
+                return tid
+        return None
+
     def forget_births_before(self, t: float) -> None:
         """Drop id registry entries of births before ``t`` (they can no longer be re-run)."""
         old = [k for k in self._ids if k[0] != "entity" and k[0] < t]
@@ -121,7 +134,7 @@ class TrackerCore:
             self._update_entity(st, scan, g, updated)
         for g in scan.groups:
             self._associate(st, scan, g, updated)
-        maintain(cfg, st, scan, updated)
+        maintain(cfg, st, scan, updated, self.prior_id)
         if len(st.meta) > 1 and math.floor(scan.t / cfg.merge_period_s) != math.floor(st.t_prev / cfg.merge_period_s):
             merge_duplicates(st, self.gamma_merge)
         st.t_prev = scan.t
@@ -347,6 +360,8 @@ class TrackerCore:
                 self._record(st, row, scan, g, j)
                 continue
             m = meta[row]
+            if m.status == "tentative":
+                m.early = m.early + ((t, agent, scan.seq, kind, j),)
             m.t_last = t
             m.last = last
             if kq:
@@ -360,6 +375,8 @@ class TrackerCore:
 
     def _record(self, st: TrackerState, row: int, scan: Scan, g: Group, j: int) -> None:
         m = st.meta[row]
+        if m.status == "tentative":
+            m.early = m.early + ((scan.t, scan.agent, scan.seq, g.kind, j),)
         m.t_last = scan.t
         m.last = (scan.agent, scan.seq)
         kq = self.cfg.quality_min_updates

@@ -130,8 +130,16 @@ def test_track_ids_are_never_reused_across_rollbacks():
     sc = generate(6, 15.0, seed=2, late_fraction=0.5)  # default sensors, with clutter
     f = Fuser()
     born: dict[int, list] = {}
+    reacquired: set[int] = set()
+    moved = 0
     for m in sc.measurements:
         r = f.ingest(m)
+        reacquired.update(e.track_id for e in r.events if e.kind == "track_reacquired")
         for t in f.track_messages(r.changed) + r.deleted:
-            assert born.setdefault(t.id, t.attrs["born"]) == t.attrs["born"]
+            first = born.setdefault(t.id, t.attrs["born"])
+            if first != t.attrs["born"]:
+                # an id passes to another birth only as the same target's: a re-run moved its birth to an
+                # earlier (late-arriving) detection (TrackerCore.prior_id), or track continuation
+                assert t.attrs["born"][0] <= first[0] or t.id in reacquired, (t.id, first, t.attrs["born"])
+                moved += 1
     assert f.counters()["rollbacks"] > 50 and len(born) > 20

@@ -219,3 +219,28 @@ def test_colour_distance_ignores_slot_order_and_accumulate_aligns_swapped_colour
     assert colour_distance(m.colours, a) < 1e-9  # slot-wise means of swapped colours would be ~90 away
     # slots follow the first observation (yellow second here), each slot one colour, not a blue-yellow blend
     assert m.colours[1] == pytest.approx(a[2]) and m.colours[2] == pytest.approx(a[1])
+
+
+def test_a_late_earlier_fix_that_moves_the_birth_keeps_the_id_already_published():
+    """The camera starts and confirms a track; then an acoustic position fix captured before the camera's
+    first frame arrives 1 s late. The re-run starts the track from that fix (another birth, another provisional
+    id), and it is confirmed under the id the guard already saw: one confirmed id, never two live."""
+    path = walk((-5.0, 3.0), (1.3, 0.0), t0=2.0)
+    ms = [m for m in camera([(path, lambda t: t >= 2.0, RED)], 6.0, seed=8) if m.detections]
+    fix_t = ms[0].t - 0.1
+    fix = Measurement(agent="array1", seq=0, t=fix_t, sensor=Pose2D(10.0, 10.0, 0.0),
+                      detections=[Detection("position", np.array(path(fix_t - T0)), np.eye(2) * 0.3**2)],
+                      attrs={"coverage": {"kind": "audible"}})
+    arrival = sorted(ms + [fix], key=lambda m: m.t + (1.0 if m is fix else 0.0))
+    assert arrival.index(fix) > 3  # after the camera's confirmation (3 of its frames)
+    tracks, events = published(arrival, TrackerConfig())
+    assert len(confirmed_ids(tracks)) == 1
+    assert live_confirmed_overlaps(tracks) == 1
+    f_in = Fuser(TrackerConfig())
+    for m in sorted(ms + [fix], key=lambda m: m.t):
+        f_in.ingest(m)
+    f_late = Fuser(TrackerConfig())
+    for m in arrival:
+        f_late.ingest(m)
+    np.testing.assert_allclose(f_in.window.state.X, f_late.window.state.X, rtol=0, atol=1e-9)
+    assert f_in.window.state.meta[0].sources == f_late.window.state.meta[0].sources == {"cam1", "array1"}
