@@ -247,7 +247,10 @@ def run(args: argparse.Namespace) -> int:
         ntp_args = [a for server in clock.get("servers", []) for a in ("--ntp", server)]
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
-            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock, "tracker": {"motion": "imm"}},
+            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock, "tracker": {"motion": "imm", "q_m2ps3": 1.0}},
+            # q 1.0 (default 0.5): the demo's one camera runs at 3-5 processed frames/s on a busy machine, and the
+            # walker's turns between those frames need the larger acceleration noise (one track id instead of 2
+            # on a recorded round, GOSPA 0.174 -> 0.091 m; the benchmark's 10-15 Hz sensors keep 0.5)
         ))
         def sim(round_no: int) -> Component:
             # The scenario starts once every simulated agent is ready, runs to its end, then the demo starts it
