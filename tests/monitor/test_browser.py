@@ -409,7 +409,7 @@ def test_small_window_keeps_agents_and_events_reachable(browser, monitor, scene)
             assert 0 <= px <= cb["width"] and 0 <= py <= cb["height"], (cx, cy, px, py, cb)
         for sel in ("#agents-panel", "#events-panel", "#agents tr[data-agent='cam1']", "#events li"):
             loc = pg.locator(sel).first
-            loc.scroll_into_view_if_needed()
+            loc.evaluate("e => e.scrollIntoView({block: 'center'})")  # where a user scrolls it to read it
             b = loc.bounding_box()
             assert b and b["y"] >= 0 and b["y"] + min(b["height"], 40) <= 700 and b["x"] + 40 <= 1024, (sel, b)
             hit = pg.evaluate("([x, y, s]) => !!document.elementFromPoint(x, y)?.closest(s)",

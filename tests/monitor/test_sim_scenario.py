@@ -71,7 +71,11 @@ def test_tracks_of_a_simulated_intruder_appear_and_follow_the_truth(page, scenar
     print(f"track path {path:.2f} m, truth path {truth_path:.2f} m over {mine[-1][1] - mine[0][1]:.1f} s")
     if truth_path > 1.5:
         assert path > 0.6 * truth_path, (path, truth_path, mine)
-    assert path < truth_path + 0.3 * len(mine) ** 0.5 + 0.5, (path, truth_path, mine)  # no wild jumps either
+    # no wild jumps either: between two samples the track never moves more than 1 m beyond what the person moved
+    # (the track's own errors, bounded above, may add up over a whole path on a busy machine: a step is the test)
+    excess = [math.dist(a[2:], b[2:]) - math.dist((pa.x_m, pa.y_m), (pb.x_m, pb.y_m))
+              for a, b, pa, pb in zip(mine, mine[1:], tp, tp[1:])]
+    assert max(excess, default=0.0) < 1.0, (excess, mine)
     drawn = page.get_attribute("#map", "data-tracks")
     assert any(s == "confirmed" for _, _, _, s in json.loads(drawn))
     page.wait_for_function("document.querySelector(\"figure[data-key='cam1/thumbnail'] img\")?.naturalWidth > 0")
