@@ -140,7 +140,11 @@ def _watch_page(demo: subprocess.Popen, port: int) -> dict:
             except Exception:
                 pass
             time.sleep(0.5)
-        result["health"] = sorted(health)
+        # one line per agent and kind of problem (the banner's numbers change every second)
+        firsts: dict[str, str] = {}
+        for line in sorted(health):
+            firsts.setdefault(line.split(":")[0], line[:140])
+        result["health"] = list(firsts.values())
         result["lags_ms"] = list(lags.values())
         br.close()
     th.join(timeout=900)
