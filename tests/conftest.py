@@ -42,6 +42,17 @@ def child_env() -> dict[str, str]:
     return env
 
 
+def wait_until(pred, timeout_s: float = 15.0, what: str = "condition"):
+    """Poll ``pred`` every 0.1 s until it returns something true (returned); AssertionError after the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"{what} not reached within {timeout_s} s")
+
+
 def spawn(args: list[str], **kw) -> subprocess.Popen:
     """Start a Python module/script as a separate OS process (never fork a Zenoh runtime)."""
     return subprocess.Popen([sys.executable, *args], env=child_env(), cwd=ROOT, **kw)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import ARTIFACTS, ROOT, free_port, spawn, stop, wait_tcp
+from tests.conftest import ARTIFACTS, ROOT, free_port, spawn, stop, wait_tcp, wait_until  # noqa: F401 (re-exported)
 
 SITE = "montest"
 OPERATOR = {"name": "alice", "token": "op-secret-4711"}
@@ -59,16 +59,6 @@ def start_fusion(router_endpoint: str, workdir: Path) -> subprocess.Popen:
                                    "bus": {"mode": "client", "connect": [router_endpoint]}}))
     return spawn(["-m", "common.cli", "fusion", "run", "--config", str(cfg)],
                  stdout=open(workdir / "fusion.out", "w"), stderr=subprocess.STDOUT)
-
-
-def wait_until(pred, timeout_s: float = 15.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.1)
-    raise AssertionError(f"{what} not reached within {timeout_s} s")
 
 
 @pytest.fixture(scope="module")

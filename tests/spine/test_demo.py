@@ -9,10 +9,9 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-from tests.conftest import ROOT, child_env
+from tests.conftest import ROOT, child_env, wait_until
 
 
 def dps_command() -> list[str]:
@@ -51,16 +50,6 @@ def test_demo_headless_runs_scores_and_cleans_up(tmp_path):
     assert _processes_in_groups({p["pid"] for p in procs.values()}) == []
 
 
-def _wait_for(pred, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"{what} not seen within {timeout_s} s")
-
-
 def _agent_pid(sim_log: Path, agent: str) -> int | None:
     try:
         m = re.search(rf" {agent}: pid (\d+)", sim_log.read_text())
@@ -76,7 +65,7 @@ def test_agent_killed_at_start_is_named_in_the_output_and_the_exit_status(tmp_pa
     proc = subprocess.Popen([*dps_command(), "demo", "--headless", "--duration", "5", "--workdir", str(workdir)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=child_env(), cwd=ROOT)
     try:
-        pid = _wait_for(lambda: _agent_pid(workdir / "sim.log", "array1"), 120, "the acoustic agent's pid")
+        pid = wait_until(lambda: _agent_pid(workdir / "sim.log", "array1"), 120, "the acoustic agent's pid")
         os.kill(pid, signal.SIGKILL)
         out, _ = proc.communicate(timeout=240)
     finally:
