@@ -17,6 +17,15 @@ Pipeline per frame (one ``VisionDetector`` per camera, it holds the background s
        R = J Sigma_pix J^T + sigma_floor_m^2 I,   J = d(x, y)/d(u, v)  (``omnicam.floor_jacobian``)
 
    J grows with the distance from the camera (a pixel covers more floor near the rim), so R does.
+
+   A person standing (almost) under the camera hides its feet behind the camera's own reflection (the dark
+   disc of ``inner_radius_px``): the blob is cut at the ring's inner edge, its "foot pixel" is just some pixel
+   of that edge, and the floor point through it says neither range nor bearing (measured in the simulator: a
+   fixed 0.43 m range with bearings 30-55 deg off while the person walked through the disc). Such a blob
+   (foot within ``hidden_foot_tolerance_px`` of the usable ring's inner edge) is reported honestly for what
+   is known, that the person is inside the disc of radius ``r_d`` (the inner edge's floor range plus
+   ``foot_offset_m``) around the camera's nadir: z = nadir, R = (r_d^2 / 4 + sigma_floor_m^2) I (the
+   covariance of a uniform disc), ``attrs["foot_hidden"] = True``.
 """
 from __future__ import annotations
 
@@ -57,6 +66,10 @@ class DetectConfig(BaseModel):
     )
     max_range_m: float = Field(
         30.0, gt=0, description="detections further than this from the camera are dropped, m"
+    )
+    hidden_foot_tolerance_px: float = Field(
+        1.5, ge=0, description="a foot pixel this close to the usable ring's inner edge is hidden behind the "
+        "camera's own reflection (see the module doc), px",
     )
     ghost_ratio: float = Field(
         1.3, ge=0, description="blobs whose border edge ratio frame/history (ghosts.py) is below are ghosts; 0 = off"
@@ -105,9 +118,23 @@ def floor_position(
     return xy.astype(np.float64), R.astype(np.float64)
 
 
+def hidden_foot_position(cam: OmniCameraModel, config: DetectConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """Floor point z (2,) m and covariance R (2, 2) m^2 of a person whose feet the camera's own reflection hides:
+    the nadir, with the covariance of a uniform disc of radius r_d (module doc): R = (r_d^2 / 4 + s_f^2) I.
+    None when the inner edge does not see the floor."""
+    r_px = cam.inner_radius_px + config.ring_margin_px
+    edge = pixel_to_floor(cam, np.array([[cam.cx + r_px, cam.cy]]))[0]
+    if not np.all(np.isfinite(edge)):
+        return None
+    r_d = float(np.hypot(edge[0] - cam.x_m, edge[1] - cam.y_m)) + config.foot_offset_m
+    R = (r_d**2 / 4.0 + config.sigma_floor_m**2) * np.eye(2)  # uniform disc: var = r^2 / 4 per axis
+    return np.array([cam.x_m, cam.y_m], dtype=np.float64), R
+
+
 def blob_detection(blob: Blob, cam: OmniCameraModel, config: DetectConfig) -> Detection | None:
     """One "position" Detection of a blob (z, R in the site frame; colours in attrs) or None."""
-    zR = floor_position(cam, np.array(blob.foot_px), config)
+    hidden = blob.foot_radius_px <= cam.inner_radius_px + config.ring_margin_px + config.hidden_foot_tolerance_px
+    zR = hidden_foot_position(cam, config) if hidden else floor_position(cam, np.array(blob.foot_px), config)
     if zR is None:
         return None
     z, R = zR
@@ -121,6 +148,7 @@ def blob_detection(blob: Blob, cam: OmniCameraModel, config: DetectConfig) -> De
             "area_px": int(blob.area_px),
             "foot_px": [float(blob.foot_px[0]), float(blob.foot_px[1])],
             "range_m": float(np.hypot(z[0] - cam.x_m, z[1] - cam.y_m)),
+            **({"foot_hidden": True} if hidden else {}),
         },
     )
 

@@ -150,3 +150,39 @@ def test_detections_on_the_robot_track_are_labelled():
             Detection("position", np.array([4.0, 1.0]), R)]
     n = label_known_entities(dets, {"robot": (np.array([2.2, 1.0]), np.eye(2) * 0.01)}, radius_m=0.3)
     assert n == 2 and [d.entity for d in dets] == ["robot", "robot", None]
+
+
+def test_person_under_the_camera_is_reported_inside_the_hidden_disc_with_an_honest_covariance():
+    """A walker crossing the camera's nadir: while the camera's own reflection hides the feet, the foot pixel is
+    only an edge pixel (range and bearing meaningless); the detection must then say so (``foot_hidden``) and
+    cover the truth, and on either side keep the ordinary accuracy."""
+    sc = Scenario.model_validate({
+        "name": "under", "duration_s": 8.0,
+        "room": {"polygon_m": [[0, 0], [10, 0], [10, 8], [0, 8]]},
+        "intruders": [{"id": "p1", "path_m": [[3.0, 4.1], [7.0, 3.9]], "start_s": 2.5, "speed_mps": 0.8,
+                       "colours_rgb": [[40, 60, 140], [200, 40, 40], [230, 200, 40]], "footsteps": False}],
+        "sensors": {"cameras": [{"id": "cam", "fps": 15, "noise_sigma": 2.5, "model": CAM}]},
+        "lighting": {"drift_amplitude": 0.0, "gradient_amplitude": 0.0},
+    })
+    w = World(sc, seed=0)
+    det = VisionDetector(OmniCameraModel(**CAM))
+    hidden_nees, seen_err, n_hidden_truth = [], [], 0
+    for i in range(int(7.5 * 15)):
+        t = i / 15
+        r = det.process(render_frame(w, "cam", t, frame_index=i)[0])
+        people = [p for p in w.people_at(t) if p.visible]
+        if not people or not r.detections:
+            continue
+        p = np.array([people[0].x_m, people[0].y_m])
+        d = min(r.detections, key=lambda d: np.hypot(*(d.z - p)))
+        e = d.z - p
+        rng = float(np.hypot(*(p - [CAM["x_m"], CAM["y_m"]])))
+        if d.attrs.get("foot_hidden"):
+            hidden_nees.append(float(e @ np.linalg.solve(d.R, e)))
+        elif rng > 0.8:
+            seen_err.append(float(np.hypot(*e)))
+        n_hidden_truth += rng < 0.25
+    assert n_hidden_truth >= 3  # the walk did pass under the camera
+    assert len(hidden_nees) >= 3
+    assert max(hidden_nees) < 13.8  # chi2(2) 0.999: the disc covers the truth
+    assert len(seen_err) > 30 and np.median(seen_err) < 0.10
