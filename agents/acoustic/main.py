@@ -244,7 +244,7 @@ def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed
     dropped_seen = 0
     t_reason = 0.0
     while not node.stop_event.is_set():
-        t_iter = time.monotonic()
+        cpu_iter = time.thread_time()  # the loop's own CPU time: waiting for audio costs none
         try:
             x, t = source.read_block()
         except Exception as exc:  # a bad block never kills the agent
@@ -271,7 +271,7 @@ def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed
             publish_block(ta, node, x, t_cap)
         elif ta is not None:
             node.count("shed_beam_blocks", 1)
-        work_s = time.monotonic() - t_iter - source.last_wait_s
+        work_s = time.thread_time() - cpu_iter  # CPU-s (realtime.py: wall time would count the other processes)
         now = time.monotonic()
         load.observe(now, audio_s, work_s, skipped)
         if shedding.update(now, load):

@@ -1,12 +1,16 @@
 """Real-time bookkeeping of the acoustic agent (issue 18): is it keeping up, and does it hear anything.
 
-- :class:`LoadMonitor`: per block, the seconds of work it took (rendering a simulated block included,
-  the source's waiting for audio excluded) against the seconds of audio it holds, and the blocks the
-  source skipped because the agent was late (newest data first, agents/acoustic/sources.py). Over the
-  last ``window_s``::
+- :class:`LoadMonitor`: per block, the CPU seconds of work the agent's loop spent on it (its thread's CPU
+  time: rendering a simulated block included, waiting for audio excluded) against the seconds of audio it
+  holds, and the blocks the source skipped because the agent was late (newest data first,
+  agents/acoustic/sources.py). Over the last ``window_s``::
 
-      load = sum(work_s) / sum(audio_s)          (1.0 = exactly real time)
+      load = sum(work_s) / sum(audio_s)          (CPU-s per audio-s; above 1.0 even a whole core is too slow)
       dropped = skipped / (delivered + skipped)  (fraction of the audio never processed)
+
+  CPU time, not wall time: on a busy machine the wall time of the same work grows with the other processes
+  (measured: 0.8-1.0x wall against 0.4 CPU-s per audio-s), and an agent that still processes every block is
+  keeping up; it is behind when audio is skipped (``dropped``), or when its own demand exceeds real time.
 
   ``behind`` turns on when ``dropped > enter_dropped`` or ``load > enter_load`` (the load only once the
   window holds ``min_audio_s`` of audio: the first blocks pay one-off costs) and turns off only after
@@ -42,7 +46,7 @@ class LoadMonitor:
     """Whether the agent keeps up with its audio (see the module docstring), with hysteresis.
 
     ``observe(t_s, audio_s, work_s, skipped)`` after each block (``t_s`` a monotonic clock, s;
-    ``audio_s`` the block's duration; ``work_s`` the seconds spent on it; ``skipped`` blocks the source
+    ``audio_s`` the block's duration; ``work_s`` the CPU seconds spent on it; ``skipped`` blocks the source
     dropped before it); ``behind`` and :meth:`reason` then describe the last ``window_s``."""
 
     def __init__(self, window_s: float = 2.0, enter_dropped: float = 0.05, enter_load: float = 1.2,
@@ -94,7 +98,7 @@ class LoadMonitor:
         if self._t - self._last_trouble >= 1.0:
             return f"recovering: behind real time until {self._t - self._last_trouble:.0f} s ago; {shed}"
         return (f"cannot keep up with real time: {100 * self.dropped:.0f} % of the audio skipped in the last "
-                f"{self.window_s:g} s (processing takes {self.load:.1f}x the audio's duration); {shed}")
+                f"{self.window_s:g} s (processing needs {self.load:.1f} CPU-s per audio-s); {shed}")
 
 
 #: what an agent behind real time sheds, least important first (Shedding.level -> words for the guard)
