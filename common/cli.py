@@ -14,7 +14,7 @@ import sys
 #: Packages whose ``cli.add_commands`` adds subcommands, in --help order.
 COMMAND_MODULES = (
     "common.router",
-    "common.demo",
+    "agents.sim.demo",
     "agents.sim.cli",
     "fusion_server.cli",
     "agents.acoustic.cli",

@@ -415,7 +415,7 @@ def bus_connected(node: Node) -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fusion_server.monitor.cli import DESCRIPTION, add_arguments
+    from fusion_server.monitor.options import DESCRIPTION, add_arguments
 
     p = argparse.ArgumentParser(prog="dps monitor", description=DESCRIPTION)
     add_arguments(p)

@@ -1,5 +1,8 @@
 """``dps demo``: the whole system simulated on this machine, as separate processes over loopback Zenoh.
 
+The launcher of every part, so it sits above them, beside the simulator's runner (``runner.py``, which it
+resembles and starts): it may import ``common``, ``fusion_server`` (the score) and the simulator.
+
 Starts a router, the fusion server, the simulator (which starts the simulated agents), and the monitor page;
 prints what runs where; stops everything on Ctrl-C (or after ``--duration``) leaving no process behind.
 The scenario starts once every simulated agent reports ``ready`` (their start-up work done); state changes
@@ -28,7 +31,6 @@ from typing import Any
 
 import yaml
 
-from common.cli import module_exists
 from common.messages import AgentStatus, GroundTruth, ScenarioStart, Track
 from common.net import free_port, wait_tcp
 
@@ -57,9 +59,6 @@ class Launcher:
         self.components: list[Component] = []
 
     def start(self, c: Component) -> bool:
-        if not c.external and not module_exists(c.module):
-            print(f"  - {c.name}: not available yet ({c.module} has not landed)", flush=True)
-            return False
         argv = list(c.argv)
         if c.config is not None:
             path = self.workdir / f"{c.name}.yaml"
@@ -164,8 +163,8 @@ def score_line(rec: Recorder, workdir: Path) -> str:
     write_jsonl(workdir / "tracks.jsonl", tracks)
     intruder_tracks = {t.id for t in tracks if t.entity is None}
     base = f"truth states {len(truth)}, track states {len(tracks)}, intruder track ids {len(intruder_tracks)}"
-    if not module_exists("fusion_server.score") or not truth:
-        return f"score: {base} (scorer not available)" if truth else f"score: {base} (no ground truth published)"
+    if not truth:
+        return f"score: {base} (no ground truth published)"
     from fusion_server import score
 
     summary = score.score_files(workdir / "truth.jsonl", workdir / "tracks.jsonl")
@@ -208,10 +207,8 @@ def _chronyd(workdir: Path) -> tuple[Component, str] | None:
     return Component("ntp", "", cmd, where=f"NTP {server}", external=True), server
 
 
-def _scenario_file(name: str) -> str | None:
-    """The scenario file the monitor draws the site plan from (None until the simulator has landed)."""
-    if not module_exists("agents.sim.scenario"):
-        return None
+def _scenario_file(name: str) -> str:
+    """The scenario file the monitor draws the site plan from."""
     from agents.sim.scenario import scenario_path
 
     return str(scenario_path(name))
