@@ -3,6 +3,7 @@
 Modules by role: ``background`` (historical background, 002 Eq. 1-2), ``blobs`` (connected
 components, foot pixel, three principal colours), ``ghosts`` (ghost removal), ``omnicam`` (the
 unified projection camera model), ``calibration`` (fit it to floor correspondences), ``detect``
-(frame -> floor detections with covariances), ``sources`` (sim / video / live frames), ``main``
-(the agent process), ``cli`` (``dps vision detect|calibrate|run``).
+(frame -> floor detections with covariances), ``interface`` (the frame-source and source-plugin
+protocols), ``sources`` (video / live frames; the simulator's camera is a plugin), ``main`` (the agent
+process), ``cli`` (``dps vision detect|calibrate|run``).
 """

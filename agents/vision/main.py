@@ -11,8 +11,8 @@ Config (YAML)::
     agent_id: vision1
     site: lab
     bus: {mode: peer, connect: [tcp/127.0.0.1:7447]}
-    calibration: calib.yaml          # or omit with a sim source: the scenario's camera is used
-    source: {type: sim, scenario: one_intruder, sensor: cam1, seed: 0}
+    calibration: calib.yaml          # or omit with a plugin source: its camera is used (sim: the scenario's)
+    source: {type: sim, scenario: one_intruder, sensor: cam1, seed: 0}   # a plugin (agents/plugins.py)
     # source: {type: video, path: run.avi, fps: 15}
     # source: {type: live, device: 0}     or  {type: live, device: rtsp://cam/stream}
     detect: {background: {alpha: 0.005, c: 3.0}}
@@ -24,6 +24,11 @@ slower than its camera processes fewer frames instead of queueing them; ``droppe
 counters, processed / source frame rates in ``extra["fps"]``, capture -> publication latency of each
 measurement in ``extra["capture_latency_ms"]``, coverage (``coverage.py``) in each measurement's
 ``attrs["coverage"]`` and in ``extra["coverage"]``. States: see :func:`run`.
+
+Sources: the agent's own ``video`` and ``live`` types (``sources.py``); any other ``type`` is a plugin
+(``agents/plugins.py``, protocol in ``interface.py``) resolved once at start - ``type: sim`` is the simulator's
+rendered camera, which also gates the start (warm-up on the scenario's first frames, then ``ready`` while waiting
+for the simulator's ScenarioStart).
 """
 from __future__ import annotations
 
@@ -31,34 +36,53 @@ import argparse
 import logging
 import math
 import time
-from typing import Annotated, Union
+from typing import Annotated, Any, Union
 
 import cv2
 import numpy as np
-from pydantic import Field
+from pydantic import Discriminator, Field, Tag
 
-from agents.sim.source import SimSourceConfig
+from agents.plugins import PluginError, PluginSourceConfig, resolve
 from agents.vision.budget import BudgetConfig, RealTimeBudget
 from agents.vision.calibration import CalibrationError, load_camera
 from agents.vision.coverage import floor_range_m, sector_coverage
 from agents.vision.detect import DetectConfig, FrameResult, VisionDetector, label_known_entities
+from agents.vision.interface import FrameSource, PreStartFrameSource, SourceError, VisionSourcePlugin
 from agents.vision.omnicam import OmniCameraModel
-from agents.vision.sources import LiveSourceConfig, SourceError, VideoSourceConfig, open_source
+from agents.vision.sources import LiveSourceConfig, VideoSourceConfig, open_source
 from common.config import ConfigError, load_config
-from common.messages import GroundTruth, Image, ScenarioStart, Track
+from common.messages import Image, Track
 from common.node import Node, NodeConfig
 
 log = logging.getLogger("dps.vision")
+
+_OWN_TYPES = ("video", "live")
+
+
+def _source_tag(v: Any) -> str | None:
+    """Discriminator of the ``source:`` section: the agent's own ``type`` (video, live), else "plugin" (validated
+    by its plugin at start); None (no string ``type``) is the "unable to extract tag" error."""
+    t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
+    if not isinstance(t, str):
+        return None
+    return t if t in _OWN_TYPES else "plugin"
+
+
+SourceConfig = Annotated[
+    Union[Annotated[VideoSourceConfig, Tag("video")], Annotated[LiveSourceConfig, Tag("live")],
+          Annotated[PluginSourceConfig, Tag("plugin")]],
+    Discriminator(_source_tag, custom_error_type="source_type",
+                  custom_error_message="Unable to extract tag using discriminator 'type'"),
+]
 
 
 class VisionAgentConfig(NodeConfig):
     """Static vision agent: source, calibration, detector and monitor-feed settings."""
 
-    source: Annotated[
-        Union[SimSourceConfig, VideoSourceConfig, LiveSourceConfig], Field(discriminator="type")
-    ]
+    source: SourceConfig = Field(description="video | live | the type of a plugin (sim), validated by it at start")
     calibration: str | None = Field(
-        None, description="calibration YAML (dps vision calibrate); None = the sim scenario's camera"
+        None, description="calibration YAML (dps vision calibrate); None = the plugin source's camera (sim: the "
+                          "scenario's)"
     )
     detect: DetectConfig = Field(default_factory=DetectConfig)
     monitor_period_s: float = Field(1.0, ge=0, description="period of the JPEG monitor feed, s (0 = off)")
@@ -91,16 +115,14 @@ def monitor_image(frame: np.ndarray, result: FrameResult, history_u8: np.ndarray
     return cv2.resize(row, (width_px, max(1, int(round(row.shape[0] * scale)))), interpolation=cv2.INTER_AREA)
 
 
-def resolve_camera(cfg: VisionAgentConfig) -> OmniCameraModel:
+def resolve_camera(cfg: VisionAgentConfig, plugin: VisionSourcePlugin | None = None,
+                   plugin_cfg: Any = None) -> OmniCameraModel:
+    """The calibration file's camera, else the plugin source's (``plugin.camera_model``); CalibrationError for
+    a video or live source without calibration, SourceError from the plugin."""
     if cfg.calibration:
         return load_camera(cfg.calibration)
-    if isinstance(cfg.source, SimSourceConfig):
-        from agents.sim.world import World
-
-        try:
-            return World(cfg.source.scenario, seed=cfg.source.seed).scenario.camera(cfg.source.sensor).model
-        except (KeyError, ValueError, OSError) as exc:
-            raise SourceError(f"source: simulator {cfg.source.scenario!r}/{cfg.source.sensor!r}: {exc}") from exc
+    if plugin is not None:
+        return plugin.camera_model(plugin_cfg)
     raise CalibrationError("calibration: required for video and live sources")
 
 
@@ -120,17 +142,18 @@ def _fail(node: Node, reason: str, code: int) -> int:
     return code
 
 
-def _warm_up_before_start(src, det: VisionDetector, node: Node) -> None:
-    """Learn the background from the scenario's first frames (rendered at scenario times k / fps before it
-    starts), so the agent detects from the first frame of the run; progress in the state's reason. The learned
-    state is cached across runs (``warmup_cache.py``) when the robot is at its scripted pose (no live pose)."""
+def _warm_up_before_start(src: PreStartFrameSource, det: VisionDetector, node: Node) -> None:
+    """Learn the background from the stream's first frames (``src.warmup_frame``: the scenario's frames at
+    scenario times k / fps before it starts), so the agent detects from the first frame of the run; progress in
+    the state's reason. The learned state is cached across runs (``warmup_cache.py``) when the frames are
+    deterministic (``src.warmup_id()`` not None: the robot at its scripted pose, no live pose)."""
     from agents.vision import warmup_cache
 
     n = det.background.config.warmup_frames
     key = None
-    if src.render_pose() is None:
-        key = warmup_cache.warmup_key(src.world.scenario.model_dump_json(), src.config.seed, src.config.sensor,
-                                      det.cam.model_dump_json(), det.config.model_dump_json(), n)
+    ident = src.warmup_id()
+    if ident is not None:
+        key = warmup_cache.warmup_key(*ident, det.cam.model_dump_json(), det.config.model_dump_json(), n)
         hit = warmup_cache.load(key)
         if hit is not None:
             try:
@@ -147,7 +170,7 @@ def _warm_up_before_start(src, det: VisionDetector, node: Node) -> None:
             return
         if k % 5 == 0:
             node.set_state("starting", f"learning the background, {k} of {n} frames")
-        det.process(src.render(k / src.fps, frame_index=-1 - k))
+        det.process(src.warmup_frame(k))
     if key is not None and det.background.warmed_up:
         warmup_cache.save(key, *det.background.state())
 
@@ -156,38 +179,41 @@ def run(cfg: VisionAgentConfig, node: Node) -> int:
     """The agent loop inside an open Node; returns the exit code (failures are reported as state "failed").
 
     States: ``starting`` (loading the camera and the source, learning the background: the reason counts the
-    frames) -> ``ready`` (``waiting for the scenario to start`` while a simulated source awaits the
+    frames) -> ``ready`` (``waiting for the scenario to start`` while a plugin source awaits its start - the
     simulator's ScenarioStart) -> ``degraded`` when behind (``budget.py``) -> ``ready`` when it recovers.
+    A plugin source (``interface.py``) is resolved first: a section its plugin refuses is state ``failed``.
     """
     node.set_state("starting", "loading the camera model")
+    plugin: VisionSourcePlugin | None = None
+    plugin_cfg = None
+    if isinstance(cfg.source, PluginSourceConfig):
+        try:
+            plugin, plugin_cfg = resolve("vision", cfg.source)
+        except PluginError as exc:
+            return _fail(node, str(exc), 2)
     try:
-        cam = resolve_camera(cfg)
+        cam = resolve_camera(cfg, plugin, plugin_cfg)
     except (CalibrationError, SourceError) as exc:
         return _fail(node, str(exc), 2)
-    robot_pose = None
-    start = None
-    if isinstance(cfg.source, SimSourceConfig):
-        # The simulated camera sees the robot where the robot agent has driven it (its true pose on the truth key).
-        from agents.sim.source import LiveRobotPose, StartSignal
-
-        follower = LiveRobotPose(cfg.sim_robot_id)
-        node.subscribe(node.keys.truth, follower.on_truth, GroundTruth)
-        robot_pose = follower.pose
-        if cfg.source.await_start:
-            start = StartSignal(cfg.source)
-            node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
     node.set_state("starting", "opening the camera source")
+    gate: PreStartFrameSource | None = None
     try:
-        src = open_source(cfg.source, now=node.clock.now, robot_pose=robot_pose, stop_event=node.stop_event)
+        if plugin is not None:
+            src = gate = plugin.open(plugin_cfg, node, robot_id=cfg.sim_robot_id)
+        else:
+            src = open_source(cfg.source, now=node.clock.now, stop_event=node.stop_event)
     except SourceError as exc:
         return _fail(node, str(exc), 2)
     try:
-        return _loop(cfg, node, cam, src, start)
+        return _loop(cfg, node, cam, src, gate)
     finally:
         src.close()
 
 
-def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src, start) -> int:
+def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src: FrameSource,
+          gate: PreStartFrameSource | None) -> int:
+    """Detect on every frame ``src`` delivers until it ends or the node stops; ``gate``: the same source when it
+    is a plugin's (warm-up before its start, then the wait for the start: ``interface.py``)."""
     det = VisionDetector(cam, cfg.detect)
     coverage = camera_coverage(cam, cfg.detect)
     budget = RealTimeBudget(cfg.budget)
@@ -212,16 +238,12 @@ def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src, start) 
                 "dropped_frames": int(src.dropped)}
 
     node.status_extra = extra
-    is_sim = isinstance(cfg.source, SimSourceConfig)
-    if is_sim and (start is not None or src.clock.scenario_time(node.clock.now()) < 0):
-        _warm_up_before_start(src, det, node)  # the scenario has not begun: its first frames are known
-    if start is not None:
-        node.set_state("ready", start.waiting_reason())
-        t0 = start.wait(node.stop_event)
-        if t0 is None:
+    if gate is not None and gate.warmup_due():
+        _warm_up_before_start(gate, det, node)  # the stream has not begun: its first frames are known
+    if gate is not None and gate.awaits_start:
+        node.set_state("ready", gate.waiting_reason())
+        if not gate.wait_start(node.stop_event):
             return 0
-        src.clock.start(t0)
-        log.info("scenario started at %.3f (in %.2f s)", t0, t0 - node.clock.now())
     warm = det.background.warmed_up
     node.set_state("ready" if warm else "starting",
                    "" if warm else f"learning the background, 0 of {det.background.config.warmup_frames} frames")

@@ -1,12 +1,11 @@
-"""Frame sources of the static vision agent behind one interface: ``read() -> (bgr, t_capture) | None``.
+"""The vision agent's own frame sources (``interface.py``): ``read() -> (bgr, t_capture) | None``.
 
-- ``SimFrameSource``: frames rendered in-process by the simulator (``agents.sim.camera_render``)
-  from the deterministic world of a scenario; ``t_capture`` is the scenario clock's UNIX time.
 - ``VideoFileSource``: a video file (anything ``cv2.VideoCapture`` reads) or a directory of
   images (sorted by name); ``t_capture = t0_unix + index / fps``.
 - ``LiveSource``: a camera index or a stream URL (``cv2.VideoCapture``); ``t_capture`` is the
   clock's time at the grab.
 
+Any other ``source: {type: ...}`` (the simulator's rendered camera) is a plugin (``agents/plugins.py``).
 ``read`` returns ``(bgr (H, W, 3) uint8, t_capture UNIX s)`` or None at the end of the stream.
 Opening a source that cannot deliver frames raises ``SourceError`` with a message naming it.
 
@@ -16,11 +15,6 @@ A real-time source never queues: when its consumer is slower than its frame rate
 the newest frame and counts the frames it skipped in ``source.dropped`` (the agent reports them as
 ``dropped_frames``); ``source.delivered`` counts the frames returned.
 
-- ``SimFrameSource`` (realtime): frame ``k`` is due at scenario time ``k / fps``; ``read`` renders the
-  frame of the current wall time, ``floor(scenario_time(now) * fps)``, skipping (not rendering) the ones
-  in between, and waits for the next one when the consumer is ahead. With ``await_start`` the clock has
-  no start yet: ``read`` then blocks (polling ``stop_event``) until ``clock.start(t0)`` is called - the
-  vision agent calls it from :class:`~agents.sim.source.StartSignal` before its first read.
 - ``VideoFileSource`` with ``realtime``: frames that are already late are skipped with ``grab()`` (no
   decode) or, for an image directory, not read at all.
 - ``LiveSource``: a grabber thread reads the device continuously and keeps only the latest frame and its
@@ -33,28 +27,15 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Literal, Protocol
+from typing import Callable, Literal
 
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from agents.sim.source import ScenarioClock, SimSourceConfig
+from agents.vision.interface import FrameSource, SourceError
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-
-
-class SourceError(RuntimeError):
-    """A source cannot be opened or read; the message names it and the reason."""
-
-
-class FrameSource(Protocol):
-    dropped: int  # frames skipped because the consumer was behind
-    delivered: int  # frames returned by read()
-
-    def read(self) -> tuple[np.ndarray, float] | None: ...
-
-    def close(self) -> None: ...
 
 
 class VideoSourceConfig(BaseModel):
@@ -84,7 +65,7 @@ class LiveSourceConfig(BaseModel):
         50, ge=1, description="consecutive failed grabs (20 ms apart) after which the stream counts as ended")
 
 
-SourceConfig = SimSourceConfig | VideoSourceConfig | LiveSourceConfig
+SourceConfig = VideoSourceConfig | LiveSourceConfig  # the agent's own types; others are plugins
 
 
 def _sleep(seconds: float, stop_event: threading.Event | None) -> bool:
@@ -95,95 +76,6 @@ def _sleep(seconds: float, stop_event: threading.Event | None) -> bool:
         time.sleep(seconds)
         return False
     return stop_event.wait(seconds)
-
-
-class SimFrameSource:
-    """Simulated camera: renders frame k at scenario time k / fps until the scenario ends.
-
-    ``realtime``: newest frame first (module docstring), else every frame in order as fast as asked.
-    ``dropped`` / ``delivered``: frames skipped / returned. ``rate_hz``: frames per wall second.
-    """
-
-    def __init__(
-        self,
-        config: SimSourceConfig,
-        realtime: bool = True,
-        now: Callable[[], float] = time.time,
-        noise: bool = True,
-        robot_pose: Callable[[], object] | None = None,
-        stop_event: threading.Event | None = None,
-    ) -> None:
-        """``robot_pose``: the live robot's true pose (``LiveRobotPose.pose``) in a run where the robot agent
-        drives the simulated robot; None renders the robot at its scripted/home pose. ``stop_event``: ends a
-        wait for the scenario start or the next frame (read then returns None)."""
-        from agents.sim.camera_render import render_frame
-        from agents.sim.world import World
-
-        try:
-            self.world = World(config.scenario, seed=config.seed)
-            self.placement = self.world.scenario.camera(config.sensor)
-        except (KeyError, ValueError, OSError) as exc:
-            raise SourceError(f"source: simulator {config.scenario!r}/{config.sensor!r}: {exc}") from exc
-        self._render = render_frame
-        self.config = config
-        self.camera = self.placement.model
-        self.fps = float(getattr(self.placement, "fps", 15.0))
-        self.rate_hz = self.fps * config.speed
-        self.clock = ScenarioClock(config, now_unix=now())
-        self.realtime = realtime
-        self.noise = noise
-        self._now = now
-        self._robot_pose = robot_pose
-        self._stop = stop_event
-        self.index = 0
-        self.dropped = 0
-        self.delivered = 0
-        self.last_mask: np.ndarray | None = None  # ground-truth person mask of the last frame
-
-    def render_pose(self):
-        """The live robot pose the next frame would draw, or None (scripted/home pose)."""
-        return self._robot_pose() if self._robot_pose is not None else None
-
-    def render(self, t_s: float, frame_index: int) -> np.ndarray:
-        """The frame (H, W, 3) uint8 at scenario time ``t_s`` (noise seeded by ``frame_index``), outside the
-        stream: the agent learns its background from the scenario's first frames before the start."""
-        pose = self._robot_pose() if self._robot_pose is not None else None
-        bgr, _ = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=frame_index,
-                              noise=self.noise)
-        return bgr
-
-    def _wait_start(self) -> bool:
-        """Block until the clock has a start (polling the stop event); False when stopped first."""
-        while not self.clock.started:
-            if _sleep(0.05, self._stop):
-                return False
-        return True
-
-    def read(self) -> tuple[np.ndarray, float] | None:
-        if self.realtime:
-            if not self._wait_start():
-                return None
-            # newest frame first: the frame due at the current wall time, skipping the ones in between
-            due = math.floor(self.clock.scenario_time(self._now()) * self.fps + 1e-9)
-            if due > self.index:
-                self.dropped += due - self.index
-                self.index = due
-        t_s = self.index / self.fps
-        if t_s > self.world.duration_s:
-            return None
-        t_unix = self.clock.unix_at(t_s)
-        if self.realtime and _sleep(t_unix - self._now(), self._stop):
-            return None
-        pose = self._robot_pose() if self._robot_pose is not None else None
-        bgr, mask = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=self.index,
-                                 noise=self.noise)
-        self.last_mask = mask
-        self.index += 1
-        self.delivered += 1
-        return bgr, t_unix
-
-    def close(self) -> None:
-        pass
 
 
 class VideoFileSource:
@@ -361,13 +253,10 @@ class LiveSource:
             self._cap.release()
 
 
-def open_source(config: SourceConfig, now: Callable[[], float] = time.time, realtime: bool = True,
-                robot_pose: Callable[[], object] | None = None,
+def open_source(config: SourceConfig, now: Callable[[], float] = time.time,
                 stop_event: threading.Event | None = None) -> FrameSource:
-    """The source a config describes (sim / video / live); ``robot_pose`` only concerns the simulator;
-    ``stop_event`` interrupts the waits of the sim and video sources."""
-    if isinstance(config, SimSourceConfig):
-        return SimFrameSource(config, realtime=realtime, now=now, robot_pose=robot_pose, stop_event=stop_event)
+    """The source one of the agent's own configs describes (video / live); ``stop_event`` interrupts the waits
+    of the video source. Plugin sources are opened by their plugin (``interface.py``)."""
     if isinstance(config, VideoSourceConfig):
         return VideoFileSource(config, now=now, stop_event=stop_event)
     if isinstance(config, LiveSourceConfig):

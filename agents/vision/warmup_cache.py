@@ -21,7 +21,7 @@ import numpy as np
 
 _CODE = ("agents/vision/background.py", "agents/vision/detect.py", "agents/vision/blobs.py",
          "agents/vision/ghosts.py", "agents/sim/camera_render.py", "agents/sim/world.py", "agents/sim/raycast.py",
-         "agents/sim/scenario.py")
+         "agents/sim/scenario.py", "agents/sim/vision_source.py")
 _ROOT = Path(__file__).resolve().parents[2]
 
 

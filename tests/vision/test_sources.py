@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from agents.sim.source import SimSourceConfig
-from agents.vision.sources import SimFrameSource, SourceError, VideoFileSource, VideoSourceConfig
+from agents.sim.vision_source import SimFrameSource
+from agents.vision.sources import SourceError, VideoFileSource, VideoSourceConfig
 
 
 def test_video_file_frames_and_timestamps(tmp_path):

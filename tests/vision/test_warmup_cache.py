@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 from agents.sim.source import SimSourceConfig
+from agents.sim.vision_source import SimFrameSource
 from agents.vision import warmup_cache
 from agents.vision.detect import VisionDetector
-from agents.vision.sources import SimFrameSource
 
 
 def test_restored_background_gives_the_same_foreground_and_detections(tmp_path, monkeypatch):
