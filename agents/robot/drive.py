@@ -1,4 +1,9 @@
-"""Drive of the mobile robot: one interface, the simulated holonomic three-wheel base, and the real-base contract.
+"""Drive of the mobile robot: the holonomic three-wheel base's kinematics and limits, and its kinematic model.
+
+The robot software drives any base through ``agents.robot.interface.DriveBase`` (the real-base contract).
+This module holds what a driver of the Golem-like base needs (``DriveConfig``, the wheel kinematics, the limits)
+and ``SimHolonomicDrive``, the kinematic model of that base with seeded wheel slip and a true pose, that the
+simulator's robot plugin (``agents/sim/robot_io.py``) and the robot's offline closed loop (``simloop.py``) drive.
 
 The paper's robot is a Golem platform, "an holonomic robot driven by three motors with omnidirectional wheels"
 (002 Sec. 6). Three omni wheels sit at mounting angles ``alpha_i = 0, 120, 240 deg`` on a circle of radius
@@ -19,11 +24,12 @@ truth as the robot drives - the reason the pose is corrected from the fused trac
 
 from __future__ import annotations
 
-import abc
 import math
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from agents.robot.interface import DriveBase
 
 
 def wheel_matrix(wheel_radius_m: float, base_radius_m: float, angles_rad: np.ndarray | None = None) -> np.ndarray:
@@ -96,41 +102,6 @@ class DriveConfig(BaseModel):
     slip_mean: float = Field(0.02, ge=0, lt=0.5, description="mean fraction of wheel motion lost to slip")
     slip_std: float = Field(0.02, ge=0, lt=0.5, description="std of the per-step, per-wheel slip fraction")
     seed: int = Field(0, description="seed of the slip random generator")
-
-
-class DriveBase(abc.ABC):
-    """What the robot software needs from a base, simulated or real.
-
-    A real base implements this on top of its motor controller, for example over a serial link:
-
-    - ``command_velocity(vx, vy, omega)``: set the body-frame velocity setpoint (m/s, m/s, rad/s). The base
-      applies its own velocity/acceleration limits and keeps the setpoint until the next call; a real driver
-      must also stop the motors by itself (watchdog) if no setpoint arrives for a few hundred milliseconds.
-    - ``step(dt)``: called by the agent loop every ``dt`` seconds; a real driver reads the wheel encoders here
-      and integrates them into the odometry (the simulator also advances physics).
-    - ``odometry()``: the pose integrated from the encoders since start, ``[x_m, y_m, heading_rad]`` in the
-      site frame (start pose given at construction). It drifts; the agent corrects it (``pose.py``).
-    - ``velocity()``: the measured body velocity (3,) from the encoders.
-    - ``emergency_stop()``: brake at the hardware's emergency deceleration and hold zero until ``release()``.
-    """
-
-    @abc.abstractmethod
-    def command_velocity(self, vx_mps: float, vy_mps: float, omega_radps: float) -> None: ...
-
-    @abc.abstractmethod
-    def step(self, dt_s: float) -> None: ...
-
-    @abc.abstractmethod
-    def odometry(self) -> np.ndarray: ...
-
-    @abc.abstractmethod
-    def velocity(self) -> np.ndarray: ...
-
-    @abc.abstractmethod
-    def emergency_stop(self) -> None: ...
-
-    @abc.abstractmethod
-    def release(self) -> None: ...
 
 
 def limit_velocity(v_body: np.ndarray, cfg: DriveConfig, J: np.ndarray) -> np.ndarray:

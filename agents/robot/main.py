@@ -11,19 +11,25 @@ and the drive, and publishes at ``publish_rate_hz``: the pose as a ``Measurement
 robot's TRUE pose as ``GroundTruth`` (``TruthObject`` kind ``robot``) so the simulated static cameras can draw
 it. Replies to commands go to ``robot/<id>/reply`` and a ``robot_command`` event to ``events``.
 
-A perception worker thread renders the robot camera (simulator), learns the colour background of the site
+The drive base, the senses (camera, site map, microphone) and the start come from the ``source:`` plugin
+(``agents.plugins``; ``type: sim`` -> ``agents/sim/robot_io.py``) through ``agents/robot/interface.py`` only:
+this module never imports the simulator.
+
+A perception worker thread takes the robot camera's frames, learns the colour background of the site
 (outside the image regions of the known people), recognises the followed track's person by colour (``Image``
 kind ``closeup`` + ``recognition`` event) and runs voice verifications (``voice_verification`` event on the
 track). Results come back through a queue.
 
 States (``AgentStatus.state``): ``starting`` -> ``ready`` (with ``source.await_start``: "waiting for the scenario
 to start" until the simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate ->
-``ready``; ``failed`` with the reason when the world cannot be loaded. The status lists the tracks the robot knows
-(``extra["tracks"]``), the coverage of its pose measurement (its body) and of its camera (``extra["camera"]``).
+``ready``; ``failed`` with the reason when the source (the simulator's world) cannot be opened. The status lists
+the tracks the robot knows (``extra["tracks"]``), the coverage of its pose measurement (its body) and of its camera
+(``extra["camera"]``).
 A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frames``), never rendered late.
 
 Simulator speed ``source.speed = k``: the drive advances ``k`` scenario seconds per wall second, like the
-people; speeds and limits are per scenario second, message times and timeouts stay on the wall clock.
+people (``RobotIO.time_scale``); speeds and limits are per scenario second, message times and timeouts stay on
+the wall clock.
 """
 
 from __future__ import annotations
@@ -39,27 +45,37 @@ import time
 import numpy as np
 from pydantic import Field
 
+from agents.plugins import PluginError, PluginSourceConfig, resolve
 from agents.robot.behaviours import BehaviourConfig, Behaviours, TrackView, predict_track_xy
 from agents.robot.commands import BehaviourExecutor, CommandConfig, CommandHandler, ReplyState
-from agents.robot.drive import DriveConfig, SimHolonomicDrive
+from agents.robot.drive import DriveConfig
+from agents.robot.interface import RobotIO
 from agents.robot.planner import PathPlanner, PlannerConfig
 from agents.robot.pose import PoseConfig, PoseEstimator
 from agents.robot.recognition import (ColourBackground, RecognitionConfig, closeup_jpeg, encode_jpeg,
                                       people_exclusion_mask, recognise, upright_crop)
 from agents.robot.voice import VoiceConfig, VoiceVerifier
-from agents.sim.source import ScenarioClock, SimSourceConfig, StartSignal
 from common.config import load_config
 from common.messages import (Detection, Event, GroundTruth, Image, Measurement, Pose2D, RobotCommand, RobotReply,
-                             ScenarioStart, Track, TruthObject)
+                             Track)
 from common.node import Node, NodeConfig
 
 log = logging.getLogger("dps.robot")
 
 
+class RobotSourceConfig(PluginSourceConfig):
+    """The ``source:`` section: ``type`` names the plugin serving the drive and senses (``agents/plugins.py``;
+    default ``sim``, the simulator: ``scenario``, ``seed``, ``t0_unix``, ``speed``, ``sensor`` = robot camera id,
+    ``await_start``); its other fields are validated by that plugin at start."""
+
+    type: str = Field("sim", min_length=1, description="source plugin of the robot (agents/plugins.py)")
+
+
 class RobotConfig(NodeConfig):
     """Configuration of one robot agent (``agent_id`` is also the robot id of the command keys)."""
 
-    source: SimSourceConfig = Field(description="simulated world the robot lives in (sensor = robot camera id)")
+    source: RobotSourceConfig = Field(description="where the drive and senses come from (sim: the simulated world "
+                                      "the robot lives in, sensor = robot camera id)")
     drive: DriveConfig = Field(default_factory=DriveConfig)
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     behaviour: BehaviourConfig = Field(default_factory=BehaviourConfig)
@@ -148,23 +164,16 @@ def track_view(tr: Track, received_s: float) -> TrackView:
 class RobotAgent:
     """All robot state, owned by the control loop thread (see the module docstring)."""
 
-    def __init__(self, cfg: RobotConfig, node: Node, world):
-        from agents.robot.sim_io import SimSenses, boxes_key, site_from_world
-
-        self.cfg, self.node = cfg, node
-        self.world = world
-        self.sclock = ScenarioClock(cfg.source, node.clock.now())
-        self.senses = SimSenses(self.world)
-        self._site_from_world, self._boxes_key = site_from_world, boxes_key
-        home = self.world.robot.home
-        start = np.array([home.x_m, home.y_m, home.heading_rad])
+    def __init__(self, cfg: RobotConfig, node: Node, io: RobotIO):
+        self.cfg, self.node, self.io = cfg, node, io
+        self.clock, self.senses, self.drive = io.clock, io.senses, io.drive
+        start = np.array(io.home_pose, dtype=float)
         now = node.clock.now()
-        t_s = self.sclock.scenario_time(now) if self.sclock.started else 0.0  # await_start: the site at t = 0
-        self._boxes = boxes_key(self.world, t_s)
-        self.drive = SimHolonomicDrive(cfg.drive, start)
+        t_s = self.clock.time_s(now) if self.clock.started else 0.0  # before the start: the site at t = 0
+        self._site_version = self.senses.site_version(t_s)
         self.pose = PoseEstimator(start, now, cfg.pose)
-        self.beh = Behaviours(PathPlanner(site_from_world(self.world, t_s), cfg.planner), cfg.behaviour,
-                              home_xy=(home.x_m, home.y_m))
+        self.beh = Behaviours(PathPlanner(self.senses.site_map(t_s), cfg.planner), cfg.behaviour,
+                              home_xy=(float(start[0]), float(start[1])))
         self.voice = VoiceVerifier(cfg.voice)
         self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice)
         self.handler = CommandHandler(self.executor, cfg.commands)
@@ -175,14 +184,14 @@ class RobotAgent:
         self.seq = 0
         # a simulator running at speed k: the robot's physics advance k scenario seconds per wall second, like
         # the people; speeds and limits are per scenario second, message times and timeouts wall-clock
-        self.time_scale = float(cfg.source.speed)
+        self.time_scale = float(io.time_scale)
         self._camera_busy = False
         self._last_camera_s = -math.inf
         self._last_map_s = now
         self._target_colours: dict[int, list] = {}
         self._last_recognition: dict[int, tuple[float, bool | None]] = {}
         self._first_fused_s: float | None = None
-        self.coverage = pose_coverage(self.world.robot.radius_m)
+        self.coverage = pose_coverage(io.radius_m)
         self.camera_coverage = robot_camera_coverage(self.senses.cam, cfg.recognition)
         self.control = ControlRate(cfg.control_rate_hz)
 
@@ -239,15 +248,15 @@ class RobotAgent:
         if now - self._last_map_s < self.cfg.map_check_period_s:
             return
         self._last_map_s = now
-        key = self._boxes_key(self.world, t_s)
-        if key != self._boxes:
-            self._boxes = key
-            self.beh.planner.set_site(self._site_from_world(self.world, t_s))
+        key = self.senses.site_version(t_s)
+        if key != self._site_version:
+            self._site_version = key
+            self.beh.planner.set_site(self.senses.site_map(t_s))
             self.node.count("map_updates")
 
     def step(self, now: float, dt_s: float) -> None:
         """One control step at local NTP time ``now``."""
-        t_s = self.sclock.scenario_time(now)
+        t_s = self.clock.time_s(now)
         self._drain_inbox(now)
         self._drain_results(now)
         self._check_map(now, t_s)
@@ -267,7 +276,7 @@ class RobotAgent:
         self._maybe_camera(now, t_s)
 
     def publish_pose(self, now: float) -> None:
-        """Pose measurement (entity robot) and, in the simulator, the true pose as ground truth."""
+        """Pose measurement (entity robot) and, in the simulator (``RobotIO.truth``), the true pose as ground truth."""
         x = self.pose.pose()
         self.seq += 1
         det = Detection("position", x[:2].copy(), self.pose.position_cov(),
@@ -278,11 +287,9 @@ class RobotAgent:
             detections=[det], attrs={"role": "robot", "mode": self.beh.status.mode, "coverage": self.coverage},
             sensor_cov=self.pose.pose_cov()))
         self.node.latency.observe(self.node.clock.now() - now)
-        tp, tv = self.drive.true_pose(), self.drive.true_velocity_site() * self.time_scale
-        rid = self.world.robot.id
-        self.node.publish(self.node.keys.truth, GroundTruth(t=now, objects=[TruthObject(
-            id=rid, kind="robot", x_m=float(tp[0]), y_m=float(tp[1]), vx_mps=float(tv[0]), vy_mps=float(tv[1]),
-            attrs={"heading_rad": float(tp[2]), "radius_m": self.world.robot.radius_m})], source=self.cfg.agent_id))
+        if self.io.truth is not None:
+            self.node.publish(self.node.keys.truth, GroundTruth(t=now, objects=[self.io.truth()],
+                                                                source=self.cfg.agent_id))
 
     # ------------------------------------------------------------------ perception (worker thread)
     def _maybe_camera(self, now: float, t_s: float) -> None:
@@ -305,13 +312,13 @@ class RobotAgent:
         self._last_camera_s = now
         self._camera_busy = True
         people = [tuple(predict_track_xy(tv, now, 1.0)) for tv in intruders]
-        self.jobs.put(("camera", t_s, now, self.drive.true_pose(), target, learn, people))
+        self.jobs.put(("camera", t_s, now, target, learn, people))
 
     def _start_voice(self, args, request_id: str) -> None:
         tv = self.beh.tracks[args.track_id]
         now = self.node.clock.now()
-        self.jobs.put(("voice", request_id, args.track_id, args.prompt, tv.x[:2].copy(),
-                       self.sclock.scenario_time(now), self.drive.true_pose()))
+        recorder = self.senses.reply_recorder(tv.x[:2].copy(), self.clock.time_s(now))
+        self.jobs.put(("voice", request_id, args.track_id, args.prompt, recorder))
 
     def worker(self) -> None:
         """Perception jobs: camera frames (learn / recognise) and voice verifications."""
@@ -332,7 +339,7 @@ class RobotAgent:
                 if job[0] == "camera":
                     self._camera_busy = False
 
-    def _camera_job(self, t_s, now, true_pose, target, learn, people) -> None:
+    def _camera_job(self, t_s, now, target, learn, people) -> None:
         from agents.vision.omnicam import valid_pixel_mask
         t_pick = self.node.clock.now()
         if t_pick - now > self.cfg.camera_period_s:
@@ -340,9 +347,9 @@ class RobotAgent:
             # job) is not rendered - its target and people are old too; the control loop asks again
             self.node.count("dropped_frames")
             return
-        # the frame of the moment the worker takes the job (not of the request): scenario time and true pose now
-        now, t_s, true_pose = t_pick, self.sclock.scenario_time(t_pick), self.drive.true_pose()
-        frame = self.senses.frame(t_s, true_pose)
+        # the frame of the moment the worker takes the job (not of the request): the senses' time (and pose) now
+        now, t_s = t_pick, self.clock.time_s(t_pick)
+        frame = self.senses.frame(t_s)
         cam = self.senses.cam
         valid = valid_pixel_mask(cam)
         if learn:
@@ -359,18 +366,11 @@ class RobotAgent:
         rec = recognise(frame, self.background, (cam.cx, cam.cy), np.asarray(colours), valid, self.cfg.recognition)
         self.results.put(("recognition", now, tid, rec, frame))
 
-    def _voice_job(self, request_id, track_id, prompt, track_xy, t_s, true_pose) -> None:
+    def _voice_job(self, request_id, track_id, prompt, recorder) -> None:
         wav = self.voice.prompt(prompt)
-        person, _ = self.senses.people_near(track_xy, t_s)
-        vc = self.senses.voice_of(person.id) if person is not None else None
-        if vc is None:
-            res = self.voice.identify(None, self.voice.cfg.rate_hz)
-            res.attrs["reason"] = "no reply" if person is not None else "nobody at the track position"
-        else:
-            dist = math.hypot(person.x_m - true_pose[0], person.y_m - true_pose[1])
-            audio = self.voice.simulated_reply(vc.text, vc.voice, vc.level_db, dist)
-            res = self.voice.identify(audio, self.voice.cfg.rate_hz)
-            res.attrs["distance_m"] = round(dist, 2)
+        heard = recorder(self.voice)  # the senses' recording of the reply (RobotSenses.reply_recorder)
+        res = self.voice.identify(heard.audio, self.voice.cfg.rate_hz)
+        res.attrs.update(heard.attrs)
         res.attrs["prompt_wav"] = str(wav) if wav else ""
         self.results.put(("voice", request_id, track_id, res))
 
@@ -447,51 +447,38 @@ def main(argv: list[str] | None = None) -> int:
     return run(load_config(args.config, RobotConfig))
 
 
-def load_world(cfg: RobotConfig):
-    """The simulated world of ``cfg.source``; ValueError naming the field when unusable."""
-    from agents.sim.scenario import ScenarioError
-    from agents.sim.world import World
-    try:
-        world = World(cfg.source.scenario, cfg.source.seed)
-    except ScenarioError as e:
-        raise ValueError(f"source.scenario: {e}") from None
-    if world.robot is None:
-        raise ValueError(f"source.scenario: scenario {world.scenario.name!r} has no robot")
-    if cfg.source.sensor != world.robot.camera_id:
-        raise ValueError(f"source.sensor: {cfg.source.sensor!r} is not the robot camera "
-                         f"({world.robot.camera_id!r}) of scenario {world.scenario.name!r}")
-    return world
-
-
 def run(cfg: RobotConfig) -> int:
-    """The agent process: states ``starting`` (loading the world, the planner and the camera renderer) ->
-    ``ready`` (``waiting for the scenario to start`` with ``source.await_start``, until the simulator's
-    ScenarioStart) -> ``degraded`` while the control loop runs below half its rate -> ``ready``; ``failed``
-    with the reason when the world cannot be loaded (exit 2)."""
+    """The agent process: states ``starting`` (opening the source - the simulator's world -, building the planner
+    and the camera) -> ``ready`` (``waiting for the scenario to start`` with ``source.await_start``, until the
+    simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate -> ``ready``;
+    ``failed`` with the reason when the source cannot be opened (exit 2)."""
     try:
-        world = load_world(cfg)
-    except ValueError as e:
+        plugin, source_cfg = resolve("robot", cfg.source)
+    except PluginError as e:
         print(f"error: {e}", file=sys.stderr)
         return _report_failed(cfg, str(e))
     with Node(cfg, role="robot") as node:
         node.set_state("starting", "loading the site map and the camera")
-        start = StartSignal(cfg.source)
-        if cfg.source.await_start:
-            node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
-        agent = RobotAgent(cfg, node, world)
+        try:
+            io = plugin.open(source_cfg, node, cfg.drive)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            node.set_state("failed", str(e))
+            node.wait(0.2)  # let the status leave before the session closes
+            return 2
+        start = io.clock
+        agent = RobotAgent(cfg, node, io)
         node.status_extra = agent.status_extra
         node.subscribe(node.keys.tracks, agent.on_track, Track)
         node.subscribe(node.keys.robot_cmd(cfg.agent_id), agent.on_command, RobotCommand)
-        agent.senses.frame(0.0, agent.drive.true_pose())  # build the camera renderer now, not at the first job
-        if cfg.source.await_start:
+        agent.senses.frame(0.0)  # open the camera now (the simulator builds its renderer), not at the first job
+        if start.awaits_start:
             node.set_state("ready", start.waiting_reason())
             print("ready", flush=True)
-            t0 = start.wait(node.stop_event)
-            if t0 is None:
+            if not start.wait(node.stop_event):
                 return 0
-            agent.sclock.start(t0)
         node.set_state("ready")
-        if not cfg.source.await_start:
+        if not start.awaits_start:
             print("ready", flush=True)
         worker = threading.Thread(target=agent.worker, name="perception", daemon=True)
         worker.start()

@@ -13,46 +13,14 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from agents.robot.interface import Box, SiteMap, Wall  # the site map the senses give (re-exported here)
+
 SQRT2 = math.sqrt(2.0)
-
-
-@dataclass
-class Wall:
-    """A wall segment from ``(x0_m, y0_m)`` to ``(x1_m, y1_m)`` with a thickness."""
-
-    x0_m: float
-    y0_m: float
-    x1_m: float
-    y1_m: float
-    thickness_m: float = 0.1
-
-
-@dataclass
-class Box:
-    """A pile of boxes: rectangle centred at ``(cx_m, cy_m)``, size ``width_m`` x ``depth_m``, rotated by ``yaw_rad``."""
-
-    cx_m: float
-    cy_m: float
-    width_m: float
-    depth_m: float
-    yaw_rad: float = 0.0
-
-
-@dataclass
-class SiteMap:
-    """What the planner needs of a site: its extent and the static obstacles."""
-
-    x_min_m: float
-    y_min_m: float
-    x_max_m: float
-    y_max_m: float
-    walls: list[Wall] = field(default_factory=list)
-    boxes: list[Box] = field(default_factory=list)
 
 
 class PlannerConfig(BaseModel):

@@ -24,7 +24,7 @@ from scipy.sparse import coo_matrix  # noqa: E402
 from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
 from agents.robot.planner import OccupancyGrid, PlannerConfig, astar, build_grid, path_length, plan_path  # noqa: E402
-from agents.robot.sim_io import site_from_world  # noqa: E402
+from agents.sim.robot_io import site_from_world  # noqa: E402
 from agents.sim.world import World  # noqa: E402
 
 

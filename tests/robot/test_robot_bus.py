@@ -19,7 +19,7 @@ from agents.robot.behaviours import BehaviourConfig
 from agents.robot.drive import DriveConfig
 from agents.robot.planner import PlannerConfig, obstacle_distance
 from agents.robot.recognition import rgb_to_lab
-from agents.robot.sim_io import site_from_world
+from agents.sim.robot_io import site_from_world
 from agents.sim.world import World
 from common import codec
 from common.messages import Measurement, RobotCommand
