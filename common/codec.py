@@ -56,12 +56,16 @@ class Limits:
 
     ``max_payload_bytes``: larger payloads are refused before unpacking.
     ``max_time_skew_s``: a message time farther than this from ``now`` is refused (None: no check, for files).
+    ``max_depth``, ``max_nodes``: a free-form field (``attrs``, ``extra``, ...) nested deeper, or holding more
+    values, is refused as ``bad_shape`` (checked without recursion: no payload can exhaust the stack).
     """
 
     max_payload_bytes: int = 4 * 1024 * 1024
     max_time_skew_s: float | None = 120.0
     max_detections: int = 256
     spd_tolerance: float = 1e-9
+    max_depth: int = 32  # nesting of free-form maps and lists (attrs, extra)
+    max_nodes: int = 200_000  # values in one free-form field
 
 
 DEFAULT_LIMITS = Limits()
@@ -135,25 +139,37 @@ def _bool(v: Any, f: str) -> bool:
     return v
 
 
-def _finite_tree(v: Any, f: str) -> Any:
-    """Free-form attrs: any msgpack/JSON value, but floats must be finite."""
-    if isinstance(v, float) and not math.isfinite(v):
-        raise MessageError("non_finite", f, repr(v))
-    if isinstance(v, dict):
-        for k, x in v.items():
-            if not isinstance(k, str):
-                raise _wrong(f, "string keys", k)
-            _finite_tree(x, f"{f}.{k}")
-    elif isinstance(v, list):
-        for i, x in enumerate(v):
-            _finite_tree(x, f"{f}[{i}]")
+def _finite_tree(v: Any, f: str, max_depth: int = 32, max_nodes: int = 200_000) -> Any:
+    """Free-form attrs: any msgpack/JSON value, but floats must be finite, map keys strings, nesting at most
+    ``max_depth`` and at most ``max_nodes`` values (iterative: a deep payload cannot exhaust the stack)."""
+    stack = [(v, f, 0)]
+    n = 0
+    while stack:
+        x, path, depth = stack.pop()
+        n += 1
+        if n > max_nodes:
+            raise MessageError("bad_shape", f, f"more than {max_nodes} values")
+        if isinstance(x, float):
+            if not math.isfinite(x):
+                raise MessageError("non_finite", path, repr(x))
+        elif isinstance(x, dict):
+            if depth >= max_depth:
+                raise MessageError("bad_shape", path, f"nested deeper than {max_depth}")
+            for k, y in x.items():
+                if not isinstance(k, str):
+                    raise _wrong(path, "string keys", k)
+                stack.append((y, f"{path}.{k}", depth + 1))
+        elif isinstance(x, list):
+            if depth >= max_depth:
+                raise MessageError("bad_shape", path, f"nested deeper than {max_depth}")
+            stack.extend((y, f"{path}[{i}]", depth + 1) for i, y in enumerate(x))
     return v
 
 
-def _dict(v: Any, f: str) -> dict[str, Any]:
+def _dict(v: Any, f: str, limits: Limits = DEFAULT_LIMITS) -> dict[str, Any]:
     if not isinstance(v, dict):
         raise _wrong(f, "map", v)
-    return _finite_tree(v, f)
+    return _finite_tree(v, f, limits.max_depth, limits.max_nodes)
 
 
 def _counts(v: Any, f: str) -> dict[str, int]:
@@ -265,7 +281,7 @@ def _detection(limits: Limits) -> Conv:
                 "kind": (_str, True),
                 "z": (lambda x, p: _array(x, p, (n,)), True),
                 "R": (lambda x, p: _array(x, p, (n, n)), True),
-                "attrs": (_dict, False),
+                "attrs": (lambda x, p: _dict(x, p, limits), False),
                 "entity": (_opt(_str), False),
             },
         )
@@ -278,7 +294,11 @@ def _detection(limits: Limits) -> Conv:
 
 
 def _spec(cls: type, limits: Limits, json_mode: bool) -> dict[str, tuple[Conv, bool]]:
-    F, I, S, D = _float, _int, _str, _dict
+    F, I, S = _float, _int, _str
+
+    def D(x: Any, p: str) -> dict[str, Any]:
+        return _dict(x, p, limits)
+
     if cls is m.Measurement:
 
         def sensor_cov(x: Any, p: str) -> np.ndarray | None:
@@ -486,7 +506,12 @@ def decode(
         d = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, max_bin_len=limits.max_payload_bytes)
     except Exception as e:  # msgpack raises several unrelated types for garbage
         raise MessageError("malformed", "", f"not msgpack ({type(e).__name__})") from None
-    return from_dict(d, expected, limits, now)
+    try:
+        return from_dict(d, expected, limits, now)
+    except MessageError:
+        raise
+    except Exception as e:  # a validation path that a payload broke: still a refused message, never a crash
+        raise MessageError("malformed", "", f"{type(e).__name__} while validating") from None
 
 
 # ----------------------------------------------------------------------------------------------- JSON Lines

@@ -250,24 +250,38 @@ class Node:
             except codec.MessageError as e:
                 self.reject(e.reason, str(e), key)
                 return
+            except Exception as e:  # (decode turns payload faults into MessageError; this is a last resort)
+                self._handler_error("decode", key, e)
+                return
             self.rates.tick(f"sub:{type(msg).TYPE}")
             try:
                 callback(msg)
             except Exception as e:  # a bug in one handler must not kill the subscriber
-                with self._lock:
-                    self.counters["handler_error"] += 1
-                self._log_once("handler_error", "handler for %s raised %r", key, e)
+                self._handler_error("handler", key, e)
 
         sub = self.session.declare_subscriber(key_expr, handler)
         self._declared.append(sub)
         return sub
+
+    def _handler_error(self, stage: str, key: str, e: BaseException) -> None:
+        """Count an exception that escaped a subscriber's ``stage`` (decode, handler), by type, and log it once
+        per interval: ``counters["handler_error"]`` and ``counters["handler_error:<Type>"]``."""
+        name = type(e).__name__
+        with self._lock:
+            self.counters["handler_error"] += 1
+            self.counters[f"handler_error:{name}"] += 1
+        self._log_once(f"handler_error:{name}", "%s for %s raised %s: %s", stage, key, name, str(e)[:200])
 
     def watch_liveliness(self, key_expr: str, callback: Callable[[str, bool], None]) -> Any:
         """``callback(agent_id, alive)`` for every token matching ``key_expr`` (existing ones included)."""
         assert self.session is not None
 
         def handler(sample: zenoh.Sample) -> None:
-            callback(Keys.last_chunk(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+            key = str(sample.key_expr)
+            try:
+                callback(Keys.last_chunk(key), sample.kind == zenoh.SampleKind.PUT)
+            except Exception as e:
+                self._handler_error("liveliness", key, e)
 
         sub = self.session.liveliness().declare_subscriber(key_expr, handler, history=True)
         self._declared.append(sub)

@@ -1,7 +1,7 @@
 """Per-agent health of the measurement stream, as the fusion server sees it (for its status).
 
-Per agent: measurements received, refused as too late, rejected (malformed, duplicate, out of range,
-inbox full), the lag = arrival time on the server's corrected clock minus the measurement's capture ``t``
+Per agent: measurements received, refused as too late, refused as ``future`` (stamped ahead of the server's
+clock: that agent's clock is ahead), rejected (malformed, duplicate, out of range, inbox full), the lag = arrival time on the server's corrected clock minus the measurement's capture ``t``
 (p50/p95 over the last ``window_s``, ms) and the age of the last arrival (s). A large lag with a growing
 ``too_late`` reads as "cam1 is 12 s behind: its detections are being discarded".
 
@@ -23,6 +23,7 @@ OTHER = "(other)"  # agents beyond ``max_agents`` share this entry (bounded memo
 class _Agent:
     measurements: int = 0
     too_late: int = 0
+    future: int = 0
     rejected: int = 0
     last_arrival_mono: float = -math.inf
     lags: deque = field(default_factory=lambda: deque(maxlen=4096))  # (arrival monotonic s, lag s)
@@ -56,6 +57,8 @@ class AgentHealth:
         a.measurements += 1
         if kind == "too_late":
             a.too_late += 1
+        elif kind == "future":
+            a.future += 1
         elif kind in ("rejected", "duplicate"):
             a.rejected += 1
         a.last_arrival_mono = max(a.last_arrival_mono, arrival_mono)
@@ -70,7 +73,7 @@ class AgentHealth:
         return now_mono - self.last_arrival_mono if math.isfinite(self.last_arrival_mono) else None
 
     def summary(self, now_mono: float) -> dict[str, dict]:
-        """``{agent: {"measurements", "too_late", "rejected", "lag_ms_p50", "lag_ms_p95",
+        """``{agent: {"measurements", "too_late", "future", "rejected", "lag_ms_p50", "lag_ms_p95",
         "last_arrival_age_s"}}``; lag percentiles over the last ``window_s`` (None without arrivals then)."""
         out = {}
         horizon = now_mono - self.window_s
@@ -81,7 +84,7 @@ class AgentHealth:
             if a.lags:
                 p50, p95 = (float(v) * 1e3 for v in np.percentile([lag for _, lag in a.lags], [50, 95]))
             out[name] = {
-                "measurements": a.measurements, "too_late": a.too_late, "rejected": a.rejected,
+                "measurements": a.measurements, "too_late": a.too_late, "future": a.future, "rejected": a.rejected,
                 "lag_ms_p50": p50, "lag_ms_p95": p95,
                 "last_arrival_age_s": now_mono - a.last_arrival_mono if math.isfinite(a.last_arrival_mono) else None,
             }

@@ -96,7 +96,7 @@ def track_message(
 class Fuser:
     """Owner of the tracker state. ``ingest(meas)`` per arrival; ``tracks()`` for the live picture."""
 
-    def __init__(self, cfg: TrackerConfig | None = None, max_future_s: float = 5.0, clock_grace_s: float = 0.5):
+    def __init__(self, cfg: TrackerConfig | None = None, max_future_s: float = 1.0, clock_grace_s: float = 0.5):
         self.cfg = cfg or TrackerConfig()
         self.clock_grace_s = float(clock_grace_s)  # :meth:`age`: allowance for capture -> arrival latency, s
         self.core = TrackerCore(self.cfg)
@@ -120,7 +120,9 @@ class Fuser:
         return self.window.state.t
 
     def ingest(self, meas: Measurement, now: float | None = None) -> IngestResult:
-        """Process one arriving measurement. ``now`` (UNIX s) enables the future-time check."""
+        """Process one arriving measurement. ``now`` (the server's clock, UNIX s): measurements stamped beyond
+        ``now + max_future_s`` are refused as ``future``, and the too-late horizon is ``now - window_s``
+        (without ``now``, offline: the newest measurement time)."""
         return self.ingest_many([meas], now)
 
     def ingest_many(self, measurements: list[Measurement], now: float | None = None) -> IngestResult:
@@ -141,19 +143,22 @@ class Fuser:
                 last_status, reason = "rejected", "malformed"
                 continue
             if now is not None and scan.t > now + self.max_future_s:
-                self.rejected["time_out_of_range"] += 1
-                last_status, reason = "rejected", "time_out_of_range"
+                self.rejected["future"] += 1  # (its sender's clock is ahead: it must not move anyone's horizon)
+                last_status, reason = "rejected", "future"
+                per_meas[i] = "future"
                 continue
             scans.append(scan)
             index.append(i)
         if not scans:
             return IngestResult(last_status, reason=reason, kinds=per_meas)
         live_before = {m.id for m in self.window.state.meta}
-        kinds = self.window.push_many([((s.t, s.agent, s.seq), s) for s in scans])
+        kinds = self._push(scans, now)
         for i, kind in zip(index, kinds):
             per_meas[i] = kind
             if kind in (TOO_LATE, DUPLICATE):
                 self.rejected[kind] += 1
+            elif kind == "rejected":
+                last_status, reason = "rejected", "tracker_error"
             else:
                 self.accepted += 1
         if len(measurements) == 1:
@@ -161,7 +166,7 @@ class Fuser:
             reason = kinds[0] if kinds[0] in (TOO_LATE, DUPLICATE) else ""
         else:
             last_status = "batch"
-        if all(k in (TOO_LATE, DUPLICATE) for k in kinds):
+        if all(k in (TOO_LATE, DUPLICATE, "rejected") for k in kinds):
             return IngestResult(last_status, reason=reason, kinds=per_meas)
         st = self.window.state
         res = IngestResult(last_status, reason=reason, kinds=per_meas)
@@ -220,6 +225,31 @@ class Fuser:
                 del self._deleted_ids[i]
                 self._emitted.pop(i, None)
         return res
+
+    def _push(self, scans: list[Scan], now: float | None) -> list[str]:
+        """Push validated scans into the window (one rollback at most). Should the tracker raise on one (a bug
+        that some input reaches), the window has already undone the batch: the scans are then pushed one by
+        one, so that only the scan that fails is refused (class "rejected", counted as ``tracker_error`` and
+        ``tracker_error:<Type>``) and every other one is kept."""
+        items = [((s.t, s.agent, s.seq), s) for s in scans]
+        try:
+            return self.window.push_many(items, now)
+        except Exception as e:
+            if len(items) == 1:
+                self._tracker_error(e)
+                return ["rejected"]
+        kinds = []
+        for item in items:
+            try:
+                kinds += self.window.push_many([item], now)
+            except Exception as e:
+                self._tracker_error(e)
+                kinds.append("rejected")
+        return kinds
+
+    def _tracker_error(self, e: BaseException) -> None:
+        self.rejected["tracker_error"] += 1
+        self.rejected[f"tracker_error:{type(e).__name__}"] += 1
 
     # -- the server clock ------------------------------------------------------------------------------
     def _clock_limit_s(self, m: TrackMeta) -> float:

@@ -323,6 +323,8 @@ def prepare_sensor(meas) -> tuple[tuple[float, float, float], np.ndarray | None]
         raise Rejected("wrong_type", "sensor", "pose not numeric") from None
     if not all(math.isfinite(v) for v in pose):
         raise Rejected("non_finite", "sensor")
+    if max(abs(pose[0]), abs(pose[1])) > MAX_ABS_Z or abs(pose[2]) > 1e3:
+        raise Rejected("bad_value", "sensor", f"pose beyond {MAX_ABS_Z:g} m (or heading beyond 1e3 rad)")
     cov = None
     if meas.sensor_cov is not None:
         try:
@@ -333,6 +335,8 @@ def prepare_sensor(meas) -> tuple[tuple[float, float, float], np.ndarray | None]
             raise Rejected("bad_shape", "sensor_cov", f"shape {cov.shape} != (3, 3)")
         if not np.isfinite(cov).all():
             raise Rejected("non_finite", "sensor_cov")
+        if np.abs(cov).max() > MAX_R_EIG:
+            raise Rejected("bad_value", "sensor_cov", f"entries beyond {MAX_R_EIG:g}")
         if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-12) or np.linalg.eigvalsh(cov)[0] < -1e-12:
             raise Rejected("not_spd", "sensor_cov", "not symmetric positive semi-definite")
     return pose, cov

@@ -7,7 +7,10 @@ the newest processed key, the state is restored from the last checkpoint before 
 after that checkpoint is re-run in key order, so the final state is *the same computation* as in-order
 processing (bit-identical, including association and initiation decisions of a multi-target tracker).
 
-An item older than ``window_s`` behind the newest time is rejected as too late: counted, state untouched.
+An item older than ``window_s`` behind "now" is rejected as too late: counted, state untouched. "Now" is the
+caller's clock when it gives one (``push_many(items, now=...)``: the live fusion server passes its own
+NTP-corrected clock, so no sender's stamp can move the horizon and make other senders' data too late), else
+the newest item time (offline replay, where the measurements are the only clock).
 Cost: a late item re-runs the items since its checkpoint; checkpoints every ``checkpoint_period_s``.
 """
 
@@ -52,6 +55,7 @@ class ReorderingWindow:
         self._ck_states: list[Clonable] = [state.clone()]
         self._last_key: tuple = _BASE_KEY
         self._last_ck_t = -math.inf
+        self._now = None  # the caller's clock (s) at the last push, when it gives one
         self.counters = {IN_ORDER: 0, LATE: 0, TOO_LATE: 0, DUPLICATE: 0, "rollbacks": 0, "replayed": 0}
 
     @property
@@ -59,8 +63,9 @@ class ReorderingWindow:
         return self._last_key[0]
 
     def horizon_t(self) -> float:
-        """Items with t below this are too late."""
-        return self.newest_t - self.window_s
+        """Items with t below this are too late: ``window_s`` before the caller's clock, or before the newest
+        item when the caller gives no clock."""
+        return (self.newest_t if self._now is None else self._now) - self.window_s
 
     def classify(self, key: tuple) -> str:
         if key[0] < self.horizon_t():
@@ -70,19 +75,23 @@ class ReorderingWindow:
             return DUPLICATE
         return IN_ORDER if key > self._last_key else LATE
 
-    def push(self, key: tuple, item: Any) -> str:
+    def push(self, key: tuple, item: Any, now: float | None = None) -> str:
         """Insert one item and bring the state up to date. Returns its class (in_order, late, ...)."""
-        return self.push_many([(key, item)])[0]
+        return self.push_many([(key, item)], now)[0]
 
-    def push_many(self, items: list[tuple[tuple, Any]]) -> list[str]:
+    def push_many(self, items: list[tuple[tuple, Any]], now: float | None = None) -> list[str]:
         """Insert several items, then bring the state up to date with at most one rollback.
 
         Same final state as pushing them one by one when none is too late (the window is a function of
         the set of items; the horizon only moves after the batch).
+        ``now``: the caller's clock (s) for the too-late horizon (module doc); None: the newest item time.
         Returns the class of each item.
         """
+        if now is not None and math.isfinite(now):
+            self._now = float(now)
         kinds = []
         earliest = None
+        new_keys = []
         for key, item in items:
             kind = self.classify(key)
             self.counters[kind] += 1
@@ -92,25 +101,43 @@ class ReorderingWindow:
             i = bisect.bisect_left(self._keys, key)
             self._keys.insert(i, key)
             self._items.insert(i, item)
+            new_keys.append(key)
             if earliest is None or key < earliest:
                 earliest = key
         if earliest is None:
             return kinds
-        if earliest > self._last_key:
-            self._run(bisect.bisect_left(self._keys, earliest))
-        else:
-            c = bisect.bisect_left(self._ck_keys, earliest) - 1  # last checkpoint strictly before
-            ck_key = self._ck_keys[c]
-            self.state = self._ck_states[c].clone()
-            del self._ck_keys[c + 1 :], self._ck_states[c + 1 :]
-            self._last_ck_t = ck_key[0]
-            self.counters["rollbacks"] += 1
-            start = bisect.bisect_right(self._keys, ck_key)
-            n_new = sum(k not in (TOO_LATE, DUPLICATE) for k in kinds)
-            self.counters["replayed"] += len(self._keys) - start - n_new
-            self._run(start)
+        try:
+            if earliest > self._last_key:
+                self._run(bisect.bisect_left(self._keys, earliest))
+            else:
+                self.counters["rollbacks"] += 1
+                n_new = sum(k not in (TOO_LATE, DUPLICATE) for k in kinds)
+                self.counters["replayed"] += self._rerun_from(earliest) - n_new
+        except Exception:
+            # ``step`` raised on one of these items: take them out again and rebuild the state without them
+            # (the other items ran before, so they run again), then let the caller count the failure.
+            for key in new_keys:
+                i = bisect.bisect_left(self._keys, key)
+                del self._keys[i], self._items[i]
+            for kind in kinds:  # the batch did not happen
+                self.counters[kind] -= 1
+            self._rerun_from(earliest)
+            raise
         self._prune()
         return kinds
+
+    def _rerun_from(self, earliest: tuple) -> int:
+        """Restore the last checkpoint strictly before ``earliest`` and re-run every item after it; returns
+        how many items ran."""
+        c = bisect.bisect_left(self._ck_keys, earliest) - 1  # last checkpoint strictly before
+        ck_key = self._ck_keys[c]
+        self.state = self._ck_states[c].clone()
+        del self._ck_keys[c + 1 :], self._ck_states[c + 1 :]
+        self._last_ck_t = ck_key[0]
+        self._last_key = ck_key
+        start = bisect.bisect_right(self._keys, ck_key)
+        self._run(start)
+        return len(self._keys) - start
 
     def _run(self, start: int) -> None:
         for j in range(start, len(self._keys)):

@@ -46,7 +46,11 @@ class FusionConfig(NodeConfig):
     tracker: TrackerConfig = Field(default_factory=TrackerConfig, description="tracker parameters")
     publish_rate_hz: float = Field(10.0, ge=0, le=1000, description="periodic publication of all tracks, Hz (0 = off)")
     publish_on_change: bool = Field(True, description="publish a track right after the update that changed it")
-    max_future_s: float = Field(5.0, gt=0, description="refuse measurements stamped farther than this in the future, s")
+    max_future_s: float = Field(
+        1.0, gt=0, le=60,
+        description="refuse measurements stamped farther than this ahead of the server's clock, s (counted per agent "
+        "as 'future': a sender whose clock is ahead never moves the too-late horizon of the others)",
+    )
     queue_max: int = Field(100_000, ge=1, description="max measurements waiting for the owner thread")
     max_batch: int = Field(1000, ge=1, description="max measurements ingested before publishing")
     latency_samples: int = Field(5000, ge=10, description="arrival-to-publication latencies kept for percentiles")

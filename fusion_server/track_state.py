@@ -144,7 +144,7 @@ def accumulate(m: TrackMeta, attrs: dict) -> None:
     if cols is not None:
         try:
             c = tuple(tuple(float(v) for v in col[:3]) for col in cols[:3])
-            if len(c) == 3 and all(len(v) == 3 and all(math.isfinite(u) for u in v) for v in c):
+            if len(c) == 3 and all(len(v) == 3 and all(0.0 <= u <= 255.0 for u in v) for v in c):  # (NaN fails)
                 n = m.n_colours + 1
                 if m.colours is None:
                     m.colours = c
@@ -159,7 +159,7 @@ def accumulate(m: TrackMeta, attrs: dict) -> None:
     spk = attrs.get("speaker")
     if isinstance(spk, str) and spk:
         score = attrs.get("speaker_score", 0.0)
-        score = float(score) if isinstance(score, (int, float)) and math.isfinite(score) else 0.0
+        score = float(score) if isinstance(score, (int, float)) and abs(score) <= 1e6 else 0.0  # (NaN: 0)
         d = {s[0]: s[1:] for s in m.speakers}
         best, n, total = d.get(spk, (-math.inf, 0, 0.0))
         d[spk] = (max(best, score), n + 1, total + score)

@@ -12,6 +12,8 @@ first, each ``{"level": "bad"|"warn"|"info", "agent": id, "kind": ..., "text": .
 - ``behind``        "cam1 is 12 s behind: its detections are being discarded" (from the fusion server's
                     per-agent arrival statistics ``extra["agents"][id]``: ``lag_ms_p50``, ``too_late``)
 - ``discarded``     "fusion discarded 3 of cam1's measurements in the last 5 s as too late"
+- ``clock_ahead``   "cam1's clock is 2.0 s ahead of the fusion server: its measurements are refused" (median lag
+                    below -``CLOCK_AHEAD_WARN_S``; "refused" once the fusion server counts ``future`` refusals)
 - ``fusion_offline`` "fusion is offline" (no fusion status within the status timeout, or never one)
 - ``fusion_idle``   "fusion: no measurements for 5 s" (``extra["last_measurement_age_s"]``)
 - ``bus``           "monitor: not connected to the bus"
@@ -29,6 +31,8 @@ from typing import Any
 STATUS_TIMEOUT_S = 1.6
 #: a per-agent lag above this (median arrival - capture, s) is reported as "behind"
 BEHIND_WARN_S = 1.0
+#: a per-agent lag below minus this (its stamps ahead of the fusion server's clock, s) is reported as "clock ahead"
+CLOCK_AHEAD_WARN_S = 0.5
 #: too-late refusals counted over this window (s) of fusion statuses
 DISCARD_WINDOW_S = 5.0
 #: the fusion server idle (no measurement) for longer than this is reported
@@ -114,6 +118,11 @@ def fusion_agent_items(agent: str, stats: Any, history: list[tuple[float, float,
     if history and len(history) >= 2:
         d_late = max(0.0, history[-1][1] - history[0][1])
         d_meas = max(0.0, history[-1][2] - history[0][2])
+    if lag_s is not None and lag_s <= -CLOCK_AHEAD_WARN_S:
+        refused = (_num(stats.get("future")) or 0.0) > 0
+        tail = "its measurements are refused" if refused else "its measurements look as if from the future"
+        return [_item("bad" if refused else "warn", agent, "clock_ahead",
+                      f"{agent}'s clock is {_fmt_s(-lag_s)} ahead of the fusion server: {tail}")]
     if lag_s is not None and lag_s >= BEHIND_WARN_S:
         if d_late > 0 and d_late >= 0.5 * max(d_meas, 1.0):
             tail = "its detections are being discarded"

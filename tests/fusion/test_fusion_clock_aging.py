@@ -16,7 +16,8 @@ def _meas(agent, seq, t, xy=(2.0, 3.0)):
 
 
 def _confirmed_fuser(t0=1000.0, n=10):
-    f = Fuser(TrackerConfig(coast_after_s=COAST, delete_after_s=DELETE, window_s=3.0), clock_grace_s=GRACE)
+    # window 6 s: the late measurements below are ~4 s behind the server clock (the too-late horizon), still inside
+    f = Fuser(TrackerConfig(coast_after_s=COAST, delete_after_s=DELETE, window_s=6.0), clock_grace_s=GRACE)
     rng = np.random.default_rng(0)
     for k in range(n):
         f.ingest(_meas("cam1", k, t0 + 0.1 * k, (2.0, 3.0) + rng.normal(0, 0.05, 2)), now=t0 + 0.1 * k)

@@ -52,7 +52,7 @@ def test_fusion_server_on_the_bus(router, tmp_path):
         _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.extra.get("accepted", 0) >= 40)
         assert st.extra["too_late"] == 1
         assert st.rejected.get("malformed", 0) >= 1
-        assert st.rejected.get("time_out_of_range", 0) >= 1
+        assert st.rejected.get("future", 0) >= 1  # stamped 60 s ahead of the server's clock
         assert st.rejected.get("non_finite", 0) + st.rejected.get("malformed", 0) >= 2
         assert st.extra["latency_ms"]["n"] >= 40 and st.extra["latency_ms"]["p50"] < 100
         assert proc.poll() is None  # still serving

@@ -268,6 +268,19 @@ def test_health_from_the_fusion_status():
     assert [h["text"] for h in st.health if h["agent"] == "fusion"] == ["fusion is offline: no status for 2 s"]
 
 
+def test_an_agent_whose_clock_is_ahead_is_named():
+    st = MonitorState()
+    st.set_bus_connected(True)
+    per = {"cam2": {"measurements": 40, "too_late": 0, "future": 12, "rejected": 0, "lag_ms_p50": -2000.0,
+                    "lag_ms_p95": -1900.0, "last_arrival_age_s": 0.1},
+           "cam1": {"measurements": 40, "too_late": 0, "future": 0, "lag_ms_p50": 60.0}}
+    st.on_status(_status("fusion", 1.0, role="fusion", extra={"agents": per, "last_measurement_age_s": 0.1}), 1.0)
+    st.on_status(_status("cam1", 1.0), 1.0)
+    st.on_status(_status("cam2", 1.0), 1.0)
+    assert [h["text"] for h in st.health] == [
+        "cam2's clock is 2.0 s ahead of the fusion server: its measurements are refused"]
+
+
 def test_track_age_stale_and_dropped():
     st = MonitorState(track_stale_s=1.0, track_timeout_s=5.0)
     st.on_track(_track(1, 10.0, 0, 0, status="coasting", attrs={"age_s": 1.25}), 10.0)
