@@ -158,13 +158,18 @@ def label_known_entities(
     known: dict[str, tuple[np.ndarray, np.ndarray]],
     radius_m: float = 0.3,
     gate: float = 9.21,
+    others: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> int:
     """Mark detections of known entities (the robot) with ``Detection.entity``, in place.
 
     known: entity -> (x (2,) m, P (2, 2) m^2), its predicted site position (e.g. the fused robot
     track). A detection is that entity's when ``e' S^-1 e < gate`` with ``e = z - x`` and
     ``S = P + R + radius_m^2 I`` (the foot pixel is on the body's edge); the nearest entity wins.
-    ``gate`` 9.21 = chi2(2) 0.99. Returns how many were labelled.
+    ``gate`` 9.21 = chi2(2) 0.99. ``others``: predicted (x, P) of the intruder tracks; a detection that one of
+    them explains better (``e' (P + R)^-1 e`` smaller than the entity's distance) stays unlabelled: a person
+    standing beside a parked robot that the background has absorbed is that person, not the robot (measured:
+    a person 0.7 m from the docked robot was labelled robot for seconds and her track starved). Returns how
+    many were labelled.
     """
     n = 0
     for d in detections:
@@ -175,6 +180,13 @@ def label_known_entities(
             m2 = float(e @ np.linalg.solve(S, e))
             if m2 < best_m2:
                 best, best_m2 = name, m2
+        if best is not None and others:
+            for x, P in others:
+                e = d.z - np.asarray(x, float)[:2]
+                S = np.asarray(P, float)[:2, :2] + d.R  # S = P + R
+                if float(e @ np.linalg.solve(S, e)) < best_m2:
+                    best = None
+                    break
         if best is not None:
             d.entity = best
             n += 1

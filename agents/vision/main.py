@@ -220,6 +220,7 @@ def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src: FrameSo
     key_meas = node.keys.measurement(cfg.agent_id)
     key_img = node.keys.image(cfg.agent_id)
     known: dict[str, Track] = {}  # latest fused track of each known entity (the robot)
+    intruders: dict[int, Track] = {}  # latest confirmed/coasting intruder tracks (a person beside the robot)
 
     def on_track(tr: Track) -> None:
         if tr.entity is not None:
@@ -227,6 +228,10 @@ def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src: FrameSo
                 known.pop(tr.entity, None)
             else:
                 known[tr.entity] = tr
+        elif tr.status in ("confirmed", "coasting"):
+            intruders[tr.id] = tr
+        else:
+            intruders.pop(tr.id, None)
 
     node.subscribe(node.keys.tracks, on_track, Track)
 
@@ -288,8 +293,15 @@ def _loop(cfg: VisionAgentConfig, node: Node, cam: OmniCameraModel, src: FrameSo
                 if abs(dt) <= cfg.entity_max_age_s:
                     # constant-velocity prediction of the entity's track to the capture time
                     ent[name] = (tr.x[:2] + dt * tr.x[2:4], tr.P[:2, :2] + dt * dt * tr.P[2:4, 2:4])
+            others = []
+            for tid, tr in list(intruders.items()):
+                dt = float(t_capture) - tr.t
+                if abs(dt) <= cfg.entity_max_age_s:
+                    others.append((tr.x[:2] + dt * tr.x[2:4], tr.P[:2, :2] + dt * dt * tr.P[2:4, 2:4]))
+                elif dt > cfg.entity_max_age_s:
+                    intruders.pop(tid, None)  # (bounded: tracks that stopped being published)
             node.count("entity_detections", label_known_entities(
-                res.detections, ent, cfg.entity_radius_m, cfg.entity_gate))
+                res.detections, ent, cfg.entity_radius_m, cfg.entity_gate, others))
         if res.detections:
             m = det.measurement(cfg.agent_id, seq, t_capture, res)
             m.attrs["coverage"] = coverage

@@ -150,6 +150,12 @@ def test_detections_on_the_robot_track_are_labelled():
             Detection("position", np.array([4.0, 1.0]), R)]
     n = label_known_entities(dets, {"robot": (np.array([2.2, 1.0]), np.eye(2) * 0.01)}, radius_m=0.3)
     assert n == 2 and [d.entity for d in dets] == ["robot", "robot", None]
+    # a person 0.7 m from the robot, on her own track: hers, not the robot's (the robot alone would take her)
+    near = [Detection("position", np.array([1.6, 0.6]), np.eye(2) * 0.004) for _ in range(2)]
+    robot = {"robot": (np.array([2.0, 1.13]), np.eye(2) * 0.001)}
+    assert label_known_entities(near[:1], robot, radius_m=0.3) == 1 and near[0].entity == "robot"
+    person = [(np.array([1.62, 0.61]), np.eye(2) * 0.003)]
+    assert label_known_entities(near[1:], robot, radius_m=0.3, others=person) == 0 and near[1].entity is None
 
 
 def test_person_under_the_camera_is_reported_inside_the_hidden_disc_with_an_honest_covariance():
