@@ -82,10 +82,43 @@ def test_dps_help_lists_every_subcommand_and_each_has_help(capsys):
             assert e.value.code == 0 and out.startswith("usage: dps " + " ".join(path)), (path, out[:200])
 
 
-def test_every_sample_config_in_deploy_is_valid():
-    from common import deploy_check
+#: sample file-name prefix -> ("module:ConfigClass", agent kind of its pluggable ``source:``, if any)
+SAMPLE_MODELS = {
+    "router": ("common.router:RouterConfig", None),
+    "fusion": ("fusion_server.service:FusionConfig", None),
+    "monitor": ("fusion_server.monitor.server:MonitorConfig", None),
+    "vision": ("agents.vision.main:VisionAgentConfig", "vision"),
+    "acoustic": ("agents.acoustic.main:AcousticAgentConfig", "acoustic"),
+    "robot": ("agents.robot.main:RobotConfig", "robot"),
+    "node": ("common.node:NodeConfig", None),
+}
 
+
+def validate_sample(path: Path) -> object:
+    """Load a ``deploy/`` sample with the model of the process it is for (by the file name's first word:
+    ``vision-cam2.yaml`` -> the vision agent), its plugin ``source:`` section (``type: sim``) validated by
+    its plugin as the agent does at start. Raises ConfigError or PluginError naming the file and field."""
+    import importlib
+
+    from agents.plugins import PluginError, PluginSourceConfig, resolve
+    from common.config import load_config
+
+    prefix = path.stem.split("-")[0].split("_")[0]
+    assert prefix in SAMPLE_MODELS, f"{path}: no config model for '{prefix}' (known: {sorted(SAMPLE_MODELS)})"
+    target, kind = SAMPLE_MODELS[prefix]
+    module, cls = target.split(":")
+    cfg = load_config(path, getattr(importlib.import_module(module), cls))
+    source = getattr(cfg, "source", None)
+    if kind is not None and isinstance(source, PluginSourceConfig):
+        try:
+            resolve(kind, source)
+        except PluginError as e:
+            raise AssertionError(f"{path}: {e}") from None
+    return cfg
+
+
+def test_every_sample_config_in_deploy_is_valid():
     files = sorted((ROOT / "deploy").rglob("*.yaml"))
     assert files, "no sample configs"
     for f in files:
-        deploy_check.validate_sample(Path(f))  # raises ConfigError naming the file
+        validate_sample(Path(f))  # raises naming the file and the field
