@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "agents.sim.cli",
     "fusion_server.cli",
     "agents.acoustic.cli",
+    "agents.sim.acoustic_cli",
     "agents.acoustic.speaker_cli",
     "agents.vision.cli",
     "agents.robot.cli",

@@ -3,7 +3,7 @@
 Offline: reads a multichannel recording of the array, steers an MVDR (or delay-and-sum) beam at the
 site-frame point (X, Y) and writes the mono output. The noise/interference covariance comes from a
 time range where the target is silent (``--noise-from START END``), else from the frames where the
-steered point contributes least (blind estimate, :func:`agents.acoustic.mvdr.target_silent_frames`).
+steered point contributes least (blind estimate, :func:`agents.acoustic.beamforming.mvdr.target_silent_frames`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def cmd_beamform(args) -> int:
     import numpy as np
     import soundfile as sf
 
-    from agents.acoustic import mvdr
+    from agents.acoustic.beamforming import mvdr
     from agents.acoustic.array import apply_channel_map, load_array_yaml, mic_positions_site
 
     try:

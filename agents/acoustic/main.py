@@ -18,11 +18,11 @@ frame and measurement rates and the localizer counters.
 Real time (issue 18):
 
 - start-up: the status says ``starting`` with the step in words ("computing room impulse responses
-  12/160"; heavy work is cached on disk, agents/sim/acoustics.py), then ``ready``. A simulated source with
-  ``await_start`` reports ready with "waiting for the scenario to start" and starts its scenario clock at
-  the simulator's ScenarioStart (agents/sim/source.py ``StartSignal``). A fatal start-up error (e.g.
-  "espeak-ng missing: simulated voices cannot be rendered (apt-get install espeak-ng)") is published as
-  ``failed`` with that reason before the process exits with code 2.
+  12/160"; heavy work is cached on disk, agents/sim/acoustics.py), then ``ready``. A source with a start gate
+  (the simulated source with ``await_start``: agents/acoustic/interface.py, plugin protocol) reports ready with
+  "waiting for the scenario to start" and starts its scenario clock at the simulator's ScenarioStart. A fatal
+  start-up error (e.g. "espeak-ng missing: simulated voices cannot be rendered (apt-get install espeak-ng)")
+  is published as ``failed`` with that reason before the process exits with code 2.
 - newest data first: a source more than ``max_lag_s`` behind skips to its newest block
   (``dropped_blocks`` counter); while the agent cannot keep up (agents/acoustic/realtime.py) it sheds the
   least important work first: the beams toward tracks (track audio, speaker labels; ``shed_beam_blocks``
@@ -39,26 +39,46 @@ import argparse
 import logging
 import sys
 import time
-from typing import Annotated, Union
+from typing import Annotated, Any, Union
 
-from pydantic import Field
+from pydantic import Discriminator, Field, Tag
 
 from agents.acoustic.array import ArrayConfig
+from agents.acoustic.interface import AudioSource, SourceError
 from agents.acoustic.settings import LocalizerConfig, TrackAudioConfig
-from agents.acoustic.sources import DeviceSourceConfig, FileSourceConfig, SourceError
-from agents.sim.source import SimSourceConfig
+from agents.acoustic.sources import DeviceSourceConfig, FileSourceConfig
+from agents.plugins import PluginError, PluginSourceConfig, resolve
 from common.node import NodeConfig
 
 log = logging.getLogger("dps.acoustic")
 
-SourceConfig = Annotated[Union[SimSourceConfig, FileSourceConfig, DeviceSourceConfig], Field(discriminator="type")]
+#: source types the agent implements itself; any other ``type`` (e.g. ``sim``) is a plugin's (agents/plugins.py)
+OWN_SOURCE_TYPES = ("file", "device")
+
+
+def _source_tag(v: Any) -> str | None:
+    """The union member of a ``source:`` section: its own ``type`` when the agent knows it, else "plugin"
+    (validated by its plugin at start); None (no string ``type``) is the "unable to extract tag" error."""
+    t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
+    if not isinstance(t, str):
+        return None
+    return t if t in OWN_SOURCE_TYPES else "plugin"
+
+
+SourceConfig = Annotated[
+    Union[Annotated[FileSourceConfig, Tag("file")], Annotated[DeviceSourceConfig, Tag("device")],
+          Annotated[PluginSourceConfig, Tag("plugin")]],
+    Discriminator(_source_tag, custom_error_type="source_type",
+                  custom_error_message="Unable to extract tag using discriminator 'type'"),
+]
 
 
 class AcousticAgentConfig(NodeConfig):
     """Static acoustic agent settings."""
 
     source: SourceConfig
-    array: ArrayConfig | None = Field(None, description="array geometry/pose (file and device sources)")
+    array: ArrayConfig | None = Field(None, description="array geometry/pose (file and device sources; a "
+                                      "simulated source takes it from its scenario)")
     localizer: LocalizerConfig = Field(default_factory=LocalizerConfig)
     block_len: int = Field(1024, ge=256, le=65536, description="samples per source block")
     beamform: bool = Field(True, description="MVDR beams toward the fused tracks, AudioChunks on the audio key")
@@ -101,15 +121,18 @@ class StartupProgress:
             self.node.set_state("starting", text)
 
 
-def open_source(cfg: AcousticAgentConfig, progress=None):
+def open_source(cfg: AcousticAgentConfig, progress=None, node=None, plugin=None) -> tuple[AudioSource, bool]:
     """The configured source and whether its stamps are on the local clock (raises SourceError /
-    ValueError / VoiceSynthesisError with a clear message). ``progress(text)``: start-up steps."""
+    ValueError with a clear message). ``progress(text)``: start-up steps; ``plugin``: the
+    ``(plugin, validated section)`` of :func:`agents.plugins.resolve` for a source type the agent does not
+    implement (opened on ``node``)."""
     s = cfg.source
-    if s.type == "sim":
-        from agents.acoustic.sources import SimAudioSource
-
-        return SimAudioSource(s, block=cfg.block_len, pace=True, quiet=True, max_lag_s=cfg.max_lag_s,
-                              progress=progress), True
+    if plugin is not None:
+        impl, pcfg = plugin
+        source = impl.open(pcfg, node, block_len=cfg.block_len, max_lag_s=cfg.max_lag_s, progress=progress)
+        return source, source.local_clock
+    if isinstance(s, PluginSourceConfig):
+        raise ValueError(f"source.type: {s.type!r} is a plugin's: resolve it first (agents.plugins.resolve)")
     if cfg.array is None:
         raise ValueError(f"array: required for a {s.type!r} source")
     if s.type == "file":
@@ -137,15 +160,15 @@ def main(argv: list[str] | None = None) -> int:
         return run(node, cfg)
 
 
-def _start(node, cfg: AcousticAgentConfig):
+def _start(node, cfg: AcousticAgentConfig, plugin=None):
     """The heavy start-up work, with progress in the status: (source, local_clock, localizer, track audio)."""
     progress = StartupProgress(node)
     progress("loading the signal processing")
-    from agents.acoustic.localize import Localizer
-    from agents.acoustic.track_audio import open_track_audio
+    from agents.acoustic.beamforming.track_audio import open_track_audio
+    from agents.acoustic.localization.localize import Localizer
 
     progress("opening the audio source")
-    source, local_clock = open_source(cfg, progress)
+    source, local_clock = open_source(cfg, progress, node, plugin)
     loc = Localizer(source.array, cfg.localizer)
     if cfg.speaker_db and cfg.beamform:
         progress("loading the speaker database")
@@ -155,24 +178,20 @@ def _start(node, cfg: AcousticAgentConfig):
 
 def run(node, cfg: AcousticAgentConfig) -> int:
     """The agent on an open node: start-up, then blocks -> measurements until stopped or the source ends."""
-    from agents.acoustic.cli import fix_to_measurement
+    from agents.acoustic.measurements import fix_to_measurement
     from agents.acoustic.realtime import Hearing, LoadMonitor, Shedding
-    from agents.sim.source import StartSignal
-    from common.messages import ScenarioStart
 
-    start = None
-    if cfg.source.type == "sim":
-        start = StartSignal(cfg.source)
-        node.subscribe(node.keys.sim_start, start.on_start, ScenarioStart)
     node.status_extra = lambda: {"coverage": dict(COVERAGE)}
+    plugin, start = None, None
     try:
-        source, local_clock, loc, ta = _start(node, cfg)
+        if isinstance(cfg.source, PluginSourceConfig):  # e.g. type: sim (agents/acoustic/interface.py, plugins)
+            plugin = resolve("acoustic", cfg.source)
+            start = plugin[0].start_gate(plugin[1], node)  # before the heavy work: an early start is not missed
+        source, local_clock, loc, ta = _start(node, cfg, plugin)
     except StartupCancelled:
         return 0
     except Exception as exc:  # noqa: BLE001 - any start-up failure is reported, by name, before exiting
-        from agents.sim.acoustics import VoiceSynthesisError
-
-        known = isinstance(exc, (SourceError, ValueError, VoiceSynthesisError))
+        known = isinstance(exc, (SourceError, ValueError, PluginError))
         reason = str(exc) if known else f"start-up failed: {type(exc).__name__}: {exc}"
         log.error("acoustic agent %s cannot start: %s", cfg.agent_id, reason, exc_info=not known)
         print(f"acoustic agent {cfg.agent_id}: {reason}", file=sys.stderr, flush=True)
@@ -182,7 +201,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
     array = source.array
     load = LoadMonitor()
     shedding = Shedding(has_beams=ta is not None)
-    speed = float(getattr(cfg.source, "speed", 1.0))  # a simulated scenario may run faster than real time
+    speed = float(getattr(source, "speed", 1.0))  # a simulated scenario may run faster than real time
     hearing = Hearing(cfg.hearing_window_s)
     node.status_extra = lambda: {
         "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
@@ -195,7 +214,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
         from common.messages import Track
 
         node.subscribe(node.keys.tracks, ta.update_track, Track)
-    if start is not None and not source.started:  # await_start: the simulator says when the scenario starts
+    if start is not None and not getattr(source, "started", True):  # await_start: the simulator starts it
         node.set_state("ready", start.waiting_reason() or "waiting for the scenario to start")
         t0 = start.wait(node.stop_event)
         if t0 is None:
@@ -237,7 +256,7 @@ def _loop(node, cfg, source, local_clock, loc, ta, publish, hearing, load, speed
     """Blocks -> localization -> measurements, newest audio first, with the real-time budget (``load``,
     a LoadMonitor: degraded while behind, with the reduced localizer)."""
     from agents.acoustic.realtime import reduced_localizer
-    from agents.acoustic.track_audio import publish_block
+    from agents.acoustic.beamforming.track_audio import publish_block
 
     array = source.array
     full_cfg, low_cfg = cfg.localizer, reduced_localizer(cfg.localizer)

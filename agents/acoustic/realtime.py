@@ -3,7 +3,7 @@
 - :class:`LoadMonitor`: per block, the CPU seconds of work the agent's loop spent on it (its thread's CPU
   time: rendering a simulated block included, waiting for audio excluded) against the seconds of audio it
   holds, and the blocks the source skipped because the agent was late (newest data first,
-  agents/acoustic/sources.py). Over the last ``window_s``::
+  agents/acoustic/interface.py). Over the last ``window_s``::
 
       load = sum(work_s) / sum(audio_s)          (CPU-s per audio-s; above 1.0 even a whole core is too slow)
       dropped = skipped / (delivered + skipped)  (fraction of the audio never processed)

@@ -1,6 +1,7 @@
 """Settings models of the acoustic agent's processing (localization, beams toward tracks), kept apart
 from the numerical modules so that reading a config does not import them (the agent joins the bus and
-says "starting" before it loads scipy). Re-exported by agents/acoustic/localize.py and track_audio.py."""
+says "starting" before it loads scipy). Re-exported by agents/acoustic/localization/localize.py and
+beamforming/track_audio.py."""
 
 from __future__ import annotations
 

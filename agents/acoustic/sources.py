@@ -1,54 +1,26 @@
-"""Audio sources behind one interface: ``read_block() -> (block (n_mics, n) float32, t_capture)``.
+"""The acoustic agent's own audio sources (``source: {type: file | device}``), behind the ``AudioSource``
+interface of agents/acoustic/interface.py (which also says how other source types are plugged in):
 
-- ``SimAudioSource``: renders the array's signals in-process from the deterministic world
-  (agents/sim/acoustics.py), paced by the scenario clock (or as fast as possible);
 - ``FileAudioSource``: a multichannel WAV/FLAC (soundfile); channel count and sample rate must
   match the array config, else ``SourceError`` naming both;
 - ``DeviceAudioSource``: a live PortAudio device through ``sounddevice`` (imported lazily; a clear
   ``SourceError`` when the package or the device is missing).
-``t_capture`` is the UNIX time (local clock) of the block's first sample; ``None`` at end of stream.
-Blocks are microphone-ordered (the array's channel map applied).
 
-Newest data first (issue 18): a real-time source (simulated and paced, file with ``realtime``, device)
-whose consumer is more than ``max_lag_s`` behind skips the late whole blocks and delivers the newest
-complete one (:func:`blocks_to_skip`); ``dropped_blocks`` counts what it skipped (the agent reports it
-as the ``dropped_blocks`` counter). Nothing queues without bound. ``last_wait_s`` is the time the last
-``read_block`` spent waiting for its audio (the rest of a loop iteration is work: agents/acoustic/realtime.py).
+Both skip to the newest block when their consumer is more than ``max_lag_s`` behind (``realtime`` files,
+devices; interface.py ``blocks_to_skip``).
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from agents.acoustic.array import ArrayConfig, apply_channel_map
-
-
-class SourceError(RuntimeError):
-    """A source that cannot be opened or read (message names the file/device and the reason)."""
-
-
-class AudioSource(Protocol):
-    array: ArrayConfig
-
-    def read_block(self) -> tuple[np.ndarray | None, float | None]: ...
-
-    def close(self) -> None: ...
-
-
-def blocks_to_skip(lag_samples: float, block: int, max_lag_samples: float) -> int:
-    """Whole blocks to skip so that the next block delivered is the newest complete one.
-
-    lag_samples: samples already captured beyond the end of the next block to deliver (>= 0 when the
-    consumer is behind); nothing is skipped while that lag is at most ``max_lag_samples``. After
-    skipping k blocks the delivered block ends less than one block before "now"."""
-    if not lag_samples > max_lag_samples or block <= 0:
-        return 0
-    return int(lag_samples // block)
+from agents.acoustic.interface import SourceError, blocks_to_skip
 
 
 class FileSourceConfig(BaseModel):
@@ -67,6 +39,8 @@ class DeviceSourceConfig(BaseModel):
 
 class FileAudioSource:
     """Blocks from a multichannel audio file; checks channel count and sample rate against the array."""
+
+    local_clock = False  # stamps: t0_unix + sample / rate
 
     def __init__(self, path: str | Path, array: ArrayConfig, block: int = 1024, t0_unix: float = 0.0,
                  realtime: bool = False, max_lag_s: float = 0.5):
@@ -126,89 +100,14 @@ class FileAudioSource:
         self._f.close()
 
 
-class SimAudioSource:
-    """Blocks rendered from the simulated world for one array placement (same code as offline).
-
-    ``progress(text)`` receives the start-up steps (voice synthesis, room impulse responses i/n; cached on
-    disk for the next start, agents/sim/acoustics.py). With ``await_start`` in the config the scenario
-    clock is not started yet: call :meth:`start` with the simulator's t0 before the first ``read_block``.
-    Paced (``pace``): a block is returned once the scenario clock has reached its end; a consumer more
-    than ``max_lag_s`` behind gets the newest complete block, the skipped ones are not rendered and are
-    counted in ``dropped_blocks``.
-    """
-
-    def __init__(self, sim_cfg, block: int = 1024, pace: bool = True, quiet: bool = True,
-                 max_lag_s: float = 0.5, progress=None):
-        from agents.sim.acoustics import SceneRenderer
-        from agents.sim.source import ScenarioClock
-        from agents.sim.world import World
-
-        self.cfg = sim_cfg
-        self.clock = ScenarioClock(sim_cfg)
-        self.world = World(sim_cfg.scenario, sim_cfg.seed)
-        self.block = -(-block // 256) * 256
-        self.renderer = SceneRenderer(self.world, sim_cfg.sensor, t_start_s=0.0, quiet=quiet, progress=progress)
-        self.array = self.renderer.array
-        self.pace = pace
-        self.max_lag_s = max_lag_s
-        self.dropped_blocks = 0
-        self.last_wait_s = 0.0
-        if self.clock.started:
-            self._seek(self.clock.scenario_time(time.time()))
-
-    @property
-    def started(self) -> bool:
-        return self.clock.started
-
-    def start(self, t0_unix: float) -> None:
-        """Start the scenario clock at UNIX ``t0_unix`` (from the simulator's ScenarioStart); a start in
-        the past begins at the current scenario time (joining late is not dropping)."""
-        self.clock.start(t0_unix)
-        self._seek(self.clock.scenario_time(time.time()))
-
-    def _seek(self, t_s: float) -> None:
-        """Continue rendering at scenario time ``t_s`` (rounded down to whole blocks; never backwards)."""
-        r = self.renderer.renderer
-        target = int(max(0.0, t_s) * self.array.sample_rate_hz) // self.block * self.block
-        if target > r.sample:
-            r.sample = target
-            r._tail = r._tail[:, :0]
-
-    def read_block(self) -> tuple[np.ndarray | None, float | None]:
-        if not self.clock.started:
-            raise SourceError("simulated audio: the scenario has not started (call start(t0) first)")
-        fs = self.array.sample_rate_hz
-        r = self.renderer.renderer
-        if self.pace:
-            lag = self.clock.scenario_time(time.time()) * fs - (r.sample + self.block)
-            k = blocks_to_skip(lag, self.block, self.max_lag_s * fs)
-            if k > 0:  # overloaded consumer (or --fast on a busy machine): drop audio like a real capture
-                r.sample += k * self.block
-                r._tail = r._tail[:, :0]
-                self.dropped_blocks += k
-        t_s = self.renderer.t_s
-        if t_s >= self.world.duration_s:
-            return None, None
-        x = self.renderer.read(self.block)
-        t_end_unix = self.clock.unix_at(t_s + self.block / fs)
-        self.last_wait_s = 0.0
-        if self.pace:
-            wait = t_end_unix - time.time()
-            if wait > 0:
-                time.sleep(wait)
-                self.last_wait_s = wait
-        return x, self.clock.unix_at(t_s)
-
-    def close(self) -> None:
-        pass
-
-
 class DeviceAudioSource:
     """Live capture through PortAudio (``sounddevice``).
 
     PortAudio keeps captured audio in its own ring buffer; a consumer more than ``max_lag_s`` behind
     reads and discards the late whole blocks (``dropped_blocks``; an input overflow, audio PortAudio
     itself lost, counts one more) and gets the newest one."""
+
+    local_clock = True
 
     def __init__(self, array: ArrayConfig, device=None, block: int = 1024, max_lag_s: float = 0.5):
         try:

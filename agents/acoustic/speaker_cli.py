@@ -23,7 +23,7 @@ def read_audio(path: str):
 
 
 def _db(args):
-    from agents.acoustic.speaker_db import SpeakerDB
+    from agents.acoustic.speaker.database import SpeakerDB
     return SpeakerDB(args.db, workers=getattr(args, "jobs", None), progress=_progress)
 
 
@@ -41,7 +41,7 @@ def _progress(done: int, total: int, what: str) -> None:
 
 
 def _db_error():
-    from agents.acoustic.speaker_db import SpeakerDBError
+    from agents.acoustic.speaker.database import SpeakerDBError
     return SpeakerDBError
 
 

@@ -150,7 +150,7 @@ class VoiceVerifier:
     @property
     def db(self):
         if self._db is None:
-            from agents.acoustic.speaker_db import SpeakerDB
+            from agents.acoustic.speaker.database import SpeakerDB
             self._db = SpeakerDB(self.cfg.speaker_db).load()
         return self._db
 

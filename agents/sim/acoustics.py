@@ -10,7 +10,7 @@ Signal model at microphone m for emitter e at position p_e(t) (site frame, metre
   ``VERTICAL_ORDER`` (heights -z, 2H - z, 2H + z, -2H + z; gain beta^order / distance, beta =
   sqrt(1 - absorption), pyroomacoustics' convention) are rendered like the direct path: exact,
   moving, fractional delays. They sit at the source's own (x, y), so their delays carry its range
-  (the acoustic agent's echo range cue, agents/acoustic/range_cues.py); blending grid RIRs
+  (the acoustic agent's echo range cue, agents/acoustic/localization/range_cues.py); blending grid RIRs
   0.75 m apart would smear them.
 - Other reflections: pyroomacoustics image-source method (shoebox = the room's bounding box). The
   reflections-only RIR (full RIR minus the order-0 RIR, same pra filter so the direct term cancels

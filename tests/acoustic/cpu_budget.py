@@ -21,10 +21,10 @@ import numpy as np
 
 
 def run(scenario: str, seconds: float, start_s: float, behind: int = 0, seed: int = 0) -> dict:
-    from agents.acoustic.localize import Localizer
+    from agents.acoustic.beamforming.track_audio import open_track_audio
+    from agents.acoustic.localization.localize import Localizer
     from agents.acoustic.main import AcousticAgentConfig
-    from agents.acoustic.sources import SimAudioSource
-    from agents.acoustic.track_audio import open_track_audio
+    from agents.sim.audio_source import SimAudioSource
     from agents.sim.runner import agent_config
     from agents.sim.source import SimSourceConfig
     from common.messages import Track

@@ -8,9 +8,9 @@ random data, with explicit tolerances (float32 arithmetic in the fast paths: ~1e
 import numpy as np
 import pytest
 
-from agents.acoustic import geometric as geo
-from agents.acoustic import mcsp
-from agents.acoustic import range_cues as rc
+from agents.acoustic.localization import geometric as geo
+from agents.acoustic.localization import mcsp
+from agents.acoustic.localization import range_cues as rc
 
 FS = 16000.0
 C = 343.0

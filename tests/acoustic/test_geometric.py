@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from agents.acoustic import covariance as cov
+from agents.acoustic.localization import covariance as cov
 from agents.acoustic.array import circular_positions
-from agents.acoustic.geometric import solve_polar, tdoa_eq6_samples, tdoa_polar_s, tdoa_xy_s
-from agents.acoustic.selection import pair_indices, select_facing_bearing
+from agents.acoustic.localization.geometric import solve_polar, tdoa_eq6_samples, tdoa_polar_s, tdoa_xy_s
+from agents.acoustic.localization.selection import pair_indices, select_facing_bearing
 
 C = 343.0
 

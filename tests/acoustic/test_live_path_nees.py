@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from agents.acoustic.localize import Localizer, LocalizerConfig
-from agents.acoustic.timing import window_time
+from agents.acoustic.localization.localize import Localizer, LocalizerConfig
+from agents.acoustic.localization.timing import window_time
 
 SEEDS = (0, 1, 2)
 
@@ -21,7 +21,7 @@ SEEDS = (0, 1, 2)
 @pytest.fixture(scope="module")
 def live_runs(tmp_path_factory, scenario_rir_cache):
     """{seed: (fixes, world, source)} for one_intruder, scenario time 0 at t0."""
-    from agents.acoustic.sources import SimAudioSource
+    from agents.sim.audio_source import SimAudioSource
     from agents.sim.source import SimSourceConfig
     from agents.sim.world import World
 

@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import chi2
 
 from agents.acoustic.array import ArrayConfig, mic_positions_site, site_to_sensor
-from agents.acoustic.localize import Localizer, LocalizerConfig
+from agents.acoustic.localization.localize import Localizer, LocalizerConfig
 from agents.sim.acoustics import BlockRenderer, Emission, RoomAcoustics, spl_to_pa
 
 FS = 16000

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agents.acoustic.mcsp import MCSPParams, choose_frames, mcsp_delays
+from agents.acoustic.localization.mcsp import MCSPParams, choose_frames, mcsp_delays
 
 
 def _delayed_pair(delay_samples: float, n: int, seed: int) -> np.ndarray:
@@ -63,7 +63,7 @@ def test_frame_strategies():
 
 def test_irfft_gcc_equals_direct_evaluation_of_eq4():
     """The zero-padded inverse FFT used for the GCC equals Eq. 4 evaluated directly at each lag."""
-    from agents.acoustic.mcsp import gcc_at_lags, mcsp_gcc, mcsp_weight, spectra
+    from agents.acoustic.localization.mcsp import gcc_at_lags, mcsp_gcc, mcsp_weight, spectra
 
     rng = np.random.default_rng(9)
     frames = rng.standard_normal((2, 4, 512))

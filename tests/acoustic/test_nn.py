@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from agents.acoustic.array import ArrayConfig, circular_positions, mic_positions_site
-from agents.acoustic.geometric import tdoa_xy_s
-from agents.acoustic.mcsp import MCSPParams, mcsp_delays
-from agents.acoustic.nn import NNModel, fit_model, forward, init_weights, jacobian, load_model
-from agents.acoustic.selection import pair_indices
-from agents.acoustic.training import shift_to_virtual
+from agents.acoustic.localization.geometric import tdoa_xy_s
+from agents.acoustic.localization.mcsp import MCSPParams, mcsp_delays
+from agents.acoustic.localization.nn import NNModel, fit_model, forward, init_weights, jacobian, load_model
+from agents.acoustic.localization.selection import pair_indices
+from agents.acoustic.localization.training import shift_to_virtual
 
 FS = 16000.0
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from agents.acoustic import range_cues as rc
+from agents.acoustic.localization import range_cues as rc
 from agents.acoustic.array import ArrayConfig, mic_positions_sensor, mic_positions_site
-from agents.acoustic.localize import Localizer, LocalizerConfig, sound_class
+from agents.acoustic.localization.localize import Localizer, LocalizerConfig, sound_class
 from agents.sim.acoustics import BlockRenderer, Emission, RoomAcoustics, footstep_signal, spl_to_pa
 
 FS = 16000

@@ -23,7 +23,9 @@ import yaml
 
 from agents.acoustic.array import ArrayConfig
 from agents.acoustic.realtime import Hearing, LoadMonitor, Shedding, reduced_localizer
-from agents.acoustic.sources import FileAudioSource, SimAudioSource, blocks_to_skip
+from agents.acoustic.interface import blocks_to_skip
+from agents.acoustic.sources import FileAudioSource
+from agents.sim.audio_source import SimAudioSource
 from agents.sim.source import SimSourceConfig
 from common import codec
 from common.messages import AgentStatus, Measurement, ScenarioStart
@@ -190,7 +192,7 @@ def test_shedding_pauses_beams_first_then_reduces_localization_and_says_so():
 
 
 def test_reduced_localizer_and_hearing():
-    from agents.acoustic.localize import LocalizerConfig
+    from agents.acoustic.localization.localize import LocalizerConfig
 
     r = reduced_localizer(LocalizerConfig(echo_height_search_sigmas=2.5))
     assert r.pair_config == 1 and r.echo_height_search_sigmas == 0.0

@@ -6,7 +6,7 @@ from pydantic import ValidationError
 
 from agents.acoustic.array import (ArrayConfig, load_array_yaml, mic_positions_site, mic_positions_sensor,
                                    save_array_yaml, site_to_sensor)
-from agents.acoustic.selection import PAIR_CONFIGS, pair_indices, select_facing_energy
+from agents.acoustic.localization.selection import PAIR_CONFIGS, pair_indices, select_facing_energy
 
 
 def test_default_array_is_paper_geometry():

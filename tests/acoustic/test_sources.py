@@ -5,7 +5,8 @@ import pytest
 import soundfile as sf
 
 from agents.acoustic.array import ArrayConfig
-from agents.acoustic.sources import DeviceAudioSource, FileAudioSource, SourceError
+from agents.acoustic.interface import SourceError
+from agents.acoustic.sources import DeviceAudioSource, FileAudioSource
 
 
 def _wav(path, ch, fs, n=2048):

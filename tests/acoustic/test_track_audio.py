@@ -12,8 +12,8 @@ import pytest
 
 from agents.acoustic.array import ArrayConfig, mic_positions_site
 from agents.acoustic.speaker import UNKNOWN
-from agents.acoustic.speaker_db import SpeakerDB
-from agents.acoustic.track_audio import TrackAudio, TrackAudioConfig, gate_distance
+from agents.acoustic.speaker.database import SpeakerDB
+from agents.acoustic.beamforming.track_audio import TrackAudio, TrackAudioConfig, gate_distance
 from common.messages import AudioChunk, Detection, Measurement, Pose2D, Track
 from tests.speaker import _scenes as S
 from tests.speaker.conftest import ENROLLED, FS, enrolled_db  # noqa: F401  (session fixture)
@@ -236,7 +236,7 @@ def test_fusion_keeps_the_label_of_labelled_bearings():
 def test_missing_speaker_db_is_a_clear_config_error(tmp_path):
     from types import SimpleNamespace
 
-    from agents.acoustic.track_audio import open_track_audio
+    from agents.acoustic.beamforming.track_audio import open_track_audio
 
     cfg = SimpleNamespace(agent_id="arr", beamform=True, speaker_db=str(tmp_path / "nope"), track_audio=None)
     with pytest.raises(ValueError, match="speaker_db: .*no speaker database"):

@@ -14,7 +14,7 @@ from scipy.stats import chi2
 
 @pytest.fixture(scope="module")
 def fused(tmp_path_factory, scenario_rir_cache):
-    from agents.acoustic.simrun import two_array_fusion
+    from agents.sim.acoustic_tools import two_array_fusion
 
     out = tmp_path_factory.mktemp("two_arrays")
     yield two_array_fusion("two_arrays", 0, out), out
@@ -22,8 +22,8 @@ def fused(tmp_path_factory, scenario_rir_cache):
 
 @pytest.fixture(scope="module")
 def bearings(tmp_path_factory, scenario_rir_cache):
-    from agents.acoustic.localize import LocalizerConfig
-    from agents.acoustic.simrun import two_array_fusion
+    from agents.acoustic.localization.localize import LocalizerConfig
+    from agents.sim.acoustic_tools import two_array_fusion
 
     out = tmp_path_factory.mktemp("two_arrays_bearings")
     yield two_array_fusion("two_arrays", 0, out, cfg=LocalizerConfig()), out

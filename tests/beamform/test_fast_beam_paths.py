@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.acoustic.mvdr import (StreamingBeamformer, apply_weights, das_weights, mvdr_weights,
+from agents.acoustic.beamforming.mvdr import (StreamingBeamformer, apply_weights, das_weights, mvdr_weights,
                                   steering_vector, stft_freqs_hz)
 
 FS = 16000.0
@@ -144,7 +144,7 @@ def test_noise_refresh_period_keeps_the_output_noise_power():
 
 
 def test_cholesky_weights_equal_the_solve():
-    from agents.acoustic.mvdr import loaded_cholesky, mvdr_weights_chol
+    from agents.acoustic.beamforming.mvdr import loaded_cholesky, mvdr_weights_chol
 
     rng = np.random.default_rng(4)
     F, M, K = 65, 8, 12

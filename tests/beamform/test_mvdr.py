@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.signal import butter, sosfiltfilt
 
-from agents.acoustic import mvdr as B
+from agents.acoustic.beamforming import mvdr as B
 from tests.speaker import _scenes as S
 
 FS = 16000

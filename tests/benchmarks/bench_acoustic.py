@@ -40,8 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import numpy as np  # noqa: E402
 
 from agents.acoustic.array import ArrayConfig, mic_angles_rad, mic_positions_sensor, mic_positions_site, site_to_sensor  # noqa: E402
-from agents.acoustic.localize import Localizer, LocalizerConfig  # noqa: E402
-from agents.acoustic.selection import select_facing_bearing  # noqa: E402
+from agents.acoustic.localization.localize import Localizer, LocalizerConfig  # noqa: E402
+from agents.acoustic.localization.selection import select_facing_bearing  # noqa: E402
 from agents.sim.acoustics import (BlockRenderer, DiffuseNoise, Emission, RoomAcoustics, footstep_signal,  # noqa: E402
                                   speech_signal, spl_to_pa)
 
@@ -189,7 +189,7 @@ def render_speed(scenarios, seconds: float):
 def fusion_table(seeds: list[int], bearing_iterations: int | None = None, motion: str = "cv") -> int:
     import tempfile
 
-    from agents.acoustic.simrun import two_array_fusion
+    from agents.sim.acoustic_tools import two_array_fusion
     from fusion_server.tracker_config import TrackerConfig
 
     kw = {"motion": motion}
@@ -251,7 +251,7 @@ def main(argv=None) -> int:
                                source_height_m=1.6, impulsive_height_m=0.1)
     nn_model = None
     if args.nn:
-        from agents.acoustic.nn import load_model
+        from agents.acoustic.localization.nn import load_model
 
         nn_model = load_model(args.nn, ARRAY)
     rows = []

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np
 
-from agents.acoustic import mvdr as B
+from agents.acoustic.beamforming import mvdr as B
 from tests.speaker import _scenes as S
 
 FS = S.FS_HZ

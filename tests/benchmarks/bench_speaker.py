@@ -63,10 +63,10 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np
 
-from agents.acoustic import mvdr as B
+from agents.acoustic.beamforming import mvdr as B
 from agents.acoustic import speaker as spk
-from agents.acoustic.speaker_db import SpeakerDB
-from agents.acoustic.speaker_features import FeatureConfig
+from agents.acoustic.speaker.database import SpeakerDB
+from agents.acoustic.speaker.features import FeatureConfig
 from tests.speaker import _scenes as S
 
 FS = S.FS_HZ

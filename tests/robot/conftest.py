@@ -23,7 +23,7 @@ AUTHORIZED = ["alice"]
 def speaker_db_dir() -> Path:
     """Directory of a speaker DB with alice, bob and carl enrolled (5 utterances each; built once per speaker-code version)."""
     from agents.acoustic.speaker import ModelConfig
-    from agents.acoustic.speaker_db import SpeakerDB, SpeakerDBError
+    from agents.acoustic.speaker.database import SpeakerDB, SpeakerDBError
     from agents.robot.voice import have_espeak, synthesize
     if not have_espeak():
         pytest.fail("espeak-ng is not installed (Debian package espeak-ng)")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.acoustic.array import ArrayConfig, mic_positions_site
-from agents.acoustic.geometric import tdoa_eq6_samples
+from agents.acoustic.localization.geometric import tdoa_eq6_samples
 from agents.sim.acoustics import (BlockRenderer, DiffuseNoise, Emission, RoomAcoustics, spl_to_pa)
 
 FS = 16000

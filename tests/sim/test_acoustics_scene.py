@@ -55,7 +55,7 @@ def test_render_audio_then_locate(scenario_file, tmp_path):
 
 
 def test_sim_source_blocks_deterministic(scenario_file):
-    from agents.acoustic.sources import SimAudioSource
+    from agents.sim.audio_source import SimAudioSource
     from agents.sim.source import SimSourceConfig
 
     import time

@@ -24,7 +24,7 @@ def held_out(voice, text_id):
 def enrolled_db(tmp_path_factory):
     if not S.have_espeak():
         pytest.fail("espeak-ng is not installed (Debian package espeak-ng): needed to synthesise test voices")
-    from agents.acoustic.speaker_db import SpeakerDB
+    from agents.acoustic.speaker.database import SpeakerDB
     root = tmp_path_factory.mktemp("speakers") / "db"
     db = SpeakerDB(root)
     # one background training and calibration for the three (same database as enrolling one by one)

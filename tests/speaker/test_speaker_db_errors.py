@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.acoustic.speaker_db import SpeakerDB, SpeakerDBError
+from agents.acoustic.speaker.database import SpeakerDB, SpeakerDBError
 from tests.speaker.conftest import ENROLLED, FS, held_out
 
 

@@ -4,7 +4,7 @@ number of workers, and progress is reported up to the number of models trained."
 import numpy as np
 
 from agents.acoustic import speaker as spk
-from agents.acoustic.speaker_db import SpeakerDB
+from agents.acoustic.speaker.database import SpeakerDB
 from tests.speaker import _scenes as S
 from tests.speaker.conftest import ENROLLED, enrollment_signals
 

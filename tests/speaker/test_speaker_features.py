@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.fft import dct
 
-from agents.acoustic import speaker_features as SF
+from agents.acoustic.speaker import features as SF
 
 FS = 16000
 

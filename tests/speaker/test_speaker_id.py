@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from agents.acoustic import speaker as spk
-from agents.acoustic.speaker_db import SpeakerDB
+from agents.acoustic.speaker.database import SpeakerDB
 from tests.speaker import _scenes as S
 from tests.speaker.conftest import ENROLLED, FS, held_out
 

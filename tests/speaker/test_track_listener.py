@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from agents.acoustic import mvdr as B
+from agents.acoustic.beamforming import mvdr as B
 from agents.acoustic.speaker import TrackListener
-from agents.acoustic.speaker_db import SpeakerDB
+from agents.acoustic.speaker.database import SpeakerDB
 from tests.speaker import _scenes as S
 from tests.speaker.conftest import ENROLLED, FS
 

@@ -173,7 +173,7 @@ def snr_estimate_db(x: np.ndarray, fs_hz: int, frame_s: float = 0.02, low_pct: f
     Not the true SNR: it reads about 33 dB on the benchmark's enrollment acquisitions (MVDR output of
     20 dB per-mic recordings) and 23 / 14 / 9 / 5 dB once white noise is added at 20 / 10 / 5 / 0 dB of
     their speech level. It ranks utterances by noise: the speaker threshold depends on it
-    (agents/acoustic/speaker.py :func:`threshold_at`), estimated the same way at enrollment and at
+    (agents/acoustic/speaker/decision.py :func:`threshold_at`), estimated the same way at enrollment and at
     identification. NaN for audio shorter than two frames.
     """
     x = np.asarray(x, dtype=float)

@@ -19,7 +19,7 @@ function, llr the open-set score in nats/frame of :mod:`agents.acoustic.speaker`
 ``identify_score`` (0.8) is then reached at a margin of ``score_scale_npf * ln 4`` from the threshold.
 
 Target activity: the noise covariance of the MVDR (002 Eq. 7) is learnt from blocks in which the
-activity detector of the agent (:class:`agents.acoustic.activity.NoiseFloor`, same settings as the
+activity detector of the agent (:class:`agents.acoustic.localization.activity.NoiseFloor`, same settings as the
 localizer) finds no open segment in any frame (a conservative rule: any sound above the floor keeps
 the block out of the noise estimate). Until noise frames exist the beam is delay-and-sum.
 """
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.acoustic.activity import NoiseFloor, frame_energy_db
+from agents.acoustic.localization.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.array import ArrayConfig, mic_positions_site
 from agents.acoustic.settings import TrackAudioConfig  # noqa: F401  (re-exported)
 from agents.acoustic.speaker import UNKNOWN, Identification, TrackListener
@@ -318,7 +318,7 @@ def open_track_audio(cfg, array: ArrayConfig) -> TrackAudio | None:
         return None
     identify = None
     if getattr(cfg, "speaker_db", None):
-        from agents.acoustic.speaker_db import SpeakerDB, SpeakerDBError
+        from agents.acoustic.speaker.database import SpeakerDB, SpeakerDBError
 
         try:
             identify = SpeakerDB(cfg.speaker_db).load().identify

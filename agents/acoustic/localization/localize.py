@@ -17,7 +17,7 @@ Why all pairs by default: in reverberant simulations the 8 disjoint pairs of Tab
 ``Localizer`` is the thin stateful wrapper (noise floor, frame remainder, pending window, last
 bearing); ``localize_frames`` is the pure per-localization function. The Localizer stamps each fix
 with the time its averaged bearing belongs to and adds the source's bearing motion over the window
-to R (agents/acoustic/timing.py); blocks after a gap in capture time restart the framing.
+to R (agents/acoustic/localization/timing.py); blocks after a gap in capture time restart the framing.
 """
 
 from __future__ import annotations
@@ -28,17 +28,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.acoustic import covariance as cov
-from agents.acoustic import range_cues as rc
-from agents.acoustic.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_sensor, rotation, sensor_to_site,
                                    site_to_sensor)
-from agents.acoustic.geometric import jacobian_polar, solve_polar, tdoa_polar_s
-from agents.acoustic.mcsp import MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra, steering_matrix
-from agents.acoustic.selection import pair_indices, select_facing_bearing, select_facing_energy
+from agents.acoustic.localization import covariance as cov
+from agents.acoustic.localization import range_cues as rc
+from agents.acoustic.localization.activity import NoiseFloor, frame_energy_db
+from agents.acoustic.localization.geometric import jacobian_polar, solve_polar, tdoa_polar_s
+from agents.acoustic.localization.mcsp import (MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra,
+                                               steering_matrix)
+from agents.acoustic.localization.selection import pair_indices, select_facing_bearing, select_facing_energy
+from agents.acoustic.localization.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var,
+                                                 range_rate, window_time)
 from agents.acoustic.settings import LocalizerConfig  # noqa: F401  (re-exported)
-from agents.acoustic.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var, range_rate,
-                                    window_time)
 
 
 @dataclass
@@ -318,7 +319,7 @@ class Localizer:
         if self.cfg.method == "nn" and nn_model is None:
             if not self.cfg.nn_model:
                 raise ValueError("nn_model: method 'nn' needs a model file (dps acoustic train)")
-            from agents.acoustic.nn import load_model
+            from agents.acoustic.localization.nn import load_model
 
             nn_model = load_model(self.cfg.nn_model, array)
         self.nn_model = nn_model

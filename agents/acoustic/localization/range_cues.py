@@ -105,7 +105,7 @@ def echo_score_images(cc: np.ndarray, lags: np.ndarray, pairs: np.ndarray, mics_
                       nearest: bool = False) -> np.ndarray:
     """Eq. (2) per image: (K, R), the mean over pairs and the two cross terms of image k's lags.
 
-    cc: (P, L) normalised pair GCCs (agents/acoustic/mcsp.py ``mcsp_gcc``) on lags (L,) samples,
+    cc: (P, L) normalised pair GCCs (agents/acoustic/localization/mcsp.py ``mcsp_gcc``) on lags (L,) samples,
     covering the echo lags; pairs: (P, 2) mic indices; mics_m: (M, 2) sensor frame; theta_rad:
     the source bearing (sensor frame); r_grid_m: (R,) horizontal ranges; dz0_m: source height
     minus array height; dzk_m: (K,) image heights relative to the array (``image_dz_m``);

@@ -7,7 +7,7 @@ Layout of ``DIR`` (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers`
     models/<name>.npz       GMM-HMM parameters (startprob, transmat, weights, means, covars)
     models/_background.npz  background model (two or more speakers)
     folds/<name>.npz        the speaker's cross-validation fold models (f<k>_<array>): identification
-                            averages the scores of the fold systems (agents/acoustic/speaker.py)
+                            averages the scores of the fold systems (agents/acoustic/speaker/decision.py)
     folds/_background.npz   the background of each fold (two or more speakers)
     features/<name>.npz     enrollment features (u<i>_c<j>: utterance i, copy j) and the SNR estimate of
                             each copy (snr_db, (utterances, copies)), for recalibration
@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.acoustic import speaker as spk
-from agents.acoustic.speaker_features import FeatureConfig, features, snr_estimate_db
+from agents.acoustic.speaker import decision
+from agents.acoustic.speaker import models as speaker_models
+from agents.acoustic.speaker.features import FeatureConfig, features, snr_estimate_db
 
 DB_FORMAT = "dps-speaker-db"
 DB_VERSION = 6   # 2: cross-validated calibration over half-acquisitions; 3: stored fold models
@@ -111,9 +112,9 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _train_speaker_models(utt_sets: list[list[spk.Utterance]], cfg: spk.ModelConfig, workers: int | None,
-                          progress=None) -> list:
-    """``[spk.speaker_model(u, cfg) for u in utt_sets]``, in a pool of ``workers`` processes (spawned:
+def _train_speaker_models(utt_sets: list[list[speaker_models.Utterance]], cfg: speaker_models.ModelConfig,
+                          workers: int | None, progress=None) -> list:
+    """``[speaker_models.speaker_model(u, cfg) for u in utt_sets]``, in a pool of ``workers`` processes (spawned:
     the training is deterministic, so the models do not depend on the number of workers)."""
     total = len(utt_sets)
     if total == 0:
@@ -127,7 +128,7 @@ def _train_speaker_models(utt_sets: list[list[spk.Utterance]], cfg: spk.ModelCon
     if n == 1:
         out = []
         for u in utt_sets:
-            out.append(spk.speaker_model(u, cfg))
+            out.append(speaker_models.speaker_model(u, cfg))
             report(len(out))
         return out
     import multiprocessing
@@ -140,17 +141,17 @@ def _train_speaker_models(utt_sets: list[list[spk.Utterance]], cfg: spk.ModelCon
     return out
 
 
-def _speaker_model_arrays(utts: list[spk.Utterance], cfg: spk.ModelConfig) -> dict:
+def _speaker_model_arrays(utts: list[speaker_models.Utterance], cfg: speaker_models.ModelConfig) -> dict:
     """Worker of :func:`_train_speaker_models`: the model's parameter arrays (the model class is local to
-    agents.acoustic.speaker and does not pickle)."""
-    m = spk.speaker_model(utts, cfg)
+    agents.acoustic.speaker.models and does not pickle)."""
+    m = speaker_models.speaker_model(utts, cfg)
     return {a: getattr(m, a + "_") for a in _HMM_ARRAYS}
 
 
 class SpeakerDB:
     """A speaker database directory. State: metadata, models and features loaded from ``root``."""
 
-    def __init__(self, root: str | Path | None = None, model_cfg: spk.ModelConfig | None = None,
+    def __init__(self, root: str | Path | None = None, model_cfg: speaker_models.ModelConfig | None = None,
                  feature_cfg: FeatureConfig | None = None, workers: int | None = None, progress=None):
         """root: the directory; model_cfg / feature_cfg: settings of a NEW database (an existing
         database keeps the settings stored in its meta.json); workers: processes that train the speaker
@@ -159,14 +160,14 @@ class SpeakerDB:
         self.root = Path(root) if root is not None else default_db_dir()
         self.workers = workers
         self.progress = progress
-        self._new_model_cfg = model_cfg or spk.ModelConfig()
+        self._new_model_cfg = model_cfg or speaker_models.ModelConfig()
         self._new_feature_cfg = feature_cfg or FeatureConfig()
         self.meta: dict = {}
         self.models: dict = {}
         self.folds: dict = {}          # name -> fold models
         self.background = None
         self.fold_backgrounds: list = []
-        self.systems: list = []        # spk.fold_systems: what identification scores with
+        self.systems: list = []        # decision.fold_systems: what identification scores with
 
     # ----------------------------------------------------------------------------- load / save
     @property
@@ -196,7 +197,7 @@ class SpeakerDB:
                                  f"database (other model and calibration settings)")
         try:
             FeatureConfig.model_validate(meta.get("features"))
-            spk.ModelConfig.model_validate(meta.get("model"))
+            speaker_models.ModelConfig.model_validate(meta.get("model"))
         except Exception as e:  # noqa: BLE001
             raise SpeakerDBError(f"{self.meta_path}: invalid settings ({_pydantic_msg(e)})") from None
         if not isinstance(meta.get("speakers"), dict):
@@ -213,7 +214,7 @@ class SpeakerDB:
         F = max((len(f) for f in self.folds.values()), default=0)
         self.fold_backgrounds = (_load_folds(self.root / "folds" / f"{BACKGROUND}.npz", F)
                                  if len(self.models) >= 2 else [None] * F)
-        self.systems = spk.fold_systems(self.models, self.folds, self.fold_backgrounds)
+        self.systems = decision.fold_systems(self.models, self.folds, self.fold_backgrounds)
         return self
 
     def _new_meta(self) -> dict:
@@ -226,8 +227,8 @@ class SpeakerDB:
         return FeatureConfig.model_validate(self.meta["features"])
 
     @property
-    def model_cfg(self) -> spk.ModelConfig:
-        return spk.ModelConfig.model_validate(self.meta["model"])
+    def model_cfg(self) -> speaker_models.ModelConfig:
+        return speaker_models.ModelConfig.model_validate(self.meta["model"])
 
     @property
     def threshold(self) -> float:
@@ -235,12 +236,12 @@ class SpeakerDB:
         return float(self.meta["threshold"])
 
     def threshold_at(self, snr_db: float | None) -> float:
-        return spk.threshold_at({**self.meta.get("calibration", {}), "threshold": self.threshold}, snr_db)
+        return decision.threshold_at({**self.meta.get("calibration", {}), "threshold": self.threshold}, snr_db)
 
     def names(self) -> list[str]:
         return sorted(self.meta.get("speakers", {}))
 
-    def _load_features(self, name: str) -> list[spk.Utterance]:
+    def _load_features(self, name: str) -> list[speaker_models.Utterance]:
         path = self.root / "features" / f"{name}.npz"
         try:
             with np.load(path, allow_pickle=False) as z:
@@ -257,7 +258,7 @@ class SpeakerDB:
             raise SpeakerDBError(f"{path}: unreadable features ({type(e).__name__}: {e})") from None
         if snr is not None and snr.shape != (len(utts), len(utts[min(utts)]) if utts else 0):
             raise SpeakerDBError(f"{path}: field 'snr_db' has shape {snr.shape}, expected (utterances, copies)")
-        return [spk.Utterance(utts[i], [] if snr is None else [float(v) for v in snr[k]])
+        return [speaker_models.Utterance(utts[i], [] if snr is None else [float(v) for v in snr[k]])
                 for k, i in enumerate(sorted(utts))]
 
     def _load_folds(self, name: str) -> list:
@@ -266,15 +267,15 @@ class SpeakerDB:
             raise SpeakerDBError(f"{self.meta_path}: field 'speakers.{name}.n_folds' missing or invalid")
         return _load_folds(self.root / "folds" / f"{name}.npz", n)
 
-    def _write(self, new_feats: dict[str, list[spk.Utterance]], removed: list[str]) -> None:
+    def _write(self, new_feats: dict[str, list[speaker_models.Utterance]], removed: list[str]) -> None:
         """Retrain the background, recalibrate and write everything (atomically per file)."""
         names = sorted(self.meta["speakers"])
         cfg = self.model_cfg
         all_feats = {n: new_feats.get(n) or self._load_features(n) for n in names}
-        # each new speaker: its full model and its n_utt fold models (spk.fold_models), all in one pool
+        # each new speaker: its full model and its n_utt fold models (decision.fold_models), all in one pool
         jobs = [(n, f) for n, utts in new_feats.items() for f in range(-1, len(utts))]
         trained = _train_speaker_models(
-            [new_feats[n] if f < 0 else spk.fold_split(new_feats[n], f)[0] for n, f in jobs], cfg,
+            [new_feats[n] if f < 0 else decision.fold_split(new_feats[n], f)[0] for n, f in jobs], cfg,
             self.workers, self.progress)
         for n in new_feats:
             mine = [m for (k, f), m in zip(jobs, trained) if k == n]
@@ -286,13 +287,13 @@ class SpeakerDB:
         self.background, self.fold_backgrounds = None, []
         if names:
             folds = {n: self.folds.get(n) or self._load_folds(n) for n in names}
-            c = spk.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names}, self.progress)
+            c = decision.calibrate(all_feats, folds, cfg, {n: self.models[n] for n in names}, self.progress)
             self.background, self.fold_backgrounds = c.background, c.fold_backgrounds
             g, i = c.genuine, c.impostor
             self.meta["threshold"] = c.threshold
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 4) for v in g], "impostor": [round(float(v), 4) for v in i],
-                "eer": spk.eer(g, i)[0] if g.size and i.size else None,
+                "eer": decision.eer(g, i)[0] if g.size and i.size else None,
                 "score": "llr_vs_background" if len(names) >= 2 else "frame_loglik",
                 "trials": [[f, n, k] for f, n, k in c.trials],     # fold, speaker, copy of each trial
                 "copy_snr_db": [round(v, 2) for v in c.copy_snr_db],
@@ -314,7 +315,7 @@ class SpeakerDB:
             }
         else:
             self.meta["threshold"], self.meta["calibration"] = float("-inf"), {}
-        self.systems = spk.fold_systems(self.models, self.folds, self.fold_backgrounds)
+        self.systems = decision.fold_systems(self.models, self.folds, self.fold_backgrounds)
         (self.root / "models").mkdir(parents=True, exist_ok=True)
         (self.root / "features").mkdir(parents=True, exist_ok=True)
         (self.root / "folds").mkdir(parents=True, exist_ok=True)
@@ -349,7 +350,7 @@ class SpeakerDB:
         calibration (enrolling them one by one gives the same database, slower); returns
         ``{name: metadata}``. Nothing is written if any input is invalid."""
         for name in speakers:
-            if not NAME_RE.match(name or "") or name == spk.UNKNOWN or name.startswith("_"):
+            if not NAME_RE.match(name or "") or name == decision.UNKNOWN or name.startswith("_"):
                 raise ValueError(f"speaker name {name!r} invalid: use letters, digits, '_', '-', '.' "
                                  f"(not 'unknown', not starting with '_')")
         self.root.mkdir(parents=True, exist_ok=True)
@@ -364,7 +365,7 @@ class SpeakerDB:
             for k, (x, fs) in enumerate(signals):
                 src = sources[k] if sources else f"#{k}"
                 try:
-                    utts += spk.enrollment_features([(x, fs)], self.feature_cfg, cfg, f"{name}/{k}")
+                    utts += speaker_models.enrollment_features([(x, fs)], self.feature_cfg, cfg, f"{name}/{k}")
                 except ValueError as e:
                     raise ValueError(f"enrollment utterance {src}: {e}") from None
             new[name] = utts
@@ -394,7 +395,7 @@ class SpeakerDB:
             (self.root / "models" / f"{BACKGROUND}.npz").unlink(missing_ok=True)
             (self.root / "folds" / f"{BACKGROUND}.npz").unlink(missing_ok=True)
 
-    def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> spk.Identification:
+    def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> decision.Identification:
         """Identify a mono utterance; ``name`` is ``unknown`` below the calibrated threshold at the
         utterance's SNR estimate (:meth:`threshold_at`), or below ``threshold`` if given."""
         if not self.models:
@@ -402,7 +403,7 @@ class SpeakerDB:
         X = features(x, fs_hz, self.feature_cfg)
         snr = snr_estimate_db(x, fs_hz)
         thr = self.threshold_at(snr) if threshold is None else float(threshold)
-        return spk.identify_features(self.systems, thr, X, self.model_cfg.trim_fraction, snr,
+        return decision.identify_features(self.systems, thr, X, self.model_cfg.trim_fraction, snr,
                                      ranking_models=(self.models, self.background))
 
     def destroy(self) -> None:

@@ -1,19 +1,79 @@
-"""The acoustic agent's processing path on a simulated scenario, offline and unpaced.
+"""The simulator's acoustic tools: the acoustic agent's processing on simulated scenarios, offline.
 
-``sim_measurements`` renders one array of a scenario with the same ``SimAudioSource`` the live
-agent uses (``source: {type: sim}``), runs the same ``Localizer`` and turns fixes into the same
-Measurements (``fix_to_measurement``); only the bus, the pacing and the NTP correction are left
-out, so recorded-measurement tests (NEES, fusion replay) exercise the live code path
-deterministically and faster than real time::
+- :func:`make_dataset`: training data of the localization network, rendered in a (simulated) room at a grid
+  of emitter positions (002 Fig. 9); the agent's training code (agents/acoustic/offline.py) turns each
+  rendering into samples and fits the network (``dps acoustic train``, agents/sim/acoustic_cli.py);
+- :func:`sim_measurements`: one array of a scenario rendered with the same ``SimAudioSource`` the live
+  agent uses (``source: {type: sim}``, agents/sim/audio_source.py), through the same ``Localizer`` into the
+  same Measurements (``agents.acoustic.offline.localize_source``); only the bus, the pacing and the NTP
+  correction are left out, so recorded-measurement tests (NEES, fusion replay) exercise the live code path
+  deterministically and faster than real time::
 
-    ms = sim_measurements("two_arrays", "array1", seed=0, t0_unix=1.8e9)
+      ms = sim_measurements("two_arrays", "array1", seed=0, t0_unix=1.8e9)
+
+- :func:`two_array_fusion`: several arrays' measurements through the fusion replay, scored against the
+  scenario's ground truth (:func:`fused_track_error`, and a filterless baseline
+  :func:`pair_triangulation_error`).
 """
 
 from __future__ import annotations
 
+import sys
 import time
 
-from agents.acoustic.localize import Localizer, LocalizerConfig
+import numpy as np
+
+from agents.acoustic.array import ArrayConfig, mic_positions_site
+from agents.acoustic.offline import (LocalizerConfig, grid_points, localize_source, recording_samples,
+                                     virtual_offsets)
+
+
+def make_dataset(array: ArrayConfig, dims_m, rt60_s: float, spacing_m: float = 0.5,
+                 range_min_m: float = 1.0, range_max_m: float = 5.0, n_virtual: int = 4,
+                 virtual_step_m: float | None = None, signal_s: float = 1.0, snr_db: float = 20.0,
+                 source_height_m: float = 1.6, loc_cfg: LocalizerConfig | None = None,
+                 pair_config: int = 5, seed: int = 0, quiet: bool = False, origin_xy=(0.0, 0.0),
+                 signal: str = "speech") -> tuple[np.ndarray, np.ndarray, dict]:
+    """Render the grid in the shoebox ``dims_m`` (m, RT60 ``rt60_s`` s; origin ``origin_xy`` in the site
+    frame) and extract (features (N, 8) s, xy_arc (N, 2) m, metadata) with
+    ``agents.acoustic.offline.recording_samples``."""
+    from agents.sim.acoustics import BlockRenderer, Emission, RoomAcoustics, speech_signal, spl_to_pa
+
+    rng = np.random.default_rng(seed)
+    fs = array.sample_rate_hz
+    o = np.asarray(origin_xy, dtype=float)
+    mics = np.c_[mic_positions_site(array) - o, np.full(array.n_mics, array.height_m)]
+    room = RoomAcoustics(tuple(dims_m), rt60_s, mics, fs, quiet=True) if rt60_s > 0 else None
+    cfg = loc_cfg or LocalizerConfig(source_height_m=source_height_m)
+    n_sig = int(signal_s * fs)
+    if signal == "speech":
+        base = speech_signal("Vieni qui. Vai al sito A. Prendi l'oggetto B.", "it", fs, spl_to_pa(65.0))
+    pts = grid_points(dims_m, array, spacing_m, range_min_m, range_max_m, origin_xy=o)
+    step = virtual_step_m if virtual_step_m is not None else spacing_m / 2.0
+    offsets = virtual_offsets(step, n_virtual)
+    feats, targets = [], []
+    for k, p in enumerate(pts):
+        if signal == "speech":
+            start = int(rng.integers(0, max(1, len(base) - n_sig)))
+            sig = base[start : start + n_sig].copy()
+        else:
+            sig = (rng.standard_normal(n_sig) * spl_to_pa(65.0)).astype(np.float32)
+        p_room = p - o
+        em = Emission("train", "speech", 0.0, sig, lambda t, q=p_room: q, source_height_m, static=True)
+        r = BlockRenderer(mics, fs, [em], room, noise_spl_db=65.0 - 6.02 - snr_db,
+                          seed=int(rng.integers(2**31)))
+        x = np.concatenate([r.render(1024) for _ in range(-(-n_sig // 1024))], axis=1)
+        f, t = recording_samples(x, array, mics, p, offsets, dims_m, cfg, source_height_m, pair_config, o)
+        feats += f
+        targets += t
+        if not quiet:
+            print(f"\rrendering training grid: {k + 1}/{len(pts)} points, {len(feats)} samples",
+                  end="\n" if k + 1 == len(pts) else "", file=sys.stderr, flush=True)
+    meta = dict(array=array.model_dump(), room=dict(dims_m=list(map(float, dims_m)), rt60_s=rt60_s,
+                origin_xy=o.tolist()), grid=dict(spacing_m=spacing_m, range_min_m=range_min_m,
+                range_max_m=range_max_m, n_points=int(len(pts)), n_virtual=n_virtual,
+                virtual_step_m=step), signal=signal, snr_db=snr_db, source_height_m=source_height_m)
+    return np.asarray(feats), np.asarray(targets), meta
 
 
 def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float = 0.0,
@@ -25,8 +85,7 @@ def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float
     ``agents.sim.acoustics.installer_localizer``, as ``dps sim`` configures its agents). Returns
     measurements in capture order.
     """
-    from agents.acoustic.cli import fix_to_measurement
-    from agents.acoustic.sources import SimAudioSource
+    from agents.sim.audio_source import SimAudioSource
     from agents.sim.source import SimSourceConfig
 
     # a start time in the future: the source renders from scenario time 0; stamps shifted to t0_unix
@@ -38,15 +97,7 @@ def sim_measurements(scenario: str, array_id: str, seed: int = 0, t0_unix: float
         from agents.sim.scenario import load_scenario
 
         cfg = LocalizerConfig(**installer_localizer(load_scenario(scenario)))
-    loc = Localizer(src.array, cfg)
-    fixes = []
-    while True:
-        x, t = src.read_block()
-        if x is None:
-            break
-        fixes += loc.process(x, t - t_start + t0_unix)
-    fixes += loc.finish()
-    return [fix_to_measurement(f, src.array, agent or array_id, k + 1) for k, f in enumerate(fixes)]
+    return localize_source(src, cfg, agent or array_id, t_source0=t_start, t0_unix=t0_unix)
 
 
 def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0,
@@ -60,8 +111,6 @@ def fused_track_error(truth, tracks, max_age_s: float = 1.0, gate_m: float = 2.0
     ((S, 2) m, the arrays), also "band_mean_m", "band_covered", "band_n": the same over the truth
     samples where the person is within ``band_m`` (m) of every sensor (issue 5's 1.5-4 m range).
     """
-    import numpy as np
-
     truth = sorted(truth, key=lambda g: g.t)
     tracks = sorted(tracks, key=lambda t: t.t)
     latest: dict = {}
@@ -109,8 +158,6 @@ def pair_triangulation_error(measurements, world, t0_unix: float = 0.0, max_dt_s
     (<= max_dt_s older, rays crossing at >= min_angle_deg); error against the person nearest the
     intersection at the later time, and its NEES (2 dof) under the covariance propagated from the
     two published bearing variances. Returns {"mean_m", "median_m", "nees": [...], "n"}."""
-    import numpy as np
-
     from fusion_server.triangulation import triangulate, triangulation_cov
 
     last: dict = {}
