@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "agents.acoustic.speaker_cli",
     "agents.vision.cli",
     "agents.robot.cli",
+    "agents.sim.robot_cli",
     "fusion_server.monitor.cli",
 )
 

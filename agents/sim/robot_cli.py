@@ -51,7 +51,7 @@ def _xy(s: str) -> tuple[float, float]:
 
 
 def _plan(args) -> int:
-    from agents.robot.planner import PlannerConfig, build_grid, path_length, plan_path
+    from agents.robot.offline import PlannerConfig, build_grid, path_length, plan_path
     from agents.sim.robot_io import site_from_world
     from agents.sim.world import World
     try:
@@ -75,9 +75,7 @@ def _plan(args) -> int:
 def _sim(args) -> int:
     import numpy as np
 
-    from agents.robot.behaviours import TrackView
-    from agents.robot.drive import DriveConfig
-    from agents.robot.simloop import ClosedLoop
+    from agents.robot.offline import ClosedLoop, DriveConfig, TrackView
     from agents.sim.robot_io import site_from_world
     from agents.sim.world import World
 
