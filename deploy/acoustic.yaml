@@ -20,7 +20,7 @@ localizer:
   frame_strategy: average
   window_s: 0.5
   pair_config: 0                              # 0 = all pairs of the 16 facing microphones; 5 = 002 Table 1 conf. 5
-  # Range from the floor and ceiling echoes (agents/acoustic/range_cues.py). Without it a 30 cm array
+  # Range from the floor and ceiling echoes (agents/acoustic/localization/range_cues.py). Without it a 30 cm array
   # publishes bearings only. Measure the room's floor-to-ceiling height where the array hangs.
   range_cue: echo
   ceiling_height_m: 2.8

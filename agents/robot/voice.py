@@ -10,7 +10,7 @@ Steps of one verification:
 2. the reply is recorded. In the simulator it is the person's scripted voice (``voice:`` of the intruder in the
    scenario, an espeak-ng voice) as heard at the robot's microphone (``heard_at_mic``): spherical spreading
    from ``level_db`` at 1 m to the robot's distance plus the microphone's noise floor;
-3. the speaker models (``agents.acoustic.speaker_db.SpeakerDB``, HMMs with open-set rejection) identify it;
+3. the speaker models (``agents.acoustic.speaker.database.SpeakerDB``, HMMs with open-set rejection) identify it;
 4. the verdict (``verdict``): ``authorized NAME`` (enrolled and on the allow-list), ``unauthorized`` (enrolled,
    not allowed) or ``unknown`` (rejected by the open-set test, or nothing to identify).
 

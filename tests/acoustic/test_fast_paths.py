@@ -1,6 +1,6 @@
 """The localizer's fast paths against their plain reference implementations (same equations).
 
-Speed work replaced some computations by equivalent faster ones (agents/acoustic/mcsp.py,
+Speed work replaced some computations by equivalent faster ones (agents/acoustic/localization/mcsp.py,
 geometric.py, range_cues.py). Each is checked here against the straightforward version on seeded
 random data, with explicit tolerances (float32 arithmetic in the fast paths: ~1e-6 relative).
 """

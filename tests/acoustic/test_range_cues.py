@@ -1,4 +1,4 @@
-"""Echo ranging (agents/acoustic/range_cues.py): image-source geometry against an independent
+"""Echo ranging (agents/acoustic/localization/range_cues.py): image-source geometry against an independent
 computation, range from rendered reverberant scenes against the simulator's truth, and the
 fallback to 'bearing' when the emitter class (so its height) is unknown."""
 

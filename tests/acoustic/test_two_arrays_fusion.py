@@ -1,5 +1,5 @@
 """Two acoustic agents on one site, offline: each array's measurements from the live agent's path
-(sim source -> Localizer -> Measurements, agents/acoustic/simrun.py), merged, replayed through the
+(sim source -> Localizer -> Measurements, agents/sim/acoustic_tools.py), merged, replayed through the
 fusion server, checked against the simulator's ground truth (scenario two_arrays, 4.5 m apart).
 
 `fused`: the agents as `dps sim` configures them (range from the floor / ceiling echoes, so most fixes

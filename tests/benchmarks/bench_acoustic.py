@@ -7,7 +7,7 @@ Rendered scenes (shoebox 8 x 6 x 2.8 m, array at (3.0, 2.5), RT60 0.2/0.4/0.6 s,
 SNR 20/10/5 dB measured on the reverberant source at the microphones, speech and footsteps,
 sources 1.5-4 m away). On the same signals and the same 16 microphones (the half facing the true
 source - an advantage given to the peers) we run:
-  - ours: agents.acoustic.localize (MCSP, all pairs of the 16, geometric LS; default config),
+  - ours: agents.acoustic.localization.localize (MCSP, all pairs of the 16, geometric LS; default config),
   - ours-8: the paper's 8 pairs of Table 1 configuration 5,
   - pyroomacoustics SRP-PHAT and NormMUSIC (pyroomacoustics.doa.algorithms), one estimate per
     0.5 s window overlapping an emission, STFT 512 / hop 256, 150-7500 Hz.
@@ -19,7 +19,7 @@ Also: render time per scenario second for the shipped scenarios (agents/sim/acou
 
 --fusion: two arrays through the fusion server. Scenario two_arrays (arrays 4.5 m apart, one
 walker talking every 7 s and stepping, RT60 0.45 s, SNR 25 dB); each array's measurements from the
-live agent's path (agents/acoustic/simrun.py: sim source -> Localizer -> Measurements), merged
+live agent's path (agents/sim/acoustic_tools.py: sim source -> Localizer -> Measurements), merged
 in time order, replayed through fusion_server.replay (default TrackerConfig), scored against the
 World's truth at 10 Hz: mean position error of the fused track at truth times where a confirmed
 track is within 2 m (coverage shown), the fusion scorer's RMSE and track NEES, and side by side the
@@ -244,7 +244,7 @@ def main(argv=None) -> int:
     rooms = {}
     cfg = LocalizerConfig()
     cfg8 = LocalizerConfig(pair_config=5, rho=0.5)
-    # range from the floor/ceiling echoes (agents/acoustic/range_cues.py): the room's height is
+    # range from the floor/ceiling echoes (agents/acoustic/localization/range_cues.py): the room's height is
     # known, the emitter height comes from the localizer's class (voiced 1.6 m / impulsive 0.1 m),
     # not from the benchmark's truth (talkers at 1.45-1.75 m) - the settings `dps sim` gives its agents
     cfg_echo = LocalizerConfig(range_cue="echo", ceiling_height_m=ROOM[2], impulsive_max_frames=4,

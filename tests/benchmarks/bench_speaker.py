@@ -13,7 +13,7 @@ front-end: mic 0 alone vs the MVDR output steered at the true position. Open set
 (never seen in enrollment) must come out ``unknown``; we report their rejection rate, the false
 rejection of enrolled voices at the database's calibrated threshold (the one at each utterance's SNR
 estimate), and the equal error rate of the top score minus that threshold. The threshold comes from the enrollment data only (cross-validation over acquisitions,
-agents/acoustic/speaker.py), never from these test trials.
+agents/acoustic/speaker/), never from these test trials.
 
 Unenrolled voice set (rule in tests/speaker/_scenes.py): no unenrolled voice uses the espeak-ng
 variant (formant set = synthetic vocal tract) of an enrolled voice; sybil ("en-029+f1", the f1 of

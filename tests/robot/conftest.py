@@ -29,7 +29,7 @@ def speaker_db_dir() -> Path:
         pytest.fail("espeak-ng is not installed (Debian package espeak-ng)")
     # keyed by the enrolment set and the speaker-model code (a changed feature pipeline invalidates the cache)
     acoustic = Path(__file__).resolve().parents[2] / "agents" / "acoustic"
-    code = b"".join(p.read_bytes() for p in sorted(acoustic.glob("speaker*.py")))
+    code = b"".join(p.read_bytes() for p in sorted((acoustic / "speaker").glob("*.py")))
     key = hashlib.sha1(repr((ENROLLED, ENROLL_TEXTS)).encode() + code).hexdigest()[:12]
     root = CACHE_DIR / f"robot_speakers_{key}"
     try:

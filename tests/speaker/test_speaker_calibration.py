@@ -1,4 +1,4 @@
-"""Open-set calibration by cross-validation over acquisitions (agents/acoustic/speaker.py): the
+"""Open-set calibration by cross-validation over acquisitions (agents/acoustic/speaker/): the
 impostor trials of a small database use the other speakers' full models, so those must be given."""
 
 import numpy as np
