@@ -1,7 +1,8 @@
 """The ``dps`` command: one entry point, one subcommand per role.
 
-Each package contributes its subcommands through ``<package>.cli.add_commands(subparsers)``; heavy imports
-happen inside the command functions, so ``dps --help`` stays fast.
+Each package contributes its subcommands through ``<package>.cli.add_commands(subparsers)``, found through the
+``dps.commands`` entry points of the installed package (pyproject.toml), so that this ground-floor module names
+no module above it; heavy imports happen inside the command functions, so ``dps --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -10,21 +11,17 @@ import argparse
 import importlib
 import importlib.util
 import sys
+from importlib.metadata import entry_points
 
-#: Packages whose ``cli.add_commands`` adds subcommands, in --help order.
-COMMAND_MODULES = (
-    "common.router",
-    "agents.sim.demo",
-    "agents.sim.cli",
-    "fusion_server.cli",
-    "agents.acoustic.cli",
-    "agents.sim.acoustic_cli",
-    "agents.acoustic.speaker_cli",
-    "agents.vision.cli",
-    "agents.robot.cli",
-    "agents.sim.robot_cli",
-    "fusion_server.monitor.cli",
-)
+#: Entry-point group of the sub-command modules (pyproject.toml ``[project.entry-points."dps.commands"]``).
+COMMAND_GROUP = "dps.commands"
+
+
+def command_modules() -> list[str]:
+    """The modules whose ``add_commands(subparsers)`` build ``dps``, in the order of their entry-point names
+    (a ``<group>.sim`` module extends the group its ``<group>`` module created)."""
+    eps = sorted(entry_points(group=COMMAND_GROUP), key=lambda ep: ep.name)
+    return [ep.value for ep in eps]
 
 
 def module_exists(name: str) -> bool:
@@ -42,9 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
         "Run 'dps demo' for the whole system simulated on this machine.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        if not module_exists(name):
-            continue  # a part that has not landed yet
+    modules = command_modules()
+    if not modules:
+        parser.epilog = "No sub-commands are registered: install DPS (bash deploy/install.sh) to get them."
+    for name in modules:
         importlib.import_module(name).add_commands(sub)
     return parser
 

@@ -3,7 +3,7 @@ beamformed audio from the bus -> WAV), beamform (a WAV toward a point).
 
 The commands that render simulated rooms, ``train`` (the localization network on a simulated grid) and
 ``prepare`` (the caches of a simulated agent), are the simulator's: agents/sim/acoustic_cli.py adds them to
-this group (it is listed after this module in common/cli.py ``COMMAND_MODULES``)."""
+this group (its entry point "acoustic.sim" sorts after this module's "acoustic", pyproject.toml)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 grid, 002 Fig. 9) and ``prepare`` (the disk caches a simulated acoustic agent starts from).
 
 They render simulated rooms, so they live with the simulator; :func:`add_commands` adds them to the group that
-agents/acoustic/cli.py creates (this module comes after it in common/cli.py ``COMMAND_MODULES``). Heavy imports
+agents/acoustic/cli.py creates (entry point "acoustic.sim" after "acoustic", pyproject.toml). Heavy imports
 happen inside the command functions.
 """
 

@@ -2,7 +2,7 @@
 
 Simulator tools (no bus): they read the site map, the robot's home and the intruders' walks from the simulated
 world of a scenario. They are added to the ``dps robot`` group of ``agents/robot/cli.py`` (which must be
-registered first, see ``common/cli.py`` COMMAND_MODULES), so that the robot agent's own modules never import
+registered first: entry point "robot.sim" after "robot", pyproject.toml), so that the robot agent's own modules never import
 the simulator.
 """
 
