@@ -112,7 +112,10 @@ def maintain(cfg: TrackerConfig, st: TrackerState, scan: Scan, updated: set, pri
     for row in confirmed:
         m = st.meta[row]
         if m.status == "confirmed" and row in keep:  # (not deleted in the same scan)
-            lt = reacquire(cfg, st, row, t) if st.lost else None
+            stale = _stale_candidates(cfg, st, row, keep, t) if w_re > 0 else {}
+            lt = reacquire(cfg, st, row, t, st.lost + tuple(stale)) if (st.lost or stale) else None
+            if lt is not None and lt in stale:  # it continues a live track that stopped being updated
+                keep.remove(stale[lt])
             if lt is None:
                 pid = prior_id(m) if prior_id is not None else None
                 if pid is not None and all(o.id != pid for o in st.meta):
@@ -138,6 +141,24 @@ def _lost_record(m: TrackMeta, x: np.ndarray, t: float) -> LostTrack:
                      m.colours, m.n_colours, m.speakers)
 
 
+def _stale_candidates(cfg: TrackerConfig, st: TrackerState, row: int, keep: list, t: float) -> dict:
+    """Continuation records of the live established intruder tracks that the new track of ``row`` may continue:
+    not updated since that track was born (so the two never saw the same time), for at most
+    ``reacquire_window_s``. A person who turns round faster than the motion model allows (measured: a
+    150-degree turn at 1.3 m/s, two frames without a detection) is picked up by a new track while the old one
+    coasts on along the old heading; without this the old id stayed on the map, wrong, until its deletion.
+    Returns ``{LostTrack: row}``."""
+    m = st.meta[row]
+    out = {}
+    for r2 in keep:
+        o = st.meta[r2]
+        if (r2 == row or o.entity is not None or o.status == "tentative" or o.t_last > m.t_start
+                or t - o.t_last > cfg.reacquire_window_s):
+            continue
+        out[_lost_record(o, st.X[r2], t)] = r2
+    return out
+
+
 def colour_distance(a: tuple, b: tuple) -> float:
     """Mean RGB distance (0..441) between two tracks' three principal colours under the best pairing of slots
     (the vision agent sorts colours by pixel share, which swaps when two shares are close)."""
@@ -148,7 +169,8 @@ def colour_distance(a: tuple, b: tuple) -> float:
     return best
 
 
-def reacquire(cfg: TrackerConfig, st: TrackerState, row: int, t: float) -> LostTrack | None:
+def reacquire(cfg: TrackerConfig, st: TrackerState, row: int, t: float,
+              candidates: tuple | None = None) -> LostTrack | None:
     """Track continuation ("track segment association", Bar-Shalom, Willett & Tian, *Tracking and Data
     Fusion* 2011, ch. 9; Stone Soup's track stitching): the intruder track of ``row``, just confirmed at ``t``,
     continues a lost one when
@@ -160,8 +182,9 @@ def reacquire(cfg: TrackerConfig, st: TrackerState, row: int, t: float) -> LostT
       (t - its last update) + ``reacquire_margin_m``,
     - their colours (when both have some) do not contradict: :func:`colour_distance` <= ``reacquire_max_colour_distance``.
 
-    Of several candidates the one with the smallest distance / reach wins (ties: the later loss, then the lower
-    id). The track then takes the lost track's id, birth time, update count, sources, kinds, colours (means
+    ``candidates``: the records to consider (default ``st.lost``; :func:`maintain` adds live tracks that stopped
+    being updated, :func:`_stale_candidates`, whose row it then removes). Of several candidates the one with the
+    smallest distance / reach wins (ties: the later loss, then the lower id). The track then takes the lost track's id, birth time, update count, sources, kinds, colours (means
     weighted by their counts) and speaker evidence; the lost record is consumed and a ``track_reacquired``
     event replaces ``track_confirmed``. The provisional id simply leaves the state (the owner publishes it as
     deleted). Returns the record used, or None. Everything read and written lives in ``st``: exact under re-runs.
@@ -171,7 +194,7 @@ def reacquire(cfg: TrackerConfig, st: TrackerState, row: int, t: float) -> LostT
         return None
     x, y = float(st.X[row, 0]), float(st.X[row, 1])
     best = None
-    for lt in st.lost:
+    for lt in (st.lost if candidates is None else candidates):
         if m.t_start < lt.t_last or t - lt.t_lost > cfg.reacquire_window_s:
             continue
         gap = t - lt.t_last

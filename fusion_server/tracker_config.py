@@ -23,7 +23,10 @@ class TrackerConfig(BaseModel):
     imm_tau_s: float = Field(0.5, gt=0, description="IMM stopped model: velocity decay time constant, s")
     gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate probability")
     init_exclusion_probability: float = Field(
-        0.9999, gt=0, lt=1, description="no new track from a detection inside this chi-square gate of a track"
+        0.99, gt=0, lt=1,
+        description="no new track from a detection inside this chi-square gate of a track (as wide as the "
+        "association gate: a detection that no track may take starts one, so a person who turned round is "
+        "picked up at once, and the track continuation gives her the old id)",
     )
     confirm_m: int = Field(3, ge=1, description="M of M-of-N confirmation (hits)")
     confirm_n: int = Field(5, ge=1, description="N of M-of-N confirmation (scans with a candidate in the gate)")

@@ -244,3 +244,39 @@ def test_a_late_earlier_fix_that_moves_the_birth_keeps_the_id_already_published(
         f_late.ingest(m)
     np.testing.assert_allclose(f_in.window.state.X, f_late.window.state.X, rtol=0, atol=1e-9)
     assert f_in.window.state.meta[0].sources == f_late.window.state.meta[0].sources == {"cam1", "array1"}
+
+
+def test_a_person_turning_round_keeps_her_id_and_the_old_heading_is_not_left_on_the_map():
+    """Walks east at 1.3 m/s, turns round (150 degrees) where the camera misses her for two frames, walks back:
+    the motion model cannot follow (a new track starts on her) while the old one coasts on eastwards. The new
+    track continues the old id at its confirmation, and the old state leaves the map then, not 3 s later."""
+    t_turn, gap = 3.87, (3.87, 4.14)  # she turns as the camera loses her (measured in two_crossing)
+    demo = {"motion": "imm", "q_m2ps3": 1.0}  # the demo's tracker
+    out, back = (1.3, 0.0), (-1.3 * math.cos(math.radians(30)), 1.3 * math.sin(math.radians(30)))
+
+    def path(t):
+        x0, y0 = -4.0 + out[0] * min(t, t_turn), 2.0
+        dt = max(0.0, t - t_turn)
+        return (x0 + back[0] * dt, y0 + back[1] * dt)
+
+    rng = np.random.default_rng(3)  # the demo's camera: 15 frames/s, 3 cm
+    ms = []
+    for k in range(int(9.0 * 15)):
+        t = k / 15
+        dets = [] if gap[0] <= t < gap[1] else [
+            Detection("position", np.array(path(t)) + rng.normal(0.0, 0.03, 2), np.eye(2) * 0.03**2,
+                      attrs={"colours": RED})]
+        ms.append(Measurement(agent="cam1", seq=k, t=T0 + t, sensor=Pose2D(0.0, 0.0, 0.0), detections=dets,
+                              attrs={"coverage": COVER}))
+    tracks0, _ = published(ms, TrackerConfig(reacquire_window_s=0.0, **demo))
+    assert len(confirmed_ids(tracks0)) == 2  # without continuation: a second id
+    assert live_confirmed_overlaps(tracks0) == 2  # ... and the old one shown beside it, coasting away
+    tracks, events = published(ms, TrackerConfig(**demo))
+    (tid,) = confirmed_ids(tracks)
+    re = [e for e in events if e.track_id == tid and e.kind == "track_reacquired"]
+    assert len(re) == 1 and re[0].t - T0 <= gap[1] + 0.5  # picked up within 0.5 s of being seen again
+    assert live_confirmed_overlaps(tracks) == 1
+    after = [tr for tr in tracks if tr.id == tid and tr.status == "confirmed" and tr.t >= re[0].t]
+    assert max(np.linalg.norm(tr.x[:2] - at(path, tr.t - T0)) for tr in after) < 0.3  # on her, not eastwards
+    last = after[-1]
+    assert np.linalg.norm(last.x[:2] - at(path, last.t - T0)) < 0.5
