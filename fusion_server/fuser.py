@@ -27,6 +27,7 @@ from fusion_server import measurement_models as mm
 from fusion_server.motion import cv_F, cv_Q
 from fusion_server.coverage import BadCoverage, parse_coverage
 from fusion_server.oosm import DUPLICATE, TOO_LATE, ReorderingWindow
+from fusion_server.site_area import outside_rows
 from fusion_server.tracker import Scan, TrackerCore, TrackerState, TrackMeta
 from fusion_server.tracker_config import TrackerConfig
 
@@ -109,6 +110,7 @@ class Fuser:
         self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}  # last published state
         self._aged_out: dict[int, float] = {}  # track id -> its t_last when deleted by the server clock
         self._n_ingest = 0
+        self._site = None if self.cfg.site_polygon_m is None else np.asarray(self.cfg.site_polygon_m, float)
 
     @property
     def too_late(self) -> int:
@@ -147,6 +149,8 @@ class Fuser:
                 last_status, reason = "rejected", "future"
                 per_meas[i] = "future"
                 continue
+            if self._site is not None:
+                self._drop_outside_site(scan)
             scans.append(scan)
             index.append(i)
         if not scans:
@@ -225,6 +229,24 @@ class Fuser:
                 del self._deleted_ids[i]
                 self._emitted.pop(i, None)
         return res
+
+    def _drop_outside_site(self, scan: Scan) -> None:
+        """Remove the position detections of ``scan`` that lie outside the site (:mod:`fusion_server.site_area`),
+        counted as ``outside_site``; the rest of the scan stays (it still counts as the sensor's look)."""
+        kept = []
+        for g in scan.groups:
+            if g.kind != "position" or not len(g.Z):
+                kept.append(g)
+                continue
+            out = outside_rows(g.Z, g.R, self._site, self.cfg.site_margin_m)
+            if not out.any():
+                kept.append(g)
+                continue
+            self.rejected["outside_site"] += int(out.sum())
+            keep = ~out
+            if keep.any():
+                kept.append(mm.Group(g.kind, g.Z[keep], g.R[keep], [a for a, k in zip(g.attrs, keep) if k], g.sensor))
+        scan.groups = kept
 
     def _push(self, scans: list[Scan], now: float | None) -> list[str]:
         """Push validated scans into the window (one rollback at most). Should the tracker raise on one (a bug

@@ -72,6 +72,12 @@ class TrackerConfig(BaseModel):
     max_bearing_range_m: float = Field(50.0, gt=0, description="max range of a triangulated start, m")
     max_pool: int = Field(64, ge=1, description="max bearings waiting for a partner")
     identify_score: float = Field(0.8, description="speaker score at which an 'identified' event fires")
+    site_polygon_m: list[tuple[float, float]] | None = Field(
+        None, min_length=3,
+        description="the site's floor polygon, site frame, m (None: no check): a position detection farther outside "
+        "it than site_margin_m + 3 sigma is refused as outside_site (fusion_server/site_area.py)",
+    )
+    site_margin_m: float = Field(0.5, ge=0, description="tolerance outside site_polygon_m (walls, calibration), m")
     window_s: float = Field(3.0, gt=0, description="out-of-sequence history window, s (older = too late)")
     checkpoint_period_s: float = Field(
         0.02, gt=0, description="state checkpoint period inside the window, s (a late scan re-runs from the last one before it)"

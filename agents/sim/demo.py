@@ -207,6 +207,13 @@ def _chronyd(workdir: Path) -> tuple[Component, str] | None:
     return Component("ntp", "", cmd, where=f"NTP {server}", external=True), server
 
 
+def _site_polygon(name: str) -> list[list[float]]:
+    """The scenario room's floor polygon (site frame, m), the fusion server's site area."""
+    from agents.sim.scenario import load_scenario
+
+    return [[float(x), float(y)] for x, y in load_scenario(name).room.polygon_m]
+
+
 def _scenario_file(name: str) -> str:
     """The scenario file the monitor draws the site plan from."""
     from agents.sim.scenario import scenario_path
@@ -244,7 +251,9 @@ def run(args: argparse.Namespace) -> int:
         ntp_args = [a for server in clock.get("servers", []) for a in ("--ntp", server)]
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
-            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock, "tracker": {"motion": "imm", "q_m2ps3": 1.0}},
+            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock,
+                    "tracker": {"motion": "imm", "q_m2ps3": 1.0, "site_polygon_m": _site_polygon(args.scenario)}},
+            # site_polygon_m: the room's floor; a position outside the walls is no person (site_area.py)
             # q 1.0 (default 0.5): the demo's one camera runs at 3-5 processed frames/s on a busy machine, and the
             # walker's turns between those frames need the larger acceleration noise (one track id instead of 2
             # on a recorded round, GOSPA 0.174 -> 0.091 m; the benchmark's 10-15 Hz sensors keep 0.5)

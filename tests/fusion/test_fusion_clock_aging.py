@@ -98,3 +98,24 @@ def test_replay_without_clock_ages_on_the_measurement_clock_as_before():
     assert abs(f.track_messages([tid])[0].attrs["age_s"] - (COAST + 0.1)) < 1e-9
     r = f.ingest(_meas("cam2", 1, t_last + DELETE + 0.1, (15.0, 15.0)))
     assert [t.id for t in r.deleted] == [tid]
+
+
+def test_positions_outside_the_site_are_refused_and_counted_the_rest_kept():
+    from fusion_server.site_area import signed_distance_m
+
+    room = [(0.0, 0.0), (8.0, 0.0), (8.0, 6.0), (0.0, 6.0)]
+    d = signed_distance_m(np.array([[4.0, 3.0], [-0.4, 5.2], [9.0, 7.0], [8.0, 1.0]]), np.array(room))
+    assert np.allclose(d, [-3.0, 0.4, np.hypot(1.0, 1.0), 0.0])
+    f = Fuser(TrackerConfig(site_polygon_m=room, site_margin_m=0.5))
+    for k in range(6):  # a person inside and a phantom 1.5 m behind the wall, in every scan
+        m = Measurement(agent="cam1", seq=k, t=100.0 + 0.1 * k, sensor=Pose2D(5.5, 2.5, 0.0), detections=[
+            Detection("position", np.array([1.2, 4.6]), np.eye(2) * 0.03**2),
+            Detection("position", np.array([-1.5, 5.24]), np.eye(2) * 0.09**2)])
+        f.ingest(m)
+    assert f.rejected["outside_site"] == 6
+    assert [tuple(np.round(t.x[:2], 1)) for t in f.track_messages()] == [(1.2, 4.6)]
+    # just outside the wall but within its uncertainty (3 sigma + margin): kept
+    g = Fuser(TrackerConfig(site_polygon_m=room, site_margin_m=0.5))
+    g.ingest(Measurement(agent="cam1", seq=0, t=1.0, sensor=Pose2D(5.5, 2.5, 0.0),
+                         detections=[Detection("position", np.array([-0.6, 3.0]), np.eye(2) * 0.05**2)]))
+    assert g.rejected["outside_site"] == 0 and len(g.track_messages()) == 1
