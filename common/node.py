@@ -236,8 +236,10 @@ class Node:
         key_expr: str,
         callback: Callable[[Any], None],
         expected: type | tuple[type, ...] | None = None,
+        with_key: bool = False,
     ) -> zenoh.Subscriber:
-        """Subscribe; ``callback(msg)`` receives only valid messages of the ``expected`` type(s).
+        """Subscribe; ``callback(msg)`` receives only valid messages of the ``expected`` type(s)
+        (``with_key``: ``callback(msg, key)``, the key the sample came on, e.g. to check who may say what).
 
         Keep callbacks short (enqueue work for an owner thread): a blocking callback stalls the others.
         """
@@ -245,17 +247,23 @@ class Node:
 
         def handler(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
+            with self._lock:
+                self.counters["received"] += 1  # every sample of every subscription, before decoding
             try:
                 msg = codec.decode(sample.payload.to_bytes(), expected, self.limits, now=self.clock.now())
             except codec.MessageError as e:
                 self.reject(e.reason, str(e), key)
+                self.count("decode_rejected")  # (every message the decoder refused, whatever the reason)
                 return
             except Exception as e:  # (decode turns payload faults into MessageError; this is a last resort)
                 self._handler_error("decode", key, e)
                 return
             self.rates.tick(f"sub:{type(msg).TYPE}")
             try:
-                callback(msg)
+                if with_key:
+                    callback(msg, key)
+                else:
+                    callback(msg)
             except Exception as e:  # a bug in one handler must not kill the subscriber
                 self._handler_error("handler", key, e)
 

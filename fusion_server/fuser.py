@@ -17,7 +17,7 @@ hidden until a measurement newer than its last update updates it again.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,6 +110,7 @@ class Fuser:
         self._last: dict[int, tuple[TrackMeta, np.ndarray, np.ndarray, float]] = {}  # last published state
         self._aged_out: dict[int, float] = {}  # track id -> its t_last when deleted by the server clock
         self._n_ingest = 0
+        self._refused_seen: OrderedDict = OrderedDict()  # (entity track id, t) of refused entity labels counted
         self._site = None if self.cfg.site_polygon_m is None else np.asarray(self.cfg.site_polygon_m, float)
 
     @property
@@ -140,8 +141,9 @@ class Fuser:
                 self.rejected[e.reason] += 1
                 last_status, reason = "rejected", e.reason
                 continue
-            except (AttributeError, TypeError, ValueError):
+            except Exception as e:  # (AttributeError, TypeError, ValueError, ArithmeticError...): never the owner's end
                 self.rejected["malformed"] += 1
+                self.rejected[f"malformed:{type(e).__name__}"] += 1
                 last_status, reason = "rejected", "malformed"
                 continue
             if now is not None and scan.t > now + self.max_future_s:
@@ -178,6 +180,17 @@ class Fuser:
             done = self._emitted.setdefault(tid, set())
             # A track may be lost and re-acquired more than once: a re-acquisition is known by its time, and
             # it re-arms the loss (a re-run repeats both, both already known then).
+            if ev_kind == "entity_refused":  # counted once per scan (a re-run repeats it: known by its time)
+                seen = self._refused_seen
+                if (tid, t) not in seen:
+                    seen[(tid, t)] = None
+                    if len(seen) > 4096:
+                        seen.popitem(last=False)  # bounded memory under a persistent liar
+                    self.rejected["entity_refused"] += 1
+                    if "entity_refused" not in done:  # one event tells the guard, the counter the rest
+                        done.add("entity_refused")
+                        res.events.append(Event(t=t, kind=ev_kind, track_id=tid, text=text, source="fusion"))
+                continue
             key = (ev_kind, t) if ev_kind == "track_reacquired" else ev_kind
             if key not in done:
                 done.add(key)

@@ -195,6 +195,8 @@ def _R_reason(r: list) -> str:
     """The R part of :func:`_bad_rows` in plain floats: r (d*d,) row-major, d in (1, 2)."""
     if not math.isfinite(sum(r)) and not all(map(math.isfinite, r)):  # a finite sum => all finite
         return "non_finite"
+    if max(map(abs, r)) > MAX_R_EIG:  # (before any arithmetic: squares of 1e200 overflow)
+        return "bad_value"
     if len(r) == 1:
         lo = hi = r[0]
     else:

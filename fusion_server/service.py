@@ -24,6 +24,7 @@ import logging
 import math
 import queue
 import sys
+import threading
 import time
 from collections import Counter, deque
 
@@ -32,9 +33,11 @@ from pydantic import Field
 
 from common.config import ConfigError, load_config
 from common.messages import Measurement
+from common.bus import Keys
 from common.node import Node, NodeConfig
+from fusion_server.admission import Admission, AdmissionConfig
 from fusion_server.agent_health import AgentHealth
-from fusion_server.fuser import Fuser
+from fusion_server.fuser import Fuser, IngestResult
 from fusion_server.tracker_config import TrackerConfig
 
 log = logging.getLogger("dps.fusion")
@@ -44,6 +47,9 @@ class FusionConfig(NodeConfig):
     """Fusion server settings (NodeConfig + tracker + publication). Every field has a default but agent_id."""
 
     tracker: TrackerConfig = Field(default_factory=TrackerConfig, description="tracker parameters")
+    admission: AdmissionConfig = Field(
+        default_factory=AdmissionConfig,
+        description="per-agent bounds at the door: identity (agent field = key), detections per message, rate")
     publish_rate_hz: float = Field(10.0, ge=0, le=1000, description="periodic publication of all tracks, Hz (0 = off)")
     publish_on_change: bool = Field(True, description="publish a track right after the update that changed it")
     max_future_s: float = Field(
@@ -76,6 +82,9 @@ class FusionServer:
         self.node = node
         self.fuser = Fuser(cfg.tracker, max_future_s=cfg.max_future_s, clock_grace_s=cfg.clock_grace_s)
         self.health = AgentHealth(window_s=cfg.agent_lag_window_s)
+        self.admission = Admission(cfg.admission)
+        self.outcomes: Counter = Counter()  # what became of every measurement that reached on_measurement
+        self._door = threading.Lock()  # (zenoh may run callbacks on several threads)
         self.inbox: queue.Queue = queue.Queue(maxsize=cfg.queue_max)
         self.latencies_s: deque = deque(maxlen=cfg.latency_samples)
         self._reported: Counter = Counter()
@@ -85,11 +94,20 @@ class FusionServer:
         self._dropped: deque = deque(maxlen=10_000)  # (agent, t, arrival) of measurements the full inbox refused
 
     # -- subscriber side (zenoh threads): enqueue only -------------------------------------------------
-    def on_measurement(self, msg: Measurement) -> None:
+    def on_measurement(self, msg: Measurement, key: str = "") -> None:
         arrival = (time.perf_counter(), time.monotonic(), self.node.clock.now())
+        with self._door:
+            refused = self.admission.check(Keys.last_chunk(key) if key else msg.agent, msg, arrival[1])
+        if refused is not None:
+            self.node.reject(refused, f"measurement of '{msg.agent}' on '{key}' refused at the door: {refused}", key)
+            with self._door:
+                self.outcomes[refused] += 1
+            return
         try:
             self.inbox.put_nowait((arrival, msg))
         except queue.Full:
+            with self._door:
+                self.outcomes["queue_full"] += 1
             self.node.reject("queue_full", "fusion inbox full, measurement dropped")
             self._dropped.append((msg.agent, msg.t, arrival))  # counted per agent by the owner thread
 
@@ -157,8 +175,15 @@ class FusionServer:
         changed: set[int] = set()
         deleted, events = [], []
         now = node.clock.now()
-        r = f.ingest_many([msg for _, msg in batch], now=now)  # one rollback at most
+        try:
+            r = f.ingest_many([msg for _, msg in batch], now=now)  # one rollback at most
+        except Exception as e:  # a bug the Fuser did not contain: the batch is lost, the server is not
+            node.count(f"fusion_error:{type(e).__name__}")
+            log.exception("fusion could not ingest a batch of %d measurements", len(batch))
+            r = IngestResult("rejected", reason="fusion_error", kinds=["rejected"] * len(batch))
         health = self.health
+        with self._door:
+            self.outcomes.update(r.kinds)
         for ((_, arr_m, arr_c), msg), kind in zip(batch, r.kinds):
             health.observe(getattr(msg, "agent", None), getattr(msg, "t", None), arr_m, arr_c, kind)
         while self._dropped:
@@ -192,6 +217,8 @@ class FusionServer:
         now_m = time.monotonic()
         lat = np.array(self.latencies_s) if self.latencies_s else None
         c = self.fuser.counters()
+        with self._door:
+            outcomes, admission = dict(self.outcomes), self.admission.summary()
         return {
             "live_tracks": c["live_tracks"],
             "too_late": c["too_late"],
@@ -208,6 +235,8 @@ class FusionServer:
             ),
             "tracker_t": self.fuser.t if np.isfinite(self.fuser.t) else None,
             "agents": self.health.summary(now_m),
+            "admission": admission,
+            "outcomes": outcomes,  # per measurement received: in_order, late, too_late, future, door refusals, ...
             "last_measurement_age_s": self.health.last_measurement_age_s(now_m),
         }
 
@@ -224,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(cfg.gil_switch_interval_s)
     with Node(cfg, role="fusion") as node:
         server = FusionServer(cfg, node)
-        node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement)
+        node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement, with_key=True)
         gc.collect()
         gc.freeze()  # start-up objects (modules, bus, config) leave the collector's generations: shorter pauses
         log.info("fusion server '%s' tracking site '%s'", cfg.agent_id, cfg.site)

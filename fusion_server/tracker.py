@@ -60,6 +60,7 @@ class TrackerCore:
         # A detection this close to any track (in its innovation metric) never starts a new track.
         self.gamma_merge = float(chi2.ppf(cfg.merge_probability, 4))
         self.gamma_init = {k: float(chi2.ppf(cfg.init_exclusion_probability, m.dim)) for k, m in mm.MODELS.items()}
+        self.gamma_entity = {k: float(chi2.ppf(0.9999, m.dim)) for k, m in mm.MODELS.items()}  # others' entity labels
         self._cv: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # dt -> (F', kron(F, F)', Q)
 
     def _cv_matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -149,6 +150,14 @@ class TrackerCore:
             x, P = model.initiate(g.Z[0], g.R[0], self.cfg.init_speed_sigma_mps)
             self._add(st, x, P, scan, g, 0, status="confirmed")
             return
+        if scan.agent != g.entity and not self._entity_in_gate(st, row, model, g):
+            # another agent's label: refused when it contradicts the entity's own track (a hostile or confused
+            # sender moved the robot's estimate 4.9 m this way); the entity's own agent is always believed
+            m = st.meta[row]
+            d = float(np.hypot(*(g.Z[0, :2] - st.X[row, :2]))) if g.Z.shape[1] >= 2 else math.nan
+            st.log.append(("entity_refused", m.id, scan.t,
+                           f"{scan.agent} reported {g.entity} {d:.1f} m from its track: ignored"))
+            return
         if self.mu0 is not None:
             self._imm_update(st, np.array([row]), model, g.sensor, g.Z, g.R)
         else:
@@ -159,6 +168,20 @@ class TrackerCore:
             st.X[row], st.P[row] = X1[0], P1[0]
         self._record(st, row, scan, g, 0)
         updated.add(row)
+
+    def _entity_in_gate(self, st: TrackerState, row: int, model, g: Group) -> bool:
+        """Whether the entity detection ``g`` lies inside the 0.9999 chi-square gate of the entity's track."""
+        zhat, H = model.predict(st.X[row : row + 1], g.sensor)
+        nu = model.residual(g.Z, zhat)[0]
+        sel = getattr(model, "H_rows", None)
+        P = st.P[row]
+        HPHt = P[sel, sel] if sel is not None else np.asarray(H)[0] @ P @ np.asarray(H)[0].T
+        S = HPHt + g.R[0]  # S = H P H' + R
+        try:
+            d2 = float(nu @ np.linalg.solve(S, nu))
+        except np.linalg.LinAlgError:
+            return False
+        return d2 <= self.gamma_entity[g.kind]
 
     # ---------------------------------------------------------------------------------- association
     def _associate(self, st: TrackerState, scan: Scan, g: Group, updated: set) -> None:

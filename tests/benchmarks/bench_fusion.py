@@ -255,7 +255,8 @@ def bench_bus(duration_s: float = 8.0, rate_hz: float = 1000.0) -> dict:
     bus = {"mode": "peer", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False}
     tmp = Path(tempfile.mkdtemp())
     (tmp / "fusion.yaml").write_text(yaml.safe_dump({"agent_id": "fusion", "site": "bench", "bus": bus,
-                                                      "status_period_s": 0.5}))
+                                                      "status_period_s": 0.5,  # 250 meas/s per agent here:
+                                                      "admission": {"rate_hz": 2000.0, "burst": 4000}}))
     server = spawn(["-m", "common.cli", "fusion", "run", "--config", str(tmp / "fusion.yaml")])
     session = open_session(BusConfig(**bus))
     sent: dict[tuple, float] = {}

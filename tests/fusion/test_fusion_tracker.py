@@ -242,3 +242,26 @@ def test_duplicate_merge_prefilter_keeps_every_pair_the_full_test_accepts():
         assert dropped == want
         n_merged += len(want)
     assert n_merged > 10  # the scenario does exercise merging
+
+
+def test_another_agents_robot_label_far_from_the_robot_is_refused_the_robots_own_pose_is_believed():
+    f = Fuser()
+    own = lambda k, xy: Measurement(agent="robot", seq=k, t=100.0 + 0.1 * k, sensor=Pose2D(0, 0, 0),  # noqa: E731
+                                    detections=[Detection("position", np.array(xy), np.eye(2) * 0.01, entity="robot")])
+    for k in range(10):
+        f.ingest(own(k, (2.0, 2.0)))
+    (rb,) = [t for t in f.track_messages() if t.entity == "robot"]
+    for k in range(5):  # cam9 says the robot is 4.9 m away
+        r = f.ingest(Measurement(agent="cam9", seq=k, t=101.0 + 0.05 * k, sensor=Pose2D(0, 0, 0),
+                                 detections=[Detection("position", np.array([6.9, 2.0]), np.eye(2) * 0.01,
+                                                       entity="robot")]))
+        if k == 0:
+            assert [e.kind for e in r.events] == ["entity_refused"] and "cam9" in r.events[0].text
+    (rb2,) = [t for t in f.track_messages() if t.entity == "robot"]
+    assert rb2.id == rb.id and abs(rb2.x[0] - 2.0) < 0.05 and f.rejected["entity_refused"] == 5
+    # a camera's label where the robot is: used; the robot's own pose after a real move: believed at once
+    f.ingest(Measurement(agent="cam1", seq=0, t=101.3, sensor=Pose2D(0, 0, 0),
+                         detections=[Detection("position", np.array([2.02, 2.0]), np.eye(2) * 0.01, entity="robot")]))
+    f.ingest(own(20, (4.0, 2.0)))
+    (rb3,) = [t for t in f.track_messages() if t.entity == "robot"]
+    assert f.rejected["entity_refused"] == 5 and rb3.x[0] > 3.0

@@ -404,7 +404,10 @@ def test_robot_awaits_the_scenario_start_and_reports_state_coverage_and_latency(
     try:
         _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "ready", 30)
         assert st.reason == "waiting for the scenario to start"
-        assert [m for m in status.messages() if isinstance(m, AgentStatus)][0].state == "starting"
+        states = [m.state for m in status.messages() if isinstance(m, AgentStatus)]
+        # before ready only "starting" (its first status goes out as the session opens and may beat the
+        # subscription's propagation on a loaded machine: the robot now starts in ~0.25 s, so it may be missed)
+        assert set(states[: states.index("ready")]) <= {"starting"}, states
         assert not bus.meas.messages()
         assert st.extra["coverage"] == {"kind": "sector", "range_m": world.robot.radius_m, "fov_rad": 2 * math.pi}
         cam = world.scenario.camera("robot_cam").model
