@@ -342,7 +342,8 @@ class Fuser:
 
         With ``now`` (the server clock, UNIX s): ``attrs["age_s"]`` is measured from ``now``, and an
         established track without update for more than ``coast_after_s + clock_grace_s`` is ``coasting``
-        (the tracker itself only knows the measurement clock). Tracks deleted by :meth:`age` are left out."""
+        (the tracker itself only knows the measurement clock). Tracks deleted by :meth:`age` are left out. Each track
+        is published with its estimate at its last update, ``t`` = that update's time (:meth:`_state`)."""
         st = self.window.state
         meta = st.meta
         aged = self._aged_out
@@ -353,16 +354,25 @@ class Fuser:
             rows = [i for i, m in enumerate(meta) if m.id in want and m.id not in aged]
         if not rows:
             return []
-        X, P = st.X[rows], st.P[rows]  # copies: the messages own them
-        if now is None:
-            return [track_message(meta[i], X[k], P[k], st.t, copy=False) for k, i in enumerate(rows)]
+        if now is None:  # (age on the tracker clock)
+            return [track_message(meta[i], *self._state(meta[i], st, i), now=st.t) for i in rows]
         coast_s = self.cfg.coast_after_s + self.clock_grace_s
         out = []
-        for k, i in enumerate(rows):
+        for i in rows:
             m = meta[i]
             status = "coasting" if m.status == "confirmed" and now - m.t_last > coast_s else None
-            out.append(track_message(m, X[k], P[k], st.t, status=status, copy=False, now=now))
+            out.append(track_message(m, *self._state(m, st, i), status=status, now=now))
         return out
+
+    @staticmethod
+    def _state(m: TrackMeta, st: TrackerState, row: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """(x, P, t) a track is published with: its estimate at its last update (``t_last``), not predicted to the
+        tracker clock. (Another sensor's measurement moves the tracker clock without telling anything about this
+        track; the live server would then publish a camera frame that arrived after it labelled with the later
+        time, while the replay labels it with its own: consumers predict a state to their time anyway.)"""
+        if m.post is not None:
+            return m.post[0], m.post[1], m.t_last
+        return st.X[row], st.P[row], st.t
 
     def counters(self) -> dict[str, int]:
         c = dict(self.window.counters)

@@ -35,12 +35,13 @@ class TrackMeta:
     last: tuple = ()  # (agent, seq) of the last measurement that updated it
     opps: tuple = ()  # times of the last quality_min_updates scans *with a coverage* that could have seen it
     early: tuple = ()  # birth keys (t, agent, seq, kind, index) of the detections that updated it while tentative
+    post: tuple | None = None  # (x (4,), P (4, 4)): the estimate at t_last, right after that update (own arrays)
 
     def clone(self) -> TrackMeta:
         return TrackMeta(
             self.id, self.status, self.entity, self.t_start, self.t_last, self.n_updates, self.hits, self.n_opp,
             self.recent, self.sources, self.colours, self.n_colours, self.speakers, self.kinds, self.birth, self.last,
-            self.opps, self.early,
+            self.opps, self.early, self.post,
         )
 
 

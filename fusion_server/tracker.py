@@ -131,10 +131,17 @@ class TrackerCore:
             st.t_prev = scan.t
         st.t = scan.t
         updated: set[int] = set()
+        n0 = len(st.meta)
         for g in scan.entity_groups:
             self._update_entity(st, scan, g, updated)
         for g in scan.groups:
             self._associate(st, scan, g, updated)
+        rows = updated.union(range(n0, len(st.meta)))  # updated or born in this scan
+        if rows:
+            idx = sorted(rows)
+            Xr, Pr = st.X[idx], st.P[idx]  # (copies: the estimate at this scan, published as the track's state)
+            for k, row in enumerate(idx):
+                st.meta[row].post = (Xr[k], Pr[k])
         maintain(cfg, st, scan, updated, self.prior_id)
         if len(st.meta) > 1 and math.floor(scan.t / cfg.merge_period_s) != math.floor(st.t_prev / cfg.merge_period_s):
             merge_duplicates(st, self.gamma_merge)
