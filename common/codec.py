@@ -226,7 +226,7 @@ def check_spd(P: np.ndarray, f: str, tol: float = 1e-9) -> np.ndarray:
         np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         raise MessageError("not_spd", f, "not positive definite") from None
-    return 0.5 * (P + P.T)
+    return 0.5 * P + 0.5 * P.T  # (halves first: no overflow near the float limit)
 
 
 def _bytes(json_mode: bool) -> Conv:
