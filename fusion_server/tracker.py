@@ -303,7 +303,7 @@ class TrackerCore:
     # ----------------------------------------------------------------------------------- initiation
     def _initiate(self, st: TrackerState, scan: Scan, g: Group, j: int) -> None:
         cfg = self.cfg
-        if len(st.meta) >= cfg.max_tracks:
+        if len(st.meta) >= cfg.max_tracks or self._tentative_room(st, scan.agent) <= 0:
             return
         model = mm.MODELS[g.kind]
         if hasattr(model, "initiate"):
@@ -344,9 +344,15 @@ class TrackerCore:
         P[2, 2] = P[3, 3] = cfg.init_speed_sigma_mps**2
         self._add(st, x, P, scan, g, j, extra_source=p.agent)
 
+    def _tentative_room(self, st: TrackerState, agent: str) -> int:
+        """How many more tentative tracks ``agent`` may start now (``max_tentative_per_agent``): a sender of
+        clutter fills its own share of the track table, never the others' (issue 20, fair share)."""
+        n = sum(1 for m in st.meta if m.status == "tentative" and len(m.birth) > 1 and m.birth[1] == agent)
+        return self.cfg.max_tentative_per_agent - n
+
     def _initiate_batch(self, st: TrackerState, scan: Scan, g: Group, js: np.ndarray) -> None:
         """Single-detection initiation of several tracks at once (models with ``initiate_batch``)."""
-        room = self.cfg.max_tracks - len(st.meta)
+        room = min(self.cfg.max_tracks - len(st.meta), self._tentative_room(st, scan.agent))
         if room <= 0:
             return
         js = js[:room]

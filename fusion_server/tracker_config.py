@@ -61,6 +61,8 @@ class TrackerConfig(BaseModel):
     )
     max_position_var_m2: float = Field(8.0, gt=0, description="delete a track whose var(x)+var(y) exceeds this")
     max_tracks: int = Field(1000, ge=1, description="cap on live tracks (initiation stops beyond it)")
+    max_tentative_per_agent: int = Field(
+        32, ge=1, description="tentative tracks one agent's detections may have started at once (more are not started)")
     bearing_update_iterations: int = Field(
         3, ge=1, le=20,
         description="linearisations of the bearing EKF update (1 = plain EKF; > 1 = iterated EKF, re-linearised at the updated state)",

@@ -223,3 +223,34 @@ def test_admission_identity_size_and_rate_per_agent():
     results = [b.check(f"a{i}", m(f"a{i}"), 0.0) for i in range(10)]
     assert results[:3] == [None] * 3 and results[3] is None and all(r == "rate_limited" for r in results[4:])
     assert len(b._buckets) <= 4
+
+
+def test_a_clutter_sender_fills_only_its_own_share_and_the_honest_track_keeps_its_id():
+    """64 random detections per message at 10 Hz from one sender for 10 s, beside an honest camera on a walker:
+    the clutter holds at most max_tentative_per_agent tentative tracks (without the cap: 159), the honest
+    person keeps one confirmed id."""
+    from fusion_server.fuser import Fuser
+    from fusion_server.tracker_config import TrackerConfig
+
+    def run(cap):
+        f = Fuser(TrackerConfig(max_tentative_per_agent=cap))
+        rng = np.random.default_rng(7)
+        honest_ids, worst_live, worst_tent = set(), 0, 0
+        for k in range(100):
+            t = 1000.0 + 0.1 * k
+            f.ingest(Measurement(agent="cam1", seq=k, t=t, sensor=Pose2D(0, 0, 0), detections=[
+                Detection("position", np.array([1.0 + 0.1 * k, 3.0]) + rng.normal(0, 0.02, 2), np.eye(2) * 4e-4)]))
+            f.ingest(Measurement(agent="junk", seq=k, t=t + 0.05, sensor=Pose2D(0, 0, 0), detections=[
+                Detection("position", rng.uniform(0, 20, 2), np.eye(2) * 0.01) for _ in range(64)]))
+            live = f.track_messages()
+            worst_live = max(worst_live, len(live))
+            worst_tent = max(worst_tent, sum(tr.status == "tentative" and tr.sources == ["junk"] for tr in live))
+            honest_ids |= {tr.id for tr in live if tr.status == "confirmed" and abs(tr.x[1] - 3.0) < 0.3
+                           and abs(tr.x[0] - (1.0 + 0.1 * k)) < 0.3}
+        return honest_ids, worst_live, worst_tent
+
+    free = run(10**6)
+    assert free[1] > 100  # the attack is real without the cap (159 live tracks in this run)
+    honest_ids, worst_live, worst_tent = run(32)
+    assert len(honest_ids) == 1
+    assert worst_tent <= 32 and worst_live <= 32 + 1 + 16  # + the person + junk confirmed by chance
