@@ -15,7 +15,8 @@ The number of agents tracked is bounded (later ones share one bucket), so junk a
 from __future__ import annotations
 
 import math
-from collections import Counter
+import threading
+from collections import Counter, deque
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -78,3 +79,68 @@ class Admission:
         for (agent, reason), n in self.refused.items():
             out.setdefault(agent, {})[reason] = n
         return out
+
+
+class FairInbox:
+    """The owner thread's inbox, one bounded FIFO per agent, drained round-robin: a flood from one agent (even one
+    the rate limit lets through) waits behind itself, never in front of the others' measurements.
+
+    ``put(agent, item)`` from subscriber threads: False when that agent's queue is full (``per_agent_max``; the
+    item is refused, the queued ones kept: they are older but already waiting their turn, and the agent's
+    newest data wins its next turns anyway). ``get_batch(max_n, timeout_s)`` from the owner: up to ``max_n`` items,
+    taking one from each non-empty agent in turn (arrival order within an agent), or [] after ``timeout_s``.
+    """
+
+    def __init__(self, per_agent_max: int = 2000, max_agents: int = 256):
+        self.per_agent_max = int(per_agent_max)
+        self.max_agents = int(max_agents)
+        self._queues: dict[str, deque] = {}
+        self._order: deque = deque()  # agents with something queued, in round-robin order
+        self._n = 0
+        self._cv = threading.Condition()
+
+    def put(self, agent: str, item) -> bool:
+        with self._cv:
+            q = self._queues.get(agent)
+            if q is None:
+                if len(self._queues) >= self.max_agents:
+                    agent = _OTHER
+                    q = self._queues.get(agent)
+                if q is None:
+                    q = self._queues[agent] = deque()
+            if len(q) >= self.per_agent_max:
+                return False
+            if not q:
+                self._order.append(agent)
+            q.append(item)
+            self._n += 1
+            self._cv.notify()
+            return True
+
+    def get_batch(self, max_n: int, timeout_s: float, per_agent: int | None = None) -> list:
+        """Up to ``max_n`` items, one from each agent in turn, at most ``per_agent`` of one agent (default: no cap
+        beyond ``max_n``; a small cap means more batches, and with late data more re-runs: measured slower)."""
+        with self._cv:
+            if not self._n and not self._cv.wait_for(lambda: self._n > 0, timeout_s):
+                return []
+            out: list = []
+            taken: dict[str, int] = {}
+            active, capped = self._order, []
+            cap = max_n if per_agent is None else per_agent
+            while active and len(out) < max_n:
+                agent = active.popleft()
+                q = self._queues[agent]
+                out.append(q.popleft())
+                taken[agent] = taken.get(agent, 0) + 1
+                if not q:
+                    del self._queues[agent]  # (bounded: only agents with something queued keep an entry)
+                elif taken[agent] >= cap:
+                    capped.append(agent)  # its turn again in the next batch
+                else:
+                    active.append(agent)
+            active.extend(capped)
+            self._n -= len(out)
+            return out
+
+    def qsize(self) -> int:
+        return self._n

@@ -35,7 +35,7 @@ from common.config import ConfigError, load_config
 from common.messages import Measurement
 from common.bus import Keys
 from common.node import Node, NodeConfig
-from fusion_server.admission import Admission, AdmissionConfig
+from fusion_server.admission import Admission, AdmissionConfig, FairInbox
 from fusion_server.agent_health import AgentHealth
 from fusion_server.fuser import Fuser, IngestResult
 from fusion_server.tracker_config import TrackerConfig
@@ -57,7 +57,8 @@ class FusionConfig(NodeConfig):
         description="refuse measurements stamped farther than this ahead of the server's clock, s (counted per agent "
         "as 'future': a sender whose clock is ahead never moves the too-late horizon of the others)",
     )
-    queue_max: int = Field(100_000, ge=1, description="max measurements waiting for the owner thread")
+    queue_max_per_agent: int = Field(
+        2000, ge=1, description="max measurements of one agent waiting for the owner thread (drained round-robin)")
     max_batch: int = Field(1000, ge=1, description="max measurements ingested before publishing")
     latency_samples: int = Field(5000, ge=10, description="arrival-to-publication latencies kept for percentiles")
     gil_switch_interval_s: float = Field(
@@ -85,7 +86,7 @@ class FusionServer:
         self.admission = Admission(cfg.admission)
         self.outcomes: Counter = Counter()  # what became of every measurement that reached on_measurement
         self._door = threading.Lock()  # (zenoh may run callbacks on several threads)
-        self.inbox: queue.Queue = queue.Queue(maxsize=cfg.queue_max)
+        self.inbox = FairInbox(per_agent_max=cfg.queue_max_per_agent)
         self.latencies_s: deque = deque(maxlen=cfg.latency_samples)
         self._reported: Counter = Counter()
         self._snapshot: dict = {}
@@ -104,7 +105,8 @@ class FusionServer:
                 self.outcomes[refused] += 1
             return
         try:
-            self.inbox.put_nowait((arrival, msg))
+            if not self.inbox.put(Keys.last_chunk(key) if key else str(msg.agent), (arrival, msg)):
+                raise queue.Full
         except queue.Full:
             with self._door:
                 self.outcomes["queue_full"] += 1
@@ -122,17 +124,8 @@ class FusionServer:
         node.set_state("ready")
         while not node.stop_event.is_set():
             timeout = 0.1 if period is None else max(0.0, min(0.1, self._next_tick - time.monotonic()))
-            try:
-                first = self.inbox.get(timeout=timeout)
-            except queue.Empty:
-                first = None
-            if first is not None:
-                batch = [first]
-                while len(batch) < self.cfg.max_batch:
-                    try:
-                        batch.append(self.inbox.get_nowait())
-                    except queue.Empty:
-                        break
+            batch = self.inbox.get_batch(self.cfg.max_batch, timeout)  # round-robin over the agents
+            if batch:
                 self._process(batch)
             now_m = time.monotonic()
             tick = period is not None and now_m >= self._next_tick

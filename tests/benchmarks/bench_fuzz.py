@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--messages", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-door", action="store_true",
+                    help="lift the per-agent rate limit (every fuzz message reaches the tracker; the server then falls "
+                         "behind and honest data goes too late: the limit is what protects a site)")
     args = ap.parse_args(argv)
     import zenoh
 
@@ -100,9 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     wait_tcp(port)
     bus = {"mode": "peer", "connect": [f"tcp/127.0.0.1:{port}"], "multicast_scouting": False}
     tmp = Path(tempfile.mkdtemp(prefix="dps-fuzz-"))
-    (tmp / "fusion.yaml").write_text(yaml.safe_dump({"agent_id": "fusion", "site": "fuzz", "bus": bus,
-                                                      "status_period_s": 0.3,
-                                                      "admission": {"rate_hz": 1e6, "burst": 10**6}}))
+    cfg = {"agent_id": "fusion", "site": "fuzz", "bus": bus, "status_period_s": 0.3}
+    if args.no_door:
+        cfg["admission"] = {"rate_hz": 1e6, "burst": 10**6}
+    (tmp / "fusion.yaml").write_text(yaml.safe_dump(cfg))
     server = spawn(["-m", "common.cli", "fusion", "run", "--config", str(tmp / "fusion.yaml")])
     session = open_session(BusConfig(**bus))
     statuses: list[AgentStatus] = []

@@ -254,3 +254,20 @@ def test_a_clutter_sender_fills_only_its_own_share_and_the_honest_track_keeps_it
     honest_ids, worst_live, worst_tent = run(32)
     assert len(honest_ids) == 1
     assert worst_tent <= 32 and worst_live <= 32 + 1 + 16  # + the person + junk confirmed by chance
+
+
+def test_fair_inbox_serves_every_agent_in_turn_with_a_bounded_share_per_batch():
+    from fusion_server.admission import FairInbox
+
+    box = FairInbox(per_agent_max=100)
+    for i in range(100):
+        assert box.put("flood", ("flood", i))
+    assert not box.put("flood", ("flood", 100))  # its queue is full: refused, the others unaffected
+    box.put("cam1", ("cam1", 0))
+    box.put("cam2", ("cam2", 0))
+    b = box.get_batch(1000, 0.0, per_agent=10)
+    assert [x for x in b if x[0] != "flood"] == [("cam1", 0), ("cam2", 0)]
+    assert b.index(("cam1", 0)) <= 1 and len(b) == 12  # the honest ones in the first round; 10 of the flood
+    assert [x[1] for x in b if x[0] == "flood"] == list(range(10))  # arrival order within an agent
+    assert box.qsize() == 90 and box.get_batch(5, 0.0) == [("flood", i) for i in range(10, 15)]
+    assert FairInbox().get_batch(10, 0.01) == []
