@@ -29,7 +29,6 @@ import asyncio
 import hmac
 import json
 import logging
-import math
 import signal
 import time
 import uuid
@@ -46,6 +45,8 @@ from common.messages import (ROBOT_ACTIONS, AgentStatus, AudioChunk, Event, Grou
                              RobotCommand, RobotReply, Track)
 from common.node import Node, NodeConfig
 from fusion_server.monitor.audio import Listeners, wav_download
+from fusion_server.monitor.security import (BadRequest, SiteGuard, allowed_host_set, check_command_args,
+                                             check_seconds, read_json_body)
 from fusion_server.monitor.siteplan import load_site_plan
 from fusion_server.monitor.state import MonitorState, command_text
 
@@ -89,6 +90,17 @@ class MonitorConfig(NodeConfig):
     patrol_waypoints_m: list[tuple[float, float]] | None = Field(
         None, description="patrol loop sent with 'patrol' (default: the plan's, else a loop inside the bounds)")
     audio_ring_s: float = Field(30.0, gt=0, le=600, description="recent audio kept per track for the WAV download (s)")
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="site addresses the page is reached by besides the bind address ('name' = on this port, "
+        "'name:port' e.g. behind a reverse proxy); any other Host header or browser Origin is refused (403)")
+    max_browsers: int = Field(32, ge=1, le=1000, description="WebSocket clients served at once (more: refused)")
+    ws_idle_s: float = Field(
+        90.0, gt=0, le=3600, description="a WebSocket client that sent nothing for this long is dropped "
+        "(the page pings every 20 s)")
+    site_margin_m: float = Field(
+        1.0, ge=0, le=50, description="a goto_point / patrol point may lie this far outside the site plan's bounds")
+    max_body_bytes: int = Field(16384, ge=256, le=1 << 20, description="largest request body read (413 beyond)")
 
 
 # ------------------------------------------------------------------------------------------------- hub
@@ -102,6 +114,7 @@ class Hub:
         self.loop: asyncio.AbstractEventLoop | None = None
         self._flush_scheduled = False
         self.dropped_clients = 0
+        self.idle_dropped = 0
         self.listeners = Listeners(self._send)  # which page listens to which track's audio
 
     def from_thread(self, method: str, *args: Any) -> None:
@@ -247,6 +260,9 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     @app.get("/api/tracks/{track_id}/audio.wav")
     async def track_audio_wav(track_id: int, agent: str | None = None, seconds: float | None = None) -> Response:
         """The recent audio of a track (stream of ``agent``, default the one heard last) as 16-bit mono WAV."""
+        seconds = check_seconds(seconds, cfg.audio_ring_s)
+        if agent is not None and len(agent) > 128:
+            raise HTTPException(400, "field 'agent': too long")
         try:
             data, headers = wav_download(hub.state.audio, track_id, agent, seconds)
         except LookupError as e:
@@ -255,25 +271,31 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
             raise HTTPException(400, str(e)) from None
         return Response(data, media_type="audio/wav", headers=headers)
 
+    @app.exception_handler(BadRequest)
+    async def bad_request(request: Request, exc: BadRequest) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status)
+
     @app.post("/api/robot/command")
     async def robot_command(request: Request) -> dict:
+        # Who asks is decided from the headers alone: nothing of the body is read before that.
         who = _caller(cfg, request.headers)
         client = request.client.host if request.client else "?"
-        try:
-            body = await request.json()
-        except (ValueError, UnicodeDecodeError):
-            body = None
-        action = body.get("action") if isinstance(body, dict) else None
         if who is None:
-            log.warning("refused robot command %r from %s: no operator token", action, client)
-            _log_command({"t": now(), "refused": "not an operator", "action": action, "client": client})
+            log.warning("refused robot command from %s: no operator token", client)
+            _log_command({"t": now(), "refused": "not an operator", "client": client})
             raise HTTPException(403, "robot commands need an operator token (X-DPS-Token)")
-        if not isinstance(body, dict) or action not in ROBOT_ACTIONS:
+        body = await read_json_body(request, cfg.max_body_bytes)
+        action = body.get("action") if isinstance(body, dict) else None
+        if not isinstance(action, str) or action not in ROBOT_ACTIONS:
             raise HTTPException(400, f"field 'action': must be one of {list(ROBOT_ACTIONS)}")
         args = body.get("args") or {}
         if not isinstance(args, dict):
             raise HTTPException(400, "field 'args': must be an object")
-        args = _check_args(action, args, hub.state, cfg)
+        args = check_command_args(
+            action, args, bounds=hub.state.site.get("bounds"), margin_m=cfg.site_margin_m,
+            nudge_max_m=cfg.nudge_max_m, tracks=hub.state.tracks,
+            default_patrol=lambda: cfg.patrol_waypoints_m or hub.state.site.get("patrol") or _default_patrol(
+                hub.state.site))
         rid = uuid.uuid4().hex
         t = now()
         # sender = this process (the robot checks it against its allowed senders); the operator is named in the
@@ -292,6 +314,10 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
+        if len(hub.clients) >= cfg.max_browsers:
+            hub.state.reject("ws_too_many")
+            await websocket.close(code=1013)  # before accept: HTTP 403; the page retries every second
+            return
         await websocket.accept()
         q: asyncio.Queue = asyncio.Queue(maxsize=2000)
         snap = hub.snapshot_text()  # then register at once: no update between the two is missed
@@ -313,12 +339,19 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
 
         async def receiver() -> None:
             while True:
-                m = await websocket.receive()
+                try:
+                    m = await asyncio.wait_for(websocket.receive(), cfg.ws_idle_s)
+                except asyncio.TimeoutError:  # silent for ws_idle_s: not our page (it pings), or gone
+                    hub.idle_dropped += 1
+                    await websocket.close(code=1001)
+                    return
                 if m.get("type") == "websocket.disconnect":
                     return
                 text = m.get("text")
                 if text is None or len(text) > 4096:
                     hub.state.reject("ws_bad_message")
+                    continue
+                if text == '{"type":"ping"}':
                     continue
                 if not hub.listeners.on_message(q, text, hub.state.audio):
                     hub.state.reject("ws_bad_message")
@@ -337,46 +370,8 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
             hub.clients.discard(q)
             hub.listeners.by_client.pop(q, None)
 
-    return app
-
-
-def _check_args(action: str, args: dict, state: MonitorState, cfg: MonitorConfig) -> dict:
-    """Validated command arguments (400 naming the field otherwise)."""
-    def num(name: str) -> float:
-        try:
-            v = float(args[name])
-        except (KeyError, TypeError, ValueError):
-            raise HTTPException(400, f"field 'args.{name}': a number is required for {action}") from None
-        if not math.isfinite(v):
-            raise HTTPException(400, f"field 'args.{name}': must be finite")
-        return v
-
-    if action in ("goto_track", "verify_voice"):
-        try:
-            tid = int(args["track_id"])
-        except (KeyError, TypeError, ValueError):
-            raise HTTPException(400, "field 'args.track_id': an integer track id is required") from None
-        if tid not in state.tracks:
-            raise HTTPException(409, f"field 'args.track_id': track {tid} is not on the map")
-        return {"track_id": tid}  # the robot follows the fused track itself (agents/robot/commands.py)
-    if action == "goto_point":
-        return {"x_m": num("x_m"), "y_m": num("y_m")}
-    if action == "nudge":
-        dx, dy = num("dx_m"), num("dy_m")
-        n = math.hypot(dx, dy)
-        if n > cfg.nudge_max_m:
-            dx, dy = dx * cfg.nudge_max_m / n, dy * cfg.nudge_max_m / n
-        return {"dx_m": dx, "dy_m": dy}
-    if action == "patrol":
-        pts = args.get("waypoints") or cfg.patrol_waypoints_m or state.site.get("patrol") or _default_patrol(state.site)
-        try:
-            wps = [(float(x), float(y)) for x, y in pts]
-        except (TypeError, ValueError):
-            raise HTTPException(400, "field 'args.waypoints': a list of [x_m, y_m] is required") from None
-        if not wps or not all(math.isfinite(v) for p in wps for v in p):
-            raise HTTPException(400, "field 'args.waypoints': finite [x_m, y_m] points are required")
-        return {"waypoints": [list(p) for p in wps[:200]], "loop": True}
-    return {}
+    allowed = allowed_host_set(cfg.bind, cfg.port, cfg.allowed_hosts, tls=False)
+    return SiteGuard(app, allowed, tls=False, on_refused=hub.state.reject)
 
 
 # ------------------------------------------------------------------------------------------------- main
@@ -450,7 +445,8 @@ def serve(cfg: MonitorConfig) -> int:
     state = MonitorState(site=site, trail_len=cfg.trail_len, track_timeout_s=cfg.track_timeout_s,
                          track_stale_s=cfg.track_stale_s, status_timeout_s=cfg.status_timeout_s,
                          robot_agents=robot_agents, audio_ring_s=cfg.audio_ring_s)
-    hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m})
+    hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m,
+                      "ws_ping_s": round(min(20.0, cfg.ws_idle_s / 4), 3)})
     if not cfg.operators:
         log.warning("no operators configured: nobody can command the robot")
     if cfg.bind not in ("127.0.0.1", "localhost", "::1"):
@@ -463,7 +459,8 @@ def serve(cfg: MonitorConfig) -> int:
                              frames_sent=hub.listeners.frames_sent)
             except RuntimeError:
                 audio = {}
-            return {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients, "audio": audio}
+            return {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients,
+                    "idle_dropped_browsers": hub.idle_dropped, "audio": audio}
 
         node.status_extra = status_extra
 

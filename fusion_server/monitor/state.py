@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from urllib.parse import quote
 from typing import Any
 
 import numpy as np
@@ -575,7 +576,7 @@ class MonitorState:
             "score": score,
             "track_id": jsonable(attrs.get("track_id")) if isinstance(attrs, dict) else None,
             "attrs": jsonable(attrs) or {},
-            "url": f"/api/image/{agent}/{kind}?seq={seq}",
+            "url": f"/api/image/{quote(agent, safe='')}/{quote(kind, safe='')}?seq={seq}",
         }
         self.images[key] = data
         self.image_bytes[key] = jpeg

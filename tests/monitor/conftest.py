@@ -79,6 +79,7 @@ def monitor(mod_router, tmp_path_factory, request):
     cfg = {"agent_id": "monitor", "site": SITE, "bus": {"mode": "client", "connect": [mod_router]},
            "site_plan": str(getattr(request.module, "SITE_PLAN", SCENARIO)), "operators": [OPERATOR], "command_log": str(log), "robot_id": "robot",
            "status_period_s": 0.5}
+    cfg.update(getattr(request.module, "MONITOR_EXTRA", {}))  # a module's own settings (limits, hosts)
     path = d / "monitor.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = open(d / "monitor.out", "w")
@@ -132,7 +133,9 @@ def browser():
 
 @pytest.fixture
 def page(browser, monitor):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 860})
+    # bypass_csp: Playwright's string predicates (wait_for_function("...")) are eval'd in the page, which the
+    # monitor's Content-Security-Policy forbids; test_security.py checks the page under its CSP
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True)
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))

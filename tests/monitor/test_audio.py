@@ -174,7 +174,7 @@ def test_malformed_chunks_counted_and_good_ones_still_arrive(monitor, publishers
 def test_listen_in_the_browser_gets_only_that_track(monitor, publishers, browser, page):
     publishers.start("acoustic2", "--audio", "7:440", "--speaker", "alice")
     p8 = publishers.start("acoustic3", "--audio", "8:880", "--delete-on-exit")
-    other = browser.new_context().new_page()  # a second viewer who never listens
+    other = browser.new_context(bypass_csp=True).new_page()  # a second viewer who never listens
     other.goto(monitor.url + "/")
     for pg in (page, other):
         pg.wait_for_selector('#audio-list li[data-track="7"][data-agent="acoustic2"][data-receiving="true"]', timeout=15000)

@@ -392,7 +392,7 @@ def test_coasting_track_drawn_as_coasting_with_its_age(page, scene, publishers):
 
 
 def test_small_window_keeps_agents_and_events_reachable(browser, monitor, scene):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 860})
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True)  # eval in waits
     pg = ctx.new_page()
     try:
         pg.goto(monitor.url + "/")

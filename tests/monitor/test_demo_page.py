@@ -19,7 +19,7 @@ def test_agent_killed_at_start_is_shown_failed_by_name_on_the_page(tmp_path, bro
     proc = subprocess.Popen([*dps_command(), "demo", "--duration", "60", "--port", str(port),
                              "--workdir", str(workdir)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=child_env(), cwd=ROOT)
-    ctx = browser.new_context(viewport={"width": 1400, "height": 860})
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True)  # eval in waits
     try:
         pid = wait_until(lambda: _agent_pid(workdir / "sim.log", "array1"), 120, "the acoustic agent's pid")
         os.kill(pid, signal.SIGKILL)

@@ -14,6 +14,20 @@
   });
   const TRACK_STALE_S = 1.5;  // the page's own check, beside the server's stale flag (track_stale_s)
   const $ = (id) => document.getElementById(id);
+  // Every agent- or message-supplied string reaches the page as text: elements are built with elt(), never from
+  // HTML strings (no innerHTML anywhere), and the Content-Security-Policy forbids inline script besides.
+  function elt(tag, props, ...kids) {
+    const el = document.createElement(tag);
+    for (const k in props || {}) {
+      if (k === "text") el.textContent = props[k];
+      else if (k === "cls") el.className = props[k];
+      else if (k === "data") Object.assign(el.dataset, props[k]);
+      else el.setAttribute(k, props[k]);
+    }
+    for (const c of kids) if (c != null) el.append(c);  // strings become text nodes
+    return el;
+  }
+  dps.elt = elt;
   const canvas = $("map"), ctx = canvas.getContext("2d");
   const nowS = () => (performance.timeOrigin + performance.now()) / 1000;
   let dirty = false, pendingLag = new Set(), recvT = {};
@@ -65,7 +79,7 @@
     $("robot-id").textContent = data.robot || "";
     renderToggles(); renderAgents(); renderStatus(); renderCommand(); renderHealth();
     $("truth-toggle").hidden = !Object.keys(data.truth || {}).length;
-    $("events").innerHTML = ""; data.events.forEach(addEventRow);
+    $("events").replaceChildren(); data.events.forEach(addEventRow);
     Object.values(data.images).forEach(renderImage);
     if (dps.onAudioView) dps.onAudioView(null);
   }
@@ -75,7 +89,7 @@
     const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
     ws.binaryType = "arraybuffer";  // binary frames = audio chunks of the track this page listens to (audio.js)
     dps.ws = ws;
-    ws.onopen = () => { dps.connected = true; setText("st-ws", "page: live", "ok"); if (dps.onWsOpen) dps.onWsOpen(); };
+    ws.onopen = () => { dps.connected = true; dps.wsOpens = (dps.wsOpens || 0) + 1; setText("st-ws", "page: live", "ok"); if (dps.onWsOpen) dps.onWsOpen(); };
     ws.onclose = () => {
       dps.connected = false; setText("st-ws", "page: disconnected", "bad");
       setTimeout(connect, 1000);
@@ -93,6 +107,12 @@
     };
   }
   const AUDIO_UPDATES = new Set(["audio", "audio_del", "track_del"]);
+  // the server drops a client silent for ws_idle_s: ping at the period it asks for (snapshot ws_ping_s)
+  let lastPing = 0;
+  setInterval(() => {
+    const every = 1000 * ((dps.view && dps.view.ws_ping_s) || 20);
+    if (Date.now() - lastPing >= every) { lastPing = Date.now(); dps.wsSend({ type: "ping" }); }
+  }, 250);
   dps.wsSend = (obj) => { if (dps.ws && dps.ws.readyState === 1) dps.ws.send(JSON.stringify(obj)); };
   function schedule() { if (!dirty) { dirty = true; requestAnimationFrame(draw); } }
 
@@ -429,7 +449,7 @@
   function renderToggles() {
     const box = $("sensor-toggles"), agents = Object.keys(dps.view.meas).sort();
     if (box.dataset.agents === agents.join(",")) return;
-    box.dataset.agents = agents.join(","); box.innerHTML = "";
+    box.dataset.agents = agents.join(","); box.replaceChildren();
     for (const a of agents) {
       const l = document.createElement("label"), c = document.createElement("input");
       c.type = "checkbox"; c.checked = !!dps.rawOn[a]; c.dataset.agent = a; c.id = "raw-" + a;
@@ -469,19 +489,22 @@
       const lat = a.capture_latency_ms ? `${fmtMs(a.capture_latency_ms.p50)} / ${fmtMs(a.capture_latency_ms.p95)} ms` : "-";
       const drops = [a.dropped_frames ? `${a.dropped_frames} fr` : "", a.dropped_blocks ? `${a.dropped_blocks} bl` : ""].filter(Boolean).join(", ") || "0";
       tr.title = a.role ? `${a.agent}: ${a.role}` : a.agent;
-      const cells = [`<span class="dot ${cls}" title="${cls}"></span>`, a.agent, word,
+      const cells = [cls, String(a.agent), word,
         fmtAge(a.last_status_rx_t != null ? now - a.last_status_rx_t : a.last_rx_t == null ? null : now - a.last_rx_t),
-        `${a.rate_hz.toFixed(1)} Hz`, lat, drops, clock, rej || "0"];
-      const html = cells.map((c, i) => `<td${i === 2 ? ' class="st"' : ""}>${i === 0 ? c : escapeHtml(c)}</td>`).join("");
-      if (tr._html !== html) { tr.innerHTML = html; tr._html = html; }
+        `${Number(a.rate_hz).toFixed(1)} Hz`, lat, drops, clock, rej || "0"];
+      const key = JSON.stringify(cells);
+      if (tr._key !== key) {
+        tr.replaceChildren(elt("td", {}, elt("span", { cls: "dot " + cls, title: cls })),
+          ...cells.slice(1).map((c, i) => elt("td", i === 1 ? { cls: "st", text: c } : { text: c })));
+        tr._key = key;
+      }
       want.push(tr);
       const showReason = !!(a.reason && a.state !== "ready");
       tr.classList.toggle("has-reason", showReason);
       if (showReason) {
         let r = reasonEls[a.agent];
         if (!r) { r = reasonEls[a.agent] = document.createElement("tr"); r.className = "reason"; r.dataset.reasonOf = a.agent; }
-        const rh = `<td></td><td colspan="8">${escapeHtml(a.reason)}</td>`;
-        if (r._html !== rh) { r.innerHTML = rh; r._html = rh; }
+        if (r._key !== a.reason) { r.replaceChildren(elt("td"), elt("td", { colspan: "8", text: a.reason })); r._key = a.reason; }
         want.push(r);
       }
     }
@@ -497,7 +520,7 @@
   function renderHealth() {
     if (!dps.view) return;
     const box = $("health"), items = dps.view.health || [];
-    box.innerHTML = "";
+    box.replaceChildren();
     box.dataset.count = items.length; box.dataset.worst = items.length ? items[0].level : "ok";
     if (!items.length) {
       const s = document.createElement("span"); s.className = "h-ok";
@@ -510,12 +533,11 @@
       box.append(s);
     }
   }
-  function escapeHtml(s) { return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]); }
   function addEventRow(e) {
     const li = document.createElement("li"), tm = new Date(e.t * 1000).toLocaleTimeString();
     li.dataset.trackId = e.track_id == null ? "" : e.track_id; li.dataset.kind = e.kind;
-    li.innerHTML = `<span class="tm">${tm}</span><span class="k">${escapeHtml(e.kind)}</span>` +
-      (e.track_id == null ? "" : `#${e.track_id} `) + escapeHtml(e.text || "");
+    li.append(elt("span", { cls: "tm", text: tm }), elt("span", { cls: "k", text: String(e.kind) }),
+      (e.track_id == null ? "" : `#${e.track_id} `) + String(e.text || ""));
     li.onclick = () => { if (e.track_id != null) select(e.track_id, true); };
     const ol = $("events"); ol.prepend(li);
     while (ol.children.length > 300) ol.lastChild.remove();
@@ -532,8 +554,8 @@
     if (!fig) {
       fig = document.createElement("figure"); fig.id = id; fig.dataset.key = img.key; fig.dataset.kind = img.kind;
       fig.dataset.order = (KIND_ORDER[img.kind] ?? 9) + ":" + img.key;
-      fig.innerHTML = `<div class="pane-view"><img alt="${escapeHtml(img.kind)} from ${escapeHtml(img.agent)}"></div>` +
-        `<div class="panes"></div><figcaption></figcaption>`;
+      fig.append(elt("div", { cls: "pane-view" }, elt("img", { alt: `${img.kind} from ${img.agent}` })),
+        elt("div", { cls: "panes" }), elt("figcaption"));
       const after = Array.from(box.querySelectorAll("figure")).find((f) => f.dataset.order > fig.dataset.order);
       box.insertBefore(fig, after || null);
       const none = $("no-images"); if (none) none.remove();
@@ -549,7 +571,7 @@
     view.style.width = `min(100%, ${Math.round(PANE_MAX_H_PX * (w / n) / h)}px)`; view.style.margin = "0 auto";
     el.style.width = `${100 * n}%`; el.style.left = `${-100 * k}%`;
     if (bar.dataset.panels !== String(panels)) {
-      bar.dataset.panels = String(panels); bar.innerHTML = "";
+      bar.dataset.panels = String(panels); bar.replaceChildren();
       (panels || []).forEach((name, i) => {
         const b = document.createElement("button"); b.type = "button"; b.textContent = name; b.dataset.pane = name;
         b.onclick = () => { dps.imagePane[img.key] = i; renderImage(dps.view.images[img.key]); };

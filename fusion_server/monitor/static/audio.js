@@ -19,7 +19,7 @@
   Object.defineProperty(A, "contextState", { get: () => (ctx ? ctx.state : "none") });
   Object.defineProperty(A, "currentTime", { get: () => (ctx ? ctx.currentTime : 0) });
   const $ = (id) => document.getElementById(id);
-  const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]);
+  const elt = dps.elt;  // builds elements from text (app.js): no HTML strings
 
   function ensureCtx() {
     if (!ctx) {
@@ -115,11 +115,11 @@
       if (!li) {
         li = document.createElement("li"); li.id = rowId(r.key);
         li.dataset.track = r.track_id; li.dataset.agent = r.agent; li.dataset.key = r.key;
-        li.innerHTML = `<span class="rx" title="receiving"></span><span class="who"></span>` +
-          `<span class="meter" title="level"><i></i></span>` +
-          `<button type="button" class="listen-btn" data-track="${r.track_id}" data-agent="${esc(r.agent)}">Listen</button>` +
-          `<a class="wav" href="/api/tracks/${r.track_id}/audio.wav?agent=${encodeURIComponent(r.agent)}" download ` +
-          `title="download the recent audio (WAV)">WAV</a>`;
+        li.append(elt("span", { cls: "rx", title: "receiving" }), elt("span", { cls: "who" }),
+          elt("span", { cls: "meter", title: "level" }, elt("i")),
+          elt("button", { type: "button", cls: "listen-btn", text: "Listen", data: { track: r.track_id, agent: r.agent } }),
+          elt("a", { cls: "wav", href: `/api/tracks/${encodeURIComponent(r.track_id)}/audio.wav?agent=${encodeURIComponent(r.agent)}`,
+            download: "", title: "download the recent audio (WAV)", text: "WAV" }));
         li.querySelector(".listen-btn").onclick = () => {
           if (A.track === r.track_id && (A.agent == null || A.agent === r.agent)) stop(true); else listen(r.track_id, r.agent);
         };
