@@ -53,6 +53,9 @@ class BehaviourConfig(BaseModel):
     track_predict_max_s: float = Field(1.0, ge=0, description="extrapolate a track's position at most this long")
     stopped_speed_mps: float = Field(0.02, gt=0, description="below this planar speed the robot counts as at rest")
     forget_track_s: float = Field(30.0, gt=0, description="a track not refreshed for this long is forgotten")
+    max_tracks: int = Field(256, ge=17, le=100_000, description="tracks remembered at most (beyond: the least "
+                            "recently refreshed is forgotten, never the followed one): a flood of ids cannot fill "
+                            "the robot's memory")
 
 
 @dataclass
@@ -185,6 +188,10 @@ class Behaviours:
             horizon = self.last_fused_s - self.cfg.forget_track_s
             for k in [k for k, v in self.tracks.items() if v.fresh_s < horizon and k != self._track_id]:
                 del self.tracks[k]
+        if len(self.tracks) > self.cfg.max_tracks:  # a flood of fresh ids: forget the stalest (not the target)
+            others = sorted((v.fresh_s, k) for k, v in self.tracks.items() if k != self._track_id)
+            for _, k in others[: len(self.tracks) - self.cfg.max_tracks]:
+                del self.tracks[k]
 
     def fused_age_s(self, t_s: float, track_id: int | None = None) -> float:
         """Age (s) of the last fused data (of ``track_id`` when given); inf when none ever arrived."""
@@ -304,7 +311,9 @@ class Behaviours:
             goal = self._goal
         v_site, remaining, ok = self._drive_to(t_s, xy, goal, 0.0, v_cap)
         if not ok:
-            self._finish("failed", f"no path to ({goal[0]:.2f}, {goal[1]:.2f})", mode="idle")
+            why = self.planner.failure()
+            self._finish("failed", f"no path to ({goal[0]:.2f}, {goal[1]:.2f})" + (f": {why}" if why else ""),
+                         mode="idle")
             return zero, False
         reached = remaining <= cfg.arrive_tol_m and float(np.hypot(*(goal - xy))) <= cfg.arrive_tol_m + 0.05
         if st.mode == "patrol":
@@ -342,7 +351,8 @@ class Behaviours:
         self._holding = False
         v_site, remaining, ok = self._drive_to(t_s, xy, target, self._standoff_m, v_cap)
         if not ok:
-            self._finish("failed", f"no path to track {tr.id}", mode="idle")
+            why = self.planner.failure()
+            self._finish("failed", f"no path to track {tr.id}" + (f": {why}" if why else ""), mode="idle")
             return np.zeros(3), False
         if st.state == "running":
             st.progress = self._progress(remaining)

@@ -27,6 +27,15 @@ the tracks the robot knows (``extra["tracks"]``), the coverage of its pose measu
 (``extra["camera"]``).
 A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frames``), never rendered late.
 
+Nothing a message contains ends the robot (issue 20): commands are validated at the door
+(``commands.CommandHandler``: types, finite numbers, points inside the site map + margin, bounded args; a refusal
+names the field and is counted in ``extra["commands"]["refused"]``), every plan is bounded
+(``planner.max_expansions`` / ``max_plan_s``: "no path within budget"), and a fused track is checked before the
+robot uses it (``inputs``: id, position within ``track_margin_m`` of the site, speed, covariance, colours):
+a bad one is counted as ``track_refused:<field>`` and dropped. The bus callbacks only enqueue into bounded
+queues (``inputs.inbox_tracks`` / ``inbox_commands``; excess counted ``inbox_full:<kind>``), and the processing
+of one message that raises anyway is counted as ``inbox_error:<Type>`` without stopping the control loop.
+
 Simulator speed ``source.speed = k``: the drive advances ``k`` scenario seconds per wall second, like the
 people (``RobotIO.time_scale``); speeds and limits are per scenario second, message times and timeouts stay on
 the wall clock.
@@ -43,11 +52,11 @@ import threading
 import time
 
 import numpy as np
-from pydantic import Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from agents.plugins import PluginError, PluginSourceConfig, resolve
 from agents.robot.behaviours import BehaviourConfig, Behaviours, TrackView, predict_track_xy
-from agents.robot.commands import BehaviourExecutor, CommandConfig, CommandHandler, ReplyState
+from agents.robot.commands import BehaviourExecutor, CommandConfig, CommandHandler, ReplyState, SiteBounds
 from agents.robot.drive import DriveConfig
 from agents.robot.interface import RobotIO
 from agents.robot.planner import PathPlanner, PlannerConfig
@@ -71,6 +80,56 @@ class RobotSourceConfig(PluginSourceConfig):
     type: str = Field("sim", min_length=1, description="source plugin of the robot (agents/plugins.py)")
 
 
+class InputConfig(BaseModel):
+    """Bounds on what the robot accepts from the bus (fused tracks) and how much it queues."""
+
+    model_config = ConfigDict(extra="forbid")
+    track_margin_m: float = Field(5.0, ge=0, le=1000.0, description="a fused track farther than this outside the "
+                                  "site map is refused (track_refused:x)")
+    max_track_speed_mps: float = Field(20.0, gt=0, le=1000.0, description="a faster fused track is refused")
+    max_track_sigma_m: float = Field(100.0, gt=0, le=1e6, description="a track with a position std beyond this "
+                                     "is refused (track_refused:P)")
+    max_colours: int = Field(8, ge=1, le=64, description="colours of a track kept at most (more: ignored)")
+    inbox_tracks: int = Field(2000, ge=10, le=1_000_000, description="fused tracks queued for the control loop at most")
+    inbox_commands: int = Field(200, ge=10, le=100_000, description="commands queued for the control loop at most")
+
+
+def track_problem(tr: Track, bounds: SiteBounds, cfg: InputConfig) -> str | None:
+    """``"<field>: reason"`` when a fused track is unusable (None when it is fine): comparisons before arithmetic,
+    so a position at 1e308 or a covariance of 1e300 never reaches the planner or the pose filter."""
+    if isinstance(tr.id, bool) or not isinstance(tr.id, int) or not 0 <= tr.id < 2 ** 53:
+        return f"id: {str(tr.id)[:30]} is not a track id"
+    if not (isinstance(tr.t, (int, float)) and math.isfinite(tr.t)):
+        return "t: not finite"
+    x, P = np.asarray(tr.x), np.asarray(tr.P)
+    if x.shape != (4,) or P.shape != (4, 4) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        return "x: not a finite (4,) state with a (4, 4) covariance"
+    m = cfg.track_margin_m
+    if not (bounds.x_min_m - m <= x[0] <= bounds.x_max_m + m and bounds.y_min_m - m <= x[1] <= bounds.y_max_m + m):
+        return f"x: position ({x[0]:.6g}, {x[1]:.6g}) is more than {m:g} m outside the site map"
+    vmax = cfg.max_track_speed_mps
+    if not (abs(x[2]) <= vmax and abs(x[3]) <= vmax and math.hypot(x[2], x[3]) <= vmax):
+        return f"x: speed beyond {vmax:g} m/s"
+    smax2 = cfg.max_track_sigma_m ** 2
+    if not (0.0 < P[0, 0] <= smax2 and 0.0 < P[1, 1] <= smax2 and abs(P[0, 1]) <= smax2 and abs(P[1, 0]) <= smax2):
+        return f"P: position variance outside (0, {smax2:g}] m^2"
+    if tr.entity is not None and not isinstance(tr.entity, str):
+        return "entity: not a string"
+    return None
+
+
+def track_colours(attrs: dict, max_colours: int) -> list | None:
+    """The track's ``colours`` attribute when it is a list of RGB triples in [0, 255] (else None)."""
+    c = attrs.get("colours") if isinstance(attrs, dict) else None
+    if not isinstance(c, list) or not 1 <= len(c) <= max_colours:
+        return None
+    for rgb in c:
+        if not (isinstance(rgb, list) and len(rgb) == 3 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 255 for v in rgb)):
+            return None
+    return c
+
+
 class RobotConfig(NodeConfig):
     """Configuration of one robot agent (``agent_id`` is also the robot id of the command keys)."""
 
@@ -83,6 +142,7 @@ class RobotConfig(NodeConfig):
     commands: CommandConfig = Field(default_factory=CommandConfig)
     recognition: RecognitionConfig = Field(default_factory=RecognitionConfig)
     voice: VoiceConfig = Field(default_factory=VoiceConfig)
+    inputs: InputConfig = Field(default_factory=InputConfig)
     control_rate_hz: float = Field(20.0, ge=2, le=200, description="control loop rate")
     publish_rate_hz: float = Field(10.0, gt=0, le=100, description="pose measurement and truth rate")
     robot_entity: str = Field("robot", min_length=1, description="entity of this robot's own fused track")
@@ -177,7 +237,9 @@ class RobotAgent:
         self.voice = VoiceVerifier(cfg.voice)
         self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice)
         self.handler = CommandHandler(self.executor, cfg.commands)
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox: queue.Queue = queue.Queue(maxsize=cfg.inputs.inbox_tracks)  # fused tracks
+        self.cmd_inbox: queue.Queue = queue.Queue(maxsize=cfg.inputs.inbox_commands)  # commands (own queue: a
+        # flood of tracks never delays or drops an operator's command)
         self.jobs: queue.Queue = queue.Queue()
         self.results: queue.Queue = queue.Queue()
         self.background = ColourBackground(cfg.recognition)
@@ -197,32 +259,58 @@ class RobotAgent:
 
     # ------------------------------------------------------------------ bus callbacks (other threads)
     def on_track(self, tr: Track) -> None:
-        self.inbox.put(("track", tr, self.node.clock.now()))
+        self._enqueue(self.inbox, ("track", tr, self.node.clock.now()))
 
     def on_command(self, cmd: RobotCommand) -> None:
-        self.inbox.put(("cmd", cmd, self.node.clock.now()))
+        self._enqueue(self.cmd_inbox, ("cmd", cmd, self.node.clock.now()))
+
+    def _enqueue(self, q: queue.Queue, item: tuple) -> None:
+        try:
+            q.put_nowait(item)
+        except queue.Full:  # the control loop is behind (or flooded): drop and count, never block the bus
+            self.node.count(f"inbox_full:{item[0]}")
 
     # ------------------------------------------------------------------ control loop
     def _is_self(self, tr: Track) -> bool:
         return tr.entity in (self.cfg.robot_entity, self.cfg.agent_id)
 
     def _drain_inbox(self, now: float) -> None:
-        while True:
-            try:
-                kind, msg, rx = self.inbox.get_nowait()
-            except queue.Empty:
-                return
-            if kind == "track":
-                if self._is_self(msg):
-                    if msg.status != "deleted" and not self.pose.on_fused_position(msg.t, msg.x[:2], msg.P[:2, :2]):
-                        self.node.count("pose_correction_rejected")
-                    self.beh.on_track(track_view(msg, rx))  # refreshes the fused-data clock; never a target
+        # commands first (an operator's stop is not queued behind a flood of tracks), then the tracks queued now
+        for q in (self.cmd_inbox, self.inbox):
+            for _ in range(q.qsize()):
+                try:
+                    kind, msg, rx = q.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    if kind == "track":
+                        self._on_track(msg, rx)
+                    else:
+                        self._command(msg, now)
+                except Exception as e:  # a bug some message reaches: count it, keep the robot running
+                    self.node.count(f"inbox_error:{type(e).__name__}")
+                    log.exception("processing a %s failed (counted as inbox_error:%s)", kind, type(e).__name__)
+
+    def _on_track(self, msg: Track, rx: float) -> None:
+        why = track_problem(msg, self.executor.site_bounds(), self.cfg.inputs)
+        if why is not None:
+            self.node.count(f"track_refused:{why.split(':', 1)[0]}")
+            return
+        if self._is_self(msg):
+            if msg.status != "deleted" and not self.pose.on_fused_position(msg.t, msg.x[:2], msg.P[:2, :2]):
+                self.node.count("pose_correction_rejected")
+            self.beh.on_track(track_view(msg, rx))  # refreshes the fused-data clock; never a target
+        else:
+            self.beh.on_track(track_view(msg, rx))
+            if "colours" in msg.attrs:
+                colours = track_colours(msg.attrs, self.cfg.inputs.max_colours)
+                if colours is None:
+                    self.node.count("track_refused:colours")
                 else:
-                    self.beh.on_track(track_view(msg, rx))
-                    if "colours" in msg.attrs:
-                        self._target_colours[int(msg.id)] = msg.attrs["colours"]
-            else:
-                self._command(msg, now)
+                    self._target_colours[int(msg.id)] = colours
+            if len(self._target_colours) > 2 * self.cfg.behaviour.max_tracks:  # forget the forgotten tracks'
+                self._target_colours = {k: v for k, v in self._target_colours.items() if k in self.beh.tracks}
+                self._last_recognition = {k: v for k, v in self._last_recognition.items() if k in self.beh.tracks}
 
     def _command(self, cmd: RobotCommand, now: float) -> None:
         dups = self.handler.duplicates
@@ -232,10 +320,12 @@ class RobotAgent:
         first = replies[0]
         if self.handler.duplicates == dups:  # a repeated request id is answered, not announced again
             tid = cmd.args.get("track_id") if isinstance(cmd.args, dict) else None
+            action, sender = str(cmd.action)[:40], str(cmd.sender)[:64]  # a sender's text, bounded
             self.node.publish(self.node.keys.events, Event(
-                t=now, kind="robot_command", track_id=tid if isinstance(tid, int) else None,
-                text=f"{cmd.action} from {cmd.sender}: {first.state} ({first.detail})",
-                attrs={"request_id": cmd.request_id, "action": cmd.action, "state": first.state},
+                t=now, kind="robot_command",
+                track_id=tid if isinstance(tid, int) and not isinstance(tid, bool) and 0 <= tid < 2 ** 53 else None,
+                text=f"{action} from {sender}: {first.state} ({first.detail})",
+                attrs={"request_id": str(cmd.request_id)[:200], "action": action, "state": first.state},
                 source=self.cfg.agent_id))
 
     def _send(self, r: ReplyState, now: float) -> None:
@@ -437,7 +527,10 @@ class RobotAgent:
                 "background_frames": self.background.frames, "coverage": self.coverage,
                 "camera": {"coverage": self.camera_coverage, "period_s": self.cfg.camera_period_s},
                 "control_hz": round(self.control.rate_hz(time.monotonic()), 2),
-                "tracks": sorted(int(k) for k, v in list(self.beh.tracks.items()) if v.entity is None)}
+                "tracks": sorted(int(k) for k, v in list(self.beh.tracks.items()) if v.entity is None),
+                "commands": {"refused": dict(self.handler.refusals), "duplicates": self.handler.duplicates},
+                "planner": {"last_expanded": self.beh.planner.last.expanded, "budget": self.cfg.planner.max_expansions,
+                            "over_budget": self.beh.planner.over_budget}}
 
 
 def main(argv: list[str] | None = None) -> int:

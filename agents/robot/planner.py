@@ -7,13 +7,20 @@ centre to any wall segment (minus half the wall thickness) or any box rectangle 
 
 Grid convention: ``occ[i, j]`` is the cell with centre ``(x0 + (j + 0.5) res, y0 + (i + 0.5) res)``; row ``i``
 runs along y, column ``j`` along x.
+
+Every plan is bounded (``PlannerConfig.max_expansions`` A* nodes, ``max_plan_s`` wall seconds, and at most
+``max_smooth_samples`` line-of-sight samples for the smoothing): beyond the budget the planner answers "no path
+within budget" (``PlanStats.reason == "budget"``) instead of searching on, so no request - however absurd - holds
+the control loop. Points are compared with the grid's extent before any arithmetic on them: a coordinate far
+outside (1e308, NaN) lies in no cell and never reaches ``int(floor(...))``.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,6 +39,41 @@ class PlannerConfig(BaseModel):
     margin_m: float = Field(0.15, ge=0, description="extra clearance on the inflation: >= res/sqrt2 (cell centres) + pose error")
     replan_goal_moved_m: float = Field(0.3, gt=0, description="replan when the goal moved farther than this")
     replan_period_s: float = Field(2.0, gt=0, description="replan at least this often while following a path")
+    max_expansions: int = Field(100_000, ge=100, le=50_000_000,
+                                description="A* nodes expanded per plan at most; beyond: 'no path within budget'")
+    max_plan_s: float = Field(0.5, gt=0, le=60.0, description="wall time per plan at most (A* checks it every "
+                              "1024 nodes); beyond: 'no path within budget'")
+    max_smooth_samples: int = Field(2_000_000, ge=1000, description="line-of-sight samples per path smoothing at "
+                                    "most; beyond, the rest of the path is kept unsmoothed (still collision-free)")
+
+
+# a coordinate is turned into a cell index only within this many cells of the grid (farther: no cell)
+_FAR_CELLS = 1 << 30
+_OUTSIDE = -(1 << 31)
+
+
+@dataclass
+class PlanStats:
+    """What one plan cost: A* nodes expanded, smoothing samples, and why it ended without a path
+    (``"unreachable"``, ``"budget"``, ``"no_free_cell"``; ``""`` when a path was found)."""
+
+    expanded: int = 0
+    smooth_samples: int = 0
+    reason: str = ""
+    budget_nodes: int = 0
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _index(v: float, origin: float, res: float) -> int:
+    """floor((v - origin) / res) for a coordinate near the grid; an outside sentinel for a far or non-finite one
+    (compared before any arithmetic: |v| up to 1e308 never overflows)."""
+    if not (isinstance(v, (int, float)) and math.isfinite(v)) or abs(v) > 1e15 or abs(origin) > 1e15:
+        return _OUTSIDE
+    f = (v - origin) / res
+    if not math.isfinite(f) or abs(f) > _FAR_CELLS:
+        return _OUTSIDE
+    return int(math.floor(f))
 
 
 def point_segment_distance(px: np.ndarray, py: np.ndarray, w: Wall) -> np.ndarray:
@@ -77,8 +119,15 @@ class OccupancyGrid:
         return self.occ.shape
 
     def cell(self, x_m: float, y_m: float) -> tuple[int, int]:
-        """(row, col) of the cell containing a point (may be outside the grid)."""
-        return int(math.floor((y_m - self.y0_m) / self.res_m)), int(math.floor((x_m - self.x0_m) / self.res_m))
+        """(row, col) of the cell containing a point (may be outside the grid; a point farther than 2^30 cells,
+        or not finite, gets an outside sentinel cell)."""
+        return _index(float(y_m), self.y0_m, self.res_m), _index(float(x_m), self.x0_m, self.res_m)
+
+    def contains(self, x_m: float, y_m: float) -> bool:
+        """True when the point lies on the grid (finite, inside its extent): a comparison, no arithmetic."""
+        ny, nx = self.occ.shape
+        return (math.isfinite(x_m) and math.isfinite(y_m)
+                and self.x0_m <= x_m <= self.x0_m + nx * self.res_m and self.y0_m <= y_m <= self.y0_m + ny * self.res_m)
 
     def centre(self, i: int, j: int) -> tuple[float, float]:
         """Site coordinates (x_m, y_m) of the centre of cell (row i, col j)."""
@@ -94,7 +143,10 @@ class OccupancyGrid:
         return self.free(*self.cell(x_m, y_m))
 
     def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        """True when every point of the segment a->b lies in a free cell (sampled at res/4)."""
+        """True when every point of the segment a->b lies in a free cell (sampled at res/4). A segment with an end
+        off the grid is not free (checked first: the sample count stays bounded by the grid's diagonal)."""
+        if not (self.contains(float(a[0]), float(a[1])) and self.contains(float(b[0]), float(b[1]))):
+            return False
         n = max(2, int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / (self.res_m / 4))) + 1)
         xs, ys = np.linspace(a[0], b[0], n), np.linspace(a[1], b[1], n)
         i = np.floor((ys - self.y0_m) / self.res_m).astype(int)
@@ -109,6 +161,8 @@ class OccupancyGrid:
         if self.free(i, j):
             return i, j
         ny, nx = self.occ.shape
+        if not (-max_radius_cells <= i < ny + max_radius_cells and -max_radius_cells <= j < nx + max_radius_cells):
+            return None
         i0, i1 = max(0, i - max_radius_cells), min(ny, i + max_radius_cells + 1)
         j0, j1 = max(0, j - max_radius_cells), min(nx, j + max_radius_cells + 1)
         if i0 >= i1 or j0 >= j1:
@@ -142,14 +196,23 @@ _NEIGHBOURS = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
                (-1, -1, SQRT2), (-1, 1, SQRT2), (1, -1, SQRT2), (1, 1, SQRT2)]
 
 
-def astar(grid: OccupancyGrid, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
+def astar(grid: OccupancyGrid, start: tuple[int, int], goal: tuple[int, int], max_expansions: int | None = None,
+          max_s: float | None = None, stats: PlanStats | None = None) -> list[tuple[int, int]] | None:
     """Shortest 8-connected path of cells from ``start`` to ``goal`` (both free), or None when unreachable.
 
     Step costs 1 (orthogonal) and sqrt(2) (diagonal, only when both orthogonal neighbours are free: no corner
     cutting); the octile distance is the admissible, consistent heuristic.
+
+    Budget: at most ``max_expansions`` nodes are expanded (and, checked every 1024 nodes, at most ``max_s``
+    seconds); beyond it the search stops and returns None with ``stats.reason = "budget"`` ("no path within
+    budget"), whatever the goal. ``stats`` (optional) receives the count of expanded nodes.
     """
+    st = stats if stats is not None else PlanStats()
+    st.budget_nodes = max_expansions or 0
     if not (grid.free(*start) and grid.free(*goal)):
+        st.reason = "no_free_cell"
         return None
+    t_end = None if max_s is None else time.monotonic() + max_s
     occ = grid.occ
     ny, nx = occ.shape
 
@@ -171,6 +234,14 @@ def astar(grid: OccupancyGrid, start: tuple[int, int], goal: tuple[int, int]) ->
                 c = parent[c]
                 path.append(c)
             return path[::-1]
+        if max_expansions is not None and st.expanded >= max_expansions:
+            st.reason = "budget"
+            return None
+        if t_end is not None and (st.expanded & 1023) == 1023 and time.monotonic() > t_end:
+            st.reason = "budget"
+            st.extra["time_budget_s"] = max_s
+            return None
+        st.expanded += 1
         closed.add(c)
         ci, cj = c
         for di, dj, cost in _NEIGHBOURS:
@@ -185,21 +256,30 @@ def astar(grid: OccupancyGrid, start: tuple[int, int], goal: tuple[int, int]) ->
                 g[n] = ng
                 parent[n] = c
                 heapq.heappush(heap, (ng + h(n), ng, n))
+    st.reason = "unreachable"
     return None
 
 
-def smooth_path(grid: OccupancyGrid, pts: np.ndarray) -> np.ndarray:
+def smooth_path(grid: OccupancyGrid, pts: np.ndarray, max_samples: int | None = None,
+                stats: PlanStats | None = None) -> np.ndarray:
     """Line-of-sight shortcut ("string pulling"): keep a point only when the next ones are not all visible.
 
     ``pts`` (N, 2) site metres; returns (M, 2) with M <= N, same first and last point, every segment free.
+    Bounded: once ``max_samples`` line-of-sight samples (res/4 apart) are spent, the remaining points are kept as
+    they are (consecutive cell centres: free segments), so the cost is bounded whatever the path's length.
     """
     if len(pts) <= 2:
         return pts.copy()
+    st = stats if stats is not None else PlanStats()
+    step = grid.res_m / 4
     out = [pts[0]]
     k = 0
     while k < len(pts) - 1:
         nxt = k + 1
         for m in range(len(pts) - 1, k + 1, -1):
+            if max_samples is not None and st.smooth_samples >= max_samples:
+                break
+            st.smooth_samples += int(math.hypot(*(pts[m] - pts[k])) / step) + 2
             if grid.segment_free(tuple(pts[k]), tuple(pts[m])):
                 nxt = m
                 break
@@ -213,19 +293,34 @@ def path_length(pts: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(pts, axis=0).T))) if len(pts) > 1 else 0.0
 
 
-def plan_path(grid: OccupancyGrid, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> np.ndarray | None:
+def plan_path(grid: OccupancyGrid, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+              cfg: PlannerConfig | None = None, stats: PlanStats | None = None) -> np.ndarray | None:
     """Smoothed collision-free path (M, 2) from ``start_xy`` to ``goal_xy`` (site metres), or None.
 
     A start or goal inside an inflated obstacle is moved to the nearest free cell (the robot may have drifted
     into the margin; a person may stand next to a box). The first point is the true start, the last the goal
-    (or its nearest free cell centre).
+    (or its nearest free cell centre). ``cfg`` gives the budget (default ``PlannerConfig()``); ``stats`` receives
+    its use and, for None, the reason (``no_free_cell``: start or goal off the grid or walled in; ``unreachable``;
+    ``budget``: no path within the budget).
     """
+    cfg = cfg or PlannerConfig()
+    st = stats if stats is not None else PlanStats()
+    t0 = time.monotonic()
+    try:
+        return _plan_path(grid, start_xy, goal_xy, cfg, st)
+    finally:
+        st.seconds = time.monotonic() - t0
+
+
+def _plan_path(grid: OccupancyGrid, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+               cfg: PlannerConfig, st: PlanStats) -> np.ndarray | None:
     s = grid.nearest_free(*grid.cell(*start_xy))
     gcell = grid.cell(*goal_xy)
     g = grid.nearest_free(*gcell)
     if s is None or g is None:
+        st.reason = "no_free_cell"
         return None
-    cells = astar(grid, s, g)
+    cells = astar(grid, s, g, cfg.max_expansions, cfg.max_plan_s, st)
     if cells is None:
         return None
     pts = np.array([grid.centre(i, j) for i, j in cells], dtype=float)
@@ -234,8 +329,8 @@ def plan_path(grid: OccupancyGrid, start_xy: tuple[float, float], goal_xy: tuple
         pts[-1] = goal_xy
     if not grid.free_point(*start_xy):
         pts = np.vstack([np.asarray(start_xy, dtype=float), pts])
-        return np.vstack([pts[:1], smooth_path(grid, pts[1:])])
-    return smooth_path(grid, pts)
+        return np.vstack([pts[:1], smooth_path(grid, pts[1:], cfg.max_smooth_samples, st)])
+    return smooth_path(grid, pts, cfg.max_smooth_samples, st)
 
 
 class PathPlanner:
@@ -248,6 +343,8 @@ class PathPlanner:
         self.goal: np.ndarray | None = None
         self._t_plan = -math.inf
         self.replans = 0
+        self.last: PlanStats = PlanStats()  # the cost (and the reason of a failure) of the last plan
+        self.over_budget = 0  # plans that ended "no path within budget"
 
     def set_site(self, site: SiteMap) -> None:
         """Rebuild the grid (boxes moved); forces a replan."""
@@ -262,7 +359,10 @@ class PathPlanner:
                 or float(np.hypot(*(goal - self.goal))) > self.cfg.replan_goal_moved_m
                 or t_s - self._t_plan > self.cfg.replan_period_s)
         if need:
-            self.path = plan_path(self.grid, (float(start_xy[0]), float(start_xy[1])), (float(goal[0]), float(goal[1])))
+            self.last = PlanStats()
+            self.path = plan_path(self.grid, (float(start_xy[0]), float(start_xy[1])), (float(goal[0]), float(goal[1])),
+                                  self.cfg, self.last)
+            self.over_budget += self.last.reason == "budget"
             self.goal = goal
             self._t_plan = t_s
             self.replans += 1
@@ -270,3 +370,12 @@ class PathPlanner:
 
     def reset(self) -> None:
         self.path, self.goal, self._t_plan = None, None, -math.inf
+
+    def failure(self) -> str:
+        """Why the last plan gave no path, in words (empty when it gave one)."""
+        st = self.last
+        if st.reason == "budget":
+            if "time_budget_s" in st.extra:
+                return f"no path within budget ({st.extra['time_budget_s']:g} s, {st.expanded} nodes)"
+            return f"no path within budget ({st.budget_nodes} nodes)"
+        return {"unreachable": "unreachable", "no_free_cell": "no free cell at the start or the goal"}.get(st.reason, "")

@@ -93,6 +93,7 @@ def speak_prompt(text: str, cfg: VoiceConfig, out_path: Path) -> Path | None:
     """Write the robot's spoken prompt to ``out_path`` (WAV); None when espeak-ng is not available."""
     if not have_espeak():
         return None
+    text = " " + text if text.startswith("-") else text  # the text is never read as an espeak-ng option
     r = subprocess.run(["espeak-ng", "-v", cfg.prompt_voice, "-w", str(out_path), text], capture_output=True)
     return out_path if r.returncode == 0 and out_path.exists() else None
 

@@ -93,3 +93,87 @@ def test_replans_when_goal_moves():
     assert pp.replans == 1
     p = pp.update(0.2, (1, 1), (3, 5))
     assert pp.replans == 2 and np.allclose(p[-1], (3, 5))
+
+
+def _walled_in_goal(L: float, res: float):
+    """An L x L m site with a closed 4 x 4 m room in its middle: its centre is a valid point no path reaches."""
+    c = L / 2
+    walls = [Wall(c - 2, c - 2, c + 2, c - 2, 0.2), Wall(c + 2, c - 2, c + 2, c + 2, 0.2),
+             Wall(c + 2, c + 2, c - 2, c + 2, 0.2), Wall(c - 2, c + 2, c - 2, c - 2, 0.2)]
+    return build_grid(SiteMap(0, 0, L, L, walls=walls), res, 0.4), (c, c)
+
+
+def test_the_node_budget_bounds_an_absurd_but_valid_plan():
+    """A goal inside a closed room of a 200 x 200 m site: unbounded, A* expands every reachable cell before
+    it knows; with a budget it stops at exactly the budget and answers "no path within budget"."""
+    from agents.robot.planner import PlanStats
+    g, goal = _walled_in_goal(200.0, 0.5)
+    free_cells = int((~g.occ).sum())
+    unbounded = PlanStats()
+    assert plan_path(g, (1.0, 1.0), goal, PlannerConfig(resolution_m=0.5, max_expansions=10 ** 7, max_plan_s=60),
+                     unbounded) is None
+    assert unbounded.reason == "unreachable" and unbounded.expanded > 0.9 * free_cells - 16 * 16
+    budget = 20_000
+    assert unbounded.expanded > 5 * budget  # the request is absurd for this budget
+    st = PlanStats()
+    assert plan_path(g, (1.0, 1.0), goal, PlannerConfig(resolution_m=0.5, max_expansions=budget, max_plan_s=60),
+                     st) is None
+    print(f"planner: unbounded {unbounded.expanded} nodes in {unbounded.seconds:.2f} s; budget {budget}: "
+          f"{st.expanded} nodes in {st.seconds:.3f} s")
+    assert st.reason == "budget" and st.expanded == budget
+    # a reachable goal under the same budget is still planned
+    ok = PlanStats()
+    path = plan_path(g, (1.0, 1.0), (30.0, 20.0), PlannerConfig(resolution_m=0.5, max_expansions=budget), ok)
+    assert path is not None and ok.reason == "" and ok.expanded <= budget
+    assert np.allclose(path[-1], (30.0, 20.0))
+
+
+def test_the_time_budget_stops_a_plan_and_the_planner_says_why():
+    from agents.robot.behaviours import Behaviours
+    from agents.robot.planner import PlanStats
+    g, goal = _walled_in_goal(200.0, 0.5)
+    st = PlanStats()
+    assert plan_path(g, (1.0, 1.0), goal, PlannerConfig(resolution_m=0.5, max_expansions=10 ** 7, max_plan_s=1e-4),
+                     st) is None
+    assert st.reason == "budget" and st.extra["time_budget_s"] == 1e-4 and st.expanded < 150_000
+    # the behaviour's failure names the budget
+    site = SiteMap(0, 0, 200, 200, walls=[Wall(98, 98, 102, 98, 0.2), Wall(102, 98, 102, 102, 0.2),
+                                          Wall(102, 102, 98, 102, 0.2), Wall(98, 102, 98, 98, 0.2)])
+    pp = PathPlanner(site, PlannerConfig(resolution_m=0.5, max_expansions=5000))
+    beh = Behaviours(pp)
+    from agents.robot.behaviours import TrackView
+    beh.on_track(TrackView(9, 0.0, np.array([1.0, 1.0, 0, 0]), "confirmed", 0.0))
+    beh.goto_point((100.0, 100.0))
+    beh.step(0.0, np.array([1.0, 1.0, 0.0]))
+    assert beh.status.state == "failed" and "no path within budget (5000 nodes)" in beh.status.detail, beh.status
+    assert pp.over_budget == 1 and pp.last.expanded == 5000
+
+
+@pytest.mark.parametrize("x,y", [(1e308, 0.0), (-1e308, 1e308), (float("nan"), 1.0), (float("inf"), 1.0),
+                                 (1e15, 1e15), (3e9, 2.0)])
+def test_far_or_non_finite_points_are_in_no_cell(x, y):
+    g = build_grid(room_with_box(), 0.1, 0.3)
+    i, j = g.cell(x, y)
+    assert not g.inside(i, j) and not g.free(i, j) and not g.free_point(x, y)
+    assert g.nearest_free(i, j) is None
+    assert not g.segment_free((1.0, 1.0), (x, y))
+    from agents.robot.planner import PlanStats
+    st = PlanStats()
+    assert plan_path(g, (1.0, 1.0), (x, y), stats=st) is None and st.reason == "no_free_cell"
+    assert plan_path(g, (x, y), (1.0, 1.0), stats=st) is None
+
+
+def test_smoothing_is_bounded_and_keeps_the_path_free():
+    from agents.robot.planner import PlanStats
+    site = room_with_box()
+    g = build_grid(site, 0.1, 0.3)
+    full = plan_path(g, (1.0, 1.0), (9.0, 1.0))
+    cells = astar(g, g.cell(1.0, 1.0), g.cell(9.0, 1.0))
+    pts = np.array([g.centre(i, j) for i, j in cells])
+    from agents.robot.planner import smooth_path
+    st = PlanStats()
+    cheap = smooth_path(g, pts, max_samples=1000, stats=st)
+    assert st.smooth_samples <= 1000 + 4 * int(math.hypot(10, 6) / 0.1) + 2  # at most one segment beyond
+    assert len(full) <= len(cheap) <= len(pts)
+    assert np.allclose(cheap[0], pts[0]) and np.allclose(cheap[-1], pts[-1])
+    assert all(g.segment_free(tuple(a), tuple(b)) for a, b in zip(cheap[:-1], cheap[1:]))
