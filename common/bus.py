@@ -44,19 +44,16 @@ class TlsConfig(BaseModel):
     verify_name: bool = Field(
         True, description="check that the router's certificate names the host in the connect endpoint")
 
-    @field_validator("ca", "cert", "key")
-    @classmethod
-    def _exists(cls, v: Path) -> Path:
-        if not v.is_file():
-            raise ValueError(f"no such file '{v}' (dps pki init/issue write them)")
-        return v
-
-    @field_validator("key")
-    @classmethod
-    def _private(cls, v: Path) -> Path:
-        if os.name == "posix" and v.stat().st_mode & 0o077:
-            raise ValueError(f"'{v}' is readable by others (mode {v.stat().st_mode & 0o777:o}): chmod 600 it")
-        return v
+    def check_files(self) -> None:
+        """Raise ValueError naming the field when a file is missing or the key is readable by others (checked
+        when the session opens, so a sample config validates on a machine that does not hold the files)."""
+        for field in ("ca", "cert", "key"):
+            p = getattr(self, field)
+            if not p.is_file():
+                raise ValueError(f"bus.tls.{field}: no such file '{p}' (dps pki init/issue write them)")
+        mode = self.key.stat().st_mode & 0o777
+        if os.name == "posix" and mode & 0o077:
+            raise ValueError(f"bus.tls.key: '{self.key}' is readable by others (mode {mode:o}): chmod 600 it")
 
 
 class BusConfig(BaseModel):
@@ -117,6 +114,7 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         zc.insert_json5("timestamping/enabled", json.dumps({"router": True, "peer": True, "client": False}))
     if cfg.tls is not None:
         t = cfg.tls
+        t.check_files()
         zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))  # no plain link of any kind
         for k, v in {"root_ca_certificate": str(t.ca), "enable_mtls": True,
                      "connect_certificate": str(t.cert), "connect_private_key": str(t.key),

@@ -6,6 +6,7 @@
     dps pki issue router --role router --host 10.0.0.1 --dir DIR
     dps pki issue cam1 --role vision --dir DIR         # DIR/cam1.crt, DIR/cam1.key (0600), roster updated
     dps pki roles                                      # what each role may publish and subscribe
+    dps pki acl --roster DIR/roster.yaml --site SITE   # the router's access_control, for zenohd
 """
 
 from __future__ import annotations
@@ -43,6 +44,13 @@ def add_commands(subparsers) -> None:
     issue.add_argument("--days", type=int, default=825, help="validity, days")
     issue.set_defaults(func=_issue)
 
+    acl_p = sub.add_parser("acl", help="print the router's Zenoh access_control section (JSON, for zenohd)",
+                           description="The access_control section dps router --pki builds, for a config of the "
+                                       "official zenohd (insert it next to transport/link/tls).")
+    acl_p.add_argument("--roster", required=True, help="roster.yaml of the site PKI")
+    acl_p.add_argument("--site", required=True, help="site id (keys dps/<site>/...)")
+    acl_p.set_defaults(func=_acl)
+
     roles = sub.add_parser("roles", help="print what each role may publish and subscribe",
                            description="The role table the router enforces (common/acl.py).")
     roles.set_defaults(func=_roles)
@@ -70,6 +78,20 @@ def _issue(args) -> int:
         print(f"dps pki issue: {e}")
         return 2
     print(f"{out.name} ({', '.join(out.roles)}): {out.cert} and {out.key} (private, 0600); roster updated")
+    return 0
+
+
+def _acl(args) -> int:
+    import json
+
+    from common import acl, pki
+
+    try:
+        rules = acl.zenoh_access_control(args.site, pki.load_roster(args.roster))
+    except (pki.PkiError, ValueError) as e:
+        print(f"dps pki acl: {e}")
+        return 2
+    print(json.dumps(rules, indent=2))
     return 0
 
 

@@ -117,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         cfg = _configure(args)
+        if cfg.bus.tls is not None:
+            cfg.bus.tls.check_files()
         rules = None
         if cfg.access_control is not None:
             rules = acl.zenoh_access_control(cfg.site, cfg.access_control.principals_all())

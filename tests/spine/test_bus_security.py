@@ -146,13 +146,14 @@ def test_tls_config_refuses_what_would_bypass_the_router(pki_dir, secure_router)
         BusConfig(**{**good, "connect": ["tcp/127.0.0.1:7447"]})
     with pytest.raises(ValueError, match="contradict"):
         BusConfig(**{**good, "insecure": True})
-    with pytest.raises(ValueError, match="no such file"):
-        BusConfig(**{**good, "tls": {**good["tls"], "key": str(pki_dir / "nobody.key")}})
+    # missing or loose files are found when the session opens (a sample config validates anywhere)
+    with pytest.raises(ValueError, match="bus.tls.key: no such file"):
+        open_session(BusConfig(**{**good, "tls": {**good["tls"], "key": str(pki_dir / "nobody.key")}}))
     loose = pki_dir / "loose.key"
     loose.write_bytes((pki_dir / "arr1.key").read_bytes())
     os.chmod(loose, 0o644)
     with pytest.raises(ValueError, match="readable by others"):
-        BusConfig(**{**good, "tls": {**good["tls"], "key": str(loose)}})
+        open_session(BusConfig(**{**good, "tls": {**good["tls"], "key": str(loose)}}))
     with pytest.raises(ValueError, match="access_control needs bus.tls"):
         RouterConfig(access_control={"principals": {"a": ["vision"]}})
 
@@ -299,3 +300,24 @@ def test_agent_processes_with_certificates(secure_router, tmp_path):
     wait_until(lambda: agents().count("arr1") >= 10, 20, "the honest agent's measurements")
     time.sleep(1.0)
     assert set(agents()) == {"arr1"}, f"a forged measurement got through: {set(agents())}"
+
+
+def test_two_machine_sample_matches_the_role_table():
+    """deploy/two-machines/zenohd.json5 (for the official zenohd) holds the access control dps router builds for
+    the roster its README gives, and its processes join as TLS clients."""
+    from tests.conftest import ROOT
+
+    d = ROOT / "deploy" / "two-machines"
+    roster = {"arr1": ["acoustic"], "cam1": ["vision"], "fusion": ["fusion"], "guard1": ["operator"],
+              "monitor": ["monitor"], "robot": ["robot"], "router": ["router"]}
+    import json
+
+    shipped = zenoh.Config.from_json5((d / "zenohd.json5").read_text())
+    built = zenoh.Config()  # through zenoh too, so both have its defaults filled in
+    built.insert_json5("access_control", json.dumps(acl.zenoh_access_control("warehouse", roster)))
+    assert json.loads(shipped.get_json("access_control")) == json.loads(built.get_json("access_control"))
+    assert json.loads(shipped.get_json("transport/link/protocols")) == ["tls"]
+    for f in ("fusion.yaml", "monitor.yaml", "vision.yaml"):
+        bus = BusConfig(**yaml.safe_load((d / f).read_text())["bus"])
+        assert bus.tls is not None and bus.mode == "client" and all(e.startswith("tls/") for e in bus.connect), f
+    assert RouterConfig(**yaml.safe_load((d / "router.yaml").read_text())).access_control is not None
