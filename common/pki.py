@@ -215,3 +215,11 @@ def common_name(cert_path: str | Path) -> str:
     if not attrs:
         raise PkiError(f"{cert_path}: the certificate has no common name")
     return str(attrs[0].value)
+
+
+def client_bus(directory: str | Path, name: str, endpoint: str, timeout_s: float = 10.0) -> dict:
+    """The ``bus`` config section of process ``name`` joining the router at ``endpoint`` (``tls/host:port``) with
+    its certificate from the PKI in ``directory`` (what a launcher such as ``dps demo`` writes per process)."""
+    d = Path(directory).resolve()
+    return {"mode": "client", "connect": [endpoint], "multicast_scouting": False, "timeout_s": timeout_s,
+            "tls": {"ca": str(d / CA_CERT), "cert": str(d / f"{name}.crt"), "key": str(d / f"{name}.key")}}

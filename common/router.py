@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="router config file (YAML/TOML, see deploy/router.yaml)")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeatable), e.g. tcp/0.0.0.0:7447")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="listen endpoint (repeatable), e.g. tcp/0.0.0.0:7447 (with --pki: tls/0.0.0.0:7447)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
     p.add_argument("--pki", metavar="DIR", help="secure the router with the site PKI in DIR: TLS with DIR/ca.crt and "
                    "DIR/<name>.crt/.key, access control from DIR/roster.yaml")

@@ -8,6 +8,7 @@ access control that blocked everything would fail them).
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import stat
@@ -25,7 +26,7 @@ from common import acl, pki
 from common.bus import INSECURE_WARNING, NO_TLS_WARNING, BusConfig, Keys, open_session, security_warning
 from common.codec import from_json_line
 from common.router import RouterConfig
-from tests.conftest import free_port, spawn, stop, wait_tcp, wait_until
+from tests.conftest import ROOT, free_port, spawn, stop, wait_tcp, wait_until
 from tests.spine._bus import start_probe
 
 SITE = "test"
@@ -53,9 +54,10 @@ class SecureRouter:
 
     def bus(self, name: str | None, ca: Path | None = None) -> dict:
         """Bus section of a client holding ``name``'s certificate (``ca``: another CA file)."""
-        d = self.pki_dir
-        return {"mode": "client", "connect": [self.endpoint], "timeout_s": 5,
-                "tls": {"ca": str(ca or d / "ca.crt"), "cert": str(d / f"{name}.crt"), "key": str(d / f"{name}.key")}}
+        bus = pki.client_bus(self.pki_dir, name, self.endpoint, timeout_s=5)
+        if ca is not None:
+            bus["tls"]["ca"] = str(ca)
+        return bus
 
     def session(self, name: str) -> zenoh.Session:
         return open_session(BusConfig(**self.bus(name)))
@@ -305,13 +307,9 @@ def test_agent_processes_with_certificates(secure_router, tmp_path):
 def test_two_machine_sample_matches_the_role_table():
     """deploy/two-machines/zenohd.json5 (for the official zenohd) holds the access control dps router builds for
     the roster its README gives, and its processes join as TLS clients."""
-    from tests.conftest import ROOT
-
     d = ROOT / "deploy" / "two-machines"
     roster = {"arr1": ["acoustic"], "cam1": ["vision"], "fusion": ["fusion"], "guard1": ["operator"],
               "monitor": ["monitor"], "robot": ["robot"], "router": ["router"]}
-    import json
-
     shipped = zenoh.Config.from_json5((d / "zenohd.json5").read_text())
     built = zenoh.Config()  # through zenoh too, so both have its defaults filled in
     built.insert_json5("access_control", json.dumps(acl.zenoh_access_control("warehouse", roster)))
