@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fusion_server.monitor.options import DESCRIPTION, add_arguments
+from fusion_server.monitor.options import DESCRIPTION, add_arguments, add_user_parser
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -13,8 +13,14 @@ def _run(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _user(args: argparse.Namespace) -> int:
+    from fusion_server.monitor.accounts import user_command  # argon2 only when used
+
+    return user_command(args)
+
+
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``monitor`` to the ``dps`` command."""
+    """Add ``monitor`` (and ``monitor user add|list|remove``) to the ``dps`` command."""
     p = subparsers.add_parser(
         "monitor",
         help="serve the monitoring station web page (map, images, agents, events, robot control)",
@@ -22,3 +28,4 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     add_arguments(p)
     p.set_defaults(func=_run)
+    add_user_parser(p, _user)

@@ -11,9 +11,14 @@ no tick). HTTP:
   ``online``, ``state``, ``reason``), ``GET /api/health`` the problems alone, ``GET /api/image/<agent>/<kind>``
   the latest JPEG;
 - ``GET /api/tracks/<id>/audio.wav`` the track's recent beamformed audio (last ``audio_ring_s``) as a WAV;
-- ``GET /api/whoami`` role of the caller (``X-DPS-Token`` header or ``Authorization: Bearer``);
-- ``POST /api/robot/command`` ``{"action", "args"}``: operators only (403 otherwise); publishes a
-  :class:`~common.messages.RobotCommand` on ``dps/<site>/robot/<robot>/cmd`` and logs who sent it.
+- ``POST /api/login``, ``POST /api/logout``, ``GET /api/whoami``: named accounts and sessions
+  (:mod:`fusion_server.monitor.auth`);
+- ``POST /api/robot/command`` ``{"action", "args"}``: operators only (a session with its ``X-CSRF-Token``, or a
+  legacy operator token; 403 otherwise); publishes a :class:`~common.messages.RobotCommand` on
+  ``dps/<site>/robot/<robot>/cmd``; every command and refusal goes to the audit log
+  (:mod:`fusion_server.monitor.audit`), ``GET /api/audit`` shows operators its recent lines.
+
+Every request passes :class:`~fusion_server.monitor.security.SiteGuard` first (Host, Origin, security headers).
 
 WebSocket ``/ws``: server -> page text frames are the snapshot and the update batches; binary frames are audio
 chunks (:func:`~fusion_server.monitor.audio.audio_frame`), sent only to a page that asked with the text message
@@ -26,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import hmac
 import json
 import logging
 import signal
@@ -44,7 +48,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.messages import (ROBOT_ACTIONS, AgentStatus, AudioChunk, Event, GroundTruth, Image, Measurement,
                              RobotCommand, RobotReply, Track)
 from common.node import Node, NodeConfig
+from fusion_server.monitor.accounts import UserStore, users_path
 from fusion_server.monitor.audio import Listeners, wav_download
+from fusion_server.monitor.audit import AuditLog
+from fusion_server.monitor.auth import Auth
 from fusion_server.monitor.security import (BadRequest, SiteGuard, allowed_host_set, check_command_args,
                                              check_seconds, read_json_body)
 from fusion_server.monitor.siteplan import load_site_plan
@@ -75,8 +82,19 @@ class MonitorConfig(NodeConfig):
         None,
         description="agents whose measurement sensor pose is the robot's own pose (default: robot_id, <robot_id>_cam)",
     )
-    operators: list[OperatorConfig] = Field(default_factory=list, description="who may command the robot")
-    command_log: str | None = Field(None, description="JSON Lines file appended with every command and refusal")
+    operators: list[OperatorConfig] = Field(
+        default_factory=list, description="legacy shared operator tokens (deprecated: use named accounts, "
+        "dps monitor user add); kept while dps demo and older deployments still give them")
+    users_file: str | None = Field(
+        None, description="named accounts (dps monitor user add NAME --role operator|viewer); relative to the "
+        "config's directory; default monitor_users.json next to the config")
+    command_log: str | None = Field(
+        None, description="audit log (JSON Lines) of every robot command, refusal and result; relative to the "
+        "config's directory; default monitor_audit.jsonl next to the config")
+    session_idle_s: float = Field(4 * 3600.0, gt=0, le=7 * 86400, description="a session unused this long ends (s)")
+    session_max_s: float = Field(12 * 3600.0, gt=0, le=30 * 86400, description="a session ends this long after login (s)")
+    login_max_failures: int = Field(5, ge=1, le=1000, description="failed logins per client address and per name ...")
+    login_window_s: float = Field(300.0, gt=0, le=86400, description="... in this window (s); beyond: 429")
     trail_len: int = Field(150, ge=2, le=5000, description="points kept per track trail")
     track_timeout_s: float = Field(6.0, gt=0, description="drop a track not republished for this long (s)")
     track_stale_s: float = Field(
@@ -116,6 +134,7 @@ class Hub:
         self.dropped_clients = 0
         self.idle_dropped = 0
         self.listeners = Listeners(self._send)  # which page listens to which track's audio
+        self.audit: AuditLog | None = None  # the robot's replies add their result to it
 
     def from_thread(self, method: str, *args: Any) -> None:
         """Called from a bus thread: hand the message to the loop and return at once."""
@@ -128,13 +147,30 @@ class Hub:
 
     def ingest(self, method: str, args: tuple) -> None:
         try:
+            prev = self._reply_state(args[0]) if method == "on_reply" else None
             out = getattr(self.state, method)(*args)
             if method == "on_audio" and out is not None:
                 self.listeners.forward(*out, self.clients)
+            if method == "on_reply":
+                self._audit_result(args[0], prev)
         except Exception:  # a bad message must never stop the monitor
             log.exception("ingest %s failed", method)
             self.state.reject("ingest_error")
         self.schedule_flush()
+
+    def _reply_state(self, msg: Any) -> str | None:
+        cmd = self.state.commands.get(str(getattr(msg, "request_id", "")))
+        return cmd.get("state") if cmd else None
+
+    def _audit_result(self, msg: Any, prev: str | None) -> None:
+        """A command this monitor sent reached a final state: its result goes to the audit log."""
+        cmd = self.state.commands.get(str(getattr(msg, "request_id", "")))
+        if self.audit is None or cmd is None or prev is None or cmd.get("operator") in (None, "?"):
+            return
+        if cmd["state"] != prev and cmd["state"] in ("refused", "done", "failed"):
+            self.audit.append({"t": time.time(), "operator": cmd["operator"], "action": cmd["action"],
+                               "args": cmd["args"], "request_id": cmd["request_id"], "result": cmd["state"],
+                               "detail": cmd.get("detail", ""), "by": "robot"})
 
     def schedule_flush(self) -> None:
         # Coalesce the messages that arrived in the same loop turn into one batch, then push immediately.
@@ -176,22 +212,13 @@ class Hub:
 
 
 # ------------------------------------------------------------------------------------------------- app
-def _caller(cfg: MonitorConfig, headers: Any) -> str | None:
-    """Operator name of the request's token, or None (viewer)."""
-    tok = headers.get("x-dps-token") or ""
-    auth = headers.get("authorization") or ""
-    if not tok and auth.lower().startswith("bearer "):
-        tok = auth[7:].strip()
-    if not tok:
-        return None
-    for op in cfg.operators:
-        if hmac.compare_digest(op.token.encode(), tok.encode()):
-            return op.name
-    return None
+def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time, on_startup: Any = None,
+               users: UserStore | None = None, audit: AuditLog | None = None):
+    """The ASGI app. ``publish(key, msg)`` puts a message on the bus; ``on_startup(loop)`` wires it."""
+    auth = Auth(cfg, users if users is not None else UserStore(cfg.users_file))
+    audit = audit if audit is not None else AuditLog(cfg.command_log)
+    hub.audit = audit
 
-
-def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time, on_startup: Any = None):
-    """The FastAPI app. ``publish(key, msg)`` puts a message on the bus; ``on_startup(loop)`` wires it."""
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         hub.loop = asyncio.get_running_loop()
@@ -219,13 +246,8 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     cmd_key = f"dps/{cfg.site}/robot/{cfg.robot_id}/cmd"
     events_key = f"dps/{cfg.site}/events"
 
-    def _log_command(record: dict) -> None:
-        if cfg.command_log:
-            try:
-                with open(cfg.command_log, "a", encoding="utf-8") as fh:
-                    fh.write(json.dumps(record) + "\n")
-            except OSError as e:
-                log.error("command log %s: %s", cfg.command_log, e)
+    app.include_router(auth.router())
+    app.state.auth = auth
 
     @app.get("/")
     async def index() -> FileResponse:
@@ -245,10 +267,12 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
                   for a, r in hub.state.agents.items()}
         return {"t": time.time(), "items": list(hub.state.health), "agents": agents}
 
-    @app.get("/api/whoami")
-    async def whoami(request: Request) -> dict:
-        name = _caller(cfg, request.headers)
-        return {"role": "operator" if name else "viewer", "name": name}
+    @app.get("/api/audit")
+    async def api_audit(request: Request, limit: int = 100) -> JSONResponse:
+        """The audit log's recent lines, newest last: operators only."""
+        if auth.caller(request).role != "operator":
+            raise HTTPException(403, "the audit log is shown to operators")
+        return JSONResponse({"items": audit.last(max(1, min(limit, 500)))}, headers={"Cache-Control": "no-store"})
 
     @app.get("/api/image/{agent}/{kind}")
     async def image(agent: str, kind: str) -> Response:
@@ -275,42 +299,54 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     async def bad_request(request: Request, exc: BadRequest) -> JSONResponse:
         return JSONResponse({"detail": exc.detail}, status_code=exc.status)
 
-    @app.post("/api/robot/command")
-    async def robot_command(request: Request) -> dict:
-        # Who asks is decided from the headers alone: nothing of the body is read before that.
-        who = _caller(cfg, request.headers)
-        client = request.client.host if request.client else "?"
-        if who is None:
-            log.warning("refused robot command from %s: no operator token", client)
-            _log_command({"t": now(), "refused": "not an operator", "client": client})
-            raise HTTPException(403, "robot commands need an operator token (X-DPS-Token)")
-        body = await read_json_body(request, cfg.max_body_bytes)
+    refusals = {"not logged in": "robot commands need an operator: log in (or send an operator token)",
+                "viewer": "a viewer cannot command the robot: log in as an operator",
+                "csrf": "header 'X-CSRF-Token': missing or wrong"}
+
+    def _parse_command(body: Any) -> tuple[str, dict]:
         action = body.get("action") if isinstance(body, dict) else None
         if not isinstance(action, str) or action not in ROBOT_ACTIONS:
-            raise HTTPException(400, f"field 'action': must be one of {list(ROBOT_ACTIONS)}")
+            raise BadRequest(400, f"field 'action': must be one of {list(ROBOT_ACTIONS)}")
         args = body.get("args") or {}
         if not isinstance(args, dict):
-            raise HTTPException(400, "field 'args': must be an object")
-        args = check_command_args(
+            raise BadRequest(400, "field 'args': must be an object")
+        return action, check_command_args(
             action, args, bounds=hub.state.site.get("bounds"), margin_m=cfg.site_margin_m,
             nudge_max_m=cfg.nudge_max_m, tracks=hub.state.tracks,
             default_patrol=lambda: cfg.patrol_waypoints_m or hub.state.site.get("patrol") or _default_patrol(
                 hub.state.site))
+
+    @app.post("/api/robot/command")
+    async def robot_command(request: Request) -> dict:
+        # Who asks is decided from the headers and the cookie alone: nothing of the body is read before that.
+        c = auth.caller(request)
+        client = request.client.host if request.client else "?"
+        who = {"operator": c.name, "role": c.role, "via": c.via, "client": client}
+        why = auth.command_refusal(c, request.headers)
+        if why is not None:
+            log.warning("refused robot command from %s (%s): %s", c.name or "anonymous", client, why)
+            audit.append({"t": now(), **who, "result": "refused", "refused": why})
+            raise HTTPException(403, refusals[why])
+        try:
+            action, args = _parse_command(await read_json_body(request, cfg.max_body_bytes))
+        except BadRequest as e:
+            audit.append({"t": now(), **who, "result": "refused", "refused": f"bad request: {e.detail}"})
+            raise
         rid = uuid.uuid4().hex
         t = now()
         # sender = this process (the robot checks it against its allowed senders); the operator is named in the
-        # command log, the monitor's log and a robot_command Event on the bus.
+        # audit log, the monitor's log and a robot_command Event on the bus.
         cmd = RobotCommand(request_id=rid, sender=cfg.agent_id, t=t, action=action, args=args)
         publish(cmd_key, cmd)
-        hub.state.on_command_sent(rid, action, args, who, cfg.robot_id, t)
+        hub.state.on_command_sent(rid, action, args, c.name, cfg.robot_id, t)
         hub.flush()
         publish(events_key, Event(t=t, kind="robot_command", track_id=args.get("track_id"),
-                                  text=command_text(who, action, args), source=cfg.agent_id,
-                                  attrs={"request_id": rid, "operator": who, "action": action, "state": "sent"}))
-        log.info("robot command %s by %s from %s: %s %s", rid, who, client, action, args)
-        _log_command({"t": t, "request_id": rid, "operator": who, "sender": cfg.agent_id, "client": client,
-                      "action": action, "args": args})
-        return {"request_id": rid, "operator": who, "sender": cfg.agent_id, "action": action, "args": args}
+                                  text=command_text(c.name, action, args), source=cfg.agent_id,
+                                  attrs={"request_id": rid, "operator": c.name, "action": action, "state": "sent"}))
+        log.info("robot command %s by %s from %s: %s %s", rid, c.name, client, action, args)
+        audit.append({"t": t, **who, "sender": cfg.agent_id, "action": action, "args": args, "request_id": rid,
+                      "result": "sent"})
+        return {"request_id": rid, "operator": c.name, "sender": cfg.agent_id, "action": action, "args": args}
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
@@ -431,7 +467,16 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dps monitor: {e}", flush=True)
         return 2
-    return serve(cfg)
+    return serve(resolve_paths(cfg, args.config))
+
+
+def resolve_paths(cfg: MonitorConfig, config_path: str | None) -> MonitorConfig:
+    """The users file and the audit log relative to the config's directory (their defaults beside it)."""
+    users = users_path(config_path, cfg.users_file)
+    audit = users_path(config_path, cfg.command_log) if cfg.command_log else (
+        users.with_name("monitor_audit.jsonl") if config_path and users else None)
+    return cfg.model_copy(update={"users_file": str(users) if users else None,
+                                  "command_log": str(audit) if audit else None})
 
 
 def serve(cfg: MonitorConfig) -> int:
@@ -447,8 +492,14 @@ def serve(cfg: MonitorConfig) -> int:
                          robot_agents=robot_agents, audio_ring_s=cfg.audio_ring_s)
     hub = Hub(state, {"robot": cfg.robot_id, "nudge_step_m": cfg.nudge_step_m,
                       "ws_ping_s": round(min(20.0, cfg.ws_idle_s / 4), 3)})
-    if not cfg.operators:
-        log.warning("no operators configured: nobody can command the robot")
+    users = UserStore(cfg.users_file)
+    if cfg.operators:
+        log.warning("legacy shared operator tokens configured (operators: ...): use named accounts "
+                    "(dps monitor user add NAME --role operator)")
+    if not cfg.operators and not any(u["role"] == "operator" for u in users.users.values()):
+        log.warning("no operator account in %s: nobody can command the robot", cfg.users_file)
+    if cfg.command_log is None:
+        log.warning("no audit log file (command_log): robot commands are audited in memory only")
     if cfg.bind not in ("127.0.0.1", "localhost", "::1"):
         log.warning("serving on %s: anyone who reaches this address sees the site (tokens travel in clear "
                     "without a TLS proxy)", cfg.bind)
@@ -480,7 +531,7 @@ def serve(cfg: MonitorConfig) -> int:
 
             loop.create_task(watch_bus())
 
-        app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup)
+        app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup, users=users)
         ucfg = uvicorn.Config(app, host=cfg.bind, port=cfg.port, log_level="warning", lifespan="on",
                               ws_ping_interval=20, ws_ping_timeout=20)
         server = uvicorn.Server(ucfg)

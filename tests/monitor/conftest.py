@@ -10,6 +10,7 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -17,7 +18,9 @@ import yaml
 from tests.conftest import ARTIFACTS, ROOT, free_port, spawn, stop, wait_tcp, wait_until  # noqa: F401 (re-exported)
 
 SITE = "montest"
-OPERATOR = {"name": "alice", "token": "op-secret-4711"}
+OPERATOR = {"name": "alice", "token": "op-secret-4711"}  # legacy shared token (X-DPS-Token), kept for dps demo
+# named accounts (dps monitor user add, argon2id): name -> (role, password)
+USERS = {"alice": ("operator", "alice-password-4711"), "victor": ("viewer", "victor-password-0815")}
 SCENARIO = ROOT / "agents" / "sim" / "scenarios" / "robot_pursuit.yaml"
 # autoplay: the track-audio test starts an AudioContext without a user gesture (headless has no speakers)
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -82,6 +85,8 @@ def monitor(mod_router, tmp_path_factory, request):
     cfg.update(getattr(request.module, "MONITOR_EXTRA", {}))  # a module's own settings (limits, hosts)
     path = d / "monitor.yaml"
     path.write_text(yaml.safe_dump(cfg))
+    for name, (role, password) in USERS.items():  # the users file beside the config, by the real command
+        add_user(path, name, role, password)
     out = open(d / "monitor.out", "w")
     proc = spawn(["-m", "fusion_server.monitor.server", "--config", str(path), "--port", str(port)],
                  stdout=out, stderr=subprocess.STDOUT)
@@ -91,6 +96,52 @@ def monitor(mod_router, tmp_path_factory, request):
     yield m
     stop(proc)
     out.close()
+
+
+def add_user(config: Path, name: str, role: str, password: str) -> None:
+    """``dps monitor user add NAME --role ROLE --config CONFIG`` with the password on stdin."""
+    r = subprocess.run([str(ROOT / ".venv" / "bin" / "python"), "-m", "common.cli", "monitor", "user", "add", name,
+                        "--role", role, "--config", str(config)], input=password + "\n", text=True,
+                       capture_output=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+
+
+class Client:
+    """A browser-like HTTP client of the monitor: its own cookie jar (the session) and the CSRF token."""
+
+    def __init__(self, base: str):
+        import http.cookiejar
+
+        self.base = base
+        self.jar = http.cookiejar.CookieJar()
+        self.opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(self.jar))
+        self.csrf: str | None = None
+        self.last_headers: Any = {}
+
+    def request(self, method: str, path: str, body: dict | bytes | None = None, headers: dict | None = None,
+                csrf: bool = True) -> tuple[int, dict]:
+        data = body if isinstance(body, bytes) or body is None else json.dumps(body).encode()
+        h = {"Content-Type": "application/json", **({"X-CSRF-Token": self.csrf} if csrf and self.csrf else {}),
+             **(headers or {})}
+        req = urllib.request.Request(self.base + path, data=data, method=method, headers=h)
+        try:
+            with self.opener.open(req, timeout=10) as r:
+                self.last_headers = r.headers  # case-insensitive
+                self.last_set_cookie = r.headers.get_all("Set-Cookie") or []
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            self.last_headers = e.headers
+            self.last_set_cookie = e.headers.get_all("Set-Cookie") or []
+            return e.code, json.loads(e.read() or b"null")
+
+    def login(self, name: str, password: str | None = None) -> tuple[int, dict]:
+        status, body = self.request("POST", "/api/login", {"name": name, "password": password or USERS[name][1]})
+        if status == 200:
+            self.csrf = body["csrf"]
+        return status, body
+
+    def command(self, action: str, args: dict | None = None, **kw) -> tuple[int, dict]:
+        return self.request("POST", "/api/robot/command", {"action": action, "args": args or {}}, **kw)
 
 
 class Publishers:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from common.messages import RobotReply
-from tests.monitor.conftest import OPERATOR, SITE, artifact, wait_until
+from tests.monitor.conftest import OPERATOR, SITE, USERS, artifact, wait_until
 
 N_TRACKS = 3
 
@@ -230,7 +230,8 @@ def test_viewer_cannot_command_the_robot(page, scene, monitor, cmd_watcher):
 
 
 def test_operator_go_to_track_publishes_the_command(page, scene, monitor, cmd_watcher):
-    page.fill("#login-token", OPERATOR["token"])
+    page.fill("#login-name", "alice")
+    page.fill("#login-password", USERS["alice"][1])
     page.click("#login-btn")
     page.wait_for_function("document.getElementById('role-badge').textContent === 'operator alice'")
     # click the (slowly moving) tracks until track 1 is selected

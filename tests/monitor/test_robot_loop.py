@@ -61,7 +61,7 @@ def test_fused_tracks_appear_and_go_to_track_drives_the_robot_there(page, world,
     home = (robot["x_m"], robot["y_m"])
     assert math.dist(home, (7.2, 0.8)) < 0.3  # robot_pursuit.yaml: robot home
     # operator: log in, click the person's track on the map, send the robot
-    page.fill("#login-token", OPERATOR["token"])
+    page.fill("#login-password", OPERATOR["token"])  # a legacy shared token logs in with no name (dps demo)
     page.click("#login-btn")
     page.wait_for_function("document.getElementById('role-badge').textContent.startsWith('operator')")
     x, y = page.evaluate("(id) => { const t = window.dps.view.tracks[String(id)]; "

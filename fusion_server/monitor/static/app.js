@@ -56,7 +56,7 @@
       case "agent": v.agents[u.data.agent] = u.data; renderAgents(); break;
       case "event": v.events.push(u.data); if (v.events.length > 300) v.events.shift(); addEventRow(u.data); break;
       case "image": v.images[u.data.key] = u.data; renderImage(u.data); break;
-      case "command": v.commands[u.data.request_id] = u.data; renderCommand(); break;
+      case "command": v.commands[u.data.request_id] = u.data; renderCommand(); auditSoon(); break;
       case "status": v.status = u.data; renderStatus(); break;
       case "health": v.health = u.data; renderHealth(); break;
       case "truth":
@@ -644,24 +644,58 @@
   }, 1000);
 
   // ------------------------------------------------------------------ login, robot commands
-  function token() { return sessionStorage.getItem("dps_token") || ""; }
+  // The session is an HttpOnly cookie the page never sees; its CSRF token is kept in memory only and sent as
+  // X-CSRF-Token with every state-changing request.
+  dps.csrf = null;
   async function whoami() {
-    const r = await fetch("/api/whoami", { headers: token() ? { "X-DPS-Token": token() } : {} });
+    const r = await fetch("/api/whoami", { credentials: "same-origin" });
     const j = await r.json();
-    dps.role = j.role; dps.operator = j.name || null;
-    const b = $("role-badge"); b.textContent = j.role === "operator" ? `operator ${j.name}` : "viewer"; b.className = "badge " + j.role;
+    dps.role = j.role; dps.operator = j.name || null; dps.csrf = j.csrf || null;
+    const b = $("role-badge"); b.textContent = j.name ? `${j.role} ${j.name}` : "viewer"; b.className = "badge " + j.role;
     $("robot-panel").classList.toggle("locked", j.role !== "operator");
-    $("logout-btn").hidden = j.role !== "operator"; $("login-token").hidden = j.role === "operator"; $("login-btn").hidden = j.role === "operator";
+    const inn = !!j.name;
+    $("logout-btn").hidden = !inn; $("login-name").hidden = inn; $("login-password").hidden = inn; $("login-btn").hidden = inn;
+    $("audit-panel").hidden = j.role !== "operator";
+    if (j.role === "operator") loadAudit();
     return j;
   }
+  const post = (url, body) => fetch(url, {
+    method: "POST", credentials: "same-origin",
+    headers: Object.assign({ "Content-Type": "application/json" }, dps.csrf ? { "X-CSRF-Token": dps.csrf } : {}),
+    body: JSON.stringify(body || {}),
+  });
   $("login-form").onsubmit = async (e) => {
     e.preventDefault();
-    sessionStorage.setItem("dps_token", $("login-token").value); $("login-token").value = "";
-    const j = await whoami();
-    if (j.role !== "operator") { sessionStorage.removeItem("dps_token"); showCmd("login refused: unknown token", "refused"); }
+    const name = $("login-name").value.trim(), password = $("login-password").value;
+    $("login-password").value = "";
+    let r;
+    try { r = await post("/api/login", { name, password }); } catch (err) { showCmd("login: network error", "error"); return; }
+    const j = await r.json().catch(() => ({}));
+    if (!r.ok) { showCmd(`login refused: ${j.detail || r.status}`, "refused"); return; }
+    await whoami();
   };
-  $("logout-btn").onclick = () => { sessionStorage.removeItem("dps_token"); whoami(); };
+  $("logout-btn").onclick = async () => { await post("/api/logout").catch(() => null); await whoami(); };
   function showCmd(text, cls) { const el = $("cmd-state"); el.textContent = text; el.className = "cmd-state " + cls; el.dataset.state = cls; }
+  // the audit log (operators): reloaded after every command update, at most every 0.5 s
+  let auditTimer = null;
+  async function loadAudit() {
+    auditTimer = null;
+    if (dps.role !== "operator") return;
+    const r = await fetch("/api/audit?limit=50", { credentials: "same-origin" }).catch(() => null);
+    if (!r || !r.ok) return;
+    const items = (await r.json()).items || [];
+    const ol = $("audit");
+    ol.replaceChildren(...items.slice().reverse().map((a) => {
+      const tm = new Date(a.t * 1000).toLocaleTimeString();
+      const what = a.action ? `${a.action}${a.args && Object.keys(a.args).length ? " " + JSON.stringify(a.args) : ""}` : "(no command)";
+      const res = a.result === "refused" && a.refused ? `refused: ${a.refused}` : `${a.result || "?"}${a.detail ? ": " + a.detail : ""}`;
+      return elt("li", { data: { result: String(a.result || ""), requestId: String(a.request_id || "") } },
+        elt("span", { cls: "tm", text: tm }), elt("span", { cls: "k", text: String(a.operator || "anonymous") }),
+        `${what} -> ${res}`);
+    }));
+  }
+  dps.loadAudit = loadAudit;
+  function auditSoon() { if (dps.role === "operator" && !auditTimer) auditTimer = setTimeout(loadAudit, 500); }
 
   async function sendCommand(action, args) {
     if (action === "goto_track" || action === "verify_voice") {
@@ -672,13 +706,15 @@
     showCmd(`${action}: sending`, "sent");
     let r;
     try {
-      r = await fetch("/api/robot/command", {
-        method: "POST", headers: Object.assign({ "Content-Type": "application/json" }, token() ? { "X-DPS-Token": token() } : {}),
-        body: JSON.stringify({ action, args: args || {} }),
-      });
+      r = await post("/api/robot/command", { action, args: args || {} });
     } catch (err) { showCmd(`${action}: network error`, "error"); return; }
     const j = await r.json().catch(() => ({}));
-    if (r.status === 403) { showCmd(`${action}: refused - operator login required`, "refused"); return; }
+    auditSoon();
+    if (r.status === 403) {
+      showCmd(`${action}: refused - ${j.detail || "operator login required"}`, "refused");
+      if (dps.role === "operator") whoami();  // the session may have ended
+      return;
+    }
     if (!r.ok) { showCmd(`${action}: error ${r.status} ${j.detail || ""}`, "error"); return; }
     dps.lastCommandId = j.request_id;
     if (dps.view.commands[j.request_id]) renderCommand(); else showCmd(`${action} by ${j.operator}: sent`, "sent");
