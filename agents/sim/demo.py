@@ -214,6 +214,21 @@ def _site_polygon(name: str) -> list[list[float]]:
     return [[float(x), float(y)] for x, y in load_scenario(name).room.polygon_m]
 
 
+def _site_pki(directory: Path, scenario: str) -> None:
+    """A throwaway PKI for this run (common/pki.py): a CA and one certificate per process, named by its agent id,
+    with the role the router's access control grants it (common/acl.py)."""
+    from agents.sim.runner import agent_specs
+    from agents.sim.scenario import load_scenario
+    from common import pki
+
+    pki.init(directory, force=True)
+    pki.issue(directory, "router", ["router"])
+    for name, roles in (("fusion", ["fusion"]), ("monitor", ["monitor"]), ("demo", ["sim"]), ("sim", ["sim"])):
+        pki.issue(directory, name, roles)
+    for role, agent_id, _ in agent_specs(load_scenario(scenario)):
+        pki.issue(directory, agent_id, [role, "sim"] if role == "robot" else [role])  # (the robot: its true pose)
+
+
 def _scenario_file(name: str) -> str:
     """The scenario file the monitor draws the site plan from."""
     from agents.sim.scenario import scenario_path
@@ -225,8 +240,21 @@ def run(args: argparse.Namespace) -> int:
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
     port = free_port(7447)
-    endpoint = f"tcp/127.0.0.1:{port}"
-    bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False}
+    secure = not args.insecure
+    endpoint = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    plain_bus = {"mode": "peer", "connect": [endpoint], "multicast_scouting": False, "insecure": True}
+    pki_dir = workdir / "pki"
+    if secure:
+        _site_pki(pki_dir, args.scenario)
+
+    def bus_of(name: str) -> dict:
+        """The bus section of one process: a TLS client with its own certificate, or the plain bus (--insecure)."""
+        if not secure:
+            return plain_bus
+        from common.pki import client_bus
+
+        return client_bus(pki_dir, name, endpoint)
+
     token = secrets.token_urlsafe(12)  # the demo's operator token, printed below
     launcher = Launcher(workdir, quiet=args.headless)
     stop = threading.Event()
@@ -238,7 +266,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  ! {line}", flush=True)
     rc = 0
     try:
-        launcher.start(Component("router", "common.router", ["router", "--listen", endpoint], where=endpoint))
+        router_args = ["router", "--listen", endpoint]
+        if secure:  # mutual TLS, and Zenoh access control by certificate name (common/acl.py)
+            router_args += ["--pki", str(pki_dir), "--site", SITE]
+        launcher.start(Component("router", "common.router", router_args, where=endpoint))
         if not wait_tcp(port, 20):
             print("the router did not start; see router.log", flush=True)
             return 1
@@ -251,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
         ntp_args = [a for server in clock.get("servers", []) for a in ("--ntp", server)]
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
-            config={"agent_id": "fusion", "site": SITE, "bus": bus, "clock": clock,
+            config={"agent_id": "fusion", "site": SITE, "bus": bus_of("fusion"), "clock": clock,
                     "tracker": {"motion": "imm", "q_m2ps3": 1.0, "site_polygon_m": _site_polygon(args.scenario)}},
             # site_polygon_m: the room's floor; a position outside the walls is no person (site_area.py)
             # q 1.0 (default 0.5): the demo's one camera runs at 3-5 processed frames/s on a busy machine, and the
@@ -265,6 +296,7 @@ def run(args: argparse.Namespace) -> int:
                 "sim", "agents.sim.runner",
                 ["sim", "--scenario", args.scenario, "--seed", str(args.seed + round_no), "--site", SITE,
                  "--connect", endpoint, "--exit-at-end", "--ready-timeout-s", f"{args.ready_timeout:g}", *ntp_args,
+                 *(["--pki", str(pki_dir)] if secure else []),
                  "--workdir", str(workdir / "sim" / f"round-{round_no}"),
                  "--record", str(workdir / "record" / f"round-{round_no}")],
             )
@@ -278,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
             launcher.start(Component(
                 "monitor", "fusion_server.monitor.server",
                 ["monitor", "--port", str(web_port), "--bind", args.bind],
-                config={"agent_id": "monitor", "site": SITE, "bus": bus, "clock": clock,
+                config={"agent_id": "monitor", "site": SITE, "bus": bus_of("monitor"), "clock": clock,
                         "site_plan": _scenario_file(args.scenario),
                         "operators": [{"name": "demo", "token": token}]},
                 where=f"http://{args.bind}:{web_port}",
@@ -288,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
         from common.node import Node, NodeConfig
 
         rec = Recorder()
-        cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus), clock=ClockConfig(**clock),
+        cfg = NodeConfig(agent_id="demo", site=SITE, bus=BusConfig(**bus_of("demo")), clock=ClockConfig(**clock),
                          log_level="WARNING")
         with Node(cfg, role="launcher", install_signals=False) as node:
             node.set_state("ready")
@@ -357,6 +389,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ready-timeout", type=float, default=300.0, metavar="S",
                    help="stop (exit 1, naming the agent) when an agent is not ready S seconds after its start")
     p.add_argument("--headless", action="store_true", help="no monitor page (scripted runs)")
+    p.add_argument("--insecure", action="store_true",
+                   help="plain TCP bus without certificates (development only; by default the demo makes a throwaway "
+                        "PKI in its work dir: mutual TLS and the router's access control, as a real site runs)")
     p.add_argument("--port", type=int, default=8080, help="monitor port")
     p.add_argument("--bind", default="127.0.0.1", help="monitor bind address")
     p.add_argument("--workdir", help="where configs, logs and recordings go (default: a new temp dir)")

@@ -279,9 +279,23 @@ def run(args: argparse.Namespace) -> int:
     site = args.site or sc.site
     listen = list(args.listen or [])
     connect = list(args.connect or [])
+    pki_dir = getattr(args, "pki", None)
+    if pki_dir and (len(connect) != 1 or listen):
+        print("dps sim: --pki needs exactly one --connect tls/HOST:PORT (the secured router) and no --listen",
+              file=sys.stderr)
+        return 2
     if not connect and not listen:
         listen = [f"tcp/127.0.0.1:{free_port()}"]
     bus = {"mode": "peer", "connect": connect + listen, "multicast_scouting": False}
+
+    def bus_of(agent_id: str) -> dict:
+        """The bus section of one process: with --pki a TLS client with its own certificate (its name = its id)."""
+        if pki_dir:
+            from common.pki import client_bus
+
+            return client_bus(pki_dir, agent_id, connect[0])
+        return bus
+
     t0 = args.t0 if args.t0 is not None else math.nan  # without --t0: once every agent is ready
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="dps-sim-"))
     workdir.mkdir(parents=True, exist_ok=True)
@@ -302,8 +316,9 @@ def run(args: argparse.Namespace) -> int:
           f"{when} ({sc.duration_s:g} s); bus {', '.join(bus['connect'])}; work dir {workdir}", flush=True)
     children: list[tuple[str, subprocess.Popen]] = []
     recorder = JsonlRecorder(Path(args.record)) if args.record else None
-    node_cfg = NodeConfig(agent_id=args.agent_id, site=site,
-                          bus=BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False),
+    own_bus = (BusConfig(**bus_of(args.agent_id)) if pki_dir
+               else BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False))
+    node_cfg = NodeConfig(agent_id=args.agent_id, site=site, bus=own_bus,
                           clock=ClockConfig(servers=args.ntp or []), log_level=args.log_level)
     rc = 0
     await_start = args.t0 is None
@@ -334,7 +349,8 @@ def run(args: argparse.Namespace) -> int:
                                   speed=speed, sensor=sensor, await_start=await_start)
             path = workdir / f"{agent_id}.yaml"
             path.write_text(yaml.safe_dump(
-                agent_config(role, agent_id, sensor, site, bus, src, args.log_level, args.ntp), sort_keys=False))
+                agent_config(role, agent_id, sensor, site, bus_of(agent_id), src, args.log_level, args.ntp),
+                sort_keys=False))
             logf = open(workdir / f"{agent_id}.log", "wb")
             proc = subprocess.Popen([sys.executable, "-m", module, "--config", str(path)], stdout=logf,
                                     stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -408,4 +424,6 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop when the scenario ends (default: hold the last state until stopped)")
     p.add_argument("--workdir", help="where agent configs and logs go (default: a new temp dir)")
     p.add_argument("--agent-id", default="sim", help="bus id of the truth publisher")
+    p.add_argument("--pki", metavar="DIR", help="the site PKI (dps pki): this node and every simulated agent join the "
+                   "secured router (--connect tls/HOST:PORT) with their own certificate DIR/<agent id>.crt")
     p.add_argument("--log-level", default="INFO", help="log level of the spawned agents and this node")

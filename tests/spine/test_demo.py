@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
 from tests.conftest import ROOT, child_env, wait_until
 
 
@@ -48,6 +50,14 @@ def test_demo_headless_runs_scores_and_cleans_up(tmp_path):
     assert "router" in procs
     assert all(p["returncode"] is not None for p in procs.values()), procs
     assert _processes_in_groups({p["pid"] for p in procs.values()}) == []
+    # secured by default: a throwaway PKI, a TLS router with access control, every process with its own key
+    assert re.search(r"router: pid \d+\s+tls/127\.0\.0\.1:\d+", r.stdout), r.stdout[:2000]
+    pki = workdir / "pki"
+    for name in ("router", "fusion", "demo", "sim", "cam1", "array1", "robot"):
+        assert (pki / f"{name}.crt").exists() and (pki / f"{name}.key").stat().st_mode & 0o077 == 0, name
+    for name in ("fusion", "sim/round-0/cam1", "sim/round-0/array1", "sim/round-0/robot"):
+        cfg = yaml.safe_load((workdir / f"{name}.yaml").read_text())
+        assert cfg["bus"]["mode"] == "client" and cfg["bus"]["tls"]["cert"].endswith(f"{cfg['agent_id']}.crt"), name
 
 
 def _agent_pid(sim_log: Path, agent: str) -> int | None:
