@@ -38,7 +38,7 @@ import time
 import uuid
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse, Response
@@ -56,6 +56,7 @@ from fusion_server.monitor.security import (BadRequest, SiteGuard, allowed_host_
                                              check_seconds, read_json_body)
 from fusion_server.monitor.siteplan import load_site_plan
 from fusion_server.monitor.state import MonitorState, command_text
+from fusion_server.monitor.tls import TlsFiles
 
 log = logging.getLogger("dps.monitor")
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -119,6 +120,11 @@ class MonitorConfig(NodeConfig):
     site_margin_m: float = Field(
         1.0, ge=0, le=50, description="a goto_point / patrol point may lie this far outside the site plan's bounds")
     max_body_bytes: int = Field(16384, ge=256, le=1 << 20, description="largest request body read (413 beyond)")
+    tls: Literal["self_signed"] | TlsFiles | None = Field(
+        None, description="HTTPS: {cert, key} (PEM files, e.g. the site's; relative to the config's directory), or "
+        "self_signed (made in <work_dir>/monitor_tls); none = plain HTTP (only sensible on 127.0.0.1)")
+    work_dir: str | None = Field(None, description="where generated files go (the self-signed certificate); "
+                                 "default the config's directory")
 
 
 # ------------------------------------------------------------------------------------------------- hub
@@ -135,6 +141,7 @@ class Hub:
         self.idle_dropped = 0
         self.listeners = Listeners(self._send)  # which page listens to which track's audio
         self.audit: AuditLog | None = None  # the robot's replies add their result to it
+        self.auth: Any = None  # fusion_server.monitor.auth.Auth (login counters for the status)
 
     def from_thread(self, method: str, *args: Any) -> None:
         """Called from a bus thread: hand the message to the loop and return at once."""
@@ -218,6 +225,7 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     auth = Auth(cfg, users if users is not None else UserStore(cfg.users_file))
     audit = audit if audit is not None else AuditLog(cfg.command_log)
     hub.audit = audit
+    hub.auth = auth
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -406,8 +414,8 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
             hub.clients.discard(q)
             hub.listeners.by_client.pop(q, None)
 
-    allowed = allowed_host_set(cfg.bind, cfg.port, cfg.allowed_hosts, tls=False)
-    return SiteGuard(app, allowed, tls=False, on_refused=hub.state.reject)
+    allowed = allowed_host_set(cfg.bind, cfg.port, cfg.allowed_hosts, tls=cfg.tls is not None)
+    return SiteGuard(app, allowed, tls=cfg.tls is not None, on_refused=hub.state.reject)
 
 
 # ------------------------------------------------------------------------------------------------- main
@@ -475,8 +483,14 @@ def resolve_paths(cfg: MonitorConfig, config_path: str | None) -> MonitorConfig:
     users = users_path(config_path, cfg.users_file)
     audit = users_path(config_path, cfg.command_log) if cfg.command_log else (
         users.with_name("monitor_audit.jsonl") if config_path and users else None)
+    base = Path(config_path).resolve().parent if config_path else Path.cwd()
+    work = users_path(config_path, cfg.work_dir) if cfg.work_dir else base
+    tls = cfg.tls
+    if isinstance(tls, TlsFiles):
+        tls = TlsFiles(cert=str(users_path(config_path, tls.cert) or tls.cert),
+                       key=str(users_path(config_path, tls.key) or tls.key))
     return cfg.model_copy(update={"users_file": str(users) if users else None,
-                                  "command_log": str(audit) if audit else None})
+                                  "command_log": str(audit) if audit else None, "work_dir": str(work), "tls": tls})
 
 
 def serve(cfg: MonitorConfig) -> int:
@@ -500,9 +514,18 @@ def serve(cfg: MonitorConfig) -> int:
         log.warning("no operator account in %s: nobody can command the robot", cfg.users_file)
     if cfg.command_log is None:
         log.warning("no audit log file (command_log): robot commands are audited in memory only")
-    if cfg.bind not in ("127.0.0.1", "localhost", "::1"):
-        log.warning("serving on %s: anyone who reaches this address sees the site (tokens travel in clear "
-                    "without a TLS proxy)", cfg.bind)
+    from fusion_server.monitor.tls import cert_files
+
+    names = ["127.0.0.1", "localhost", "::1", cfg.bind, *(h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+                                                          for h in cfg.allowed_hosts)]
+    try:
+        files = cert_files(cfg.tls, cfg.work_dir or ".", names)
+    except (OSError, ValueError) as e:
+        print(f"dps monitor: {e}", flush=True)
+        return 2
+    if files is None and cfg.bind not in ("127.0.0.1", "localhost", "::1"):
+        log.warning("serving plain HTTP on %s: passwords and session cookies travel in clear; set tls: {cert, key} "
+                    "or tls: self_signed", cfg.bind)
     with Node(cfg, role="monitor", install_signals=False) as node:
         def status_extra() -> dict:  # runs on the status thread while the loop changes the audio rows
             try:
@@ -511,7 +534,10 @@ def serve(cfg: MonitorConfig) -> int:
             except RuntimeError:
                 audio = {}
             return {"browsers": len(hub.clients), "dropped_browsers": hub.dropped_clients,
-                    "idle_dropped_browsers": hub.idle_dropped, "audio": audio}
+                    "idle_dropped_browsers": hub.idle_dropped, "audio": audio,
+                    "logins": dict(hub.auth.counters) if hub.auth else {},
+                    "sessions": len(hub.auth.sessions.by_id) if hub.auth else 0,
+                    "audit_write_errors": hub.audit.write_errors if hub.audit else 0}
 
         node.status_extra = status_extra
 
@@ -533,10 +559,13 @@ def serve(cfg: MonitorConfig) -> int:
 
         app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup, users=users)
         ucfg = uvicorn.Config(app, host=cfg.bind, port=cfg.port, log_level="warning", lifespan="on",
-                              ws_ping_interval=20, ws_ping_timeout=20)
+                              ws_ping_interval=20, ws_ping_timeout=20,
+                              **({"ssl_certfile": files[0], "ssl_keyfile": files[1]} if files else {}))
         server = uvicorn.Server(ucfg)
-        log.info("monitor on http://%s:%d site '%s' plan '%s'", cfg.bind, cfg.port, cfg.site, site["name"])
-        print(f"dps monitor: http://{cfg.bind}:{cfg.port}/ (site {cfg.site})", flush=True)
+        scheme = "https" if files else "http"
+        log.info("monitor on %s://%s:%d site '%s' plan '%s'", scheme, cfg.bind, cfg.port, cfg.site, site["name"])
+        print(f"dps monitor: {scheme}://{cfg.bind}:{cfg.port}/ (site {cfg.site})"
+              + (f", certificate {files[0]}" if files else ""), flush=True)
         # uvicorn handles SIGINT/SIGTERM while serving, then restores the previous handlers and re-raises the
         # signal: make those ours (stop the node) so the process leaves the bus cleanly and exits 0.
         for sig in (signal.SIGINT, signal.SIGTERM):
