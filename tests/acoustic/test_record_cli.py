@@ -25,7 +25,10 @@ def test_record_writes_each_track_on_its_timeline(router, tmp_path):
     rec = spawn(["-m", "common.cli", "acoustic", "record", "--connect", router.endpoint, "--site", "rec",
                  "--out", str(out), "--duration", "12"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert "recording" in rec.stderr.readline()
+        lines = []
+        while len(lines) < 5 and not any("recording" in ln for ln in lines):  # (a plain bus first warns: no TLS)
+            lines.append(rec.stderr.readline())
+        assert "recording" in lines[-1], lines
         pub = spawn(["tests/acoustic/_audio_publisher.py", router.endpoint, "rec"], stdout=subprocess.PIPE, text=True)
         assert pub.wait(30) == 0
         stdout, _ = rec.communicate(timeout=30)
