@@ -10,6 +10,10 @@ One line per fact, appended and flushed at once::
 ``result`` is ``sent`` (published to the robot), ``refused`` (by the monitor: ``refused`` says why, e.g. "not
 logged in", "viewer", "csrf", "bad arguments: ..."), or the robot's outcome reported by its replies (``done``,
 ``failed``, ``refused`` with the robot's ``detail``) in a later line with the same ``request_id``.
+
+Refusals cost an anonymous sender nothing, so their lines are budgeted (a burst of ``refusal_burst``, then
+``refusal_rate_hz``): beyond it they are counted, and the next refusal line written says how many were left
+out (``suppressed_before``). Commands that were sent are always written.
 """
 
 from __future__ import annotations
@@ -29,8 +33,15 @@ def iso(t: float) -> str:
 
 
 class AuditLog:
-    def __init__(self, path: str | Path | None, keep: int = 500) -> None:
+    def __init__(self, path: str | Path | None, keep: int = 500, refusal_burst: float = 60.0,
+                 refusal_rate_hz: float = 1.0) -> None:
         self.path = Path(path) if path else None
+        self.refusal_burst = refusal_burst
+        self.refusal_rate_hz = refusal_rate_hz
+        self._tokens = refusal_burst
+        self._tokens_t = time.monotonic()
+        self.suppressed = 0  # refusal lines left out since the last one written
+        self.suppressed_total = 0
         self.recent: deque[dict] = deque(maxlen=keep)
         self.write_errors = 0
         if self.path is not None and self.path.exists():
@@ -58,6 +69,21 @@ class AuditLog:
                 self.write_errors += 1
                 log.error("audit log %s: %s", self.path, e)
         return rec
+
+    def refused(self, record: dict[str, Any]) -> dict | None:
+        """Append a refusal within the budget; None when it was only counted."""
+        now = time.monotonic()
+        self._tokens = min(self.refusal_burst, self._tokens + (now - self._tokens_t) * self.refusal_rate_hz)
+        self._tokens_t = now
+        if self._tokens < 1.0:
+            self.suppressed += 1
+            self.suppressed_total += 1
+            return None
+        self._tokens -= 1.0
+        if self.suppressed:
+            record = dict(record, suppressed_before=self.suppressed)
+            self.suppressed = 0
+        return self.append(record)
 
     def last(self, n: int) -> list[dict]:
         return list(self.recent)[-n:]

@@ -8,8 +8,9 @@ legacy shared operator tokens.
   answers ``{"role", "name", "csrf"}``. A legacy operator of ``operators: [{name, token}]`` logs in with its
   token as password (name empty or its name).
 - ``POST /api/logout`` (session + ``X-CSRF-Token``) ends the session.
-- ``GET /api/whoami`` ``{"role": "operator"|"viewer", "name", "via", "csrf"}``: the CSRF token of the session
-  (the page keeps it in memory only); anonymous callers are viewers with ``name`` null.
+- ``GET /api/whoami`` ``{"role": "operator"|"viewer", "name", "via", "csrf", "may_view"}``: the CSRF token of
+  the session (the page keeps it in memory only); anonymous callers are viewers with ``name`` null, who see the
+  site unless ``anonymous_view`` is off (``may_view`` false).
 
 A request carrying ``X-DPS-Token`` / ``Authorization: Bearer`` with a legacy token is an operator without
 a session: browsers never add such headers by themselves, so it needs no CSRF token (scripts, tests).
@@ -141,7 +142,8 @@ class Auth:
         async def whoami(request: Request) -> JSONResponse:
             c = self.caller(request)
             return JSONResponse({"role": c.role, "name": c.name, "via": c.via,
-                                 "csrf": c.session.csrf if c.session else None},
+                                 "csrf": c.session.csrf if c.session else None,
+                                 "may_view": bool(self.cfg.anonymous_view or c.name is not None)},
                                 headers={"Cache-Control": "no-store"})
 
         @r.post("/api/login")

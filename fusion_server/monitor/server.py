@@ -92,6 +92,9 @@ class MonitorConfig(NodeConfig):
     command_log: str | None = Field(
         None, description="audit log (JSON Lines) of every robot command, refusal and result; relative to the "
         "config's directory; default monitor_audit.jsonl next to the config")
+    anonymous_view: bool = Field(
+        True, description="anyone who reaches the page sees the site; false: only logged-in users (viewers and "
+        "operators) get the state, images, audio and the WebSocket")
     session_idle_s: float = Field(4 * 3600.0, gt=0, le=7 * 86400, description="a session unused this long ends (s)")
     session_max_s: float = Field(12 * 3600.0, gt=0, le=30 * 86400, description="a session ends this long after login (s)")
     login_max_failures: int = Field(5, ge=1, le=1000, description="failed logins per client address and per name ...")
@@ -255,6 +258,10 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
     events_key = f"dps/{cfg.site}/events"
 
     app.include_router(auth.router())
+
+    def _may_view(request: Request) -> None:
+        if not cfg.anonymous_view and auth.caller(request).name is None:
+            raise HTTPException(401, "log in to see the site (anonymous_view is off)")
     app.state.auth = auth
 
     @app.get("/")
@@ -266,11 +273,13 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         return Response(status_code=204)
 
     @app.get("/api/state")
-    async def api_state() -> JSONResponse:
+    async def api_state(request: Request) -> JSONResponse:
+        _may_view(request)
         return JSONResponse(dict(hub.state.snapshot(), robot=cfg.robot_id, nudge_step_m=cfg.nudge_step_m))
 
     @app.get("/api/health")
-    async def api_health() -> dict:
+    async def api_health(request: Request) -> dict:
+        _may_view(request)
         agents = {a: {k: r.get(k) for k in ("online", "state", "reason", "role", "last_status_rx_t")}
                   for a, r in hub.state.agents.items()}
         return {"t": time.time(), "items": list(hub.state.health), "agents": agents}
@@ -283,15 +292,18 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         return JSONResponse({"items": audit.last(max(1, min(limit, 500)))}, headers={"Cache-Control": "no-store"})
 
     @app.get("/api/image/{agent}/{kind}")
-    async def image(agent: str, kind: str) -> Response:
+    async def image(request: Request, agent: str, kind: str) -> Response:
+        _may_view(request)
         data = hub.state.image_bytes.get(f"{agent}/{kind}")
         if data is None:
             raise HTTPException(404, f"no {kind} image from {agent}")
         return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
 
     @app.get("/api/tracks/{track_id}/audio.wav")
-    async def track_audio_wav(track_id: int, agent: str | None = None, seconds: float | None = None) -> Response:
+    async def track_audio_wav(request: Request, track_id: int, agent: str | None = None,
+                              seconds: float | None = None) -> Response:
         """The recent audio of a track (stream of ``agent``, default the one heard last) as 16-bit mono WAV."""
+        _may_view(request)
         seconds = check_seconds(seconds, cfg.audio_ring_s)
         if agent is not None and len(agent) > 128:
             raise HTTPException(400, "field 'agent': too long")
@@ -333,12 +345,12 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         why = auth.command_refusal(c, request.headers)
         if why is not None:
             log.warning("refused robot command from %s (%s): %s", c.name or "anonymous", client, why)
-            audit.append({"t": now(), **who, "result": "refused", "refused": why})
+            audit.refused({"t": now(), **who, "result": "refused", "refused": why})
             raise HTTPException(403, refusals[why])
         try:
             action, args = _parse_command(await read_json_body(request, cfg.max_body_bytes))
         except BadRequest as e:
-            audit.append({"t": now(), **who, "result": "refused", "refused": f"bad request: {e.detail}"})
+            audit.refused({"t": now(), **who, "result": "refused", "refused": f"bad request: {e.detail}"})
             raise
         rid = uuid.uuid4().hex
         t = now()
@@ -358,6 +370,10 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
+        if not cfg.anonymous_view and auth.caller(websocket).name is None:
+            hub.state.reject("ws_not_logged_in")
+            await websocket.close(code=1008)  # before accept: HTTP 403
+            return
         if len(hub.clients) >= cfg.max_browsers:
             hub.state.reject("ws_too_many")
             await websocket.close(code=1013)  # before accept: HTTP 403; the page retries every second
@@ -537,7 +553,8 @@ def serve(cfg: MonitorConfig) -> int:
                     "idle_dropped_browsers": hub.idle_dropped, "audio": audio,
                     "logins": dict(hub.auth.counters) if hub.auth else {},
                     "sessions": len(hub.auth.sessions.by_id) if hub.auth else 0,
-                    "audit_write_errors": hub.audit.write_errors if hub.audit else 0}
+                    "audit_write_errors": hub.audit.write_errors if hub.audit else 0,
+                    "audit_refusals_suppressed": hub.audit.suppressed_total if hub.audit else 0}
 
         node.status_extra = status_extra
 

@@ -92,7 +92,7 @@ def monitor(mod_router, tmp_path_factory, request):
                  stdout=out, stderr=subprocess.STDOUT)
     wait_tcp(port, 30)
     m = Monitor(f"http://127.0.0.1:{port}", proc, cfg, log)
-    wait_until(lambda: m.get("/api/state")[0] == 200, 20, "monitor HTTP")
+    wait_until(lambda: m.get("/api/whoami")[0] == 200, 20, "monitor HTTP")
     yield m
     stop(proc)
     out.close()

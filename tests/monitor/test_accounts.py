@@ -70,7 +70,7 @@ def test_login_sets_a_strict_http_only_session_cookie(monitor):
     assert "httponly" in attrs and "samesite=strict" in attrs and "path=/" in attrs
     assert "secure" not in attrs  # plain HTTP here; over HTTPS the cookie is Secure (test_tls.py)
     assert c.request("GET", "/api/whoami")[1] == {"role": "operator", "name": "alice", "via": "password",
-                                                  "csrf": body["csrf"]}
+                                                  "csrf": body["csrf"], "may_view": True}
     v = Client(monitor.url)
     assert v.login("victor")[1]["role"] == "viewer"
     assert Client(monitor.url).login("nobody", "whatever-pass")[0] == 401

@@ -47,8 +47,10 @@ def test_binds_to_loopback_by_default(monitor):
 
 
 def test_roles(monitor):
-    assert monitor.get("/api/whoami")[1] == {"role": "viewer", "name": None, "via": None, "csrf": None}
-    assert monitor.get("/api/whoami", OP)[1] == {"role": "operator", "name": "alice", "via": "header", "csrf": None}
+    assert monitor.get("/api/whoami")[1] == {"role": "viewer", "name": None, "via": None, "csrf": None,
+                                             "may_view": True}
+    assert monitor.get("/api/whoami", OP)[1] == {"role": "operator", "name": "alice", "via": "header",
+                                                 "csrf": None, "may_view": True}
     assert monitor.get("/api/whoami", {"Authorization": "Bearer " + OPERATOR["token"]})[1]["role"] == "operator"
     assert monitor.get("/api/whoami", {"X-DPS-Token": OPERATOR["token"] + "x"})[1]["role"] == "viewer"
 

@@ -367,3 +367,22 @@ def test_robot_self_pose_extends_path_only_without_fused_robot_track():
     assert st.snapshot()["robot_path"][-1] == [3.0, 2.0]
     st.on_measurement(Measurement(agent="robot", seq=10, t=8.0, sensor=Pose2D(9.0, 9.0, 0.0), detections=[]), 8.0)
     assert st.snapshot()["robot_path"][-1] == [9.0, 9.0]  # fused track silent for > 2 s
+
+
+def test_audit_refusal_lines_are_budgeted(tmp_path):
+    """A flood of refused requests cannot fill the disk: a burst, then a rate; the next line says how many
+    were left out; sent commands are always written."""
+    import json
+
+    from fusion_server.monitor.audit import AuditLog
+
+    a = AuditLog(tmp_path / "audit.jsonl", refusal_burst=5, refusal_rate_hz=0.001)
+    written = [a.refused({"result": "refused", "refused": "not logged in"}) for _ in range(50)]
+    assert sum(r is not None for r in written) == 5 and a.suppressed_total == 45
+    a.append({"result": "sent", "action": "stop"})
+    a._tokens = 1.0  # the budget refills
+    a.refused({"result": "refused", "refused": "viewer"})
+    lines = [json.loads(x) for x in (tmp_path / "audit.jsonl").read_text().splitlines()]
+    assert [x["result"] for x in lines] == ["refused"] * 5 + ["sent", "refused"]
+    assert lines[-1]["suppressed_before"] == 45 and lines[-1]["time"].endswith("Z")
+    assert [x["result"] for x in AuditLog(tmp_path / "audit.jsonl").last(3)] == ["refused", "sent", "refused"]

@@ -91,8 +91,10 @@
     dps.ws = ws;
     ws.onopen = () => { dps.connected = true; dps.wsOpens = (dps.wsOpens || 0) + 1; setText("st-ws", "page: live", "ok"); if (dps.onWsOpen) dps.onWsOpen(); };
     ws.onclose = () => {
-      dps.connected = false; setText("st-ws", "page: disconnected", "bad");
-      setTimeout(connect, 1000);
+      if (dps.ws !== ws) return;  // an older connection
+      dps.connected = false; dps.ws = null;
+      setText("st-ws", dps.mayView ? "page: disconnected" : "page: log in to see the site", "bad");
+      if (dps.mayView) setTimeout(() => { if (!dps.ws) connect(); }, 1000);
     };
     ws.onmessage = (ev) => {
       if (typeof ev.data !== "string") { if (dps.onAudioFrame) dps.onAudioFrame(ev.data); return; }
@@ -650,7 +652,9 @@
   async function whoami() {
     const r = await fetch("/api/whoami", { credentials: "same-origin" });
     const j = await r.json();
-    dps.role = j.role; dps.operator = j.name || null; dps.csrf = j.csrf || null;
+    dps.role = j.role; dps.operator = j.name || null; dps.csrf = j.csrf || null; dps.mayView = j.may_view !== false;
+    if (dps.mayView && !dps.ws) connect();
+    else if (!dps.mayView && dps.ws) dps.ws.close();  // logged out of a site that needs a login to be seen
     const b = $("role-badge"); b.textContent = j.name ? `${j.role} ${j.name}` : "viewer"; b.className = "badge " + j.role;
     $("robot-panel").classList.toggle("locked", j.role !== "operator");
     const inn = !!j.name;
@@ -735,5 +739,9 @@
 
   window.addEventListener("resize", resize);
   if (window.ResizeObserver) new ResizeObserver(resize).observe($("map-wrap"));
-  resize(); whoami(); connect();
+  function start() {  // who am I first: a site with anonymous_view off shows nothing before a login
+    whoami().then(() => { if (!dps.mayView) setText("st-ws", "page: log in to see the site", "bad"); })
+      .catch(() => setTimeout(start, 1000));
+  }
+  resize(); start();
 })();
