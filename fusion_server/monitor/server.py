@@ -43,7 +43,7 @@ from typing import Any, Literal
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from common.messages import (ROBOT_ACTIONS, AgentStatus, AudioChunk, Event, GroundTruth, Image, Measurement,
                              RobotCommand, RobotReply, Track)
@@ -53,7 +53,7 @@ from fusion_server.monitor.audio import Listeners, wav_download
 from fusion_server.monitor.audit import AuditLog
 from fusion_server.monitor.auth import Auth
 from fusion_server.monitor.security import (BadRequest, SiteGuard, allowed_host_set, check_command_args,
-                                             check_seconds, read_json_body)
+                                             check_seconds, read_json_body, split_host)
 from fusion_server.monitor.siteplan import load_site_plan
 from fusion_server.monitor.state import MonitorState, command_text
 from fusion_server.monitor.tls import TlsFiles
@@ -128,6 +128,14 @@ class MonitorConfig(NodeConfig):
         "self_signed (made in <work_dir>/monitor_tls); none = plain HTTP (only sensible on 127.0.0.1)")
     work_dir: str | None = Field(None, description="where generated files go (the self-signed certificate); "
                                  "default the config's directory")
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, v: list[str]) -> list[str]:
+        for h in v:
+            if split_host(h) is None:
+                raise ValueError(f"{h!r} is not a host name, address, or host:port")
+        return v
 
 
 # ------------------------------------------------------------------------------------------------- hub

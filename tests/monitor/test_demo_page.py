@@ -19,13 +19,14 @@ def test_agent_killed_at_start_is_shown_failed_by_name_on_the_page(tmp_path, bro
     proc = subprocess.Popen([*dps_command(), "demo", "--duration", "60", "--port", str(port),
                              "--workdir", str(workdir)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=child_env(), cwd=ROOT)
-    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True)  # eval in waits
+    # bypass_csp: eval in the waits; ignore_https_errors: the demo's monitor may serve a self-signed certificate
+    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True, ignore_https_errors=True)
     try:
         pid = wait_until(lambda: _agent_pid(workdir / "sim.log", "array1"), 120, "the acoustic agent's pid")
         os.kill(pid, signal.SIGKILL)
         page = ctx.new_page()
-        url = f"http://127.0.0.1:{port}/"
-        wait_until(lambda: _reachable(page, url), 60, "the monitor page")
+        urls = [f"https://127.0.0.1:{port}/", f"http://127.0.0.1:{port}/"]  # HTTPS (tls: self_signed) or not
+        wait_until(lambda: any(_reachable(page, u) for u in urls), 60, "the monitor page")
         page.wait_for_function("window.dps && window.dps.connected", timeout=30_000)
         # the banner names the agent and says how it failed; its row in the agents table says failed
         page.wait_for_function(

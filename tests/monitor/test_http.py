@@ -121,12 +121,12 @@ def test_bad_config_fails_naming_the_field(tmp_path):
     from tests.conftest import spawn
 
     cfg = tmp_path / "bad.yaml"
-    cfg.write_text("operators: [{name: bob, token: short}]\nport: 99999\n")
+    cfg.write_text("operators: [{name: bob, token: short}]\nport: 99999\nallowed_hosts: ['a b', 'x:99999']\n")
     p = spawn(["-m", "fusion_server.monitor.server", "--config", str(cfg)], stdout=subprocess.PIPE,
               stderr=subprocess.STDOUT, text=True)
     out, _ = p.communicate(timeout=30)
     assert p.returncode == 2
-    assert "operators.0.token" in out and "port" in out
+    assert "operators.0.token" in out and "port" in out and "allowed_hosts" in out
 
 
 def test_sigterm_leaves_the_bus_and_exits_0(mod_router, tmp_path):
