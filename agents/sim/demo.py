@@ -255,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
 
         return client_bus(pki_dir, name, endpoint)
 
-    token = secrets.token_urlsafe(12)  # the demo's operator token, printed below
+    password = secrets.token_urlsafe(12)  # the demo operator's password, printed below
     launcher = Launcher(workdir, quiet=args.headless)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -307,13 +307,17 @@ def run(args: argparse.Namespace) -> int:
             web_port = free_port(args.port)
             if web_port != args.port:
                 print(f"  (port {args.port} is busy: the monitor uses {web_port})", flush=True)
+            from fusion_server.monitor.accounts import UserStore
+
+            # a named operator (argon2id-hashed in the users file next to the monitor's config) and HTTPS with a
+            # self-signed certificate made in the work dir
+            UserStore(workdir / "monitor_users.json").add("demo", password, "operator")
             launcher.start(Component(
                 "monitor", "fusion_server.monitor.server",
                 ["monitor", "--port", str(web_port), "--bind", args.bind],
                 config={"agent_id": "monitor", "site": SITE, "bus": bus_of("monitor"), "clock": clock,
-                        "site_plan": _scenario_file(args.scenario),
-                        "operators": [{"name": "demo", "token": token}]},
-                where=f"http://{args.bind}:{web_port}",
+                        "site_plan": _scenario_file(args.scenario), "tls": "self_signed"},
+                where=f"https://{args.bind}:{web_port}",
             ))
         from common.bus import BusConfig
         from common.clock import ClockConfig
@@ -329,8 +333,8 @@ def run(args: argparse.Namespace) -> int:
             node.subscribe(node.keys.status_all, rec.on_status, AgentStatus)
             node.subscribe(node.keys.sim_start, rec.on_start, ScenarioStart)
             if not args.headless:
-                print(f"open http://{args.bind}:{web_port} in a browser (operator token: {token}); "
-                      "Ctrl-C stops everything", flush=True)
+                print(f"open https://{args.bind}:{web_port} in a browser (a self-signed certificate: accept it once; "
+                      f"log in as demo, password {password}); Ctrl-C stops everything", flush=True)
             print("waiting for every agent to be ready (the scenario starts then)...", flush=True)
             deadline = None  # --duration counts from the scenario's first start
             said: set[str] = set()

@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=shutil.which("chromium"), headless=True, args=CHROMIUM_ARGS)
-            push = b.new_page(viewport={"width": 1400, "height": 860})
+            push = b.new_page(viewport={"width": 1400, "height": 860}, bypass_csp=True)  # (eval in the wait below)
             push.goto(f"http://127.0.0.1:{http_port}/")
             push.wait_for_function(f"Object.keys((window.dps.view || {{tracks: {{}}}}).tracks).length >= {a.tracks}",
                                    timeout=30000)

@@ -114,14 +114,14 @@ def _watch_page(demo: subprocess.Popen, port: int) -> dict:
 
     th = threading.Thread(target=reader, daemon=True)
     th.start()
-    url = f"http://127.0.0.1:{port}/"
+    url = f"https://127.0.0.1:{port}/"  # (the demo's monitor serves HTTPS with a self-signed certificate)
     deadline = time.monotonic() + 600
-    while time.monotonic() < deadline and demo.poll() is None and not any("open http://" in ln for ln in lines):
+    while time.monotonic() < deadline and demo.poll() is None and not any("open http" in ln for ln in lines):
         time.sleep(0.1)
     result: dict = {"lags_ms": [], "health": []}
     with sync_playwright() as pw:
         br = pw.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
-        page = br.new_page(viewport={"width": 1280, "height": 800})
+        page = br.new_page(viewport={"width": 1280, "height": 800}, ignore_https_errors=True)
         for _ in range(100):
             try:
                 page.goto(url, timeout=10_000)
