@@ -28,21 +28,11 @@ from typing import Callable
 import numpy as np
 
 from agents.sim.source import LiveRobotPose, ScenarioClock, SimSourceConfig, StartSignal
-from agents.vision.interface import SourceError
+from agents.vision.interface import SourceError, sleep_until_stopped
 from agents.vision.omnicam import OmniCameraModel
 from common.messages import GroundTruth, ScenarioStart
 
 log = logging.getLogger("dps.vision")
-
-
-def _sleep(seconds: float, stop_event: threading.Event | None) -> bool:
-    """Sleep ``seconds`` (interrupted by ``stop_event``); True when stopped."""
-    if seconds <= 0:
-        return stop_event is not None and stop_event.is_set()
-    if stop_event is None:
-        time.sleep(seconds)
-        return False
-    return stop_event.wait(seconds)
 
 
 class SimFrameSource:
@@ -143,7 +133,7 @@ class SimFrameSource:
     def _wait_start(self) -> bool:
         """Block until the clock has a start (polling the stop event); False when stopped first."""
         while not self.clock.started:
-            if _sleep(0.05, self._stop):
+            if sleep_until_stopped(0.05, self._stop):
                 return False
         return True
 
@@ -160,7 +150,7 @@ class SimFrameSource:
         if t_s > self.world.duration_s:
             return None
         t_unix = self.clock.unix_at(t_s)
-        if self.realtime and _sleep(t_unix - self._now(), self._stop):
+        if self.realtime and sleep_until_stopped(t_unix - self._now(), self._stop):
             return None
         pose = self._robot_pose() if self._robot_pose is not None else None
         bgr, mask = self._render(self.world, self.config.sensor, t_s, robot_pose=pose, frame_index=self.index,

@@ -32,6 +32,7 @@ A plugin's source may know its first frames before its stream begins and may wai
 from __future__ import annotations
 
 import threading
+import time
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -105,3 +106,13 @@ class VisionSourcePlugin(Protocol):
     def open(self, cfg: Any, node: "Node", *, robot_id: str) -> PreStartFrameSource:
         """The open source of ``cfg`` on the agent's node; raises :class:`SourceError`."""
         ...
+
+
+def sleep_until_stopped(seconds: float, stop_event: threading.Event | None) -> bool:
+    """Sleep ``seconds`` (interrupted by ``stop_event``); True when stopped. For sources that pace frames."""
+    if seconds <= 0:
+        return stop_event is not None and stop_event.is_set()
+    if stop_event is None:
+        time.sleep(seconds)
+        return False
+    return stop_event.wait(seconds)

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from agents.vision.interface import FrameSource, SourceError
+from agents.vision.interface import FrameSource, SourceError, sleep_until_stopped
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -66,16 +66,6 @@ class LiveSourceConfig(BaseModel):
 
 
 SourceConfig = VideoSourceConfig | LiveSourceConfig  # the agent's own types; others are plugins
-
-
-def _sleep(seconds: float, stop_event: threading.Event | None) -> bool:
-    """Sleep ``seconds`` (interrupted by ``stop_event``); True when stopped."""
-    if seconds <= 0:
-        return stop_event is not None and stop_event.is_set()
-    if stop_event is None:
-        time.sleep(seconds)
-        return False
-    return stop_event.wait(seconds)
 
 
 class VideoFileSource:
@@ -140,7 +130,7 @@ class VideoFileSource:
             ok, frame = self._cap.read()
             if not ok or frame is None:
                 return None
-        if self.config.realtime and _sleep(self._start_wall + self.index / self.fps - self._now(), self._stop):
+        if self.config.realtime and sleep_until_stopped(self._start_wall + self.index / self.fps - self._now(), self._stop):
             return None
         t = self.config.t0_unix + self.index / self.fps
         self.index += 1

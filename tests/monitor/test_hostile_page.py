@@ -49,21 +49,7 @@ def hostile_bus(mod_router, monitor):
     w.close()
 
 
-@pytest.fixture
-def csp_free_page(browser, monitor):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 860}, bypass_csp=True)
-    pg = ctx.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.goto(monitor.url + "/")
-    pg.wait_for_function("window.dps && window.dps.view !== null && window.dps.connected")
-    yield pg
-    ctx.close()
-    assert not errors, f"JavaScript errors on the page: {errors}"
-
-
-def test_hostile_strings_are_shown_as_text(csp_free_page, hostile_bus):
-    page = csp_free_page
+def test_hostile_strings_are_shown_as_text(page, hostile_bus):
     publish_all, _ = hostile_bus
     # the event is in the snapshot; status, track, image and audio are republished until the page shows them
     for _ in range(40):
