@@ -5,13 +5,14 @@ site: lab                         # dps/<site>/...
 bus:
   mode: client
   connect: ["tcp/127.0.0.1:7447"] # the site's router (dps router)
-bind: 127.0.0.1                   # this machine only; put a TLS reverse proxy in front to serve other machines
+bind: 127.0.0.1                   # this machine only (another address: add it to allowed_hosts)
 port: 8080
+tls: self_signed                  # HTTPS with a certificate made in work_dir (or tls: {cert: FILE, key: FILE})
 site_plan: agents/sim/scenarios/robot_pursuit.yaml   # walls, boxes, sensors, robot home drawn on the map
 robot_id: robot                   # commands go to dps/<site>/robot/<robot_id>/cmd
-operators:                        # only these can command the robot (token = X-DPS-Token header / login field)
-  - {name: alice, token: "change-me-alice-0001"}
-command_log: monitor_commands.jsonl   # every command (operator, client address) and every refusal
+# named accounts: dps monitor user add alice --role operator --users deploy/monitor_users.json
+users_file: monitor_users.json    # next to this file; argon2id hashes, mode 0600
+command_log: monitor_audit.jsonl  # the audit log: every command (who, when, what), every refusal, every result
 patrol_waypoints_m: [[1.5, 1.5], [6.5, 1.5], [6.5, 4.5], [1.5, 4.5]]
 nudge_step_m: 0.5
 trail_len: 150

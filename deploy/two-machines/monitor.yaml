@@ -6,8 +6,9 @@ bus:
   connect: ["tls/127.0.0.1:7447"]
   tls: {ca: /etc/dps/pki/ca.crt, cert: /etc/dps/pki/monitor.crt, key: /etc/dps/pki/monitor.key}
 clock: {servers: ["10.0.0.1:123"]}
-bind: 127.0.0.1              # serve other machines through a TLS reverse proxy, not by binding 0.0.0.0
-port: 8080
+bind: 10.0.0.1               # the guards' network; the page checks Host and Origin against it (and allowed_hosts)
+port: 8443
+tls: {cert: /etc/dps/pki/monitor-https.crt, key: /etc/dps/pki/monitor-https.key}  # or: tls: self_signed
 site_plan: agents/sim/scenarios/robot_pursuit.yaml
-operators:
-  - {name: guard1, token: "replace-with-a-long-random-token"}
+# named accounts (dps monitor user add guard1 --role operator --users /etc/dps/monitor_users.json)
+users_file: /etc/dps/monitor_users.json

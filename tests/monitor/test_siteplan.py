@@ -66,5 +66,6 @@ def test_example_config_loads():
     from fusion_server.monitor.server import MonitorConfig
 
     cfg = load_config(ROOT / "deploy" / "monitor.yaml", MonitorConfig)
-    assert cfg.bind == "127.0.0.1" and cfg.operators[0].name == "alice"
+    assert cfg.bind == "127.0.0.1" and cfg.operators == []  # named accounts, no shared token
+    assert cfg.users_file == "monitor_users.json" and cfg.tls == "self_signed"
     assert load_site_plan(ROOT / cfg.site_plan)["warnings"] == []
