@@ -20,10 +20,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-
 import os
+import re
 import signal
-
 import subprocess
 import sys
 import tempfile
@@ -152,8 +151,13 @@ class AgentWatcher:
         return [a for a in agents if self.state(a)[0] not in ("ready", "degraded")]
 
 
+#: the line ``Node.set_state`` logs for a failure: "<role> '<agent>' is failed: <reason>"
+_FAILED_LINE = re.compile(r"'(?P<agent>[^']+)' is failed: (?P<reason>.*)$")
+
+
 def describe(agent: str, watcher: AgentWatcher, workdir: Path) -> str:
-    """Why an agent is not working, in words: its last state and reason, else the last line of its log."""
+    """Why an agent is not working, in words: its last state and reason; else the failure its log states (the
+    status it published last may not have reached the bus before it exited); else the last line of its log."""
     state, reason = watcher.state(agent)
     if state in ("failed", "starting", "degraded") and reason:
         return f"{state}: {reason}"
@@ -162,6 +166,10 @@ def describe(agent: str, watcher: AgentWatcher, workdir: Path) -> str:
         lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
     except OSError:
         lines = []
+    for ln in reversed(lines):
+        m = _FAILED_LINE.search(ln)
+        if m and m.group("agent") == agent:
+            return f"failed: {m.group('reason')[:300]}"
     return f"{state} ({reason})" + (f"; last log line: {lines[-1][-200:]}" if lines else "")
 
 

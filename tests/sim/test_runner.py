@@ -146,3 +146,18 @@ def test_agent_not_ready_in_time_is_named(router, tmp_path):
     rc, out = _run_sim(router, tmp_path, scen, {"DPS_PROBE_READY_DELAY_S": "60"}, extra=("--ready-timeout-s", "3"))
     assert rc == 1, out
     assert "array1 was not ready within 3 s: starting: probe start-up work (60 s)" in out, out
+
+
+def test_failure_reason_is_read_from_the_log_when_the_last_status_was_lost(tmp_path):
+    """An agent that exits right after publishing "failed" may leave before its status crosses the bus: the
+    runner then names the reason its log states, not "no status yet"."""
+    from agents.sim.runner import AgentWatcher, describe
+
+    (tmp_path / "array1.log").write_text(
+        "2026-12-22 05:09:40,010 dps INFO probe 'array1' is starting: probe start-up work (0 s)\n"
+        "2026-12-22 05:09:40,020 dps WARNING probe 'array1' is failed: espeak-ng missing\n"
+        "2026-12-22 05:09:40,030 dps INFO probe 'array1' left the bus\n")
+    assert describe("array1", AgentWatcher(), tmp_path) == "failed: espeak-ng missing"
+    # another agent's failure line in the same file is not taken for this one's
+    (tmp_path / "cam1.log").write_text("x WARNING probe 'array1' is failed: espeak-ng missing\nx last\n")
+    assert describe("cam1", AgentWatcher(), tmp_path) == "unknown (no status yet); last log line: x last"
