@@ -69,7 +69,8 @@ def scan_from_measurement(meas: Measurement, rejected: Counter) -> Scan:
         cover = None
     groups = mm.prepare_detections(meas.detections, sensor, cov, rejected)
     plain = [g for g in groups if g.entity is None]
-    return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None], cover)
+    return Scan(float(meas.t), meas.agent, meas.seq, plain, [g for g in groups if g.entity is not None], cover,
+                meas)
 
 
 def track_message(
@@ -112,6 +113,7 @@ class Fuser:
         self._n_ingest = 0
         self._refused_seen: OrderedDict = OrderedDict()  # (entity track id, t) of refused entity labels counted
         self._site = None if self.cfg.site_polygon_m is None else np.asarray(self.cfg.site_polygon_m, float)
+        self._t_resumed = -math.inf  # server clock of a restore: the silence while the server was down is not aging
 
     @property
     def too_late(self) -> int:
@@ -309,11 +311,12 @@ class Fuser:
         st = self.window.state
         aged = self._aged_out
         q = self.cfg.q_m2ps3
+        resumed = self._t_resumed
         for row, m in enumerate(st.meta):
             if m.id in aged:
                 continue
             age_s = now - m.t_last
-            if age_s <= self._clock_limit_s(m):
+            if now - (m.t_last if m.t_last > resumed else resumed) <= self._clock_limit_s(m):
                 continue
             aged[m.id] = m.t_last
             self._deleted_ids[m.id] = now
@@ -373,6 +376,64 @@ class Fuser:
         if m.post is not None:
             return m.post[0], m.post[1], m.t_last
         return st.X[row], st.P[row], st.t
+
+    # -- persistence (fusion_server/snapshot.py encodes this to disk) -------------------------------------
+    def export_state(self, max_window_items: int, max_tracks: int) -> dict:
+        """What a restarted server needs to continue exactly where this one is (independent copies):
+        the window's base state and the measurements after it (:meth:`ReorderingWindow.export`), the id
+        registry, and the published-event bookkeeping. Bounds: at most ``max_window_items`` measurements;
+        beyond them, or with more than ``max_tracks`` tracks, the current state alone (no window: a measurement
+        older than the snapshot is too late after a restore), and beyond ``max_tracks`` only the established
+        tracks, most recently updated first (``dropped_tracks`` says how many were left out)."""
+        w = self.window
+        base_key, base, items = w.export(max_window_items)
+        msgs = [(k, s.source) for k, s in items]
+        dropped = 0
+        if len(base.meta) > max_tracks or len(w.state.meta) > max_tracks or any(m is None for _, m in msgs):
+            base_key, base, msgs = w.last_key, w.state.clone(), []
+            if len(base.meta) > max_tracks:
+                order = sorted(range(len(base.meta)),
+                               key=lambda i: (base.meta[i].status == "tentative", -base.meta[i].t_last))
+                dropped = len(base.meta) - max_tracks
+                base.keep_rows(np.array(sorted(order[:max_tracks]), dtype=int))
+        registry, next_id = self.core.export_ids()
+        keep = {m.id for m in w.state.meta} | set(self._deleted_ids) | set(self._aged_out)
+        return {
+            "base_key": base_key, "base_state": base, "items": msgs, "ids": registry, "next_id": next_id,
+            "emitted": {i: sorted(v, key=repr) for i, v in self._emitted.items() if i in keep},
+            "deleted_ids": dict(self._deleted_ids), "aged_out": dict(self._aged_out),
+            "tracker_t": w.state.t, "live_ids": self.live_ids(), "dropped_tracks": dropped,
+        }
+
+    def restore_state(self, data: dict, now: float | None = None) -> None:
+        """Continue from :meth:`export_state` of an earlier run (this Fuser fresh). The window's measurements
+        are validated again into scans and re-run from the base state: the tracker state, the ids and the
+        re-run behaviour of late measurements are those the earlier server had. Tracks are not aged by the
+        server clock for the time it was down (``now``: the restart, server clock). Raises on inconsistent
+        data (the caller then keeps a fresh Fuser)."""
+        core, w = self.core, self.window
+        core.import_ids(data["ids"], data["next_id"])
+        items = []
+        for key, meas in data["items"]:
+            scan = scan_from_measurement(meas, Counter())
+            if (scan.t, scan.agent, scan.seq) != tuple(key):
+                raise ValueError(f"window item {key!r} does not match its measurement")
+            if self._site is not None:
+                self._drop_outside_site(scan)
+            items.append(((scan.t, scan.agent, scan.seq), scan))
+        w.restore(tuple(data["base_key"]), data["base_state"], items, now)
+        st = w.state
+        st.log, st.changed, st.deleted = [], set(), []
+        self._emitted = {int(i): set(v) for i, v in data["emitted"].items()}
+        self._deleted_ids = {int(i): float(t) for i, t in data["deleted_ids"].items()}
+        self._aged_out = {int(i): float(t) for i, t in data["aged_out"].items()}
+        self._last = {}
+        for row, m in enumerate(st.meta):
+            x, P, _ = self._state(m, st, row)
+            self._last[m.id] = (m, np.array(x, copy=True), np.array(P, copy=True), st.t)
+        self.rejected.clear()  # (the validation counts of the re-run belong to the earlier run)
+        if now is not None and math.isfinite(now):
+            self._t_resumed = float(now)
 
     def counters(self) -> dict[str, int]:
         c = dict(self.window.counters)

@@ -62,13 +62,18 @@ class ReorderingWindow:
     def newest_t(self) -> float:
         return self._last_key[0]
 
+    @property
+    def last_key(self) -> tuple:
+        """Key of the newest item processed (the state is the state after it)."""
+        return self._last_key
+
     def horizon_t(self) -> float:
         """Items with t below this are too late: ``window_s`` before the caller's clock, or before the newest
         item when the caller gives no clock."""
         return (self.newest_t if self._now is None else self._now) - self.window_s
 
     def classify(self, key: tuple) -> str:
-        if key[0] < self.horizon_t():
+        if key[0] < self.horizon_t() or key <= self._ck_keys[0]:  # (at or before the base: cannot be re-run)
             return TOO_LATE
         i = bisect.bisect_left(self._keys, key)
         if i < len(self._keys) and self._keys[i] == key:
@@ -162,3 +167,32 @@ class ReorderingWindow:
 
     def __len__(self) -> int:
         return len(self._keys)
+
+    # -- persistence (fusion_server/snapshot.py) ---------------------------------------------------------
+    def export(self, max_items: int) -> tuple[tuple, Clonable, list[tuple[tuple, Any]]]:
+        """``(base_key, base_state, items)`` from which :meth:`restore` rebuilds this window exactly: the
+        earliest checkpoint with at most ``max_items`` buffered items after it (its state and those items).
+        When even the newest checkpoint has more after it, the current state with no items (late items
+        from before it are then too late after a restore). The states returned are independent copies."""
+        keys = self._keys
+        for ck_key, ck_state in zip(self._ck_keys, self._ck_states):
+            start = bisect.bisect_right(keys, ck_key)
+            if len(keys) - start <= max_items:
+                return ck_key, ck_state.clone(), list(zip(keys[start:], self._items[start:]))
+        return self._last_key, self.state.clone(), []
+
+    def restore(self, base_key: tuple, base_state: Clonable, items: list[tuple[tuple, Any]],
+                now: float | None = None) -> None:
+        """Replace the whole window by ``base_state`` (the state after the item keyed ``base_key``) followed by
+        ``items`` (keys after ``base_key``), re-run in key order: the same state as before :meth:`export`
+        (the same computation). Counters restart at 0."""
+        by_key = {k: it for k, it in items if k > base_key}  # (one item per key, as in the window)
+        self._keys = sorted(by_key)
+        self._items = [by_key[k] for k in self._keys]
+        self._ck_keys, self._ck_states = [base_key], [base_state.clone()]
+        self.state = base_state.clone()
+        self._last_key = base_key
+        self._last_ck_t = base_key[0]
+        self._now = float(now) if now is not None and math.isfinite(now) else None
+        self.counters = dict.fromkeys(self.counters, 0)
+        self._run(0)

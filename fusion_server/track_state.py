@@ -73,6 +73,7 @@ class Scan:
     groups: list  # list[Group] of unknown-target detections, one per kind
     entity_groups: list  # list[Group] of known-entity detections (one detection each)
     cover: object = None  # the sensor's coverage (fusion_server.coverage): None (whole site), AUDIBLE or a Sector
+    source: object = None  # the Measurement it was made from (a snapshot saves the window as measurements)
 
 
 @dataclass

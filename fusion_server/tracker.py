@@ -49,12 +49,18 @@ class TrackerCore:
     index; or the entity name), kept *outside* the checkpointed state: a track re-born identically in a
     re-run keeps its id, a different birth never reuses an id. (So ids are labels of births: the same
     tracks under two arrival orders may carry different numbers; their states are identical.)
+
+    Across restarts (the live server, :mod:`fusion_server.snapshot`): ``reserve_ids(next_id) -> limit`` is
+    called before an id at or above ``id_limit`` is given; it must persist ``limit`` (ids below it may be in
+    use) before returning, so a restarted server starts above every id given before, snapshot or not.
     """
 
     def __init__(self, cfg: TrackerConfig):
         self.cfg = cfg
         self._ids: dict[tuple, int] = {}
         self._next_id = 1
+        self.id_limit = math.inf  # ids at or above need reserve_ids first (inf: no reservation, offline)
+        self.reserve_ids = None
         self.mu0 = None if cfg.motion == "cv" else np.array([1.0 - cfg.imm_stop_mu0, cfg.imm_stop_mu0])
         self.gamma = {k: float(chi2.ppf(cfg.gate_probability, m.dim)) for k, m in mm.MODELS.items()}
         # A detection this close to any track (in its innovation metric) never starts a new track.
@@ -92,9 +98,29 @@ class TrackerCore:
     def track_id(self, birth: tuple) -> int:
         tid = self._ids.get(birth)
         if tid is None:
+            if self._next_id >= self.id_limit and self.reserve_ids is not None:
+                self.id_limit = self.reserve_ids(self._next_id)
             tid = self._ids[birth] = self._next_id
             self._next_id += 1
         return tid
+
+    @property
+    def next_id(self) -> int:
+        """The id the next new birth gets."""
+        return self._next_id
+
+    def export_ids(self) -> tuple[list[tuple[tuple, int]], int]:
+        """The id registry ``[(birth key, id), ...]`` and the next id (for :meth:`import_ids`)."""
+        return list(self._ids.items()), self._next_id
+
+    def import_ids(self, registry: list[tuple[tuple, int]], next_id: int) -> None:
+        """Restore the id registry; the next id is never lowered (``next_id`` or above every id given)."""
+        self._ids = {tuple(k): int(v) for k, v in registry}
+        self._next_id = max(self._next_id, int(next_id), max(self._ids.values(), default=0) + 1)
+
+    def start_ids_at(self, floor: int) -> None:
+        """New births get ids >= ``floor`` (the persisted high-water mark of an earlier run)."""
+        self._next_id = max(self._next_id, int(floor))
 
     def prior_id(self, m: TrackMeta) -> int | None:
         """The id an earlier arrival order gave this target: a late measurement re-ran the window and a
