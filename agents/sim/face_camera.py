@@ -1,0 +1,171 @@
+"""The robot head's forward camera in simulation: the people in view as faces with animated mouths (issue 23, item 2).
+
+Each talker of a :class:`agents.sim.binaural.BinauralScene` is drawn as a shaded frontal face (hair, eye sockets,
+eyes, brows, nose, lips; a drawn face that OpenCV's frontal-face Haar cascade detects from about 60 px tall, checked
+by ``tests/robot/test_faces.py``) on a torso, at its projection through the head camera's pinhole model
+(:class:`agents.robot.head.camera.HeadCameraModel`), sized by its distance (``FACE_HEIGHT_M`` chin to crown). The
+dark inner mouth opens with :func:`agents.sim.binaural.mouth_opening` (the speech envelope, or the sentence a
+false-lip-movement talker only mouths), so the mouth region's dark-pixel fraction follows it. Talkers with
+``visible`` False are hidden behind an occluding panel (heard, not seen). Faces are painted far to near (nearer
+ones occlude). The wall behind is a seeded low-frequency texture; per frame Gaussian sensor noise seeded by
+(seed, frame index). Frames are BGR uint8 (height, width, 3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from agents.robot.head.camera import HeadCameraModel
+from agents.sim.binaural import BinauralScene, HeadPose, Talker, mouth_opening
+
+FACE_HEIGHT_M = 0.23  # chin to crown of the drawn face (the ellipse is 1.04 s tall, s = the face scale)
+FACE_CENTRE_ABOVE_MOUTH_M = 0.07
+SKIN_BGR = np.array([0.74, 0.86, 1.0], dtype=np.float32)  # multiplies the grey shading
+
+
+@dataclass(frozen=True)
+class FaceTruth:
+    """Where a talker's face is drawn: ``box`` (x, y, w, h) px of its ellipse's bounding box (clipped to the
+    image), ``azimuth_deg`` of its centre relative to the head, ``opening`` 0..1, ``occluded``."""
+
+    id: str
+    box: tuple[int, int, int, int]
+    azimuth_deg: float
+    distance_m: float
+    opening: float
+    occluded: bool
+
+
+def _face_patch(scale_px: float, opening: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grey face (H, W) float32 and its alpha mask (H, W) in a patch 1.4 s tall, s wide (s = ``scale_px``)."""
+    s = float(scale_px)
+    H, W = int(round(1.4 * s)), int(round(s))
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    img = np.zeros((H, W), np.float32)
+    cx, cy = W / 2.0, H * 0.52
+    d = ((xx - cx) / (0.40 * s)) ** 2 + ((yy - cy) / (0.52 * s)) ** 2
+    skin = d < 1.0
+    img[skin] = 185.0 - 45.0 * d[skin] ** 2  # darker toward the edge (a rounded face)
+    hair = (d < 1.08) & (yy < cy - 0.30 * s)
+    img[hair] = 45.0
+    alpha = (skin | hair).astype(np.float32)
+
+    def ellipse(x, y, rx, ry, value):
+        m = ((xx - x) / max(rx, 0.5)) ** 2 + ((yy - y) / max(ry, 0.5)) ** 2 < 1.0
+        img[m] = value
+
+    ey = cy - 0.10 * s
+    for side in (-1.0, 1.0):
+        ex = cx + side * 0.17 * s
+        m = ((xx - ex) / (0.13 * s)) ** 2 + ((yy - ey) / (0.07 * s)) ** 2
+        sock = m < 1.0
+        img[sock] = np.minimum(img[sock], 100.0 + 40.0 * m[sock])  # eye socket shadow
+        ellipse(ex, ey, 0.08 * s, 0.035 * s, 230.0)  # white of the eye
+        ellipse(ex, ey, 0.035 * s, 0.033 * s, 30.0)  # iris
+        ellipse(ex, ey - 0.09 * s, 0.11 * s, 0.018 * s, 50.0)  # brow
+    ellipse(cx, cy + 0.05 * s, 0.05 * s, 0.12 * s, 195.0)  # bright nose bridge
+    for side in (-1.0, 1.0):
+        ellipse(cx + side * 0.04 * s, cy + 0.15 * s, 0.02 * s, 0.012 * s, 70.0)  # nostrils
+    my = cy + 0.28 * s
+    o = float(np.clip(opening, 0.0, 1.0))
+    ellipse(cx, my, 0.14 * s, 0.02 * s + 0.045 * s * o, 120.0)  # lips
+    ellipse(cx, my, 0.12 * s, 0.004 * s + 0.038 * s * o, 25.0)  # the dark mouth cavity
+    sigma = max(0.6, s / 120.0)
+    return cv2.GaussianBlur(img, (0, 0), sigma), cv2.GaussianBlur(alpha, (0, 0), sigma)
+
+
+class FaceCameraRenderer:
+    """Renders the head camera of a scene. ``camera``: the pinhole model; ``seed``: wall texture and noise."""
+
+    def __init__(self, scene: BinauralScene, camera: HeadCameraModel | None = None, seed: int = 0,
+                 noise_sigma: float = 2.0, camera_height_m: float | None = None):
+        self.scene = scene
+        self.camera = camera or HeadCameraModel()
+        self.seed = int(seed)
+        self.noise_sigma = float(noise_sigma)
+        self.camera_height_m = scene.head.z_m if camera_height_m is None else float(camera_height_m)
+        rng = np.random.default_rng([self.seed & 0xFFFFFFFF, 230])
+        h, w = self.camera.height_px, self.camera.width_px
+        small = rng.standard_normal((h // 24 + 2, w // 24 + 2)).astype(np.float32)
+        tex = 150.0 + 12.0 * cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+        grad = np.linspace(-15.0, 15.0, h, dtype=np.float32)[:, None]
+        self._wall = np.clip(tex + grad, 0, 255)[..., None] * np.array([1.0, 0.97, 0.92], np.float32)
+
+    def _camera_frame(self, head: HeadPose, p) -> tuple[float, float, float]:
+        a = math.radians(head.azimuth_deg)
+        dx, dy = p[0] - head.x_m, p[1] - head.y_m
+        return (dx * math.cos(a) + dy * math.sin(a), -dx * math.sin(a) + dy * math.cos(a),
+                p[2] - self.camera_height_m)
+
+    def render(self, t_s: float, frame_index: int = 0, head: HeadPose | None = None) -> tuple[np.ndarray,
+                                                                                              list[FaceTruth]]:
+        """The frame at scene time ``t_s`` (BGR uint8) and the truth of every face drawn (or occluded)."""
+        head = head or self.scene.head
+        cam, fs = self.camera, self.scene.fs_hz
+        img = self._wall.copy()
+        truths: list[FaceTruth] = []
+        placed = []
+        for t in self.scene.talkers:
+            fwd, left, up = self._camera_frame(head, (t.position_m[0], t.position_m[1],
+                                                      t.position_m[2] + FACE_CENTRE_ABOVE_MOUTH_M))
+            uv = cam.project(fwd, left, up)
+            if uv is None:
+                continue
+            s = FACE_HEIGHT_M / 1.04 * cam.focal_px / fwd
+            placed.append((math.hypot(fwd, left), t, uv, s))
+        for dist, t, (u, v), s in sorted(placed, key=lambda e: -e[0]):
+            o = float(mouth_opening(t, fs, t_s))
+            box = self._draw_person(img, t, u, v, s, o)
+            if box is None:
+                continue
+            az = math.degrees(math.atan2(t.position_m[1] - head.y_m, t.position_m[0] - head.x_m)) - head.azimuth_deg
+            truths.append(FaceTruth(t.id, box, (az + 180.0) % 360.0 - 180.0, dist, o, not t.visible))
+        if self.noise_sigma > 0:
+            rng = np.random.default_rng([self.seed & 0xFFFFFFFF, 231, int(frame_index)])
+            img = img + rng.normal(0.0, self.noise_sigma, img.shape[:2]).astype(np.float32)[..., None]
+        return np.clip(img, 0, 255).astype(np.uint8), truths
+
+    def _draw_person(self, img: np.ndarray, t: Talker, u: float, v: float, s: float, opening: float):
+        H, W = img.shape[:2]
+        face, alpha = _face_patch(s, opening)
+        ph, pw = face.shape
+        x0, y0 = int(round(u - pw / 2.0)), int(round(v - 0.52 * ph))
+        if x0 >= W or y0 >= H or x0 + pw <= 0 or y0 + ph <= 0:
+            return None
+        # torso (a shirt coloured from the id) under the face
+        rgb = np.random.default_rng([sum(t.id.encode()) + 7]).uniform(40, 200, 3).astype(np.float32)
+        tx0, tx1 = int(u - 0.75 * s), int(u + 0.75 * s)
+        ty0 = int(y0 + 0.98 * ph)
+        img[max(0, ty0):H, max(0, tx0):max(0, min(W, tx1))] = rgb
+        img[max(0, int(y0 + 0.85 * ph)):max(0, min(H, ty0)), max(0, int(u - 0.15 * s)):max(0, int(u + 0.15 * s))] = \
+            160.0 * SKIN_BGR  # neck
+        fx0, fy0 = max(0, x0), max(0, y0)
+        fx1, fy1 = min(W, x0 + pw), min(H, y0 + ph)
+        f = face[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0]
+        a = alpha[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0][..., None]
+        skin = np.where(f[..., None] > 60.0, f[..., None] * SKIN_BGR, f[..., None])  # hair and dark stay grey
+        img[fy0:fy1, fx0:fx1] = img[fy0:fy1, fx0:fx1] * (1.0 - a) + skin * a
+        if not t.visible:  # an occluding panel in front of the face (the camera sees the panel only)
+            img[fy0:fy1, max(0, x0 - pw // 4):min(W, x0 + pw + pw // 4)] = np.array([95.0, 100.0, 105.0])
+        bx0, by0 = max(0, x0 + int(0.1 * pw)), max(0, y0 + int(round(0.52 * ph - 0.52 * s)))
+        bx1, by1 = min(W, x0 + int(0.9 * pw)), min(H, y0 + int(round(0.52 * ph + 0.52 * s)))
+        return bx0, by0, bx1 - bx0, by1 - by0
+
+
+def render_frames(scene: BinauralScene, duration_s: float, fps: float = 25.0, camera: HeadCameraModel | None = None,
+                  seed: int = 0) -> tuple[np.ndarray, list[np.ndarray], list[list[FaceTruth]]]:
+    """Frame times (N,) s, the frames and their face truths for ``duration_s`` at ``fps``."""
+    if not (math.isfinite(fps) and 1.0 <= fps <= 120.0):
+        raise ValueError(f"fps: must be within 1..120, got {fps}")
+    r = FaceCameraRenderer(scene, camera, seed)
+    times = np.arange(0.0, duration_s, 1.0 / fps)
+    frames, truths = [], []
+    for i, t in enumerate(times):
+        f, tr = r.render(float(t), i)
+        frames.append(f)
+        truths.append(tr)
+    return times, frames, truths
