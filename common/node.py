@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from common import codec
 from common.bus import BusConfig, Keys, check_name, open_session
 from common.clock import ClockConfig, NtpClock
+from common.fair_queue import FairQueue
 from common.messages import AGENT_STATES, AgentStatus
 
 log = logging.getLogger("dps")
@@ -234,23 +235,29 @@ class Node:
     def subscribe(
         self,
         key_expr: str,
-        callback: Callable[[Any], None],
+        callback: Callable[..., None],
         expected: type | tuple[type, ...] | None = None,
         with_key: bool = False,
+        with_arrival: bool = False,
+        fair_per_key: int = 0,
     ) -> zenoh.Subscriber:
         """Subscribe; ``callback(msg)`` receives only valid messages of the ``expected`` type(s)
-        (``with_key``: ``callback(msg, key)``, the key the sample came on, e.g. to check who may say what).
+        (``with_key``: ``callback(msg, key)``, the key the sample came on, e.g. to check who may say what;
+        ``with_arrival``: also ``arrival=(perf_counter s, monotonic s, clock.now() s)`` when the sample arrived).
+
+        ``fair_per_key > 0``: the Zenoh thread only queues the raw payload, in one bounded queue per key
+        (``fair_per_key`` payloads, 64 MiB in all; beyond: refused as ``sender_backlog``), and one decoder thread
+        decodes and calls back round-robin over the keys: one sender's flood of junk (costly to decode) waits behind
+        itself and cannot delay the others' messages (issue 20). Otherwise decoding and the callback run in the
+        Zenoh thread.
 
         Keep callbacks short (enqueue work for an owner thread): a blocking callback stalls the others.
         """
         assert self.session is not None, "subscribe() outside 'with Node(...)'"
 
-        def handler(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            with self._lock:
-                self.counters["received"] += 1  # every sample of every subscription, before decoding
+        def deliver(key: str, payload: bytes, arrival: tuple[float, float, float]) -> None:
             try:
-                msg = codec.decode(sample.payload.to_bytes(), expected, self.limits, now=self.clock.now())
+                msg = codec.decode(payload, expected, self.limits, now=self.clock.now())
             except codec.MessageError as e:
                 self.reject(e.reason, str(e), key)
                 self.count("decode_rejected")  # (every message the decoder refused, whatever the reason)
@@ -260,12 +267,54 @@ class Node:
                 return
             self.rates.tick(f"sub:{type(msg).TYPE}")
             try:
-                if with_key:
-                    callback(msg, key)
+                args = (msg, key) if with_key else (msg,)
+                if with_arrival:
+                    callback(*args, arrival=arrival)
                 else:
-                    callback(msg)
+                    callback(*args)
             except Exception as e:  # a bug in one handler must not kill the subscriber
                 self._handler_error("handler", key, e)
+
+        def arrived() -> tuple[float, float, float]:
+            return (time.perf_counter(), time.monotonic(), self.clock.now())
+
+        if fair_per_key <= 0:
+            def handler(sample: zenoh.Sample) -> None:
+                key = str(sample.key_expr)
+                with self._lock:
+                    self.counters["received"] += 1  # every sample of every subscription, before decoding
+                try:
+                    deliver(key, sample.payload.to_bytes(), arrived())
+                except Exception as e:  # (deliver counts its own faults; this is a last resort)
+                    self._handler_error("deliver", key, e)
+        else:
+            raw = FairQueue(per_sender_max=fair_per_key, max_senders=256, max_size=64 * 1024 * 1024)
+
+            def handler(sample: zenoh.Sample) -> None:
+                key = str(sample.key_expr)
+                with self._lock:
+                    self.counters["received"] += 1
+                try:
+                    payload = sample.payload.to_bytes()
+                    if len(payload) > self.limits.max_payload_bytes:  # refused before it takes queue memory
+                        self.reject("oversized", f"{len(payload)} bytes > {self.limits.max_payload_bytes}", key)
+                        self.count("decode_rejected")
+                    elif not raw.put(key, (key, payload, arrived()), size=len(payload)):
+                        self.reject("sender_backlog", "this sender's messages arrive faster than they are decoded;"
+                                    " the newest is dropped", key)
+                        self.count("decode_rejected")
+                except Exception as e:
+                    self._handler_error("queue", key, e)
+
+            def decoder() -> None:
+                while not self.stop_event.is_set():
+                    for key, payload, arrival in raw.get_batch(32, 0.2):
+                        try:
+                            deliver(key, payload, arrival)
+                        except Exception as e:
+                            self._handler_error("deliver", key, e)
+
+            threading.Thread(target=decoder, name=f"decode:{key_expr}", daemon=True).start()
 
         sub = self.session.declare_subscriber(key_expr, handler)
         self._declared.append(sub)

@@ -15,10 +15,11 @@ The number of agents tracked is bounded (later ones share one bucket), so junk a
 from __future__ import annotations
 
 import math
-import threading
-from collections import Counter, deque
+from collections import Counter
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from common.fair_queue import OTHER as _OTHER, FairQueue
 
 
 class AdmissionConfig(BaseModel):
@@ -34,7 +35,6 @@ class AdmissionConfig(BaseModel):
     max_agents: int = Field(256, ge=1, description="agents with their own bucket (the others share one)")
 
 
-_OTHER = "(other)"
 
 
 class Admission:
@@ -81,66 +81,14 @@ class Admission:
         return out
 
 
-class FairInbox:
-    """The owner thread's inbox, one bounded FIFO per agent, drained round-robin: a flood from one agent (even one
-    the rate limit lets through) waits behind itself, never in front of the others' measurements.
-
-    ``put(agent, item)`` from subscriber threads: False when that agent's queue is full (``per_agent_max``; the
-    item is refused, the queued ones kept: they are older but already waiting their turn, and the agent's
-    newest data wins its next turns anyway). ``get_batch(max_n, timeout_s)`` from the owner: up to ``max_n`` items,
-    taking one from each non-empty agent in turn (arrival order within an agent), or [] after ``timeout_s``.
-    """
+class FairInbox(FairQueue):
+    """The owner thread's inbox, one bounded FIFO per agent, drained round-robin (:class:`common.fair_queue.FairQueue`):
+    a flood from one agent (even one the rate limit lets through) waits behind itself, never in front of the others'
+    measurements."""
 
     def __init__(self, per_agent_max: int = 2000, max_agents: int = 256):
-        self.per_agent_max = int(per_agent_max)
-        self.max_agents = int(max_agents)
-        self._queues: dict[str, deque] = {}
-        self._order: deque = deque()  # agents with something queued, in round-robin order
-        self._n = 0
-        self._cv = threading.Condition()
-
-    def put(self, agent: str, item) -> bool:
-        with self._cv:
-            q = self._queues.get(agent)
-            if q is None:
-                if len(self._queues) >= self.max_agents:
-                    agent = _OTHER
-                    q = self._queues.get(agent)
-                if q is None:
-                    q = self._queues[agent] = deque()
-            if len(q) >= self.per_agent_max:
-                return False
-            if not q:
-                self._order.append(agent)
-            q.append(item)
-            self._n += 1
-            self._cv.notify()
-            return True
+        super().__init__(per_sender_max=per_agent_max, max_senders=max_agents)
 
     def get_batch(self, max_n: int, timeout_s: float, per_agent: int | None = None) -> list:
-        """Up to ``max_n`` items, one from each agent in turn, at most ``per_agent`` of one agent (default: no cap
-        beyond ``max_n``; a small cap means more batches, and with late data more re-runs: measured slower)."""
-        with self._cv:
-            if not self._n and not self._cv.wait_for(lambda: self._n > 0, timeout_s):
-                return []
-            out: list = []
-            taken: dict[str, int] = {}
-            active, capped = self._order, []
-            cap = max_n if per_agent is None else per_agent
-            while active and len(out) < max_n:
-                agent = active.popleft()
-                q = self._queues[agent]
-                out.append(q.popleft())
-                taken[agent] = taken.get(agent, 0) + 1
-                if not q:
-                    del self._queues[agent]  # (bounded: only agents with something queued keep an entry)
-                elif taken[agent] >= cap:
-                    capped.append(agent)  # its turn again in the next batch
-                else:
-                    active.append(agent)
-            active.extend(capped)
-            self._n -= len(out)
-            return out
-
-    def qsize(self) -> int:
-        return self._n
+        """Up to ``max_n`` measurements, one from each agent in turn, at most ``per_agent`` of one agent."""
+        return super().get_batch(max_n, timeout_s, per_sender=per_agent)

@@ -95,8 +95,11 @@ class FusionServer:
         self._dropped: deque = deque(maxlen=10_000)  # (agent, t, arrival) of measurements the full inbox refused
 
     # -- subscriber side (zenoh threads): enqueue only -------------------------------------------------
-    def on_measurement(self, msg: Measurement, key: str = "") -> None:
-        arrival = (time.perf_counter(), time.monotonic(), self.node.clock.now())
+    def on_measurement(self, msg: Measurement, key: str = "", arrival: tuple[float, float, float] | None = None) -> None:
+        """A decoded measurement (from the Node's decoder thread): the door, then the owner's fair inbox.
+        ``arrival``: (perf_counter, monotonic, clock) when its sample arrived, before it waited to be decoded."""
+        if arrival is None:
+            arrival = (time.perf_counter(), time.monotonic(), self.node.clock.now())
         with self._door:
             refused = self.admission.check(Keys.last_chunk(key) if key else msg.agent, msg, arrival[1])
         if refused is not None:
@@ -246,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(cfg.gil_switch_interval_s)
     with Node(cfg, role="fusion") as node:
         server = FusionServer(cfg, node)
-        node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement, with_key=True)
+        # raw payloads queue per key and are decoded round-robin: one sender's junk cannot delay the others'
+        node.subscribe(node.keys.measurements_all, server.on_measurement, Measurement, with_key=True,
+                       with_arrival=True, fair_per_key=cfg.queue_max_per_agent)
         gc.collect()
         gc.freeze()  # start-up objects (modules, bus, config) leave the collector's generations: shorter pauses
         log.info("fusion server '%s' tracking site '%s'", cfg.agent_id, cfg.site)
