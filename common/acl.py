@@ -17,6 +17,9 @@ monitor       robot/*/cmd, status/{id}                            everything (in
 operator      robot/*/cmd, status/{id}                            everything (incl. image/*, audio/*), alive/*
 sim           truth, sim/start, events, status/{id}               status/*, meas/*, tracks, events, truth,
                                                                   sim/start, alive/*
+recorder      status/{id}                                         everything (incl. robot/*/cmd), alive/*
+player        every message key (meas/*, tracks, events, ...)     nothing (dps play: replaying a past incident;
+                                                                  issue it for a replay site, not a live one)
 router        everything under dps/<site>/                        everything (a second router of the site)
 ============  ==================================================  =================================================
 
@@ -47,6 +50,9 @@ class Grants:
 _EVERYTHING_READ = ("tracks", "events", "status/*", "image/*", "audio/*", "meas/*", "robot/*/reply", "truth",
                     "sim/start")
 _SIM_FED = ("sim/start", "truth")
+#: what ``dps play`` republishes (every recorded message key)
+_PLAYED = ("meas/*", "tracks", "events", "status/*", "image/*", "audio/*", "robot/*/cmd", "robot/*/reply",
+           "truth", "sim/start")
 
 ROLES: dict[str, Grants] = {
     "acoustic": Grants(("meas/{id}", "status/{id}", "audio/{id}"), ("tracks", *_SIM_FED)),
@@ -58,6 +64,8 @@ ROLES: dict[str, Grants] = {
     "operator": Grants(("robot/*/cmd", "status/{id}"), _EVERYTHING_READ, watch_liveliness=True),
     "sim": Grants(("truth", "sim/start", "events", "status/{id}"),
                   ("status/*", "meas/*", "tracks", "events", *_SIM_FED), watch_liveliness=True),
+    "recorder": Grants(("status/{id}",), (*_EVERYTHING_READ, "robot/*/cmd"), watch_liveliness=True),
+    "player": Grants(("status/{id}", *_PLAYED), ()),
     "router": Grants(("**",), ("**",), watch_liveliness=True),
 }
 

@@ -76,11 +76,13 @@ def add_commands(subparsers) -> None:
     run.set_defaults(func=_run)
     rep = sub.add_parser(
         "replay", help="fuse a measurement file offline (file order = arrival order)",
-        description="Read Measurement JSON Lines in file order as arrival order; write every published Track "
+        description="Read the measurements of a JSON Lines file or an MCAP recording (dps record, dps sim "
+        "--record) in file order as arrival order; write every published Track "
         "state as JSON Lines. Deterministic: the clock is the measurement time. Prints a JSON summary "
         "(accepted, too late, rejected by reason).",
     )
-    rep.add_argument("measurements", metavar="MEAS.jsonl", help="Measurement JSON Lines (other types skipped)")
+    rep.add_argument("measurements", metavar="MEAS.jsonl|REC.mcap",
+                     help="Measurement JSON Lines (other types skipped) or an MCAP recording (its measurement channels)")
     rep.add_argument("--out", required=True, metavar="TRACKS.jsonl", help="output Track JSON Lines")
     rep.add_argument("--events", metavar="EVENTS.jsonl", help="also write Event JSON Lines here")
     rep.add_argument("--config", help="TrackerConfig file, or a FusionConfig file (its 'tracker' section)")

@@ -1,8 +1,10 @@
-"""Offline fusion: ``dps fusion replay MEAS.jsonl --out TRACKS.jsonl``.
+"""Offline fusion: ``dps fusion replay MEAS.jsonl|RECORDING.mcap --out TRACKS.jsonl``.
 
-Lines are read in file order, which is taken as the arrival order. Every published track state is written:
-on change (right after the measurement that updated it, deletions included) and, on the measurement clock,
-every live track at each tick of ``publish_rate_hz``. The clock is the newest measurement time, never wall
+The input is JSON Lines of measurements or an MCAP recording (``dps record``, the simulator's ``--record``:
+its measurement channels, recognised by the MCAP magic bytes, whatever the file name). Messages are read in
+file order, which is taken as the arrival order (in an MCAP file: the order they reached the recorder).
+Every published track state is written: on change (right after the measurement that updated it, deletions
+included) and, on the measurement clock, every live track at each tick of ``publish_rate_hz``. The clock is the newest measurement time, never wall
 time, so the same input gives the same output bytes.
 """
 
@@ -48,8 +50,15 @@ def replay(
 
 
 def read_measurements(path: str | Path, counts: Counter) -> Iterator[Measurement]:
-    """Measurements of a JSON Lines file in file order; bad lines and other message types are counted by
-    reason in ``counts`` and skipped."""
+    """Measurements of a JSON Lines or MCAP file in file order; bad lines (payloads) and, in JSON Lines, other
+    message types are counted by reason in ``counts`` and skipped (an MCAP file holds every kind of message
+    on its own channels: only the measurement channels are read)."""
+    from common.recording.mcap_reader import is_mcap, read_recording
+
+    if is_mcap(path):
+        for rec in read_recording(path, counts, expected=Measurement):
+            yield rec.msg
+        return
     with open(path, encoding="utf-8") as fh:
         for line in fh:
             if not line.strip():

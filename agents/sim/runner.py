@@ -11,8 +11,11 @@ Time: scenario second ``t_s`` happens at UNIX ``t0_unix + t_s / speed`` for ever
 carry that time and velocities in metres per *wall-clock* second (scenario velocity x speed).
 
 ``--record DIR`` writes ``truth.jsonl``, ``measurements.jsonl``, ``tracks.jsonl``, ``events.jsonl`` and
-``status.jsonl`` (JSON Lines of the messages) for ``dps fusion replay``, ``dps score`` and the live benchmark;
-each recorded measurement and track carries ``attrs["rx_t"]``, the UNIX time it reached the recorder.
+``status.jsonl`` (JSON Lines of the messages) for ``dps fusion replay``, ``dps score`` and the live benchmark,
+and the same messages as one MCAP file ``recording.mcap`` (``common.recording``: a channel per key, JSON
+schemas, tracks also as ``foxglove.SceneUpdate``; Foxglove opens it, ``dps play`` replays it);
+``--record-format jsonl|mcap|both`` (default both) chooses. Each recorded measurement and track carries
+``attrs["rx_t"]``, the UNIX time it reached the recorder (in MCAP also its log time).
 """
 
 from __future__ import annotations
@@ -98,11 +101,15 @@ class JsonlRecorder:
         def write(msg: Any) -> None:
             if stamp:
                 msg.attrs["rx_t"] = time.time()
-            line = self._line(msg)
-            with self._lock:
-                self._files[name].write(line + "\n")
-                self.counts[name] += 1
+            self.write(name, msg)
         return write
+
+    def write(self, name: str, msg: Any) -> None:
+        """Append ``msg`` to ``<name>.jsonl`` as it is (no arrival stamp)."""
+        line = self._line(msg)
+        with self._lock:
+            self._files[name].write(line + "\n")
+            self.counts[name] += 1
 
     def flush(self) -> None:
         with self._lock:
@@ -113,6 +120,69 @@ class JsonlRecorder:
         with self._lock:
             for f in self._files.values():
                 f.close()
+
+
+RECORD_FORMATS = ("jsonl", "mcap", "both")
+MCAP_NAME = "recording.mcap"
+
+
+class SimRecorder:
+    """The runner's ``--record``: JSON Lines (:class:`JsonlRecorder`), one MCAP file (``recording.mcap``, by
+    :class:`common.recording.mcap_writer.McapRecorder`, on the bus keys of the messages), or both."""
+
+    STAMPED = JsonlRecorder.STAMPED
+
+    def __init__(self, out_dir: Path, fmt: str, site: str):
+        from common.bus import Keys
+
+        if fmt not in RECORD_FORMATS:
+            raise ValueError(f"record format '{fmt}' not in {RECORD_FORMATS}")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.keys = Keys(site)
+        self.jsonl = JsonlRecorder(out_dir) if fmt in ("jsonl", "both") else None
+        self.mcap = None
+        if fmt in ("mcap", "both"):
+            from common.recording.mcap_writer import McapRecorder
+
+            self.mcap = McapRecorder(out_dir, name=MCAP_NAME, metadata={"site": site, "source": "dps sim"})
+
+    def key(self, name: str, msg: Any) -> str:
+        """The bus key a recorded message came on (by stream name and the message's agent)."""
+        if name == "measurements":
+            return self.keys.measurement(msg.agent)
+        if name == "status":
+            return self.keys.status(msg.agent)
+        return {"truth": self.keys.truth, "tracks": self.keys.tracks, "events": self.keys.events}[name]
+
+    def writer(self, name: str) -> Callable[[Any], None]:
+        stamp = name in self.STAMPED
+
+        def write(msg: Any) -> None:
+            t_ns = time.time_ns()
+            if stamp:
+                msg.attrs["rx_t"] = t_ns / 1e9
+            if self.jsonl is not None:
+                self.jsonl.write(name, msg)
+            if self.mcap is not None:
+                self.mcap.put(self.key(name, msg), msg, t_ns)
+        return write
+
+    @property
+    def counts(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.jsonl.counts) if self.jsonl is not None else {}
+        if self.mcap is not None:
+            out[MCAP_NAME] = self.mcap.stats()["written"]
+        return out
+
+    def flush(self) -> None:
+        if self.jsonl is not None:
+            self.jsonl.flush()
+
+    def close(self) -> None:
+        if self.jsonl is not None:
+            self.jsonl.close()
+        if self.mcap is not None:
+            self.mcap.close()
 
 
 def truth_message(world: World, clock: ScenarioClock, t_s: float, with_robot: bool = True):
@@ -229,7 +299,7 @@ def wait_until_ready(node: Any, watcher: AgentWatcher, children: list[tuple[str,
 
 def _run_truth(node: Any, args: argparse.Namespace, sc: Scenario, world: World, clock: ScenarioClock, t0: float,
                start: Any, children: list[tuple[str, subprocess.Popen]], workdir: Path,
-               recorder: JsonlRecorder | None, robot_agent: bool, watcher: AgentWatcher,
+               recorder: SimRecorder | None, robot_agent: bool, watcher: AgentWatcher,
                exited: set[str]) -> int:
     """Publish ground truth at ``truth_rate_hz`` (and the ScenarioStart every second) until the end; an agent
     that exits meanwhile (not in ``exited`` yet) is reported by name and makes the return code 1."""
@@ -323,7 +393,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"dps sim: scenario '{sc.name}' seed {args.seed} speed {speed:g} site '{site}' "
           f"{when} ({sc.duration_s:g} s); bus {', '.join(bus['connect'])}; work dir {workdir}", flush=True)
     children: list[tuple[str, subprocess.Popen]] = []
-    recorder = JsonlRecorder(Path(args.record)) if args.record else None
+    recorder = SimRecorder(Path(args.record), getattr(args, "record_format", "both"), site) if args.record else None
     own_bus = (BusConfig(**bus_of(args.agent_id)) if pki_dir
                else BusConfig(mode="peer", listen=listen, connect=connect, multicast_scouting=False))
     node_cfg = NodeConfig(agent_id=args.agent_id, site=site, bus=own_bus,
@@ -409,7 +479,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--speed", type=float, default=1.0, help="scenario seconds per wall-clock second")
     g.add_argument("--fast", action="store_true", help=f"run at {FAST_SPEED:g}x")
-    p.add_argument("--record", metavar="DIR", help="write truth/measurements/tracks/events JSON Lines here")
+    p.add_argument("--record", metavar="DIR", help="record truth, measurements, tracks, events and statuses here "
+                   f"(JSON Lines and {MCAP_NAME}; see --record-format)")
+    p.add_argument("--record-format", choices=RECORD_FORMATS, default="both",
+                   help="what --record writes: JSON Lines, one MCAP file, or both (default)")
     p.add_argument("--site", help="site namespace (default: the scenario's site)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable)")
