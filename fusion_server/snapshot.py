@@ -5,7 +5,7 @@ Two files per server, in ``snapshot_dir`` (default ``$DPS_STATE_DIR/fusion``, el
 
 - ``.snapshot``: written every ``snapshot_period_s`` (and once more on a clean stop). It holds the
   out-of-order window (:meth:`fusion_server.fuser.Fuser.export_state`: a base tracker state and the
-  measurements after it, as their wire bytes), the track-id registry and the published-event bookkeeping.
+  measurements after it), the track-id registry and the published-event bookkeeping.
   A restart re-runs those measurements from the base state, so the restored tracker state, its ids and its
   handling of late measurements are those of the server that died. Restored when younger than
   ``snapshot_max_age_s``; refused with one clear log line (and the server starts empty) when it is too
@@ -45,8 +45,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common import codec
-from common.messages import Measurement
+from common.messages import Detection, Measurement, Pose2D
 from fusion_server.fuser import Fuser
 from fusion_server.track_state import LostTrack, TrackerState, TrackMeta
 from fusion_server.triangulation import Pending
@@ -192,20 +191,49 @@ def state_from_map(d: dict, motion: str) -> TrackerState:
     return st
 
 
+_MEAS_FIELDS = [f.name for f in dataclasses.fields(Measurement)]
+_DET_FIELDS = [f.name for f in dataclasses.fields(Detection)]
+_POSE_FIELDS = [f.name for f in dataclasses.fields(Pose2D)]
+
+
+def measurement_bytes(m: Measurement) -> bytes:
+    """A window measurement, every field (arrays exact). Not the wire codec: its validation (SPD checks of every
+    covariance) would make a restart re-validate thousands of detections that were validated on arrival; a
+    restored measurement still goes through the fuser's own validation (``scan_from_measurement``)."""
+    d = {k: getattr(m, k) for k in _MEAS_FIELDS}
+    d["sensor"] = {k: getattr(m.sensor, k) for k in _POSE_FIELDS}
+    dets = d["detections"] = [{k: getattr(x, k) for k in _DET_FIELDS} for x in m.detections]
+    for x in dets:  # (plain float lists pack 5x faster than an array extension each)
+        x["z"], x["R"] = np.asarray(x["z"], float).tolist(), np.asarray(x["R"], float).tolist()
+    return _pack(d)
+
+
+def measurement_from_bytes(b: bytes) -> Measurement:
+    d = _unpack(b)
+    d["sensor"] = Pose2D(**d["sensor"])
+    dets = d["detections"] = [Detection(**x) for x in d["detections"]]
+    for x in dets:
+        x.z, x.R = np.array(x.z, dtype=float), np.array(x.R, dtype=float)
+    return Measurement(**d)
+
+
 def encode_snapshot(fuser: Fuser, *, site: str, agent_id: str, t_written: float, max_window_items: int,
                     max_tracks: int, wire_cache: dict | None = None) -> tuple[bytes, dict]:
     """The snapshot file's bytes and a summary (tracks, window items, dropped tracks). ``wire_cache``: window
-    key -> wire bytes of its measurement, kept between calls (a key names one measurement: duplicates are
-    refused), so each measurement is encoded once however many snapshots it is in."""
+    key -> bytes of its measurement (:func:`measurement_bytes`), kept between calls (a key names one
+    measurement: duplicates are refused), so each measurement is encoded once however many snapshots hold it."""
     ex = fuser.export_state(max_window_items, max_tracks)
     content = dict(ex)
     content["base_state"] = state_to_map(ex["base_state"])
     old = wire_cache if wire_cache is not None else {}
-    new = {k: old[k] if k in old else codec.encode(m) for k, m in ex["items"]}
+    new = {k: old[k] if k in old else measurement_bytes(m) for k, m in ex["items"]}
     if wire_cache is not None:
         wire_cache.clear()
         wire_cache.update(new)
-    content["items"] = list(new.items())
+    # (flat keys as plain lists: an extension type per tuple costs ~20 us; restore_state makes them tuples again)
+    content["items"] = [[list(k), b] for k, b in new.items()]
+    content["ids"] = [[list(b), i] for b, i in ex["ids"]]
+    content["base_key"] = list(ex["base_key"])
     body = _pack(content)
     outer = {"format": FORMAT, "version": VERSION, "site": site, "agent_id": agent_id,
              "motion": fuser.cfg.motion, "t_written": float(t_written), "crc32": zlib.crc32(body), "body": body}
@@ -246,7 +274,7 @@ def decode_snapshot(data: bytes, *, site: str, agent_id: str, motion: str, now: 
     try:
         content = _unpack(body)
         content["base_state"] = state_from_map(content["base_state"], motion)
-        content["items"] = [(tuple(k), codec.decode(b, Measurement, codec.FILE_LIMITS)) for k, b in content["items"]]
+        content["items"] = [(tuple(k), measurement_from_bytes(b)) for k, b in content["items"]]
     except Exception as e:
         raise SnapshotError("corrupt", f"snapshot content unreadable ({type(e).__name__}: {str(e)[:120]})") from None
     return content, age_s
@@ -261,7 +289,7 @@ class Snapshots:
 
     def __init__(self, directory: Path | str | None, *, site: str, agent_id: str, period_s: float = 1.0,
                  max_age_s: float = 30.0, max_window_items: int = 5000, max_tracks: int = 1000,
-                 max_bytes: int = 64 * 1024 * 1024, id_block: int = 1000):
+                 max_bytes: int = 64 * 1024 * 1024, id_block: int = 100):
         self.dir = Path(directory) if directory else default_state_dir()
         stem = f"{_safe(site)}.{_safe(agent_id)}"
         self.path = self.dir / f"{stem}.snapshot"
@@ -327,11 +355,12 @@ class Snapshots:
         return limit
 
     # -- restore --------------------------------------------------------------------------------------
-    def load(self, fuser: Fuser, now: float) -> Fuser:
+    def load(self, fuser: Fuser, now: float, restore: bool = True) -> Fuser:
         """The fuser to run: ``fuser`` (fresh) restored from the snapshot when one is usable, else a fresh one
-        (one log line says why). Ids start above the persisted high-water mark either way."""
+        (one log line says why). Ids start above the persisted high-water mark either way (also with
+        ``restore=False``: snapshots off)."""
         floor = self.read_id_floor()
-        restored = self._restore(fuser, now)
+        restored = self._restore(fuser, now) if restore else None
         f = restored if restored is not None else Fuser(fuser.cfg, fuser.max_future_s, fuser.clock_grace_s)
         f.core.start_ids_at(floor)
         f.core.id_limit = f.core.next_id  # nothing of this run reserved yet: the first new id writes .ids
