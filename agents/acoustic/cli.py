@@ -55,8 +55,63 @@ def cmd_locate(args) -> int:
         if x is None:
             break
     out.flush()
+    why = ", ".join(f"{k}: {n}" for k, n in sorted(loc.no_fix.items()))
     print(f"{seq} measurements from {loc.frames_seen} frames ({loc.frames_active} active, "
-          f"{loc.rejected} incoherent)", file=sys.stderr)
+          f"{loc.rejected} windows without a fix{' - ' + why if why else ''})", file=sys.stderr)
+    return 0
+
+
+def cmd_check(args) -> int:
+    """Localize FILE like ``locate`` and score every fix against the truth file (agents/acoustic/check.py)."""
+    import json
+
+    from agents.acoustic.array import load_array_yaml
+    from agents.acoustic.check import load_truth, match, score_fix, summary
+    from agents.acoustic.interface import SourceError
+    from agents.acoustic.localization.localize import Localizer
+    from agents.acoustic.measurements import fix_to_measurement
+    from agents.acoustic.sources import FileAudioSource
+
+    try:
+        array = load_array_yaml(args.array)
+        cfg = _loc_config(args)
+        truth = load_truth(args.truth, array)
+        src = FileAudioSource(args.file, array, block=cfg.frame_len * 4, t0_unix=args.t0)
+        loc = Localizer(array, cfg)
+    except (OSError, ValueError, SourceError) as exc:
+        print(f"dps acoustic check: {exc}", file=sys.stderr)
+        return 2
+    rows, unmatched = [], 0
+    if not args.json:
+        print(f"{'t_s':>8} {'kind':>8} {'bearing':>8} {'truth':>8} {'err_deg':>8} {'sigma':>8} {'NEES':>8}")
+    while True:
+        x, t = src.read_block()
+        for f in (loc.finish() if x is None else loc.process(x, t)):
+            m = fix_to_measurement(f, array, array.array_id, len(rows))
+            ev = match(m.t, truth, args.slack)
+            if ev is None:
+                unmatched += 1
+                continue
+            r = score_fix(m, ev, array)
+            rows.append(r)
+            if args.json:
+                print(json.dumps(r))
+            else:
+                print(f"{r['t_s']:8.2f} {r['kind']:>8} {r['bearing_deg']:8.2f} {r['truth_deg']:8.2f} "
+                      f"{r['err_deg']:8.2f} {r['sigma_deg']:8.2f} {r['nees']:8.2f}")
+        if x is None:
+            break
+    s = summary(rows)
+    s.update(unmatched=unmatched, no_fix=dict(loc.no_fix))
+    if args.json:
+        print(json.dumps({"summary": s}))
+    elif rows:
+        print(f"{s['fixes']} fixes ({unmatched} outside the truth's events): bearing error median "
+              f"{s['median_err_deg']:.2f} deg, mean {s['mean_err_deg']:.2f} deg; claimed sigma median "
+              f"{s['median_sigma_deg']:.2f} deg; NEES per dof {s['nees_per_dof']:.2f} (1 if honest), "
+              f"{100 * s['inside_95']:.0f} % inside the 95 % gate; no fix: {s['no_fix'] or 'none'}")
+    else:
+        print(f"no fix matched the truth ({unmatched} outside its events; no fix: {s['no_fix'] or 'none'})")
     return 0
 
 
@@ -68,9 +123,9 @@ def cmd_run(args) -> int:
 
 def add_commands(subparsers) -> None:
     """Add ``acoustic`` (locate, run, record, and beamform when present) to the dps subparsers."""
-    p = subparsers.add_parser("acoustic", help="static acoustic agent: localization with a circular array",
-                              description="32-microphone circular array localization (paper 002 sec. 4.1): "
-                                          "MCSP TDOA, geometric or neural-network localization.")
+    p = subparsers.add_parser("acoustic", help="static acoustic agent: localization with a microphone array",
+                              description="Microphone array localization (paper 002 sec. 4.1; any array: "
+                                          "deploy/arrays/): MCSP TDOA, geometric or neural-network localization.")
     p.set_defaults(_parser=p)
     sub = p.add_subparsers(dest="acoustic_cmd", metavar="COMMAND")
 
@@ -78,7 +133,8 @@ def add_commands(subparsers) -> None:
                         description="One Measurement (JSON Lines, common/messages.py) per localized frame "
                                     "window; 'position' when the range is observable, else 'bearing'.")
     lo.add_argument("file", metavar="FILE.wav")
-    lo.add_argument("--array", required=True, metavar="ARRAY.yaml", help="array geometry, pose, sample rate")
+    lo.add_argument("--array", required=True, metavar="ARRAY.yaml",
+                    help="array geometry, pose, sample rate (samples: deploy/arrays/)")
     lo.add_argument("--method", choices=["geometric", "nn"], default=None, help="default geometric")
     lo.add_argument("--nn-model", dest="nn_model", default=None, metavar="MODEL.npz", help="for --method nn")
     lo.add_argument("--config", default=None, metavar="F.yaml", help="LocalizerConfig YAML (or key 'localizer')")
@@ -92,6 +148,22 @@ def add_commands(subparsers) -> None:
     lo.add_argument("--t0", type=float, default=0.0, help="UNIX time of the first sample (default 0)")
     lo.add_argument("--agent", default=None, help="agent id in the messages (default: array id)")
     lo.set_defaults(func=cmd_locate)
+
+    ch = sub.add_parser("check", help="localize a WAV and score the fixes against a truth file (error, "
+                        "sigma, NEES)", description="Consistency check of the published covariances on your "
+                        "own recording: per fix the bearing error, the claimed sigma and the NEES, then the "
+                        "mean NEES per degree of freedom (1 if honest). Truth: JSON Lines {t_s, t1_s, x_m, "
+                        "y_m} (site frame) or {t_s, t1_s, bearing_deg} (sensor frame); dps sim render's "
+                        "<array>_events.jsonl is one (agents/acoustic/check.py).")
+    ch.add_argument("file", metavar="FILE.wav")
+    ch.add_argument("--array", required=True, metavar="ARRAY.yaml", help="array geometry, pose, sample rate")
+    ch.add_argument("--truth", required=True, metavar="T.jsonl", help="truth events (JSON Lines)")
+    ch.add_argument("--config", default=None, metavar="F.yaml", help="LocalizerConfig YAML (or key 'localizer')")
+    ch.add_argument("--source-height", dest="source_height_m", type=float, default=None, help="m")
+    ch.add_argument("--t0", type=float, default=0.0, help="time of the first sample in the truth's clock (s)")
+    ch.add_argument("--slack", type=float, default=0.1, help="a fix this close to an event's span is its (s)")
+    ch.add_argument("--json", action="store_true", help="JSON Lines out (one per fix, then the summary)")
+    ch.set_defaults(func=cmd_check)
 
     ru = sub.add_parser("run", help="run the acoustic agent (publishes Measurements on the bus)",
                         description="The static acoustic agent process: source -> localization -> bus.")

@@ -35,6 +35,21 @@ class LocalizerConfig(BaseModel):
     hint_max_age_s: float = Field(0.6, ge=0.0, description="a fix younger than this selects the next 16 mics "
                                   "directly (0 = always search all around)")
     reselect_by_bearing: bool = Field(True, description="re-centre the 16 mics on the first bearing")
+    mic_selection: Literal["auto", "facing_half", "informative", "all"] = Field(
+        "auto", description="which pairs localize (selection.py): 'facing_half' = the paper's 16 facing mics "
+        "of a ring; 'informative' = every pair whose delay moves with the hypothesised bearing; 'all' = every "
+        "pair; 'auto' = all below 8 mics, facing_half for the paper's kind of ring, else informative")
+    informative_min_fraction: float = Field(0.3, gt=0.0, le=1.0, description="'informative': keep pairs "
+                                            "whose bearing sensitivity is at least this share of the best pair's")
+    covariance: Literal["auto", "residual", "coherence"] = Field(
+        "auto", description="published covariance: 'residual' = the fit residual over the TDOA floor (the "
+        "paper's ring, calibrated on the simulator); 'coherence' = each pair's delay variance from its "
+        "cross-spectrum (phase scatter over the peak's sharpness) inflated by the fit residual, pairs counted "
+        "as independent delays, plus the sampling and aperture floor (covariance.py); 'auto' = residual "
+        "with facing_half, else coherence")
+    coherence_corr_hz: float = Field(500.0, ge=0.0, le=4000.0, description="'coherence': frequency span over "
+                                     "which the phase errors of neighbouring bins are taken as correlated (Hz; "
+                                     "reverberation's phase ripple): the Newey-West bandwidth of the delay variance")
     threshold_db: float = Field(5.0, gt=0.0, description="activity threshold above the noise floor (dB)")
     min_peak: float = Field(0.15, ge=0.0, le=1.0, description="reject pairs' mean GCC peak below this")
     tdoa_sigma_floor_samples: float = Field(0.05, gt=0.0, description="TDOA std floor per pair (samples); the fit residual sets the std above it")

@@ -17,6 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _m2(m: np.ndarray, dz_m: float) -> np.ndarray:
+    """|m - s_z|^2 terms of each microphone: x^2 + y^2 + (dz - z)^2. m: (P, 2) planar or (P, 3) with the
+    microphone's height above the array plane in the third column (any array, issue 21)."""
+    if m.shape[1] > 2:
+        return m[:, 0] ** 2 + m[:, 1] ** 2 + (dz_m - m[:, 2]) ** 2
+    return (m**2).sum(1) + dz_m**2
+
+
 def _offset_from_range(rho: np.ndarray, q: np.ndarray, m2: np.ndarray) -> np.ndarray:
     """|p - m| - 1/rho for p = u/rho, with q = m.u and m2 = |m|^2, stable as rho -> 0."""
     return (rho * m2 - 2.0 * q) / (np.sqrt(np.maximum(1.0 - 2.0 * rho * q + rho**2 * m2, 0.0)) + 1.0)
@@ -27,24 +35,27 @@ def tdoa_polar_s(
 ) -> np.ndarray:
     """Pair delays (s) of a source at bearing theta, inverse horizontal range rho (002 Eq. 6).
 
-    theta_rad, rho_inv_m: scalars or (...,) arrays; mics_a, mics_b: (P, 2) metres; dz_m: source
-    height minus array height (m), assumed known. Returns (..., P) seconds.
+    theta_rad, rho_inv_m: scalars or (...,) arrays; mics_a, mics_b: (P, 2) metres (or (P, 3), z the
+    microphone's height above the array plane); dz_m: source height minus array height (m), assumed
+    known. Returns (..., P) seconds.
     """
     theta = np.asarray(theta_rad, dtype=np.float64)[..., None]
     rho = np.asarray(rho_inv_m, dtype=np.float64)[..., None]
     ux, uy = np.cos(theta), np.sin(theta)
     qa = mics_a[:, 0] * ux + mics_a[:, 1] * uy
     qb = mics_b[:, 0] * ux + mics_b[:, 1] * uy
-    oa = _offset_from_range(rho, qa, (mics_a**2).sum(1) + dz_m**2)
-    ob = _offset_from_range(rho, qb, (mics_b**2).sum(1) + dz_m**2)
+    oa = _offset_from_range(rho, qa, _m2(mics_a, dz_m))
+    ob = _offset_from_range(rho, qb, _m2(mics_b, dz_m))
     return (oa - ob) / c_mps
 
 
 def tdoa_xy_s(p_m: np.ndarray, mics_a: np.ndarray, mics_b: np.ndarray, c_mps: float, dz_m: float = 0.0) -> np.ndarray:
     """Pair delays (s) of a source at p (..., 2) metres, sensor frame (002 Eq. 6). (..., P)."""
     p = np.asarray(p_m, dtype=np.float64)[..., None, :]
-    da = np.sqrt(((p - mics_a) ** 2).sum(-1) + dz_m**2)
-    db = np.sqrt(((p - mics_b) ** 2).sum(-1) + dz_m**2)
+    za = mics_a[:, 2] if mics_a.shape[1] > 2 else 0.0
+    zb = mics_b[:, 2] if mics_b.shape[1] > 2 else 0.0
+    da = np.sqrt(((p - mics_a[:, :2]) ** 2).sum(-1) + (dz_m - za) ** 2)
+    db = np.sqrt(((p - mics_b[:, :2]) ** 2).sum(-1) + (dz_m - zb) ** 2)
     return (da - db) / c_mps
 
 
@@ -61,10 +72,10 @@ def jacobian_polar(theta_rad: float, rho_inv_m: float, mics_a, mics_b, c_mps: fl
     rho = float(rho_inv_m)
     cols = []
     for m in (mics_a, mics_b):
-        q = m @ u
-        m2 = (m**2).sum(1) + dz_m**2
+        q = m[:, :2] @ u
+        m2 = _m2(m, dz_m)
         D = np.sqrt(np.maximum(1.0 / rho**2 - 2.0 * q / rho + m2, 1e-30))
-        dth = -(m @ up) / (rho * D)
+        dth = -(m[:, :2] @ up) / (rho * D)
         drho = (m2 - q**2) / (rho**2 * D * (D + 1.0 / rho - q))
         cols.append(np.stack([dth, drho], axis=1))
     return (cols[0] - cols[1]) / c_mps
@@ -77,10 +88,10 @@ def tdoa_jacobian_polar(theta_rad: float, rho_inv_m: float, mics_a: np.ndarray, 
     Returns (tau (P,) s, J (P, 2) s/rad, s*m); same formulas (002 Eq. 6 and its derivatives)."""
     ux, uy = np.cos(theta_rad), np.sin(theta_rad)
     rho = float(rho_inv_m)
-    m = np.concatenate([mics_a, mics_b])  # (2P, 2)
+    m = np.concatenate([mics_a, mics_b])  # (2P, 2) or (2P, 3)
     q = m[:, 0] * ux + m[:, 1] * uy
     qp = m[:, 1] * ux - m[:, 0] * uy  # m . u_perp
-    m2 = m[:, 0] ** 2 + m[:, 1] ** 2 + dz_m**2
+    m2 = _m2(m, dz_m)
     root = np.sqrt(np.maximum(1.0 - 2.0 * rho * q + rho**2 * m2, 0.0))  # rho * D
     off = (rho * m2 - 2.0 * q) / (root + 1.0)  # D - 1/rho
     D = np.maximum(root, 1e-30) / rho
@@ -97,7 +108,7 @@ def farfield_bearing(delay_s: np.ndarray, w: np.ndarray, mics_a, mics_b, c_mps: 
 
     delay_s, w: (P,) delays (s) and weights (1/sigma^2). Returns theta (rad, sensor frame).
     """
-    A = -(mics_a - mics_b)  # (P, 2)
+    A = -(mics_a[:, :2] - mics_b[:, :2])  # (P, 2)
     sw = np.sqrt(w)
     u, *_ = np.linalg.lstsq(A * sw[:, None], c_mps * delay_s * sw, rcond=None)
     return float(np.arctan2(u[1], u[0]))

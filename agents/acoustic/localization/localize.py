@@ -18,6 +18,16 @@ Why all pairs by default: in reverberant simulations the 8 disjoint pairs of Tab
 bearing); ``localize_frames`` is the pure per-localization function. The Localizer stamps each fix
 with the time its averaged bearing belongs to and adds the source's bearing motion over the window
 to R (agents/acoustic/localization/timing.py); blocks after a gap in capture time restart the framing.
+
+Any other array (issue 21; selection.py ``selection_mode``): below 8 microphones every pair, one
+steered search all around; otherwise a first steered search on every pair gives the direction and
+the pairs informative for it are searched +-20 deg around it. The covariance then comes from the
+data (covariance.py ``coherence``). A linear array hears a source and its mirror image across the
+array axis alike: its fixes are 'bearing' fixes in the half-plane CCW of the axis from mic 0 toward
+the last microphone (for ``layout: linear``, y >= 0 of the sensor frame: the "front"), with
+``attrs["front_back_ambiguous"] = True`` and ``attrs["mirror_bearing_rad"]`` the other hypothesis
+(sensor frame). A localization that cannot give a fix says why (``Localizer.no_fix`` counts the
+reasons: incoherent, inconsistent delays, bearing unobservable, numerical failure); nothing raises.
 """
 
 from __future__ import annotations
@@ -28,15 +38,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.acoustic.array import (ArrayConfig, mic_angles_rad, mic_positions_sensor, rotation, sensor_to_site,
-                                   site_to_sensor)
+from collections import Counter
+
+from agents.acoustic.array import (ArrayConfig, aperture_m, linear_axis_rad, mic_angles_rad, mic_positions_local,
+                                   mic_positions_sensor, rotation, sensor_to_site, site_to_sensor)
 from agents.acoustic.localization import covariance as cov
 from agents.acoustic.localization import range_cues as rc
 from agents.acoustic.localization.activity import NoiseFloor, frame_energy_db
 from agents.acoustic.localization.geometric import jacobian_polar, solve_polar, tdoa_polar_s
-from agents.acoustic.localization.mcsp import (MCSPParams, mcsp_gcc, pair_max_delay_samples, pick_delays, spectra,
-                                               steering_matrix)
-from agents.acoustic.localization.selection import pair_indices, select_facing_bearing, select_facing_energy
+from agents.acoustic.localization.mcsp import (MCSPParams, averaged_cross_spectra, mcsp_gcc, pair_max_delay_samples,
+                                               pick_delays, spectra, steering_matrix)
+from agents.acoustic.localization.selection import (all_pairs, informative_pairs, is_paper_ring, pair_indices,
+                                                    select_facing_bearing, select_facing_energy, selection_mode)
 from agents.acoustic.localization.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var,
                                                  range_rate, window_time)
 from agents.acoustic.settings import LocalizerConfig  # noqa: F401  (re-exported)
@@ -65,18 +78,21 @@ def _ring_pairs(n_mics: int) -> np.ndarray:
     return np.stack([k, (k + n_mics // 4) % n_mics], axis=1)
 
 
-def _steering_key(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float) -> tuple:
-    return (array.n_mics, array.diameter_m, array.sample_rate_hz, array.sound_speed_mps,
-           tuple(int(i) for i in selected), pair_config, round(dz, 3),
-           None if array.positions_m is None else tuple(array.positions_m))
+def array_mode(array: ArrayConfig, cfg: LocalizerConfig) -> str:
+    """The selection rule for this array (selection.selection_mode): facing_half, informative or all."""
+    return selection_mode(cfg.mic_selection, array.n_mics,
+                          is_paper_ring(array.n_mics, array.positions_m is not None, array.layout, array.center_mic))
 
 
-def _steering_lags(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float,
-                   theta_rad=None, rho_inv_m=None) -> np.ndarray:
-    """Predicted pair lags (samples): (n_theta, n_rho, P) on the hypothesis grid, or (P,) of one
-    hypothesis (theta_rad, rho_inv_m)."""
-    mics = mic_positions_sensor(array)
-    pr = _ring_pairs(array.n_mics) if pair_config == -1 else pair_indices(selected, pair_config)
+def _steering_key(array: ArrayConfig, pairs: np.ndarray, dz: float) -> tuple:
+    return (array.sample_rate_hz, array.sound_speed_mps, mic_positions_local(array).tobytes(),
+            np.ascontiguousarray(pairs).tobytes(), round(dz, 3))
+
+
+def _steering_lags(array: ArrayConfig, pr: np.ndarray, dz: float, theta_rad=None, rho_inv_m=None) -> np.ndarray:
+    """Predicted lags (samples) of the pairs pr (P, 2): (n_theta, n_rho, P) on the hypothesis grid, or
+    (P,) of one hypothesis (theta_rad, rho_inv_m)."""
+    mics = mic_positions_local(array)
     th = _THETA_GRID[:, None] if theta_rad is None else theta_rad
     rh = _RHO_GRID[None, :] if rho_inv_m is None else rho_inv_m
     return tdoa_polar_s(th, rh, mics[pr[:, 0]], mics[pr[:, 1]], array.sound_speed_mps, dz) * array.sample_rate_hz
@@ -89,14 +105,13 @@ _STEER_CACHE: OrderedDict = OrderedDict()
 STEER_CACHE_MAX = 64
 
 
-def _steering_operator(array: ArrayConfig, selected: np.ndarray, pair_config: int, dz: float,
-                       lags: np.ndarray):
+def _steering_operator(array: ArrayConfig, pairs: np.ndarray, dz: float, lags: np.ndarray):
     """Sparse steered-response operator (mcsp.steering_matrix) of the (theta, rho) grid, rows
-    theta-major like ``_steering_lags``; cached per selection and lag grid."""
-    key = (_steering_key(array, selected, pair_config, dz), float(lags[0]), len(lags))
+    theta-major like ``_steering_lags``; cached per pairs and lag grid."""
+    key = (_steering_key(array, pairs, dz), float(lags[0]), len(lags))
     A = _STEER_CACHE.get(key)
     if A is None:
-        tau = _steering_lags(array, selected, pair_config, dz)
+        tau = _steering_lags(array, pairs, dz)
         A = steering_matrix(tau.reshape(-1, tau.shape[-1]), lags)
         _STEER_CACHE[key] = A
         while len(_STEER_CACHE) > STEER_CACHE_MAX:
@@ -120,6 +135,7 @@ def localize_frames(
     feature_pair_config: int | None = None,
     theta_hint_rad: float | None = None,
     source_class: str | None = "voiced",
+    why: dict | None = None,
 ) -> Fix | None:
     """Localize one source from (k, n_mics, N) microphone-ordered frames (k > 1 averages).
 
@@ -129,8 +145,16 @@ def localize_frames(
     (sensor frame) of the same segment; selects the 16 mics directly (skips the ring pass).
     source_class: 'voiced' (emitter at cfg.source_height_m), 'impulsive' (cfg.impulsive_height_m)
     or None (unknown: source_height_m for the geometry, no echo range). source_height_m, when
-    given, overrides the class height (the class is then known).
+    given, overrides the class height (the class is then known). why: a dict that receives
+    ``reason`` when no fix is returned.
     """
+    def no_fix(reason: str) -> None:
+        if why is not None:
+            why["reason"] = reason
+        return None
+
+    mode = array_mode(array, cfg)
+    axis = linear_axis_rad(array) if mode != "facing_half" else None
     fs = float(array.sample_rate_hz)
     c = array.sound_speed_mps
     if source_height_m is not None:
@@ -141,23 +165,32 @@ def localize_frames(
         h, h_std = cfg.source_height_m, cfg.source_height_std_m
     height_known = source_height_m is not None or source_class in ("voiced", "impulsive")
     dz = h - array.height_m
-    use_echo = cfg.range_cue == "echo" and cfg.ceiling_height_m is not None and height_known
+    mics = mic_positions_sensor(array) if mode == "facing_half" else mic_positions_local(array)
+    use_echo = (cfg.range_cue == "echo" and cfg.ceiling_height_m is not None and height_known and axis is None
+                and mics.shape[1] == 2)
     dzk = rc.image_dz_m(h, array.height_m, cfg.ceiling_height_m) if use_echo else np.zeros(0)
     use_echo = use_echo and dzk.size > 0
-    echo_span = (rc.max_echo_lag_samples(cfg.range_min_m, dz, dzk, array.diameter_m, c, fs)
+    echo_span = (rc.max_echo_lag_samples(cfg.range_min_m, dz, dzk,
+                                         array.diameter_m if mode == "facing_half" else aperture_m(array), c, fs)
                  if use_echo else 0.0)
-    mics = mic_positions_sensor(array)
     params = MCSPParams(cfg.rho, frames.shape[-1], (cfg.band_low_hz, cfg.band_high_hz),
                         average_spectrum=cfg.average_spectrum)
     energy = np.mean(frames.astype(np.float64) ** 2, axis=(0, 2))
-    selected = select_facing_energy(energy, array.n_mics // 2)
+    if not np.all(np.isfinite(energy)):
+        return no_fix("non-finite samples")
+    if not energy.min() > 0.0:
+        return no_fix("a silent microphone (all-zero channel)")
+    selected = (select_facing_energy(energy, array.n_mics // 2) if mode == "facing_half"
+                else np.arange(array.n_mics))
     X, nfft = spectra(frames.astype(np.float32))
     sigma0 = cfg.tdoa_sigma_floor_samples / fs
     # passes: 'ring' = quarter-circle chords all around the ring (every orientation, no side
     # ambiguity) find the direction; 'near' = the configured pairs of the 16 facing it, searched
     # +-20 deg around it; 'full' = the configured pairs, full-circle search (no re-selection, or
     # a recent bearing given as hint selects the 16)
-    if not cfg.reselect_by_bearing:
+    if mode != "facing_half":
+        passes = _any_array_passes(mode, theta_hint_rad, cfg.reselect_by_bearing)
+    elif not cfg.reselect_by_bearing:
         passes = ["full"]
     elif theta_hint_rad is not None:
         selected = select_facing_bearing(mic_angles_rad(array), theta_hint_rad, array.n_mics // 2)
@@ -165,10 +198,17 @@ def localize_frames(
     else:
         passes = ["ring", "near"]
     fit = delays = peak = pairs = None
+    second = (0.0, 0.0)
     ring_theta = 0.0
+    any_pairs = all_pairs(array.n_mics)
+    if mode == "informative" and passes == ["full"] and theta_hint_rad is not None:
+        any_pairs = informative_pairs(mics, any_pairs, theta_hint_rad, cfg.informative_min_fraction)
     for kind in passes:
         pcfg = -1 if kind == "ring" else cfg.pair_config
-        pairs = _ring_pairs(array.n_mics) if kind == "ring" else pair_indices(selected, pcfg)
+        if mode != "facing_half":
+            pairs = any_pairs
+        else:
+            pairs = _ring_pairs(array.n_mics) if kind == "ring" else pair_indices(selected, pcfg)
         ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
         lim = pair_max_delay_samples(mics, pairs, fs, c)
         cc, lags, lim_m = mcsp_gcc(X, nfft, pairs, lim, fs, params, average=True,
@@ -177,7 +217,7 @@ def localize_frames(
         theta0 = None
         if cfg.steered_search:
             # hypotheses (theta, rho): the sum of the pairs' GCC at their predicted lags
-            A = _steering_operator(array, selected, pcfg, dz, lags)
+            A = _steering_operator(array, pairs, dz, lags)
             idx = np.arange(len(_THETA_GRID))
             if kind == "near":
                 idx = np.flatnonzero(np.abs(np.angle(np.exp(1j * (_THETA_GRID - ring_theta)))) <= np.deg2rad(20.0))
@@ -188,10 +228,17 @@ def localize_frames(
             it, ir = np.unravel_index(int(np.argmax(score)), score.shape)
             it = int(idx[it])
             theta0 = float(_THETA_GRID[it])
-            tau = _steering_lags(array, selected, pcfg, dz, _THETA_GRID[it], _RHO_GRID[ir])
+            if mode != "facing_half" and kind in ("coarse", "full"):
+                second = second_peak(score.max(axis=1), it, axis)
+            tau = _steering_lags(array, pairs, dz, _THETA_GRID[it], _RHO_GRID[ir])
             delays, peak = pick_delays(cc, lags, lim_m, fs, tau, cfg.pick_halfwidth_samples)
         else:
             delays, peak = pick_delays(cc, lags, lim_m, fs)
+        if kind == "coarse":  # every pair found the direction: keep the pairs informative for it
+            ring_theta = theta0 if theta0 is not None else solve_polar(
+                delays, sigma0, ma, mb, c, cfg.range_min_m, cfg.range_max_m, None, dz_m=dz).theta_rad
+            any_pairs = informative_pairs(mics, any_pairs, ring_theta, cfg.informative_min_fraction)
+            continue
         if kind == "ring" and theta0 is not None:  # the steered bearing is enough to pick the 16
             ring_theta = theta0
             selected = select_facing_bearing(mic_angles_rad(array), ring_theta, array.n_mics // 2)
@@ -202,15 +249,38 @@ def localize_frames(
             ring_theta = fit.theta_rad
             selected = select_facing_bearing(mic_angles_rad(array), ring_theta, array.n_mics // 2)
     mean_peak = float(np.mean(peak))
-    if mean_peak < cfg.min_peak:
-        return None
+    if not np.isfinite(mean_peak) or mean_peak < cfg.min_peak:
+        return no_fix("incoherent: mean GCC peak below min_peak")
+    if not (np.all(np.isfinite(fit.residual_s)) and np.isfinite(fit.theta_rad) and np.isfinite(fit.rho_inv_m)):
+        return no_fix("numerical failure: non-finite fit")
     rms_resid_samples = float(np.sqrt(np.mean(fit.residual_s**2))) * fs
     if rms_resid_samples > cfg.max_tdoa_sigma_samples:
-        return None
+        return no_fix("inconsistent delays: rms fit residual above max_tdoa_sigma_samples")
     ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
-    sigma_s = cov.tdoa_sigma_s(fit.residual_s, cfg.tdoa_sigma_floor_samples / fs)
+    cov_mode = cfg.covariance if cfg.covariance != "auto" else ("residual" if mode == "facing_half" else "coherence")
+    sigma_p = None
+    if cov_mode == "coherence":
+        # each pair's delay variance from its own cross-spectrum (covariance.py), then a weighted refit
+        lo = max(1, int(np.floor(cfg.band_low_hz * nfft / fs)))
+        hi = min(nfft // 2, int(np.ceil(cfg.band_high_hz * nfft / fs)))
+        G = averaged_cross_spectra(X, pairs) if X.shape[0] > 1 else X[0, pairs[:, 0]] * np.conj(X[0, pairs[:, 1]])
+        var_smp = cov.pair_delay_var_samples2(G, delays * fs, nfft, slice(lo, hi + 1), cfg.rho,
+                                              corr_bins=int(round(cfg.coherence_corr_hz * nfft / fs)))
+        var_smp = var_smp + cfg.tdoa_sigma_floor_samples**2  # sampling floor per pair
+        if not np.any(np.isfinite(var_smp)):
+            return no_fix("incoherent: no pair's GCC peak has curvature")
+        sigma_p = np.sqrt(var_smp) / fs
+        fit = solve_polar(delays, np.where(np.isfinite(sigma_p), sigma_p, 1.0), ma, mb, c, cfg.range_min_m,
+                          cfg.range_max_m, fit.theta_rad, dz_m=dz, scale_std=cfg.delay_scale_std)
+        if not (np.isfinite(fit.theta_rad) and np.isfinite(fit.rho_inv_m)):
+            return no_fix("numerical failure: non-finite fit")
+        sigma_s = float(np.sqrt(np.mean(sigma_p[np.isfinite(sigma_p)] ** 2)))
+    else:
+        sigma_s = cov.tdoa_sigma_s(fit.residual_s, cfg.tdoa_sigma_floor_samples / fs)
     theta, rho = fit.theta_rad, fit.rho_inv_m
     nn_cfg = nn_model.pair_config if nn_model is not None else feature_pair_config
+    if mode != "facing_half":
+        nn_cfg = None  # the network's 8 delays exist only for the paper's 16 facing microphones
     nn_delays = None
     if nn_cfg is not None:
         # the paper's 8 delays for the network, picked near the lags of the geometric solution
@@ -233,8 +303,25 @@ def localize_frames(
         J = np.c_[J * fit.scale, tdoa_polar_s(theta, rho, ma, mb, c, dz)]
     # pairs sharing microphones are not independent: the 16 signals carry 15 delays' worth
     n_eff = min(len(pairs), len(np.unique(pairs)) - 1) / cfg.variance_inflation
-    I = cov.fisher_information(J, np.full(len(pairs), sigma_s)) * (n_eff / len(pairs))
-    P_polar = cov.polar_covariance(I, 1.0 / cfg.range_max_m, 1.0 / cfg.range_min_m, cfg.delay_scale_std)
+    if sigma_p is None:
+        I = cov.fisher_information(J, np.full(len(pairs), sigma_s)) * (n_eff / len(pairs))
+        try:
+            P_polar = cov.polar_covariance(I, 1.0 / cfg.range_max_m, 1.0 / cfg.range_min_m, cfg.delay_scale_std)
+        except np.linalg.LinAlgError as exc:
+            return no_fix(f"bearing unobservable: singular Fisher information ({exc})")
+        if not (np.all(np.isfinite(P_polar)) and P_polar[0, 0] > 0):
+            return no_fix("numerical failure: non-finite covariance")
+    else:
+        n_par = 2 + (cfg.delay_scale_std > 0)
+        infl = cov.residual_inflation(fit.residual_s, sigma_p, n_eff, n_par)
+        sigma_p = sigma_p * np.sqrt(infl)
+        I = cov.fisher_information(J, sigma_p) * (n_eff / len(pairs))
+        P_polar, reason = cov.safe_polar_covariance(I, 1.0 / cfg.range_max_m, 1.0 / cfg.range_min_m,
+                                                    cfg.delay_scale_std)
+        if P_polar is None:
+            return no_fix(reason)
+        # aperture floor: capsule placement tolerance over the aperture (rad)
+        P_polar = P_polar + np.diag([(array.position_tolerance_m / aperture_m(array)) ** 2, 0.0])
     if P_nn is not None:  # bearing: the better of geometry and network; range: the network's
         P_polar = np.diag([min(P_polar[0, 0], P_nn[0, 0]) + 0.0, P_nn[1, 1]])
     P_polar = P_polar + np.diag([np.deg2rad(cfg.bearing_floor_deg) ** 2, 0.0])
@@ -257,6 +344,17 @@ def localize_frames(
         "n_frames": int(frames.shape[0]),
         "arc_start": int(selected[0]),
     }
+    if mode != "facing_half":
+        attrs.update(n_pairs=int(len(pairs)), n_mics_used=int(len(np.unique(pairs))), selection=mode,
+                     second_peak_ratio=round(second[0], 3), second_peak_offset_rad=round(second[1], 4))
+    if axis is not None:
+        # front-back: the source and its mirror across the array axis give the same delays; publish
+        # the one CCW of the axis (the "front"), say so, and give the other
+        if np.sin(theta - axis) < 0:
+            theta = 2.0 * axis - theta
+        attrs.update(front_back_ambiguous=True, mirror_bearing_rad=_wrap(2.0 * axis - theta),
+                     array_axis_rad=_wrap(axis))
+        return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
     if nn_delays is not None and feature_pair_config is not None:
         attrs["nn_delays"] = nn_delays
     attrs["source_class"] = source_class if source_height_m is None else "given"
@@ -281,6 +379,53 @@ def localize_frames(
         z = sensor_to_site(xy, array)
         return Fix(t, "position", np.asarray(z, dtype=np.float64), cov.rotate_cov(P_xy, array.heading_rad), attrs)
     return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
+
+
+def second_peak(score_theta: np.ndarray, i_best: int, axis_rad: float | None) -> tuple[float, float]:
+    """The strongest other direction of a steered response over the bearing grid _THETA_GRID.
+
+    score_theta: (n_theta,) steered response (002 Eq. 4 summed over pairs), i_best its maximum. The main
+    lobe is the run of decreasing scores on both sides of the best; outside it the largest local maximum
+    gives (ratio, offset): its height over the best's, both above the response's median, and its bearing
+    minus the best's (rad). A linear array's mirror image (its own lobe at 2 axis - theta) is not a
+    second direction. (0, 0) when there is none."""
+    s = np.asarray(score_theta, dtype=np.float64)
+    n = len(s)
+    base = float(np.median(s))
+    top = s[i_best] - base
+    if not top > 0:
+        return 0.0, 0.0
+    # main lobe: the run above half the peak (over the median) around the best, widened by half its width
+    half = s - base >= 0.5 * top
+    w = 0
+    while w < n // 2 and half[(i_best + w + 1) % n] and half[(i_best - w - 1) % n]:
+        w += 1
+    lo_run = hi_run = 0
+    while lo_run < n // 2 and half[(i_best - lo_run - 1) % n]:
+        lo_run += 1
+    while hi_run < n // 2 and half[(i_best + hi_run + 1) % n]:
+        hi_run += 1
+    ex = int(np.ceil(1.5 * max(lo_run, hi_run))) + 5
+    d = np.abs(np.arange(n) - i_best)
+    inlobe = np.minimum(d, n - d) <= ex
+    locmax = (s >= np.roll(s, 1)) & (s >= np.roll(s, -1)) & ~inlobe
+    if axis_rad is not None:
+        mirror = np.angle(np.exp(1j * (2 * axis_rad - _THETA_GRID[i_best])))
+        near = np.abs(np.angle(np.exp(1j * (_THETA_GRID - mirror)))) <= np.deg2rad(10.0)
+        locmax &= ~near
+    if not locmax.any():
+        return 0.0, 0.0
+    j = int(np.flatnonzero(locmax)[np.argmax(s[locmax])])
+    return float(max(s[j] - base, 0.0) / top), float(np.angle(np.exp(1j * (_THETA_GRID[j] - _THETA_GRID[i_best]))))
+
+
+def _any_array_passes(mode: str, theta_hint_rad: float | None, reselect: bool) -> list[str]:
+    """Passes of a non-paper array: 'all' = one full-circle search on every pair; 'informative' = a
+    'coarse' full-circle search on every pair, then the informative pairs 'near' its bearing (a recent
+    bearing as hint: the informative pairs of the hint, one full search)."""
+    if mode == "all" or not reselect or theta_hint_rad is not None:
+        return ["full"]
+    return ["coarse", "near"]
 
 
 def sound_class(n_segment_frames: int, spread_s: float, cfg: LocalizerConfig) -> str | None:
@@ -322,6 +467,10 @@ class Localizer:
             from agents.acoustic.localization.nn import load_model
 
             nn_model = load_model(self.cfg.nn_model, array)
+        if self.cfg.method == "nn" and array_mode(array, self.cfg) != "facing_half":
+            raise ValueError("method: 'nn' needs the paper's kind of ring (16 facing microphones of a uniform "
+                             f"circle); array {array.array_id!r} localizes with mic_selection "
+                             f"{array_mode(array, self.cfg)!r}, use method 'geometric'")
         self.nn_model = nn_model
         self.fs = float(array.sample_rate_hz)
         self.N = self.cfg.frame_len
@@ -342,6 +491,8 @@ class Localizer:
         self.frames_active = 0
         self.fixes = 0
         self.rejected = 0
+        self.no_fix: Counter = Counter()  # why a localization window gave no fix (reason -> count)
+        self.last_no_fix = ""
         self.gaps = 0
 
     def _emit(self, items) -> Fix | None:
@@ -351,10 +502,20 @@ class Localizer:
         hint = self._last_bearing if t - self._last_t <= self.cfg.hint_max_age_s else None
         n_seg = self._seg_count if self._count_seg == self._pend_seg else len(items)
         cls = sound_class(n_seg, sigma_t, self.cfg)
-        fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint,
-                              source_class=cls)
+        why: dict = {}
+        try:
+            with np.errstate(all="ignore"):
+                fix = localize_frames(frames, self.array, self.cfg, t, self.nn_model, theta_hint_rad=hint,
+                                      source_class=cls, why=why)
+        except (np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError) as exc:
+            # "no fix for this block, reason X": a numerical failure never leaves the localizer
+            fix, why["reason"] = None, f"numerical failure: {type(exc).__name__}: {exc}"
+        if fix is not None and not (np.all(np.isfinite(fix.z)) and np.all(np.isfinite(fix.R))):
+            fix, why["reason"] = None, "numerical failure: non-finite fix"
         if fix is None:
             self.rejected += 1
+            self.last_no_fix = why.get("reason", "no fix")
+            self.no_fix[self.last_no_fix.split(" (")[0]] += 1
             return None
         self.fixes += 1
         theta = _fix_bearing(fix, self.array)

@@ -9,6 +9,14 @@ best in the paper and is the default).
 Selection can be re-centred on a first bearing estimate (``select_facing_bearing``): energy
 differences across a 30 cm array are only ~1 dB at 2 m, so the localizer picks by energy first
 and re-selects around the bearing it found.
+
+Any other array (issue 21: few microphones, odd counts, a centre capsule, linear or irregular layouts)
+uses a rule instead of the half circle (``selection_mode``): with fewer than 8 microphones every pair;
+otherwise every pair that is informative for the hypothesised direction (``informative_pairs``): a
+pair seen end-on (baseline along the direction) carries no bearing, one seen broadside the most, so a
+pair is kept when |sin| of the angle between its baseline and the direction, |d tau / d theta| over
+its largest value |m_a - m_b| / c, is at least ``min_fraction`` of the best pair's. Short and long
+baselines alike are kept (short ones resolve the long ones' ambiguities in reverberation).
 """
 
 from __future__ import annotations
@@ -72,3 +80,46 @@ def pair_indices(selected: np.ndarray, config: int = DEFAULT_CONFIG) -> np.ndarr
         raise ValueError(f"selected: Table 1 pairs need 16 microphones, got {selected.shape[0]}")
     table = np.asarray(PAIR_CONFIGS[config]) - 1
     return selected[table]
+
+
+def all_pairs(n_mics: int) -> np.ndarray:
+    """Every pair (i, j), i < j, of n_mics microphones: (n (n - 1) / 2, 2)."""
+    i, j = np.triu_indices(n_mics, 1)
+    return np.stack([i, j], axis=1)
+
+
+def is_paper_ring(n_mics: int, positions_given: bool, layout: str, center_mic: bool) -> bool:
+    """The paper's kind of array: a uniform ring (no centre capsule, no explicit positions) of at least 16
+    microphones, a multiple of 4 (quarter-circle chords and a contiguous facing half)."""
+    return layout == "circular" and not positions_given and not center_mic and n_mics >= 16 and n_mics % 4 == 0
+
+
+def selection_mode(requested: str, n_mics: int, paper_ring: bool) -> str:
+    """The selection rule in force: 'facing_half' (002 4.1, the paper's ring), 'informative' or 'all'.
+
+    requested 'auto': 'all' below 8 microphones, 'facing_half' for the paper's kind of ring, else
+    'informative'. 'facing_half' asked of another array falls back to 'informative'."""
+    if requested == "auto":
+        if n_mics < 8:
+            return "all"
+        return "facing_half" if paper_ring else "informative"
+    if requested == "facing_half" and not paper_ring:
+        return "informative"
+    return requested
+
+
+def informative_pairs(mics_m: np.ndarray, pairs: np.ndarray, theta_rad: float, min_fraction: float = 0.3,
+                      min_pairs: int = 3) -> np.ndarray:
+    """The pairs whose delay moves with the bearing near ``theta_rad`` (sensor frame).
+
+    mics_m: (M, 2 or 3) sensor frame; pairs: (P, 2). Far-field bearing sensitivity of pair (a, b):
+    |(m_a - m_b) . u_perp(theta)| / c (the Jacobian of 002 Eq. 6), here over its baseline |m_a - m_b|
+    (|sin| of the angle between baseline and direction). Keeps those within ``min_fraction`` of the
+    best, and at least ``min_pairs`` (the most sensitive). Returns (P', 2), in the input order."""
+    up = np.array([-np.sin(theta_rad), np.cos(theta_rad)])
+    d = mics_m[pairs[:, 0], :2] - mics_m[pairs[:, 1], :2]
+    sens = np.abs(d @ up) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+    keep = sens >= min_fraction * sens.max()
+    if keep.sum() < min(min_pairs, len(pairs)):
+        keep[np.argsort(-sens)[:min_pairs]] = True
+    return pairs[keep]
