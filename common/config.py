@@ -1,5 +1,8 @@
 """Validated configuration files (YAML or TOML) for every DPS process.
 
+A process config may name the site's shared file (``site_file: site.yaml``, :mod:`common.site_file`): its site,
+router endpoints, NTP servers and PKI fill what the process config does not say itself.
+
 Each process has one pydantic model (``extra="forbid"``, units in field names, bounds). A broken file fails at
 start with :class:`ConfigError` naming the file, the field and the reason.
 """
@@ -12,6 +15,8 @@ from typing import Any, TypeVar
 
 import yaml
 from pydantic import BaseModel, ValidationError
+
+from common.site_file import SITE_FILE_KEY, SiteFileError, apply_site_file
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -41,6 +46,11 @@ def read_mapping(path: str | Path) -> dict[str, Any]:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(str(p), [("", f"top level must be a mapping, got {type(data).__name__}")])
+    if SITE_FILE_KEY in data:  # the site's shared part (common/site_file.py), under this file's own keys
+        try:
+            data = apply_site_file(data, p, read_mapping)
+        except SiteFileError as e:
+            raise ConfigError(str(p), [(e.field, e.why)]) from None
     return data
 
 

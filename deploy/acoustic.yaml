@@ -1,9 +1,7 @@
 # Static acoustic agent on a real array (dps acoustic run --config deploy/acoustic.yaml).
 # `dps sim` writes the same file for its simulated arrays with source: {type: sim, ...}.
 agent_id: array1
-site: lab
-bus: {mode: peer, connect: ["tcp/127.0.0.1:7447"], multicast_scouting: false}
-clock: {servers: ["127.0.0.1:123"]}          # NTP: capture times are corrected before stamping
+site_file: site.yaml                          # site, router, NTP servers (capture times are corrected before stamping)
 source: {type: device, device: null}          # PortAudio default device (needs `pip install sounddevice`)
 # source: {type: file, path: capture.wav, t0_unix: 1765540000.0}
 array:                                        # geometry, channel map and pose in the site frame

@@ -1,9 +1,6 @@
 # Sample config of the fusion server (dps fusion run --config THIS). Every field but agent_id has a default.
 agent_id: fusion
-site: default
-bus:
-  mode: peer
-  connect: ["tcp/127.0.0.1:7447"]
+site_file: site.yaml         # site, router, NTP servers, PKI: shared by every process
 status_period_s: 1.0
 publish_rate_hz: 10.0        # every live track, on the wall clock
 publish_on_change: true      # and each changed track right after the measurement that changed it

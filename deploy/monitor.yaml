@@ -1,10 +1,7 @@
 # dps monitor --config deploy/monitor.yaml
 # Every field: fusion_server/monitor/server.py MonitorConfig (plus the NodeConfig fields of common/node.py).
 agent_id: monitor                 # bus id; the robot accepts commands from the senders it allows (default monitor)
-site: lab                         # dps/<site>/...
-bus:
-  mode: client
-  connect: ["tcp/127.0.0.1:7447"] # the site's router (dps router)
+site_file: site.yaml              # site (dps/<site>/...), the router, NTP servers, PKI
 bind: 127.0.0.1                   # this machine only (another address: add it to allowed_hosts)
 port: 8080
 tls: self_signed                  # HTTPS with a certificate made in work_dir (or tls: {cert: FILE, key: FILE})

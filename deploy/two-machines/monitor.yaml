@@ -1,11 +1,6 @@
 # Host A: the monitoring station (dps monitor --config deploy/two-machines/monitor.yaml)
 agent_id: monitor
-site: warehouse
-bus:
-  mode: client
-  connect: ["tls/127.0.0.1:7447"]
-  tls: {ca: /etc/dps/pki/ca.crt, cert: /etc/dps/pki/monitor.crt, key: /etc/dps/pki/monitor.key}
-clock: {servers: ["10.0.0.1:123"]}
+site_file: site.yaml         # the site, host A's router, NTP, certificates (/etc/dps/pki/monitor.crt)
 bind: 10.0.0.1               # the guards' network; the page checks Host and Origin against it (and allowed_hosts)
 port: 8443
 tls: {cert: /etc/dps/pki/monitor-https.crt, key: /etc/dps/pki/monitor-https.key}  # or: tls: self_signed

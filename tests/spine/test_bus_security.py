@@ -315,7 +315,9 @@ def test_two_machine_sample_matches_the_role_table():
     built.insert_json5("access_control", json.dumps(acl.zenoh_access_control("warehouse", roster)))
     assert json.loads(shipped.get_json("access_control")) == json.loads(built.get_json("access_control"))
     assert json.loads(shipped.get_json("transport/link/protocols")) == ["tls"]
-    for f in ("fusion.yaml", "monitor.yaml", "vision.yaml"):
-        bus = BusConfig(**yaml.safe_load((d / f).read_text())["bus"])
+    from common.config import read_mapping
+
+    for f in ("fusion.yaml", "monitor.yaml", "vision.yaml"):  # (their site file gives the bus section)
+        bus = BusConfig(**read_mapping(d / f)["bus"])
         assert bus.tls is not None and bus.mode == "client" and all(e.startswith("tls/") for e in bus.connect), f
-    assert RouterConfig(**yaml.safe_load((d / "router.yaml").read_text())).access_control is not None
+    assert RouterConfig(**read_mapping(d / "router.yaml")).access_control is not None

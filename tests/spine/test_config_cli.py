@@ -91,6 +91,9 @@ SAMPLE_MODELS = {
     "acoustic": ("agents.acoustic.main:AcousticAgentConfig", "acoustic"),
     "robot": ("agents.robot.main:RobotConfig", "robot"),
     "node": ("common.node:NodeConfig", None),
+    "site": ("common.site_file:SiteFile", None),
+    "array": ("agents.acoustic.array:ArrayConfig", None),  # deploy/arrays/*.yaml
+    "calibration": ("agents.vision.omnicam:OmniCameraModel", None),
 }
 
 
@@ -103,7 +106,7 @@ def validate_sample(path: Path) -> object:
     from agents.plugins import PluginError, PluginSourceConfig, resolve
     from common.config import load_config
 
-    prefix = path.stem.split("-")[0].split("_")[0]
+    prefix = "array" if path.parent.name == "arrays" else path.stem.split("-")[0].split("_")[0]
     assert prefix in SAMPLE_MODELS, f"{path}: no config model for '{prefix}' (known: {sorted(SAMPLE_MODELS)})"
     target, kind = SAMPLE_MODELS[prefix]
     module, cls = target.split(":")
@@ -122,3 +125,56 @@ def test_every_sample_config_in_deploy_is_valid():
     assert files, "no sample configs"
     for f in files:
         validate_sample(Path(f))  # raises naming the file and the field
+
+
+def test_site_file_fills_what_a_process_config_does_not_say(tmp_path):
+    """One site file (issue 22): site, router endpoints, NTP servers and certificates stated once; a key the
+    process states itself wins; a broken or missing site file names the field."""
+    from common.config import ConfigError, load_config
+    from common.router import RouterConfig
+    from fusion_server.service import FusionConfig
+
+    (tmp_path / "site.yaml").write_text(
+        "site: warehouse\nconnect: ['tls/10.0.0.1:7447']\nlisten: ['tls/0.0.0.0:7447']\n"
+        "ntp_servers: ['10.0.0.1:123']\npki: pki\n")
+    (tmp_path / "fusion.yaml").write_text("agent_id: fusion\nsite_file: site.yaml\n")
+    cfg = load_config(tmp_path / "fusion.yaml", FusionConfig)
+    assert cfg.site == "warehouse" and cfg.clock.servers == ["10.0.0.1:123"]
+    assert cfg.bus.mode == "client" and cfg.bus.connect == ["tls/10.0.0.1:7447"]
+    assert cfg.bus.tls is not None and cfg.bus.tls.cert == (tmp_path / "pki" / "fusion.crt").resolve()
+    (tmp_path / "router.yaml").write_text("site_file: site.yaml\nbus: {mode: router}\n")
+    r = load_config(tmp_path / "router.yaml", RouterConfig)
+    assert r.bus.listen == ["tls/0.0.0.0:7447"] and r.bus.tls.cert.name == "router.crt"
+    assert r.access_control is not None and r.site == "warehouse"
+    # the process's own keys win
+    (tmp_path / "own.yaml").write_text("agent_id: fusion\nsite_file: site.yaml\nsite: other\n"
+                                       "clock: {servers: ['127.0.0.1:9123']}\n")
+    own = load_config(tmp_path / "own.yaml", FusionConfig)
+    assert own.site == "other" and own.clock.servers == ["127.0.0.1:9123"] and own.bus.tls is not None
+    # errors name the field
+    (tmp_path / "missing.yaml").write_text("agent_id: fusion\nsite_file: nowhere.yaml\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(tmp_path / "missing.yaml", FusionConfig)
+    assert e.value.problems[0][0] == "site_file" and "nowhere.yaml" in str(e.value)
+    (tmp_path / "bad_site.yaml").write_text("site: warehouse\nconect: ['tcp/1.2.3.4:7447']\n")
+    (tmp_path / "bad.yaml").write_text("agent_id: fusion\nsite_file: bad_site.yaml\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(tmp_path / "bad.yaml", FusionConfig)
+    assert e.value.problems[0][0] == "site_file.conect", e.value.problems
+
+
+def test_samples_share_one_site_file_and_agree():
+    """Every process sample of deploy/ (and of deploy/two-machines/) names its directory's site file, so they all
+    agree on the site; the two-machine example ships every file its configs name (other than /etc/dps)."""
+    import yaml as _yaml
+
+    for d in (ROOT / "deploy", ROOT / "deploy" / "two-machines"):
+        site = _yaml.safe_load((d / "site.yaml").read_text())["site"]
+        for f in sorted(d.glob("*.yaml")):
+            if f.stem in ("site",) or f.stem.startswith("calibration"):
+                continue
+            raw = _yaml.safe_load(f.read_text())
+            assert raw.get("site_file") == "site.yaml" and "site" not in raw, f
+            assert validate_sample(f).site == site, f
+    vision = _yaml.safe_load((ROOT / "deploy" / "two-machines" / "vision.yaml").read_text())
+    assert (ROOT / vision["calibration"]).is_file()
