@@ -50,3 +50,104 @@ def test_sphere_bad_input():
         sphere.sphere_transfer(100.0, 0.0, radius_m=0.1, distance_m=0.05)
     with pytest.raises(ValueError, match="freq_hz"):
         sphere.sphere_transfer(-1.0, 0.0)
+
+
+# ------------------------------------------------------------------------------------------ the localizers
+FS = 16000
+
+
+def voiced(dur_s: float, f0_hz: float, seed: int, syllable_hz: float = 3.0, phase: float = 0.0) -> np.ndarray:
+    """A synthetic voiced talker: harmonics of a slowly gliding F0 (1/k roll-off) in on/off syllables, a little noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(dur_s * FS)) / FS
+    f = f0_hz * (1 + 0.04 * np.sin(2 * np.pi * 0.8 * t + phase))
+    ph = 2 * np.pi * np.cumsum(f) / FS
+    x = sum(np.sin(k * ph + rng.uniform(0, 2 * np.pi)) / k for k in range(1, 40) if k * f0_hz < 6000)
+    env = (np.sin(2 * np.pi * syllable_hz * t + phase) > -0.3).astype(float)
+    env = np.convolve(env, np.hanning(161) / np.hanning(161).sum(), mode="same")
+    return x * env + 0.003 * rng.standard_normal(len(t))
+
+
+def render(x: np.ndarray, azimuth_deg: float) -> np.ndarray:
+    """Anechoic ear signals (2, n) of a far talker at ``azimuth_deg`` through the rigid-sphere head."""
+    from scipy.signal import fftconvolve
+    h = sphere.ear_impulse_responses(azimuth_deg, FS, 256)
+    return fftconvolve(x[None, :], h, axes=-1)[:, : len(x)]
+
+
+@pytest.mark.parametrize("method", ["bob", "sig"])
+def test_single_anechoic_talker_found_within_2_deg(method):
+    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    loc = make_localizer(BinauralConfig(method=method, integration_s=0.6))
+    x = voiced(0.6, 130.0, seed=1)
+    for az in (-70.0, -35.0, -5.0, 0.0, 20.0, 50.0, 80.0):
+        loc.reset()
+        lr = render(x, az)
+        out = loc.process(lr[0], lr[1])
+        assert out.azimuth_deg.shape == (181,) and out.curve.shape == (out.n_frames, 181)
+        assert out.n_frames == pytest.approx(60, abs=1)
+        best_az, _ = out.peaks[-1][0]
+        assert best_az == pytest.approx(az, abs=2.0), (method, az, out.peaks[-1])
+        # a talker behind the head is its front/back mirror
+    loc.reset()
+    lr = render(x, 150.0)
+    assert loc.process(lr[0], lr[1]).peaks[-1][0][0] == pytest.approx(30.0, abs=2.0)
+
+
+@pytest.mark.parametrize("method", ["bob", "sig"])
+def test_blocks_give_the_stream_result(method):
+    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    cfg = BinauralConfig(method=method, integration_s=0.3)
+    lr = render(voiced(0.5, 150.0, seed=2), 30.0)
+    whole = make_localizer(cfg).process(lr[0], lr[1])
+    loc = make_localizer(cfg)
+    parts = [loc.process(lr[0, i:i + 1234], lr[1, i:i + 1234]) for i in range(0, lr.shape[1], 1234)]
+    curve = np.concatenate([p.curve for p in parts])
+    times = np.concatenate([p.times_s for p in parts])
+    np.testing.assert_allclose(times, whole.times_s[: len(times)], atol=1e-9)
+    np.testing.assert_allclose(curve, whole.curve[: len(curve)], rtol=2e-3, atol=1e-6 * np.abs(whole.curve).max())
+    assert np.all(np.diff(times) == pytest.approx(0.01))
+
+
+def test_two_talkers_and_per_speaker_audio():
+    """Two simultaneous talkers are both peaks (000 Eq. 5), and Eq. 6 extracts each one's syllable rhythm."""
+    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    from agents.robot.head.binaural_bob import extract_speaker
+    a = voiced(1.0, 120.0, seed=4, syllable_hz=2.0)
+    b = voiced(1.0, 210.0, seed=5, syllable_hz=3.3, phase=1.0)
+    lr = render(a, -30.0) + render(b, 40.0)
+    cfg = BinauralConfig(method="bob", integration_s=1.0)
+    out = make_localizer(cfg).process(lr[0], lr[1])
+    found = sorted(p[0] for p in out.peaks[-1][:2])
+    assert found[0] == pytest.approx(-30.0, abs=3.0) and found[1] == pytest.approx(40.0, abs=3.0)
+    assert out.extra["pe_threshold"] <= cfg.pe_threshold
+    kept_e = out.extra["unit_energy"][out.extra["unit_kept"]].sum()
+    assert kept_e >= 0.25 * out.extra["unit_energy"].sum() - 1e-9    # the automatic threshold control
+    pa, sig_a = extract_speaker(out, -30.0, 10.0)
+    pb, _ = extract_speaker(out, 40.0, 10.0)
+    assert sig_a.shape == (out.n_frames * 160,)
+    env_a = np.add.reduceat(a ** 2, np.arange(0, 16000, 160))[: out.n_frames]
+    env_b = np.add.reduceat(b ** 2, np.arange(0, 16000, 160))[: out.n_frames]
+
+    def corr(u, v):
+        return float(np.corrcoef(u, v)[0, 1])
+    assert corr(pa, env_a) > corr(pa, env_b) + 0.2
+    assert corr(pb, env_b) > corr(pb, env_a) + 0.2
+
+
+def test_localizer_bad_input():
+    from pydantic import ValidationError
+
+    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    with pytest.raises(ValidationError, match="method"):
+        BinauralConfig(method="music")
+    loc = make_localizer(BinauralConfig(method="sig"))
+    with pytest.raises(ValueError, match="left/right"):
+        loc.process(np.zeros(100), np.zeros(90))
+    with pytest.raises(ValueError, match="finite"):
+        loc.process(np.full(100, np.nan), np.zeros(100))
+    silent = loc.process(np.zeros(3200), np.zeros(3200))     # silence: frames, no peaks, no crash
+    assert silent.n_frames > 0 and all(p == [] for p in silent.peaks)
+    bob = make_localizer(BinauralConfig(method="bob"))
+    out = bob.process(np.zeros(3200), np.zeros(3200))
+    assert out.n_frames > 0 and all(p == [] for p in out.peaks)

@@ -85,21 +85,24 @@ def sphere_transfer(freq_hz, incidence_deg, radius_m: float = DEFAULT_RADIUS_M,
         c = cos_th[pos]
         rho = distance_m / radius_m
         far = not math.isfinite(rho)
-        n_terms = int(math.ceil(float(mu.max()) * (1.0 if far else rho))) + _EXTRA_TERMS
+        n_terms = int(math.ceil(float(mu.max()))) + _EXTRA_TERMS   # h_m(mu rho)/h'_m(mu) dies past m ~ mu
         m = np.arange(n_terms)[:, None]                            # (M, 1)
-        legendre = eval_legendre(m, c[None, :])                    # (M, N)
-        dh = _hankel2(m, mu[None, :], derivative=True)             # (M, N)
+        # the Hankel functions depend on the frequency only, the Legendre polynomials on the angle only
+        mu_u, mu_inv = np.unique(mu, return_inverse=True)
+        c_u, c_inv = np.unique(c, return_inverse=True)
+        legendre = eval_legendre(m, c_u[None, :])[:, c_inv]        # (M, N)
+        dh = _hankel2(m, mu_u[None, :], derivative=True)           # (M, U)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             if far:
-                ratio = 1.0 / dh                                   # 1 / h'_m(mu)
+                ratio = (1.0 / dh)[:, mu_inv]                      # 1 / h'_m(mu)
                 terms = ((1j) ** (m - 1)) * (2 * m + 1) * legendre * ratio
-                total = np.nansum(np.where(np.isfinite(terms), terms, 0.0), axis=0)
+                total = np.sum(np.where(np.isfinite(terms), terms, 0.0), axis=0)
                 val = total / mu ** 2                              # Eq. (plane wave)
             else:
-                h = _hankel2(m, (mu * rho)[None, :])
-                ratio = h / dh                                     # h_m(mu rho) / h'_m(mu)
+                h = _hankel2(m, (mu_u * rho)[None, :])
+                ratio = (h / dh)[:, mu_inv]                        # h_m(mu rho) / h'_m(mu)
                 terms = (2 * m + 1) * legendre * ratio
-                total = np.nansum(np.where(np.isfinite(terms), terms, 0.0), axis=0)
+                total = np.sum(np.where(np.isfinite(terms), terms, 0.0), axis=0)
                 val = -(rho / mu) * np.exp(1j * mu * rho) * total
         out[pos] = val
     out = out.reshape(shape)

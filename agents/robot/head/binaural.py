@@ -1,0 +1,165 @@
+"""What the two binaural localizers share: their config (``method: bob | sig``), their output and the peak picking.
+
+Both localizers (``binaural_bob``: seed 000, ``binaural_sig``: seed 001) turn a block of the two ear signals into
+:class:`AzimuthFrames`: the azimuth grid (181 points, -90..+90 deg, 1 deg; 0 ahead, positive to the LEFT, as
+``sphere.py``), one curve per 10 ms frame and the peaks ``(azimuth_deg, strength)`` of each frame's curve. A
+binaural head cannot tell front from back: a source behind at azimuth ``180 - a`` is reported at ``a``.
+
+:func:`make_localizer` builds one from a :class:`BinauralConfig` by name (the registry :data:`LOCALIZERS`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agents.robot.head.sphere import DEFAULT_RADIUS_M, SOUND_SPEED_MPS
+
+AZIMUTH_GRID_DEG = np.arange(-90.0, 90.5, 1.0)
+
+
+class BinauralConfig(BaseModel):
+    """The ``binaural:`` section of the head: which localizer and its parameters."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: Literal["bob", "sig"] = Field("bob", description="bob: seed 000 (gammatone, skeleton, precedence); "
+                                                             "sig: seed 001 (IPD/IID, epipolar, Dempster-Shafer)")
+    fs_hz: float = Field(16000.0, gt=4000.0, le=96000.0, description="sample rate of the ear signals (Hz)")
+    radius_m: float = Field(DEFAULT_RADIUS_M, gt=0.02, lt=0.5, description="head radius: half the ear spacing (m)")
+    sound_speed_mps: float = Field(SOUND_SPEED_MPS, gt=300.0, lt=400.0, description="speed of sound (m/s)")
+    frame_s: float = Field(0.01, gt=0.002, le=0.1, description="frame period and window (s), 000: 10 ms")
+    integration_s: float = Field(0.5, ge=0.0, le=10.0,
+                                 description="the curve of a frame sums the last integration_s of frames (s)")
+    max_peaks: int = Field(3, ge=1, le=10, description="peaks reported per frame")
+    peak_min_rel: float = Field(0.25, gt=0.0, lt=1.0,
+                                description="a peak must reach this fraction of the frame's highest peak")
+    # seed 000
+    n_channels: int = Field(128, ge=8, le=256, description="gammatone channels (000: 128)")
+    f_low_hz: float = Field(80.0, gt=20.0, description="lowest gammatone centre frequency (Hz)")
+    f_high_hz: float = Field(5000.0, gt=500.0, description="highest gammatone centre frequency (Hz)")
+    spine_min_hz: float = Field(1500.0, gt=0.0, description="000 Eq. 3: ILD selects one spine above this (Hz)")
+    pe_threshold: float = Field(1.0, gt=0.0, description="000 Eq. 5: Thres_PE on the unit energy ratio")
+    pe_min_energy: float = Field(0.25, gt=0.0, le=1.0,
+                                 description="000: the kept units hold at least this share of the energy")
+    pe_max_weight: float = Field(10.0, ge=1.0, description="cap of the precedence weight w (our choice)")
+    sigma_low: float = Field(4.5, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, lowest channel (deg)")
+    sigma_high: float = Field(0.75, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, highest channel")
+    # seed 001
+    nfft: int = Field(1024, ge=128, le=8192, description="001: STFT length (samples)")
+    ipd_max_hz: float = Field(1200.0, gt=100.0, description="001: IPD below, IID above this frequency (Hz)")
+    f0_min_hz: float = Field(90.0, gt=40.0, description="001: pitch search range, low (Hz)")
+    f0_max_hz: float = Field(400.0, gt=80.0, description="001: pitch search range, high (Hz)")
+    band_high_hz: float = Field(3000.0, gt=500.0, description="001: harmonics band, high edge (Hz)")
+    peak_floor_db: float = Field(40.0, gt=0.0, description="001: spectral peaks within this of the frame's max")
+    max_sources: int = Field(2, ge=1, le=4, description="001: harmonic sounds (pitches) per frame")
+    ipd_model: Literal["sphere", "epipolar"] = Field(
+        "sphere", description="001 Eq. 1 hypotheses: the head model's IPD (sphere) or the geometric Eq. 2")
+
+
+@dataclass
+class AzimuthFrames:
+    """Output of a localizer for one block: per frame, a curve over :data:`AZIMUTH_GRID_DEG` and its peaks.
+
+    ``times_s`` (n_frames,) are the frame centres from the start of the stream; ``curve`` (n_frames, 181) the
+    integrated curve (the last ``integration_s``), ``frame_curve`` (n_frames, 181) the frame's own; ``peaks`` a
+    list (n_frames) of lists of ``(azimuth_deg, strength)``, strongest first. ``extra`` holds method-specific
+    per-unit data (e.g. seed 000's units for Eq. 6).
+    """
+
+    azimuth_deg: np.ndarray
+    times_s: np.ndarray
+    curve: np.ndarray
+    frame_curve: np.ndarray
+    peaks: list[list[tuple[float, float]]]
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.times_s)
+
+
+class Localizer(Protocol):
+    cfg: BinauralConfig
+
+    def process(self, left: np.ndarray, right: np.ndarray) -> AzimuthFrames: ...
+
+    def reset(self) -> None: ...
+
+
+def find_peaks(curve: np.ndarray, max_peaks: int, min_rel: float,
+               azimuth_deg: np.ndarray = AZIMUTH_GRID_DEG) -> list[tuple[float, float]]:
+    """Local maxima of ``curve`` (181,) at least ``min_rel`` of its highest, strongest first, at most ``max_peaks``.
+
+    Each azimuth is refined by a parabola through the maximum and its two neighbours (sub-degree resolution).
+    """
+    c = np.asarray(curve, dtype=float)
+    if c.size < 3 or not np.isfinite(c).all():
+        return []
+    top = c.max()
+    if top <= 0:
+        return []
+    inner = (c[1:-1] > c[:-2]) & (c[1:-1] >= c[2:])
+    idx = list(np.flatnonzero(inner) + 1)
+    if c[0] > c[1]:
+        idx.append(0)
+    if c[-1] > c[-2]:
+        idx.append(len(c) - 1)
+    idx = [i for i in idx if c[i] >= min_rel * top]
+    idx.sort(key=lambda i: -c[i])
+    step = float(azimuth_deg[1] - azimuth_deg[0])
+    out = []
+    for i in idx[:max_peaks]:
+        az = float(azimuth_deg[i])
+        if 0 < i < len(c) - 1:
+            den = c[i - 1] - 2 * c[i] + c[i + 1]
+            if den < 0:
+                az += step * float(np.clip(0.5 * (c[i - 1] - c[i + 1]) / den, -0.5, 0.5))
+        out.append((az, float(c[i])))
+    return out
+
+
+class RunningSum:
+    """Sum of the last ``n`` frame curves (the integration window of :class:`BinauralConfig`)."""
+
+    def __init__(self, n: int, width: int):
+        self.n = max(1, int(n))
+        self._hist = np.zeros((0, width))
+
+    def reset(self) -> None:
+        self._hist = np.zeros((0, self._hist.shape[1]))
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        allf = np.concatenate([self._hist, frames], axis=0)
+        cs = np.cumsum(np.concatenate([np.zeros((1, allf.shape[1])), allf]), axis=0)
+        k = len(self._hist)
+        ends = np.arange(k + 1, k + len(frames) + 1)
+        starts = np.maximum(ends - self.n, 0)
+        out = cs[ends] - cs[starts]
+        self._hist = allf[-(self.n - 1):] if self.n > 1 else allf[:0]
+        return out
+
+
+def make_localizer(cfg: BinauralConfig) -> Localizer:
+    """The localizer named by ``cfg.method`` (:data:`LOCALIZERS`)."""
+    try:
+        factory = LOCALIZERS[cfg.method]
+    except KeyError:
+        raise ValueError(f"binaural.method: unknown {cfg.method!r}, expected one of {sorted(LOCALIZERS)}") from None
+    return factory(cfg)
+
+
+def _bob(cfg: BinauralConfig) -> Localizer:
+    from agents.robot.head.binaural_bob import BobLocalizer
+    return BobLocalizer(cfg)
+
+
+def _sig(cfg: BinauralConfig) -> Localizer:
+    from agents.robot.head.binaural_sig import SigLocalizer
+    return SigLocalizer(cfg)
+
+
+LOCALIZERS = {"bob": _bob, "sig": _sig}

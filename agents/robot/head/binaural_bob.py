@@ -1,0 +1,252 @@
+"""Binaural localization of seed 000 (Bob): gammatone cross-correlogram warped to azimuth, ILD spine selection,
+skeleton function and precedence-effect weighting (000 Sec. II-B, Eq. 1-6).
+
+Per block of the two ear signals (``process(left, right)``, any block length, state kept between blocks):
+
+1. gammatone filterbank (128 channels, ``gammatone.py``), half-wave rectified and square-rooted;
+2. per channel ``i`` and 10 ms frame ``j``: the cross-correlation of 000 Eq. 1,
+   ``C(i, j, tau) = sum_n l_i(jT + n) win(n) r_i(jT + n + tau)`` (Hann window of M = T samples, ``tau`` in
+   -1..1 ms; positive ``tau``: the right ear lags, the source is on the left), computed by FFT and interpolated
+   four times finer, then warped to azimuth (181 points) through the ITD table of the head model: the interaural
+   phase delay of ``sphere.py`` at the channel's band (the "HRTF simulation" of 000), normalised by the frame's
+   energies of the mean-removed rates (a correlation coefficient, -1..1);
+3. spine selection (000 Eq. 3): above ``spine_min_hz`` the correlogram has several spines; only the local maximum
+   nearest the azimuth given by the unit's ILD ``10 log10(sum l^2 / sum r^2)`` (through the head model's ILD
+   table of the channel) is kept;
+4. skeleton (000 Eq. 4): ``Q(i, j, phi)`` keeps only the local maxima, weighted by the unit's energy, and is
+   convolved with a Gaussian whose sigma falls linearly from 4.5 degrees (lowest channel) to 0.75 (highest);
+5. precedence effect (000 Eq. 5): ``w_ij = E_ij / E_i,j-1`` (energy ratio of the unit to the channel's previous
+   frame); only units with ``w > Thres_PE`` count (1.0), unless they hold less than 25 % of the block's energy,
+   in which case the threshold is lowered until they do (000's automatic threshold control);
+   ``A_j(phi) = sum_i w_ij S(i, j, phi)``; ``w`` is capped at ``pe_max_weight`` (our choice: an onset after
+   silence would otherwise weigh without bound);
+6. per-speaker audio (000 Eq. 6): :func:`extract_speaker` sums, per frame, the units kept by the precedence filter
+   whose location cue (the azimuth of their strongest spine) is within ``Range_A`` of the speaker.
+
+The frame's curve is ``A_j``; ``curve`` integrates it over ``integration_s``; peaks are picked on ``curve``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from scipy import fft as sfft
+
+from agents.robot.head import sphere
+from agents.robot.head.binaural import AZIMUTH_GRID_DEG, AzimuthFrames, BinauralConfig, RunningSum, find_peaks
+from agents.robot.head.gammatone import GammatoneFilterbank, hair_cell
+
+MAX_LAG_S = 1e-3
+UPSAMPLE = 4
+
+
+@functools.lru_cache(maxsize=8)
+def _head_tables(fs_hz: float, n_channels: int, f_low_hz: float, f_high_hz: float, radius_m: float,
+                 sound_speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """ITD (s) and ILD (dB) tables (n_channels, 181) of the head model, band-weighted by each gammatone channel.
+
+    For each channel the cross-spectrum ``sum_f |G_i(f)|^2 H_L(f, phi) conj(H_R(f, phi))`` of the two ears gives
+    the interaural phase at the band (unwrapped along azimuth from 0), divided by ``2 pi f_i`` for the ITD; the
+    ratio of the band powers gives the ILD.
+    """
+    fb = GammatoneFilterbank(fs_hz, n_channels, f_low_hz, f_high_hz, dtype=np.float64)
+    nfft = 1 << int(math.ceil(math.log2(fb.n_taps)))
+    g2 = np.abs(np.fft.rfft(fb.kernels, nfft, axis=-1)) ** 2          # (C, F)
+    f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+    keep = f <= min(f_high_hz * 2.0, fs_hz / 2)
+    f, g2 = f[keep], g2[:, keep]
+    step = max(1, len(f) // 512)
+    f, g2 = f[::step], g2[:, ::step]
+    hl, hr = sphere.ear_transfer(f[None, :], AZIMUTH_GRID_DEG[:, None], radius_m, math.inf, sound_speed_mps)
+    cross = g2 @ (hl * np.conj(hr)).T                                  # (C, 181)
+    pl = g2 @ (np.abs(hl) ** 2).T
+    pr = g2 @ (np.abs(hr) ** 2).T
+    phase = np.angle(cross)
+    mid = len(AZIMUTH_GRID_DEG) // 2
+    up = np.unwrap(phase[:, mid:], axis=1)
+    down = np.unwrap(phase[:, mid::-1], axis=1)[:, ::-1]
+    ipd = np.concatenate([down[:, :-1], up], axis=1)
+    itd = ipd / (2 * np.pi * fb.centre_hz[:, None])                   # left leads -> positive
+    ild = 10 * np.log10(pl / pr)
+    return itd, ild
+
+
+def local_maxima(c: np.ndarray) -> np.ndarray:
+    """Boolean mask of the strict interior local maxima along the last axis (plateaus count at their first point)."""
+    m = np.zeros(c.shape, dtype=bool)
+    m[..., 1:-1] = (c[..., 1:-1] > c[..., :-2]) & (c[..., 1:-1] >= c[..., 2:])
+    return m
+
+
+def gaussian_matrices(sigmas_deg: np.ndarray, n: int) -> np.ndarray:
+    """(n_channels, n, n) matrices: row k is a unit-height Gaussian of sigma_i centred at grid point k (Eq. 4)."""
+    k = np.arange(n, dtype=float)
+    d = k[None, :, None] - k[None, None, :]
+    return np.exp(-(d ** 2) / (2.0 * sigmas_deg[:, None, None] ** 2)).astype(np.float32)
+
+
+def precedence_threshold(weights: np.ndarray, energies: np.ndarray, threshold: float, min_share: float) -> float:
+    """000 Eq. 5's threshold with the automatic control: ``threshold``, lowered until the units above it hold at
+    least ``min_share`` of the energy. Returns the threshold in effect."""
+    w = weights.ravel()
+    e = energies.ravel()
+    total = e.sum()
+    if total <= 0:
+        return threshold
+    if e[w > threshold].sum() >= min_share * total:
+        return threshold
+    order = np.argsort(-w)
+    cum = np.cumsum(e[order])
+    k = int(np.searchsorted(cum, min_share * total))
+    k = min(k, len(order) - 1)
+    # keep units strictly above the returned value: just below the k-th largest weight
+    return float(np.nextafter(w[order[k]], -np.inf))
+
+
+class BobLocalizer:
+    """Seed 000's binaural localizer on a stream of ear signals (see the module docstring)."""
+
+    def __init__(self, cfg: BinauralConfig):
+        self.cfg = cfg
+        fs = cfg.fs_hz
+        self.fb = GammatoneFilterbank(fs, cfg.n_channels, cfg.f_low_hz, cfg.f_high_hz)
+        self.T = int(round(cfg.frame_s * fs))
+        self.L = int(math.ceil(MAX_LAG_S * fs))
+        self.win = np.hanning(self.T + 2)[1:-1].astype(np.float32)
+        self.nfft = sfft.next_fast_len(self.T + 2 * self.L, real=True)
+        self.itd_s, self.ild_db = _head_tables(fs, cfg.n_channels, cfg.f_low_hz, cfg.f_high_hz, cfg.radius_m,
+                                               cfg.sound_speed_mps)
+        # fractional index of each (channel, azimuth) in the upsampled correlation (lag -L..L)
+        idx = (self.itd_s * fs + self.L) * UPSAMPLE
+        n_up = 2 * self.L * UPSAMPLE + 1
+        idx = np.clip(idx, 0, n_up - 1.001)
+        self._i0 = np.floor(idx).astype(np.intp)
+        self._frac = (idx - self._i0).astype(np.float32)
+        sig = np.linspace(cfg.sigma_low, cfg.sigma_high, cfg.n_channels)
+        self._gauss = gaussian_matrices(sig, len(AZIMUTH_GRID_DEG))
+        self.spine = self.fb.centre_hz >= cfg.spine_min_hz
+        self._integrate = RunningSum(int(round(cfg.integration_s / cfg.frame_s)), len(AZIMUTH_GRID_DEG))
+        self.reset()
+
+    def reset(self) -> None:
+        self.fb.reset()
+        self._integrate.reset()
+        c = self.cfg.n_channels
+        self._rates = np.zeros((2, c, self.L), dtype=np.float32)   # rates not yet framed (history L first)
+        self._raw = np.zeros((2, c, self.L), dtype=np.float32)
+        self._prev_energy = None
+        self._frames_done = 0
+
+    # --------------------------------------------------------------------------------------------- the steps
+    def _correlogram(self, rates: np.ndarray, n_frames: int):
+        """Eq. 1 per unit, warped to azimuth: (C, F, 181) normalised cross-correlation."""
+        T, L, M = self.T, self.L, self.T
+        starts = np.arange(n_frames) * T
+        # l window [L + kT, L + kT + M), r segment [kT, kT + M + 2L) in buffer coordinates
+        li = starts[:, None] + L + np.arange(M)[None, :]
+        ri = starts[:, None] + np.arange(M + 2 * L)[None, :]
+        lraw = rates[0][:, li]                                # (C, F, M)
+        rseg = rates[1][:, ri]                                # (C, F, M + 2L)
+        # the frame's mean rate is removed, so that the normalised C is a correlation coefficient (the rates'
+        # DC would otherwise lift every lag alike and blur the skeleton's maxima)
+        lraw = lraw - np.sum(lraw * self.win, -1, keepdims=True) / self.win.sum()
+        rseg = rseg - np.mean(rseg, -1, keepdims=True)
+        lseg = lraw * self.win
+        spec = np.conj(sfft.rfft(lseg, self.nfft, axis=-1)) * sfft.rfft(rseg, self.nfft, axis=-1)
+        n_up = self.nfft * UPSAMPLE
+        cc = sfft.irfft(spec, n_up, axis=-1)[..., : 2 * L * UPSAMPLE + 1] * UPSAMPLE   # lag 0..2L (tau -L..L)
+        # normalisation (Cauchy-Schwarz): sqrt(sum l^2 win * sum r^2 win) over the frame
+        el = np.sum(lseg * lraw, axis=-1)
+        rc = rseg[..., L:L + M]
+        er = np.sum(rc * rc * self.win, axis=-1)
+        norm = np.sqrt(el * er) + 1e-12
+        a = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :], cc.shape[:2] + self._i0.shape[1:]), -1)
+        b = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :] + 1, cc.shape[:2] + self._i0.shape[1:]), -1)
+        f = self._frac[:, None, :]
+        return (a * (1 - f) + b * f) / norm[..., None]
+
+    def process(self, left: np.ndarray, right: np.ndarray) -> AzimuthFrames:
+        """Localize one block (``left``, ``right``: (n,) at ``fs_hz``); frames complete 1 ms after their end."""
+        left = np.asarray(left, dtype=np.float32)
+        right = np.asarray(right, dtype=np.float32)
+        if left.ndim != 1 or left.shape != right.shape:
+            raise ValueError(f"left/right: expected two 1-D blocks of one length, got {left.shape}, {right.shape}")
+        if not (np.isfinite(left).all() and np.isfinite(right).all()):
+            raise ValueError("left/right: samples must be finite")
+        cfg = self.cfg
+        T, L = self.T, self.L
+        raw_new = self.fb.process(np.stack([left, right]))              # (2, C, n)
+        self._raw = np.concatenate([self._raw, raw_new], axis=-1)
+        self._rates = np.concatenate([self._rates, hair_cell(raw_new)], axis=-1)
+        n_frames = max(0, (self._rates.shape[-1] - 2 * L - T) // T + 1)
+        grid = AZIMUTH_GRID_DEG
+        if n_frames == 0:
+            empty = np.zeros((0, len(grid)))
+            return AzimuthFrames(grid, np.zeros(0), empty, empty.copy(), [], {})
+        C = self._correlogram(self._rates, n_frames)                   # (Ch, F, 181)
+        # unit energies of the raw filter outputs over each frame (Eq. 3 and the precedence weights)
+        seg = self._raw[..., L:L + n_frames * T].reshape(2, cfg.n_channels, n_frames, T)
+        e_lr = np.einsum("sctk,k->sct", seg ** 2, self.win)            # (2, Ch, F)
+        energy = e_lr.sum(axis=0)                                      # (Ch, F)
+        unit_signal = seg.sum(axis=0) * 0.5                            # (Ch, F, T) mid signal of the unit
+        # Eq. 3: ILD per unit and the azimuth it points to, per channel table
+        ild = 10 * np.log10((e_lr[0] + 1e-20) / (e_lr[1] + 1e-20))     # (Ch, F)
+        ild_az_idx = np.argmin(np.abs(self.ild_db[:, None, :] - ild[..., None]), axis=-1)   # (Ch, F)
+        peaks = local_maxima(C) & (C > 0)
+        # spine selection: above spine_min_hz keep only the maximum nearest the ILD's azimuth
+        k = np.arange(len(grid))
+        dist = np.where(peaks, np.abs(k[None, None, :] - ild_az_idx[..., None]), 10 ** 6)
+        nearest = np.argmin(dist, axis=-1)
+        spine_mask = np.zeros_like(peaks)
+        np.put_along_axis(spine_mask, nearest[..., None], True, axis=-1)
+        spine_mask &= peaks
+        peaks = np.where(self.spine[:, None, None], spine_mask, peaks)
+        # location cue of each unit (Eq. 6): its strongest kept spine
+        cq = np.where(peaks, C, -np.inf)
+        loc_idx = np.argmax(cq, axis=-1)
+        has_peak = peaks.any(axis=-1)
+        unit_loc = np.where(has_peak, grid[loc_idx], np.nan)
+        # Eq. 4: Q keeps the maxima weighted by the unit's energy; S = Q * Gaussian(sigma_i)
+        Q = np.where(peaks, C, 0.0).astype(np.float32) * energy[..., None]
+        # Eq. 5: precedence weights and the automatic threshold
+        prev = self._prev_energy
+        e_prev = np.concatenate([(prev if prev is not None else energy[:, :1]), energy[:, :-1]], axis=1) \
+            if n_frames > 1 else (prev if prev is not None else energy[:, :1])
+        w = energy / (e_prev + 1e-12 * (energy.mean() + 1e-30))
+        thr = precedence_threshold(w, energy, cfg.pe_threshold, cfg.pe_min_energy)
+        kept = (w > thr) & has_peak
+        weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
+        # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i
+        frame_curve = np.einsum("cfk,ckm->fm", Q * weight[..., None], self._gauss, optimize=True).astype(float)
+        curve = self._integrate(frame_curve)
+        times = (self._frames_done + np.arange(n_frames)) * T / cfg.fs_hz + 0.5 * T / cfg.fs_hz
+        self._frames_done += n_frames
+        self._prev_energy = energy[:, -1:]
+        used = n_frames * T
+        self._rates = self._rates[..., used:]
+        self._raw = self._raw[..., used:]
+        pk = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel) for c in curve]
+        extra = {"unit_loc_deg": unit_loc, "unit_energy": energy, "unit_kept": kept, "unit_weight": weight,
+                 "unit_signal": unit_signal, "pe_threshold": thr, "ild_db": ild,
+                 "centre_hz": self.fb.centre_hz}
+        return AzimuthFrames(grid, times, curve, frame_curve, pk, extra)
+
+
+def extract_speaker(frames: AzimuthFrames, azimuth_deg: float, range_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """000 Eq. 6: the audio of the speaker at ``azimuth_deg`` (the video's location), per frame.
+
+    ``Audio_sp(j) = sum_i u_ij`` over the units kept by the precedence filter (``w_ij > Thres_PE``) whose location
+    cue is within ``range_deg`` (``Range_A``) of the speaker. Returns ``(power, signal)``: the summed unit energies
+    (n_frames,) and the summed unit signals (n_frames * T,) (mid of the two ears' filter outputs).
+    """
+    ex = frames.extra
+    if "unit_loc_deg" not in ex:
+        raise ValueError("frames: not from the seed 000 localizer (no per-unit location cues)")
+    loc = ex["unit_loc_deg"]
+    with np.errstate(invalid="ignore"):
+        chosen = ex["unit_kept"] & (np.abs(loc - azimuth_deg) < range_deg)
+    power = np.sum(np.where(chosen, ex["unit_energy"], 0.0), axis=0)
+    sig = np.sum(np.where(chosen[..., None], ex["unit_signal"], 0.0), axis=0).reshape(-1)
+    return power, sig
