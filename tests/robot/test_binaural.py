@@ -77,7 +77,8 @@ def render(x: np.ndarray, azimuth_deg: float) -> np.ndarray:
 
 @pytest.mark.parametrize("method", ["bob", "sig"])
 def test_single_anechoic_talker_found_within_2_deg(method):
-    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
     loc = make_localizer(BinauralConfig(method=method, integration_s=0.6))
     x = voiced(0.6, 130.0, seed=1)
     for az in (-70.0, -35.0, -5.0, 0.0, 20.0, 50.0, 80.0):
@@ -96,7 +97,8 @@ def test_single_anechoic_talker_found_within_2_deg(method):
 
 @pytest.mark.parametrize("method", ["bob", "sig"])
 def test_blocks_give_the_stream_result(method):
-    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
     cfg = BinauralConfig(method=method, integration_s=0.3)
     lr = render(voiced(0.5, 150.0, seed=2), 30.0)
     whole = make_localizer(cfg).process(lr[0], lr[1])
@@ -111,7 +113,8 @@ def test_blocks_give_the_stream_result(method):
 
 def test_two_talkers_and_per_speaker_audio():
     """Two simultaneous talkers are both peaks (000 Eq. 5), and Eq. 6 extracts each one's syllable rhythm."""
-    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
     from agents.robot.head.binaural_bob import extract_speaker
     a = voiced(1.0, 120.0, seed=4, syllable_hz=2.0)
     b = voiced(1.0, 210.0, seed=5, syllable_hz=3.3, phase=1.0)
@@ -138,7 +141,8 @@ def test_two_talkers_and_per_speaker_audio():
 def test_localizer_bad_input():
     from pydantic import ValidationError
 
-    from agents.robot.head.binaural import BinauralConfig, make_localizer
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
     with pytest.raises(ValidationError, match="method"):
         BinauralConfig(method="music")
     loc = make_localizer(BinauralConfig(method="sig"))

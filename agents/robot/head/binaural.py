@@ -5,7 +5,7 @@ Both localizers (``binaural_bob``: seed 000, ``binaural_sig``: seed 001) turn a 
 ``sphere.py``), one curve per 10 ms frame and the peaks ``(azimuth_deg, strength)`` of each frame's curve. A
 binaural head cannot tell front from back: a source behind at azimuth ``180 - a`` is reported at ``a``.
 
-:func:`make_localizer` builds one from a :class:`BinauralConfig` by name (the registry :data:`LOCALIZERS`).
+:func:`agents.robot.head.localize.make_localizer` builds one from a :class:`BinauralConfig` by name.
 """
 
 from __future__ import annotations
@@ -141,25 +141,3 @@ class RunningSum:
         out = cs[ends] - cs[starts]
         self._hist = allf[-(self.n - 1):] if self.n > 1 else allf[:0]
         return out
-
-
-def make_localizer(cfg: BinauralConfig) -> Localizer:
-    """The localizer named by ``cfg.method`` (:data:`LOCALIZERS`)."""
-    try:
-        factory = LOCALIZERS[cfg.method]
-    except KeyError:
-        raise ValueError(f"binaural.method: unknown {cfg.method!r}, expected one of {sorted(LOCALIZERS)}") from None
-    return factory(cfg)
-
-
-def _bob(cfg: BinauralConfig) -> Localizer:
-    from agents.robot.head.binaural_bob import BobLocalizer
-    return BobLocalizer(cfg)
-
-
-def _sig(cfg: BinauralConfig) -> Localizer:
-    from agents.robot.head.binaural_sig import SigLocalizer
-    return SigLocalizer(cfg)
-
-
-LOCALIZERS = {"bob": _bob, "sig": _sig}
