@@ -1,0 +1,265 @@
+"""Audio-visual fusion in two stages (issue 23, item 5; seed 000, Section III).
+
+Stage 1, speaker activity (000 Algorithm I, Eq. 7): per face, the audio power extracted for that face's direction
+(000 Eq. 6, ``binaural_bob.extract_speaker``) and the dark-pixel measure of its mouth (``faces.py``) are cut into
+segments (0.5 s); the video is interpolated onto the audio frames; the segment is active when the maximum of their
+cross-correlation over small lags exceeds ``threshold``. The cross-correlation is normalised (a correlation
+coefficient, so one threshold serves faces at any distance) and the "location-adaptive threshold ... based on the
+audio power and video data" that the paper mentions is two gates: a segment whose extracted audio is more than
+``audio_floor_db`` below the loudest face's, or whose mouth does not move (std of the dark fraction below
+``mouth_min_std``), is inactive. A false lip movement fails the first gate or the correlation (its direction
+carries only the others' leakage, which follows their mouths, not its own); a still face fails the second.
+
+Stage 2, integration (000 Algorithm II, Eq. 8-10): the video curve is 0.5 where nothing is known and, around each
+face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the face's activity
+probability from stage 1 (``p_active`` = 0.99 when active, ``1 - p_active`` when not) and ``sigma`` half the
+audio's maximum error; ``F(phi) = A(phi) V(phi)`` (Eq. 10), median-filtered; peaks below ``min_rel`` of the highest
+are removed; the remaining peaks are the speakers. "The location of each active speaker in view can be used as the
+final localization result" (000 III-B): a peak within ``sigma`` of an active face is reported at that face's
+azimuth (video accuracy, < 1 degree); a peak with no face (occluded, out of view) keeps its audio azimuth, which
+with a flat ``V`` is exactly the audio-only peak.
+
+Azimuths: degrees relative to the head, positive LEFT, on the 181-point grid -90..90 of the localizers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import median_filter
+
+AZIMUTH_GRID_DEG = np.arange(-90.0, 91.0)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# stage 1: speaker activity (Algorithm I)
+# ---------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ActivityConfig:
+    """Algorithm I's parameters: ``segment_s`` (0.5 s in seed 000), ``max_lag_s`` of the cross-correlation,
+    ``threshold`` on its maximum (Eq. 7), the gates ``audio_floor_db`` and ``mouth_min_std`` (dark fraction, or
+    count when counts are given), ``smooth_s`` the moving average of the audio power (one video frame: the video
+    cannot resolve faster changes) and ``range_db`` the level range of the audio power in dB (below the loudest
+    face's mean power)."""
+
+    segment_s: float = 0.5
+    max_lag_s: float = 0.08
+    threshold: float = 0.7
+    audio_floor_db: float = 10.0
+    mouth_min_std: float = 0.004
+    smooth_s: float = 0.04
+    range_db: float = 30.0
+
+    def __post_init__(self):
+        if not 0.1 <= self.segment_s <= 5.0:
+            raise ValueError(f"segment_s: must be within 0.1..5 s, got {self.segment_s}")
+        if not 0.0 <= self.max_lag_s <= self.segment_s / 2:
+            raise ValueError(f"max_lag_s: must be within 0..segment_s/2, got {self.max_lag_s}")
+        if not -1.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold: must be within -1..1, got {self.threshold}")
+        if not 0.0 < self.audio_floor_db <= 60.0:
+            raise ValueError(f"audio_floor_db: must be within 0..60 dB, got {self.audio_floor_db}")
+
+
+@dataclass
+class Activity:
+    """Algorithm I's result for one face: per segment its start ``seg_start_s`` (S,), the cross-correlation
+    maximum ``score`` (S,) (nan where a gate decided or the face was missing), ``active`` (S,) bool and
+    ``valid`` (S,) (False where the face was not seen, then ``active`` is False)."""
+
+    seg_start_s: np.ndarray
+    score: np.ndarray
+    active: np.ndarray
+    valid: np.ndarray
+    audio_db: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def active_at(self, t_s: float) -> bool:
+        """Whether the segment holding ``t_s`` is active."""
+        i = int(np.searchsorted(self.seg_start_s, t_s, side="right")) - 1
+        return bool(0 <= i < len(self.active) and self.active[i])
+
+
+def max_xcorr(a: np.ndarray, v: np.ndarray, max_lag: int) -> float:
+    """Maximum over lags ``|l| <= max_lag`` of the normalised cross-correlation of ``a`` and ``v`` (000 Algorithm
+    I step 3, ``xcorr(A_seg, V_seg)``, each centred and scaled to unit norm; video lagging audio or leading)."""
+    a = np.asarray(a, float) - np.mean(a)
+    v = np.asarray(v, float) - np.mean(v)
+    na, nv = np.linalg.norm(a), np.linalg.norm(v)
+    if na == 0 or nv == 0:
+        return 0.0
+    best = -1.0
+    n = len(a)
+    for lag in range(-max_lag, max_lag + 1):
+        if lag >= 0:
+            c = float(np.dot(a[lag:], v[: n - lag]))
+        else:
+            c = float(np.dot(a[: n + lag], v[-lag:]))
+        best = max(best, c / (na * nv))
+    return best
+
+
+def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark: dict,
+                     cfg: ActivityConfig = ActivityConfig()) -> dict:
+    """000 Algorithm I for every face: ``audio_power[face]`` (F,) extracted power per audio frame at
+    ``audio_times_s`` (F,) s (Eq. 6), ``mouth_dark[face]`` (N,) the mouth's dark-pixel fraction (or count) per
+    video frame at ``video_times_s`` (N,) s, NaN where the face was not seen. Returns ``{face: Activity}``.
+
+    Segments follow the audio frames from the first one; a face's segment is invalid when it was seen in less
+    than half of its video frames."""
+    ta = np.asarray(audio_times_s, dtype=float)
+    tv = np.asarray(video_times_s, dtype=float)
+    if ta.ndim != 1 or len(ta) < 2 or not np.all(np.diff(ta) > 0):
+        raise ValueError("audio_times_s: increasing times expected (at least 2)")
+    if tv.ndim != 1 or len(tv) < 2 or not np.all(np.diff(tv) > 0):
+        raise ValueError("video_times_s: increasing times expected (at least 2)")
+    if set(audio_power) != set(mouth_dark):
+        raise ValueError(f"audio_power/mouth_dark: the same faces expected, got {sorted(audio_power)} and "
+                         f"{sorted(mouth_dark)}")
+    dt = float(np.median(np.diff(ta)))
+    per_seg = max(2, int(round(cfg.segment_s / dt)))
+    n_seg = len(ta) // per_seg
+    max_lag = int(round(cfg.max_lag_s / dt))
+    starts = ta[: n_seg * per_seg: per_seg] - dt / 2.0 if n_seg else np.zeros(0)
+    # segment audio levels of every face, for the audio gate (relative to the loudest face in that segment)
+    levels = {}
+    for k, p in audio_power.items():
+        p = np.asarray(p, dtype=float)
+        if p.shape != ta.shape or not np.all(np.isfinite(p)) or np.any(p < 0):
+            raise ValueError(f"audio_power[{k}]: {ta.shape} finite powers >= 0 expected, got {p.shape}")
+        levels[k] = 10 * np.log10(p[: n_seg * per_seg].reshape(n_seg, per_seg).mean(axis=1) + 1e-30)
+    loudest = np.max(np.stack(list(levels.values())), axis=0) if levels else np.zeros(n_seg)
+    ref = max((float(np.mean(p)) for p in audio_power.values()), default=1.0) + 1e-30
+    width = max(1, int(round(cfg.smooth_s / dt)))
+    out = {}
+    for k, p in audio_power.items():
+        p = np.convolve(np.asarray(p, dtype=float), np.ones(width) / width, mode="same")
+        p = 10.0 * np.log10(np.maximum(p, ref * 10.0 ** (-cfg.range_db / 10.0)))  # dB, range_db below the mean
+        v = np.asarray(mouth_dark[k], dtype=float)
+        if v.shape != tv.shape:
+            raise ValueError(f"mouth_dark[{k}]: {tv.shape} values expected, got {v.shape}")
+        seen = np.isfinite(v)
+        v_on_audio = np.interp(ta, tv[seen], v[seen]) if seen.sum() >= 2 else np.full(ta.shape, np.nan)
+        seen_on_audio = np.interp(ta, tv, seen.astype(float)) > 0.5
+        score = np.full(n_seg, np.nan)
+        active = np.zeros(n_seg, bool)
+        valid = np.zeros(n_seg, bool)
+        for s in range(n_seg):
+            sl = slice(s * per_seg, (s + 1) * per_seg)
+            valid[s] = seen_on_audio[sl].mean() >= 0.5
+            if not valid[s]:
+                continue
+            a_seg, v_seg = p[sl], v_on_audio[sl]
+            if levels[k][s] < loudest[s] - cfg.audio_floor_db or np.std(v_seg) < cfg.mouth_min_std:
+                continue
+            score[s] = max_xcorr(a_seg, v_seg, max_lag)
+            active[s] = score[s] > cfg.threshold  # Eq. 7
+        out[k] = Activity(starts, score, active, valid, levels[k])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# stage 2: integration (Algorithm II)
+# ---------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FaceInView:
+    """A face for stage 2: ``azimuth_deg`` from the video, ``active`` from stage 1 (None: unknown, V stays 0.5)."""
+
+    id: str
+    azimuth_deg: float
+    active: bool | None
+
+
+@dataclass(frozen=True)
+class FusedSpeaker:
+    """A speaker found by Algorithm II: ``azimuth_deg`` (the face's when ``face_id`` is set, else the fused
+    curve's peak), ``peak_deg`` the peak of F, ``strength`` F there, ``face_id`` or None (audio only)."""
+
+    azimuth_deg: float
+    peak_deg: float
+    strength: float
+    face_id: str | None
+
+
+@dataclass
+class Fusion:
+    """Algorithm II's curves on :data:`AZIMUTH_GRID_DEG`: ``video`` V (Eq. 9), ``fused`` F (Eq. 10, median
+    filtered), and the ``speakers``, strongest first."""
+
+    video: np.ndarray
+    fused: np.ndarray
+    speakers: list[FusedSpeaker]
+
+
+def video_curve(faces: list[FaceInView], sigma_deg: float, p_active: float = 0.99,
+                grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> np.ndarray:
+    """000 Eq. 8-9: ``V(phi) = 0.5 + sum_k (p_k - 0.5) exp(-(phi - phi_k)^2 / (2 sigma^2))``, clipped to 0..1;
+    ``p_k = p_active`` for an active face, ``1 - p_active`` for an inactive one, 0.5 (no effect) when unknown."""
+    if not sigma_deg > 0:
+        raise ValueError(f"sigma_deg: must be > 0, got {sigma_deg}")
+    if not 0.5 < p_active < 1.0:
+        raise ValueError(f"p_active: must be within 0.5..1, got {p_active}")
+    v = np.full(len(grid_deg), 0.5)
+    for f in faces:
+        if f.active is None or not math.isfinite(f.azimuth_deg):
+            continue
+        p = p_active if f.active else 1.0 - p_active
+        v += (p - 0.5) * np.exp(-((grid_deg - f.azimuth_deg) ** 2) / (2.0 * sigma_deg ** 2))
+    return np.clip(v, 0.0, 1.0)
+
+
+def _peaks(curve: np.ndarray, min_rel: float, max_peaks: int) -> list[int]:
+    c = np.asarray(curve, dtype=float)
+    if c.size < 3 or not np.any(c > 0):
+        return []
+    pad = np.concatenate([[-np.inf], c, [-np.inf]])
+    idx = [i for i in range(len(c)) if pad[i + 1] > pad[i] and pad[i + 1] >= pad[i + 2]]
+    top = c.max()
+    idx = [i for i in idx if c[i] >= min_rel * top]
+    return sorted(idx, key=lambda i: -c[i])[:max_peaks]
+
+
+def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.0, p_active: float = 0.99,
+         median_width: int = 5, min_rel: float = 0.3, max_speakers: int = 4,
+         grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
+    """000 Algorithm II on one audio azimuth curve ``A`` (181,) (Eq. 5, >= 0) and the faces in view.
+
+    1) ``F = A V`` (Eq. 10) with V from :func:`video_curve`, median-filtered over ``median_width`` degrees;
+    2) peaks below ``min_rel`` of the highest removed (at most ``max_speakers``), each placed at the maximum of
+       the unfiltered F within the filter's half width;
+    3) each remaining peak within ``sigma_deg`` of an active face is that face (reported at the face's azimuth),
+       else an audio-only speaker at the peak. With no faces (occluded, out of view) this is the audio-only
+       result of the same curve."""
+    a = np.asarray(audio_curve, dtype=float)
+    if a.shape != grid_deg.shape or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError(f"audio_curve: {grid_deg.shape} finite values >= 0 expected, got {a.shape}")
+    if median_width < 1 or median_width % 2 == 0:
+        raise ValueError(f"median_width: must be odd and >= 1, got {median_width}")
+    v = video_curve(faces, sigma_deg, p_active, grid_deg)
+    raw = a * v  # Eq. 10
+    f = median_filter(raw, size=median_width, mode="nearest") if median_width > 1 else raw
+    speakers = []
+    used: set[str] = set()
+    half = median_width // 2
+    for i in _peaks(f, min_rel, max_speakers):
+        # the median filter removes narrow spurious peaks but flattens the top: the peak is the product's
+        # maximum within the filter's reach
+        lo, hi = max(0, i - half), min(len(raw), i + half + 1)
+        i = lo + int(np.argmax(raw[lo:hi]))
+        peak = float(grid_deg[i])
+        near = [fc for fc in faces if fc.active and fc.id not in used and abs(fc.azimuth_deg - peak) <= sigma_deg]
+        if near:
+            fc = min(near, key=lambda fc: abs(fc.azimuth_deg - peak))
+            used.add(fc.id)
+            speakers.append(FusedSpeaker(float(fc.azimuth_deg), peak, float(f[i]), fc.id))
+        else:
+            speakers.append(FusedSpeaker(peak, peak, float(f[i]), None))
+    return Fusion(v, f, speakers)
+
+
+def audio_only(audio_curve: np.ndarray, median_width: int = 5, min_rel: float = 0.3, max_speakers: int = 4,
+               grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> list[FusedSpeaker]:
+    """The speakers of the audio curve alone (the same peak picking as :func:`fuse`, no video)."""
+    return fuse(audio_curve, [], median_width=median_width, min_rel=min_rel, max_speakers=max_speakers,
+                grid_deg=grid_deg).speakers

@@ -1,0 +1,184 @@
+"""Audio-visual fusion in two stages (agents/robot/head/av.py, seed 000 Algorithms I and II) on simulated rooms.
+
+The audio side here is a small stand-in made for the test (an STFT interaural-phase unit localizer with the
+sphere head's phase table, Eq. 6-style extraction by direction), so these tests exercise av.py with rendered
+binaural audio and rendered faces; the seed-000 localizer itself is tested in its own module.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+from scipy.signal import stft
+
+from agents.robot.head.av import (AZIMUTH_GRID_DEG, ActivityConfig, FaceInView, audio_only, fuse, max_xcorr,
+                                  speaker_activity, video_curve)
+from agents.robot.head.camera import HeadCameraModel
+from agents.robot.head.faces import FaceDetector, track_faces
+from agents.robot.head.sphere import ear_transfer
+from agents.sim.binaural import (BinauralScene, HeadPose, RoomSpec, Talker, render_binaural, speech_envelope_db,
+                                 speech_like_signal)
+from agents.sim.face_camera import render_frames
+
+FS = 16000
+NPERSEG, HOP = 512, 160  # 32 ms windows, 10 ms frames
+HEAD = HeadPose(3.0, 1.0, 1.2, heading_deg=90.0)
+CAM = HeadCameraModel(640, 480, 50.0)
+
+
+def _at(az_deg: float, dist_m: float) -> tuple[float, float, float]:
+    a = math.radians(HEAD.azimuth_deg + az_deg)
+    return (HEAD.x_m + dist_m * math.cos(a), HEAD.y_m + dist_m * math.sin(a), 1.6)
+
+
+@lru_cache(maxsize=2)
+def _ipd_table() -> tuple[np.ndarray, np.ndarray]:
+    f = np.fft.rfftfreq(NPERSEG, 1 / FS)
+    band = (f >= 150) & (f <= 1400)
+    hl, hr = ear_transfer(f[band][:, None], AZIMUTH_GRID_DEG[None, :])
+    return band, np.angle(hl * np.conj(hr))  # (bins, 181)
+
+
+def _units(left, right):
+    """Per T-F unit (low band) its azimuth (deg) and energy; frame times (s)."""
+    t, X = stft(left, FS, nperseg=NPERSEG, noverlap=NPERSEG - HOP, boundary=None)[1:]
+    Y = stft(right, FS, nperseg=NPERSEG, noverlap=NPERSEG - HOP, boundary=None)[2]
+    band, table = _ipd_table()
+    ipd = np.angle(X[band] * np.conj(Y[band]))  # (bins, frames)
+    err = np.abs(np.angle(np.exp(1j * (ipd[:, :, None] - table[:, None, :]))))
+    loc = AZIMUTH_GRID_DEG[np.argmin(err, axis=2)]
+    energy = np.abs(X[band]) ** 2 + np.abs(Y[band]) ** 2
+    # precedence (000 Eq. 5's weighting with Thres_PE = 1): only units louder than the same band 10 ms before,
+    # the onsets, whose cues the direct sound dominates
+    onset = np.zeros_like(energy, dtype=bool)
+    onset[:, 1:] = energy[:, 1:] > 2.0 * energy[:, :-1]
+    return t, loc, np.where(onset, energy, 0.0)
+
+
+def _audio_curve(loc, energy) -> np.ndarray:
+    """A(phi): the energy-weighted histogram of unit azimuths, smoothed (a stand-in for 000 Eq. 5)."""
+    a = np.bincount((loc + 90).astype(int).ravel(), weights=energy.ravel(), minlength=181)
+    k = np.exp(-0.5 * (np.arange(-12, 13) / 4.0) ** 2)
+    return np.convolve(a, k / k.sum(), mode="same")
+
+
+def _extract_power(loc, energy, az_deg, range_deg=8.0) -> np.ndarray:
+    """Eq. 6-style: the energy of the units located within ``range_deg`` of the face, per frame."""
+    return np.sum(np.where(np.abs(loc - az_deg) < range_deg, energy, 0.0), axis=0)
+
+
+def _scene(seed: int, rt60_s: float, talker_az=12.0, mute_az=-16.0, occluded=False, duration_s=4.0):
+    rng = np.random.default_rng(seed)
+    return BinauralScene(RoomSpec(dims_m=(6.0, 6.0, 3.0), rt60_s=rt60_s), HEAD, (
+        Talker("talker", _at(talker_az, 2.0), speech_like_signal(duration_s, FS, rng), visible=not occluded),
+        Talker("mute", _at(mute_az, 2.2), speech_like_signal(duration_s, FS, rng), speaking=False),
+    ), FS)
+
+
+def _run(scene, duration_s=4.0, seed=0):
+    audio = render_binaural(scene, duration_s=duration_s, seed=seed)
+    t_a, loc, energy = _units(audio.left, audio.right)
+    times, frames, truths = render_frames(scene, duration_s, fps=25.0, camera=CAM, seed=seed)
+    series = track_faces(times, FaceDetector(CAM).detect_series(frames, detect_every=5))
+    return audio, t_a, loc, energy, times, series
+
+
+def _truth_active(talker: Talker, seg_start_s: np.ndarray, seg_s: float) -> np.ndarray:
+    """A segment is truly active when the talker's own dry signal has a frame within 20 dB of its loudest."""
+    tc, lev = speech_envelope_db(talker.signal_pa, FS)
+    return np.array([talker.audible and np.any(lev[(tc >= s) & (tc < s + seg_s)] > lev.max() - 20.0)
+                     for s in seg_start_s])
+
+
+@pytest.mark.parametrize("rt60_s", [0.3, 0.5])
+def test_algorithm_1_false_lip_movement_inactive_real_talker_active(rt60_s):
+    scene = _scene(5, rt60_s)
+    audio, t_a, loc, energy, times, series = _run(scene)
+    assert len(series) == 2
+    ids = {("talker" if s.mean_azimuth_deg() > 0 else "mute"): s for s in series}
+    assert abs(ids["talker"].mean_azimuth_deg() - 12.0) < 0.5 and abs(ids["mute"].mean_azimuth_deg() + 16.0) < 0.5
+    power = {k: _extract_power(loc, energy, s.mean_azimuth_deg()) for k, s in ids.items()}
+    dark = {k: s.mouth_dark_px for k, s in ids.items()}
+    cfg = ActivityConfig()
+    act = speaker_activity(t_a, power, times, dark, cfg)
+    assert len(act["talker"].active) >= 7 and act["talker"].valid.all() and act["mute"].valid.all()
+    truth = _truth_active(scene.talkers[0], act["talker"].seg_start_s, cfg.segment_s)
+    assert truth.mean() > 0.7  # the scene has speech in most segments
+    acc_talker = np.mean(act["talker"].active == truth)
+    assert acc_talker >= 6 / 7, (act["talker"].score, truth)
+    assert not act["mute"].active.any(), act["mute"].score  # the false lip movement is never taken as speech
+    # video alone would be fooled: the mute talker's mouth moves as much as the talker's
+    assert np.nanstd(dark["mute"]) > 0.5 * np.nanstd(dark["talker"])
+
+
+def test_algorithm_1_gates_and_xcorr():
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal(60)
+    assert max_xcorr(x, x, 0) == pytest.approx(1.0)
+    assert max_xcorr(x[3:], x[:-3], 5) > 0.95 > max_xcorr(x[3:], x[:-3], 0) + 0.5  # the lag inside the window
+    assert max_xcorr(x, np.ones(60), 3) == 0.0  # a still mouth has no correlation
+    t_a = np.arange(200) * 0.01
+    t_v = np.arange(50) * 0.04
+    env = (np.sin(2 * np.pi * 3 * t_a) > 0).astype(float)
+    mouth = np.interp(t_v, t_a, env) * 0.2
+    act = speaker_activity(t_a, {"a": env + 0.01, "quiet": 0.001 * env + 1e-6}, t_v, {"a": mouth, "quiet": mouth})
+    assert act["a"].active.all() and not act["quiet"].active.any()  # 30 dB down: below the audio gate
+    hidden = mouth.copy()
+    hidden[:] = np.nan
+    act = speaker_activity(t_a, {"a": env}, t_v, {"a": hidden})
+    assert not act["a"].valid.any() and not act["a"].active.any()
+    with pytest.raises(ValueError, match="audio_power"):
+        speaker_activity(t_a, {"a": env[:10]}, t_v, {"a": mouth})
+    with pytest.raises(ValueError, match="segment_s"):
+        ActivityConfig(segment_s=0.0)
+
+
+def _bump(centre_deg, width_deg=6.0, height=1.0):
+    return height * np.exp(-0.5 * ((AZIMUTH_GRID_DEG - centre_deg) / width_deg) ** 2)
+
+
+def test_algorithm_2_occluded_face_gives_the_audio_azimuth_in_view_the_face():
+    a = _bump(17.0) + _bump(-48.0, height=0.7)  # audio biased by 3 deg from the face at 14.3
+    alone = audio_only(a)
+    assert [s.azimuth_deg for s in alone] == [17.0, -48.0]
+    occluded = fuse(a, [])  # the face is occluded: nothing from the video
+    assert [s.azimuth_deg for s in occluded.speakers] == [s.azimuth_deg for s in alone]
+    assert np.all(occluded.video == 0.5)
+    seen = fuse(a, [FaceInView("p", 14.3, True)])
+    top = seen.speakers[0]
+    assert top.face_id == "p" and abs(top.azimuth_deg - 14.3) < 1.0
+    assert 14.3 <= top.peak_deg <= 17.0 and top.peak_deg < 17.0  # Eq. 10 pulls the peak toward the face
+    assert seen.speakers[1].face_id is None and seen.speakers[1].azimuth_deg == -48.0  # no face: audio only
+    # an inactive face (false lip movement) suppresses the audio peak at it (Eq. 8, p = 1 - 0.99)
+    fooled = fuse(_bump(17.0) + _bump(-30.0, height=0.9), [FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)])
+    assert [s.face_id for s in fooled.speakers] == ["p"]
+    v = video_curve([FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)], sigma_deg=5.0)
+    assert v[90 + 14] == pytest.approx(0.5 + 0.49 * math.exp(-0.3 ** 2 / 50), abs=1e-9)
+    assert v[90 - 30] == pytest.approx(0.01, abs=1e-9) and v[0] == pytest.approx(0.5, abs=1e-9)
+    with pytest.raises(ValueError, match="audio_curve"):
+        fuse(np.ones(10), [])
+
+
+def test_algorithm_2_on_a_rendered_room():
+    """Rendered audio and camera: the visible talker's fused azimuth is within 1 degree of its face (and of the
+    truth); occluded, it is the audio-only azimuth."""
+    for occluded in (False, True):
+        scene = _scene(9, 0.4, talker_az=20.0, occluded=occluded, duration_s=2.0)
+        audio, t_a, loc, energy, times, series = _run(scene, duration_s=2.0)
+        assert len(series) == (1 if occluded else 2)
+        a = _audio_curve(loc, energy)
+        faces = []
+        for s in series:
+            az = s.mean_azimuth_deg()
+            faces.append(FaceInView("talker" if az > 0 else "mute", az, az > 0))  # stage 1 as in the test above
+        fused = fuse(a, faces, sigma_deg=5.0)
+        alone = audio_only(a)
+        assert abs(alone[0].azimuth_deg - 20.0) <= 5.0  # the stand-in audio is roughly right
+        if occluded:
+            assert fused.speakers[0].azimuth_deg == alone[0].azimuth_deg
+        else:
+            assert fused.speakers[0].face_id == "talker"
+            assert abs(fused.speakers[0].azimuth_deg - audio.azimuth_deg["talker"]) < 1.0
