@@ -13,6 +13,8 @@ import importlib.util
 import sys
 from importlib.metadata import entry_points
 
+from common.logs import FORMATS, configure, take_format_flag
+
 #: Entry-point group of the sub-command modules (pyproject.toml ``[project.entry-points."dps.commands"]``).
 COMMAND_GROUP = "dps.commands"
 
@@ -38,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="DPS - Distributed Perception System for intelligent surveillance. "
         "Run 'dps demo' for the whole system simulated on this machine.",
     )
+    parser.add_argument("--log-format", choices=FORMATS, default=None,
+                        help="text lines (default) or one JSON object per line, for this process and the ones it "
+                        "starts (accepted anywhere on the command line; or DPS_LOG_FORMAT=json)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = command_modules()
     if not modules:
@@ -48,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        argv = take_format_flag(list(sys.argv[1:] if argv is None else argv))
+    except ValueError as e:
+        print(f"dps: {e}", file=sys.stderr)
+        return 2
+    configure()  # the format now; each process sets its level and names itself once its config is read
     parser = build_parser()
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)

@@ -19,6 +19,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from common.bus import BusConfig, TlsConfig, check_name, open_session
+from common import logs
 from common.config import ConfigError, load_config
 
 log = logging.getLogger("dps.router")
@@ -127,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"dps router: {e}", flush=True)
         return 2
     bus = cfg.bus
-    logging.basicConfig(level=cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logs.configure(cfg.log_level, process="router", agent="router")
     if bus.tls is not None and rules is None:
         log.warning("router: TLS without access_control: every holder of a site certificate may publish and read "
                     "everything")
