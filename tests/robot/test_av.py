@@ -182,3 +182,26 @@ def test_algorithm_2_on_a_rendered_room():
         else:
             assert fused.speakers[0].face_id == "talker"
             assert abs(fused.speakers[0].azimuth_deg - audio.azimuth_deg["talker"]) < 1.0
+
+
+def test_av_case_scores_a_rendered_room():
+    """The benchmark's scoring (av_eval) on one rendered case: the false lip never active, AV error < 1 deg in
+    view, and a talker occluded is scored from the audio alone."""
+    from agents.robot.head.av_eval import TalkerTruth, av_benchmark_rows, av_case
+
+    scene = _scene(11, 0.4, talker_az=15.0, duration_s=3.0)
+    audio, t_a, loc, energy, times, series = _run(scene, duration_s=3.0)
+    frame_curves = np.stack([_audio_curve(loc[:, j:j + 1], energy[:, j:j + 1]) for j in range(loc.shape[1])])
+    truth = [TalkerTruth(t.id, audio.azimuth_deg[t.id], audio.audible[t.id], audio.lips_move[t.id],
+                         audio.visible[t.id] and CAM.in_view(audio.azimuth_deg[t.id])) for t in scene.talkers]
+    res = av_case("rt60=0.4 1 talker + false lip", t_a, frame_curves, lambda az: _extract_power(loc, energy, az),
+                  times, series, truth)
+    assert res.faces_matched == 2 and res.faces_unmatched == 0
+    assert res.false_lip_total >= 5 and res.false_lip_correct == res.false_lip_total
+    assert len(res.av_err_in_view_deg) >= 5 and max(res.av_err_in_view_deg) < 1.0
+    assert res.audio_err_deg and np.mean(res.audio_err_deg) < 6.0
+    rows = av_benchmark_rows("stand-in", [res])
+    assert len(rows) == 1 and rows[0]["ok"] and rows[0]["activity_acc"] >= 0.97
+    assert rows[0]["av_err_in_view_deg"] == pytest.approx(np.mean(res.av_err_in_view_deg))
+    with pytest.raises(ValueError, match="audio_curve"):
+        av_case("bad", t_a, frame_curves[:, :10], lambda az: np.zeros(len(t_a)), times, series, truth)
