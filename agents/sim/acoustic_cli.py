@@ -54,27 +54,18 @@ def cmd_train(args) -> int:
 
 def cmd_prepare(args) -> int:
     """Fill the disk caches a simulated acoustic agent needs (voices, absorption, room impulse responses)."""
-    import time
-
     from agents.sim.acoustics import SceneRenderer, VoiceSynthesisError
     from agents.sim.scenario import ScenarioError, load_scenario
     from agents.sim.world import World
+    from common.progress import Progress
 
     try:
         sc = load_scenario(args.scenario)
         ids = args.array_id or [a.id for a in sc.sensors.arrays]
         world = World(sc, 0)
         for array_id in ids:
-            t = time.monotonic()
-            last = [""]
-
-            def show(text: str, array_id=array_id) -> None:
-                if text != last[0]:
-                    last[0] = text
-                    print(f"\r{array_id}: {text}\033[K", end="", file=sys.stderr, flush=True)
-
-            SceneRenderer(world, array_id, quiet=True, progress=show)
-            print(f"\r{array_id}: ready in {time.monotonic() - t:.1f} s\033[K", file=sys.stderr, flush=True)
+            with Progress(array_id) as shown:  # a bar on a terminal, a line every few seconds in a log
+                SceneRenderer(world, array_id, quiet=True, progress=shown.set_text)
     except (ScenarioError, ValueError, KeyError, VoiceSynthesisError) as exc:
         print(f"\ndps acoustic prepare: {exc}", file=sys.stderr)
         return 2

@@ -18,7 +18,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
@@ -26,6 +25,7 @@ import numpy as np
 from agents.acoustic.array import ArrayConfig, mic_positions_site
 from agents.acoustic.offline import (LocalizerConfig, grid_points, localize_source, recording_samples,
                                      virtual_offsets)
+from common.progress import step as progress_step
 
 
 def make_dataset(array: ArrayConfig, dims_m, rt60_s: float, spacing_m: float = 0.5,
@@ -66,9 +66,7 @@ def make_dataset(array: ArrayConfig, dims_m, rt60_s: float, spacing_m: float = 0
         f, t = recording_samples(x, array, mics, p, offsets, dims_m, cfg, source_height_m, pair_config, o)
         feats += f
         targets += t
-        if not quiet:
-            print(f"\rrendering training grid: {k + 1}/{len(pts)} points, {len(feats)} samples",
-                  end="\n" if k + 1 == len(pts) else "", file=sys.stderr, flush=True)
+        progress_step("rendering training grid (points)", k + 1, len(pts), quiet)
     meta = dict(array=array.model_dump(), room=dict(dims_m=list(map(float, dims_m)), rt60_s=rt60_s,
                 origin_xy=o.tolist()), grid=dict(spacing_m=spacing_m, range_min_m=range_min_m,
                 range_max_m=range_max_m, n_points=int(len(pts)), n_virtual=n_virtual,

@@ -44,6 +44,8 @@ from typing import Callable
 import numpy as np
 from scipy.signal import butter, resample_poly, sosfilt
 
+from common.progress import step as progress_step
+
 C_MPS = 343.0
 P_REF_PA = 20e-6
 SPEECH_HEIGHT_M = 1.6  # what an installer assumes for a talker's mouth (installer_localizer), not the truth
@@ -102,8 +104,7 @@ def atomic_write(path: Path, write: Callable[[object], None]) -> None:
 
 
 def _progress(msg: str, i: int, n: int, quiet: bool) -> None:
-    if not quiet and (i == n or i % max(1, n // 20) == 0):
-        print(f"\r{msg}: {i}/{n}", end="\n" if i == n else "", file=sys.stderr, flush=True)
+    progress_step(msg, i, n, quiet)  # a bar on a terminal, periodic lines in a log
 
 
 # ---------------------------------------------------------------------------------------------

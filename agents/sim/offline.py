@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -31,14 +30,11 @@ from agents.sim import raycast
 from agents.sim.camera_render import get_renderer
 from agents.sim.world import World
 from common.codec import to_json_line
+from common.progress import step as progress_step
 
 
 def _progress(msg: str, i: int, n: int, quiet: bool) -> None:
-    if not quiet and (i == n - 1 or i % 50 == 0):
-        sys.stderr.write(f"\r{msg}: {i + 1}/{n}")
-        if i == n - 1:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+    progress_step(msg, i + 1, n, quiet)  # a bar on a terminal, periodic lines in a log
 
 
 def offline_cameras(world: World) -> list[str]:
