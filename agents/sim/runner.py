@@ -25,6 +25,7 @@ import dataclasses
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -469,6 +470,11 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         recorder.close()
         print(f"recorded {recorder.counts} in {args.record}", flush=True)
+    if args.workdir is None:  # a temp dir of our own: gone at the end, unless asked to keep it or something failed
+        if args.keep or rc != 0:
+            print(f"agent configs and logs kept in {workdir}", flush=True)
+        else:
+            shutil.rmtree(workdir, ignore_errors=True)
     return rc
 
 
@@ -503,7 +509,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="run MODULE for ROLE instead of the default (repeatable)")
     p.add_argument("--exit-at-end", action="store_true",
                    help="stop when the scenario ends (default: hold the last state until stopped)")
-    p.add_argument("--workdir", help="where agent configs and logs go (default: a new temp dir)")
+    p.add_argument("--workdir", help="where agent configs and logs go (default: a new temp dir, removed at the end "
+                   "unless --keep or a failure)")
+    p.add_argument("--keep", action="store_true", help="keep the temp work dir (agent configs and logs) at the end")
     p.add_argument("--agent-id", default="sim", help="bus id of the truth publisher")
     p.add_argument("--pki", metavar="DIR", help="the site PKI (dps pki): this node and every simulated agent join the "
                    "secured router (--connect tls/HOST:PORT) with their own certificate DIR/<agent id>.crt")

@@ -161,3 +161,27 @@ def test_failure_reason_is_read_from_the_log_when_the_last_status_was_lost(tmp_p
     # another agent's failure line in the same file is not taken for this one's
     (tmp_path / "cam1.log").write_text("x WARNING probe 'array1' is failed: espeak-ng missing\nx last\n")
     assert describe("cam1", AgentWatcher(), tmp_path) == "unknown (no status yet); last log line: x last"
+
+
+def test_temp_work_dir_is_removed_at_the_end_unless_kept(router, tmp_path):
+    """A round of ``dps sim`` without --workdir leaves nothing behind in the temp directory (issue 22);
+    ``--keep`` keeps it and says where."""
+    import os
+    import re
+
+    scen = _short_scenario(tmp_path)
+    env = {"TMPDIR": str(tmp_path / "tmp")}
+    (tmp_path / "tmp").mkdir()
+    cmd = [sys.executable, "-m", "common.cli", "sim", "--scenario", str(scen), "--site", "simtest",
+           "--connect", router.endpoint, "--agent-module", "acoustic=tests.sim.sim_probe_agent", "--agents",
+           "acoustic", "--exit-at-end", "--speed", "4"]
+    from tests.conftest import ROOT, child_env
+
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT, env={**child_env(), **env})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert os.listdir(tmp_path / "tmp") == [], os.listdir(tmp_path / "tmp")
+    r = subprocess.run([*cmd, "--keep"], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                       env={**child_env(), **env})
+    assert r.returncode == 0, r.stdout + r.stderr
+    kept = re.search(r"agent configs and logs kept in (\S+)", r.stdout)
+    assert kept and os.path.isdir(kept.group(1)) and os.listdir(tmp_path / "tmp") != []
