@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import re
 import sys
 from importlib.metadata import entry_points
 
@@ -34,6 +35,42 @@ def module_exists(name: str) -> bool:
         return False
 
 
+#: what a help text must not show a user: reStructuredText roles and literals, citations of papers and issues
+_ROLE = re.compile(r":(?:class|func|mod|meth|attr|data|obj|ref):`~?([^`]+)`")
+_LITERAL = re.compile(r"``([^`]+)``")
+_CITE = r"(?:(?:paper|seed)s? )?0\d\d(?:[ ,]+(?:sec\.|section|Eq\.|Eqs\.|Fig\.|Table|Algorithm)? ?[\dIVX]+(?:\.\d+)*)*"
+_CITE_ALONE = re.compile(r"\s*\((?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)\)")
+_CITE_LEAD = re.compile(r"\((?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)[;,] *")
+_CITE_TAIL = re.compile(r"[;,] *(?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)\)")
+
+
+def user_text(text: str | None) -> str | None:
+    """A help text in user language: docstring markup (``x``, :class:`x`) shown as plain words, and the
+    developers' citations ("paper 002 sec. 4.1", "issue 6") left out."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(1), text)
+    text = _LITERAL.sub(lambda m: m.group(1), text)
+    text = _CITE_ALONE.sub("", text)
+    text = _CITE_LEAD.sub("(", text)
+    text = _CITE_TAIL.sub(")", text)
+    return text
+
+
+def _clean(parser: argparse.ArgumentParser) -> None:
+    """Every description, epilog and option help of ``parser`` and its sub-commands through :func:`user_text`."""
+    parser.description = user_text(parser.description)
+    parser.epilog = user_text(parser.epilog)
+    for action in parser._actions:
+        if isinstance(action.help, str):
+            action.help = user_text(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                choice.help = user_text(choice.help)
+            for sub in {id(v): v for v in action.choices.values()}.values():
+                _clean(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dps",
@@ -49,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
         parser.epilog = "No sub-commands are registered: install DPS (bash deploy/install.sh) to get them."
     for name in modules:
         importlib.import_module(name).add_commands(sub)
+    _clean(parser)
     return parser
 
 

@@ -99,7 +99,8 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "sim", help="simulator: list/render scenarios or run one live with simulated agents",
         description="Run a scenario live (--scenario NAME): publish ground truth on the bus and spawn the "
-                    "simulated agents as separate processes. Subcommands: list, render.",
+                    "simulated agents as separate processes. Or one of the subcommands below: list the scenarios, "
+                    "check them, picture one instant (snapshot), render one to files.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__, allow_abbrev=False)
     add_run_arguments(p)
     p.set_defaults(func=_sim, _parser=p)

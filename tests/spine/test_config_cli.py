@@ -178,3 +178,27 @@ def test_samples_share_one_site_file_and_agree():
             assert validate_sample(f).site == site, f
     vision = _yaml.safe_load((ROOT / "deploy" / "two-machines" / "vision.yaml").read_text())
     assert (ROOT / vision["calibration"]).is_file()
+
+
+def test_help_texts_are_in_user_language():
+    """No help text of any dps command shows docstring markup or cites the developers' papers and issues
+    (issue 22: "paper 002 sec. 4.1", "issue 6", ``literals``)."""
+    import re
+
+    from common.cli import user_text
+
+    bad = re.compile(r"``|:class:|:func:|:mod:|\bissues? \d|\bpaper 0\d\d|\(0\d\d[ )]|\b0\d\d sec\.|\b0\d\d Eq\.")
+    seen = []
+
+    def walk(parser, path):
+        for line in parser.format_help().splitlines():
+            assert not bad.search(line), f"dps {' '.join(path)}: {line.strip()}"
+        seen.append(path)
+        for name, sub in _subcommands(parser).items():
+            walk(sub, [*path, name])
+
+    walk(build_parser(), [])
+    assert len(seen) > 30  # every command was looked at
+    assert user_text("localization (paper 002 sec. 4.1; any array)") == "localization (any array)"
+    assert user_text("the beam (issue 6) of :class:`common.node.Node` on ``dps/x``") == \
+        "the beam of common.node.Node on dps/x"
