@@ -47,6 +47,18 @@ class LocalizerConfig(BaseModel):
         "cross-spectrum (phase scatter over the peak's sharpness) inflated by the fit residual, pairs counted "
         "as independent delays, plus the sampling and aperture floor (covariance.py); 'auto' = residual "
         "with facing_half, else coherence")
+    max_second_peak_ratio: float = Field(0.5, gt=0.0, le=1.01, description="arrays other than the paper's "
+                                         "ring: no fix when the steered response has a second direction (outside "
+                                         "the main lobe) this strong relative to the best, above its median "
+                                         "(localize.second_peak); > 1 = never")
+    residual_prior_dof: float = Field(20.0, ge=0.0, le=1e6, description="'coherence': weight (in delays) of "
+                                      "the cross-spectrum variances against the fit residual (covariance."
+                                      "residual_inflation)")
+    coherence_sigma_scale: float = Field(1.0, gt=0.0, le=100.0, description="'coherence': multiplies the "
+                                         "per-pair delay std from the cross-spectrum")
+    incoherence_sigma_samples: float = Field(0.15, ge=0.0, le=10.0, description="'coherence': per-pair delay "
+                                             "std added per unit of the pair's incoherence (1 - peak) / peak of its "
+                                             "normalised GCC peak (samples): the reverberant field's bias")
     coherence_corr_hz: float = Field(500.0, ge=0.0, le=4000.0, description="'coherence': frequency span over "
                                      "which the phase errors of neighbouring bins are taken as correlated (Hz; "
                                      "reverberation's phase ripple): the Newey-West bandwidth of the delay variance")

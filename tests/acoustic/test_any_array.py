@@ -154,3 +154,18 @@ def test_odd_count_and_3d_positions_accepted(tmp_path):
     x = _render(arr, [(src, 0.1)], seed=11)
     fixes, _ = _run(arr, x, LocalizerConfig(source_height_m=1.5))
     assert fixes and all(np.rad2deg(_err(_fix_bearing(f, arr), _true_bearing(arr, src))) < 2.0 for f in fixes)
+
+
+def test_second_peak_ratio_of_a_two_lobe_response():
+    from agents.acoustic.localization.localize import _THETA_GRID, second_peak
+
+    th = _THETA_GRID
+    lobe = lambda c, w: np.exp(-0.5 * (np.angle(np.exp(1j * (th - c))) / w) ** 2)  # noqa: E731
+    s = 1.0 + lobe(0.5, 0.2) + 0.6 * lobe(-2.0, 0.2)
+    ratio, off = second_peak(s, int(np.argmax(s)), None)
+    assert abs(ratio - 0.6) < 0.03 and abs(np.angle(np.exp(1j * (off - (-2.5))))) < np.deg2rad(2.0)
+    one = 1.0 + lobe(0.5, 0.2)
+    assert second_peak(one, int(np.argmax(one)), None)[0] < 0.05
+    # a linear array's mirror lobe (axis 0: theta -> -theta) is not a second direction
+    mir = 1.0 + lobe(0.5, 0.2) + lobe(-0.5, 0.2) * 0.99
+    assert second_peak(mir, int(np.argmax(mir)), 0.0)[0] < 0.05

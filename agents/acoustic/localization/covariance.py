@@ -120,15 +120,19 @@ def pair_delay_var_samples2(G: np.ndarray, tau_samples: np.ndarray, nfft: int, b
     return v
 
 
-def residual_inflation(residual_s: np.ndarray, sigma_s: np.ndarray, n_independent: float, n_params: int) -> float:
-    """max(1, chi2 / dof) of the fit (chi2 = sum (r / sigma)^2 scaled to the independent delays): the
-    pairs disagreeing more than their variances claim widen them all alike. 1 without spare dof."""
+def residual_inflation(residual_s: np.ndarray, sigma_s: np.ndarray, n_independent: float, n_params: int,
+                       prior_dof: float = 4.0) -> float:
+    """Scale of the pair variances from the fit residual: (nu0 + chi2) / (nu0 + dof), chi2 = sum (r / sigma)^2
+    scaled to the independent delays, dof = independent delays - parameters (a scaled-inverse-chi2 update of
+    a prior scale 1 worth nu0 = prior_dof observations): pairs disagreeing more than their variances claim
+    widen them all alike, agreeing better narrows them; 1 without spare dof."""
     P = len(residual_s)
-    dof = n_independent - n_params
-    if dof < 1 or P == 0:
+    dof = max(n_independent - n_params, 0.0)
+    if P == 0 or dof <= 0:
         return 1.0
-    chi2 = float(np.sum((residual_s / sigma_s) ** 2)) * (n_independent / P)
-    return max(1.0, chi2 / dof)
+    fin = np.isfinite(sigma_s)
+    chi2 = float(np.sum((residual_s[fin] / sigma_s[fin]) ** 2)) * (n_independent / P)
+    return (prior_dof + chi2) / (prior_dof + dof)
 
 
 def safe_polar_covariance(I: np.ndarray, rho_lo: float, rho_hi: float, scale_std: float = 0.0,

@@ -251,6 +251,10 @@ def localize_frames(
     mean_peak = float(np.mean(peak))
     if not np.isfinite(mean_peak) or mean_peak < cfg.min_peak:
         return no_fix("incoherent: mean GCC peak below min_peak")
+    if second[0] >= cfg.max_second_peak_ratio:
+        # a second direction nearly as strong (a reflection, a second talker): one Gaussian cannot say it
+        return no_fix(f"ambiguous direction: a second steered peak {np.rad2deg(second[1]):+.0f} deg away "
+                      f"at {second[0]:.2f} of the best")
     if not (np.all(np.isfinite(fit.residual_s)) and np.isfinite(fit.theta_rad) and np.isfinite(fit.rho_inv_m)):
         return no_fix("numerical failure: non-finite fit")
     rms_resid_samples = float(np.sqrt(np.mean(fit.residual_s**2))) * fs
@@ -269,9 +273,13 @@ def localize_frames(
         var_smp = var_smp + cfg.tdoa_sigma_floor_samples**2  # sampling floor per pair
         if not np.any(np.isfinite(var_smp)):
             return no_fix("incoherent: no pair's GCC peak has curvature")
-        sigma_p = np.sqrt(var_smp) / fs
-        fit = solve_polar(delays, np.where(np.isfinite(sigma_p), sigma_p, 1.0), ma, mb, c, cfg.range_min_m,
+        sigma_fit = np.sqrt(var_smp) / fs
+        fit = solve_polar(delays, np.where(np.isfinite(sigma_fit), sigma_fit, 1.0), ma, mb, c, cfg.range_min_m,
                           cfg.range_max_m, fit.theta_rad, dz_m=dz, scale_std=cfg.delay_scale_std)
+        # the pair's incoherence (1 - peak) / peak: what the reverberant field adds beyond the phase scatter
+        # (a bias shared by the frames, invisible in the scatter; in the covariance, not in the weights)
+        pk = np.clip(np.asarray(peak, dtype=np.float64), 1e-3, 1.0)
+        sigma_p = np.sqrt(var_smp + (cfg.incoherence_sigma_samples * (1.0 - pk) / pk) ** 2) / fs
         if not (np.isfinite(fit.theta_rad) and np.isfinite(fit.rho_inv_m)):
             return no_fix("numerical failure: non-finite fit")
         sigma_s = float(np.sqrt(np.mean(sigma_p[np.isfinite(sigma_p)] ** 2)))
@@ -313,7 +321,8 @@ def localize_frames(
             return no_fix("numerical failure: non-finite covariance")
     else:
         n_par = 2 + (cfg.delay_scale_std > 0)
-        infl = cov.residual_inflation(fit.residual_s, sigma_p, n_eff, n_par)
+        infl = cov.residual_inflation(fit.residual_s, sigma_p, n_eff, n_par, cfg.residual_prior_dof)
+        sigma_p = sigma_p * cfg.coherence_sigma_scale
         sigma_p = sigma_p * np.sqrt(infl)
         I = cov.fisher_information(J, sigma_p) * (n_eff / len(pairs))
         P_polar, reason = cov.safe_polar_covariance(I, 1.0 / cfg.range_max_m, 1.0 / cfg.range_min_m,
