@@ -130,6 +130,26 @@ def test_algorithm_1_gates_and_xcorr():
     hidden[:] = np.nan
     act = speaker_activity(t_a, {"a": env}, t_v, {"a": hidden})
     assert not act["a"].valid.any() and not act["a"].active.any()
+    # two talkers at once (speech-like syllables), each direction with some leakage of the other: both active
+    t_s = np.arange(400) * 0.01
+    t_m = np.arange(100) * 0.04
+    sig = [speech_like_signal(4.0, FS, np.random.default_rng(s)) for s in (41, 42)]
+    pw = [np.interp(t_s, *speech_envelope_db(x, FS, 0.01)) for x in sig]  # dB envelopes
+    pw = [10.0 ** (p / 10.0) for p in pw]
+    mouths2 = [np.interp(t_m, *speech_envelope_db(x, FS)) for x in sig]
+    mouths2 = [np.clip((m - m.max() + 30.0) / 30.0, 0.0, 1.0) * 0.2 for m in mouths2]
+    act = speaker_activity(t_s, {"a": pw[0] + 0.1 * pw[1], "b": pw[1] + 0.1 * pw[0]}, t_m,
+                           {"a": mouths2[0], "b": mouths2[1]})
+    assert act["a"].active.mean() >= 7 / 8 and act["b"].active.mean() >= 7 / 8, (act["a"].score, act["b"].score)
+    # leakage of a's speech at a silent face whose mouth happens to move much like a's (correlation ~0.8):
+    # the normalised correlation alone passes, the exclusive rule sees that the audio follows a's mouth better
+    wobble = np.interp(t_v, t_a, env) * 0.2 + 0.08 * np.sin(2 * np.pi * 5.1 * t_v)
+    power = {"a": env + 0.01, "m": 0.4 * env + 0.01}
+    mouths = {"a": mouth, "m": wobble}
+    naive = speaker_activity(t_a, power, t_v, mouths, ActivityConfig(exclusive=False))
+    assert naive["m"].active.any() and np.nanmin(naive["m"].score) > 0.7
+    act = speaker_activity(t_a, power, t_v, mouths)
+    assert act["a"].active.all() and not act["m"].active.any()
     with pytest.raises(ValueError, match="audio_power"):
         speaker_activity(t_a, {"a": env[:10]}, t_v, {"a": mouth})
     with pytest.raises(ValueError, match="segment_s"):
