@@ -56,3 +56,33 @@ def test_check_bad_truth_names_line_and_field(tmp_path):
     r = subprocess.run([DPS, "acoustic", "check", str(wav), "--array", str(yml), "--truth", str(truth)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "truth.jsonl:1" in r.stderr and "x_m/y_m or bearing_deg" in r.stderr
+
+
+def test_locate_accepts_every_sample_array_with_its_channel_map(tmp_path):
+    """dps acoustic locate on each deploy/arrays/ file as shipped: the WAV carries the array's input channels
+    (channel_map: a ReSpeaker's processed and playback channels, the UMA-8's centre on channel 0)."""
+    from agents.acoustic.array import load_array_yaml, site_to_sensor
+    from test_any_array import ARRAYS
+
+    for path in ARRAYS:
+        arr = load_array_yaml(path)
+        src = (arr.x_m + 1.2, arr.y_m + 1.6)  # in front of every array (y > 0 of the sensor frame)
+        x = _render(arr, [(src, 0.1)], seed=31, noise_db=35.0)
+        wav = np.zeros((arr.channels, x.shape[1]), np.float32)
+        wav[arr.channel_map if arr.channel_map is not None else np.arange(arr.n_mics)] = x
+        sf.write(tmp_path / f"{path.stem}.wav", wav.T, FS, subtype="FLOAT")
+        r = subprocess.run([DPS, "acoustic", "locate", str(tmp_path / f"{path.stem}.wav"), "--array", str(path),
+                            "--source-height", "1.5"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (path.stem, r.stderr)
+        ms = [json.loads(ln) for ln in r.stdout.splitlines()]
+        assert ms, (path.stem, r.stderr)
+        q = site_to_sensor(np.asarray(src), arr)
+        tb = np.arctan2(q[1], q[0])
+        for m in ms:
+            d = m["detections"][0]
+            if d["kind"] == "bearing":
+                b = d["z"][0]
+            else:
+                qq = site_to_sensor(np.asarray(d["z"]), arr)
+                b = np.arctan2(qq[1], qq[0])
+            assert abs(np.rad2deg(np.angle(np.exp(1j * (b - tb))))) < 2.0, path.stem
