@@ -10,6 +10,8 @@ robot_id: robot                   # commands go to dps/<site>/robot/<robot_id>/c
 # named accounts: dps monitor user add alice --role operator --users deploy/monitor_users.json
 users_file: monitor_users.json    # next to this file; argon2id hashes, mode 0600
 command_log: monitor_audit.jsonl  # the audit log: every command (who, when, what), every refusal, every result
+history_file: monitor_events.sqlite  # every timeline event on disk: shown after a reload or a restart (History)
+recordings_dir: recordings        # where `dps record --out recordings` writes: each event links to its recording
 patrol_waypoints_m: [[1.5, 1.5], [6.5, 1.5], [6.5, 4.5], [1.5, 4.5]]
 nudge_step_m: 0.5
 trail_len: 150

@@ -33,7 +33,9 @@ import argparse
 import asyncio
 import json
 import logging
+import math
 import signal
+import sqlite3
 import time
 import uuid
 from contextlib import asynccontextmanager
@@ -92,6 +94,13 @@ class MonitorConfig(NodeConfig):
     command_log: str | None = Field(
         None, description="audit log (JSON Lines) of every robot command, refusal and result; relative to the "
         "config's directory; default monitor_audit.jsonl next to the config")
+    history_file: str | None = Field(
+        None, description="the event history (SQLite): every timeline event and robot command, shown after a reload "
+        "or a restart; relative to the config's directory; default monitor_events.sqlite next to the config")
+    history_max_rows: int = Field(200_000, ge=100, le=10_000_000, description="events kept in the history at most")
+    recordings_dir: str | None = Field(
+        None, description="where dps record writes its MCAP files (relative to the config's directory): each "
+        "event of the history links to the recording that covers its time")
     anonymous_view: bool = Field(
         True, description="anyone who reaches the page sees the site; false: only logged-in users (viewers and "
         "operators) get the state, images, audio and the WebSocket")
@@ -152,6 +161,7 @@ class Hub:
         self.idle_dropped = 0
         self.listeners = Listeners(self._send)  # which page listens to which track's audio
         self.audit: AuditLog | None = None  # the robot's replies add their result to it
+        self.history: Any = None  # fusion_server.monitor.history.EventHistory: every event, on disk
         self.auth: Any = None  # fusion_server.monitor.auth.Auth (login counters for the status)
 
     def from_thread(self, method: str, *args: Any) -> None:
@@ -206,6 +216,10 @@ class Hub:
     def flush(self) -> None:
         self._flush_scheduled = False
         updates = self.state.drain()
+        if self.history is not None:
+            for u in updates:
+                if u.get("type") == "event":
+                    self.history.add(u["data"])
         if self.listeners.by_client and updates:
             self.listeners.stop_deleted(updates)
         if not updates or not self.clients:
@@ -231,12 +245,15 @@ class Hub:
 
 # ------------------------------------------------------------------------------------------------- app
 def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time, on_startup: Any = None,
-               users: UserStore | None = None, audit: AuditLog | None = None):
-    """The ASGI app. ``publish(key, msg)`` puts a message on the bus; ``on_startup(loop)`` wires it."""
+               users: UserStore | None = None, audit: AuditLog | None = None, history: Any = None,
+               recordings: Any = None):
+    """The ASGI app. ``publish(key, msg)`` puts a message on the bus; ``on_startup(loop)`` wires it.
+    ``history``: an EventHistory (the timeline on disk, ``/api/events``); ``recordings``: a RecordingIndex."""
     auth = Auth(cfg, users if users is not None else UserStore(cfg.users_file))
     audit = audit if audit is not None else AuditLog(cfg.command_log)
     hub.audit = audit
     hub.auth = auth
+    hub.history = history
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -298,6 +315,37 @@ def create_app(cfg: MonitorConfig, hub: Hub, publish: Any, now: Any = time.time,
         if auth.caller(request).role != "operator":
             raise HTTPException(403, "the audit log is shown to operators")
         return JSONResponse({"items": audit.last(max(1, min(limit, 500)))}, headers={"Cache-Control": "no-store"})
+
+    @app.get("/api/events")
+    async def api_events(request: Request, kind: str | None = None, since: float | None = None,
+                         until: float | None = None, limit: int = 200) -> JSONResponse:
+        """The event history (on disk), newest ``limit`` matching, oldest first; each with the recording that
+        covers its time when there is one. ``since`` / ``until``: UNIX s."""
+        _may_view(request)
+        for name, v in (("since", since), ("until", until)):
+            if v is not None and not math.isfinite(v):
+                raise BadRequest(400, f"{name}: not a finite time")
+        if kind is not None and len(kind) > 64:
+            raise BadRequest(400, "kind: too long")
+        if history is None:
+            items = [e for e in hub.state.events if (not kind or e["kind"] == kind)
+                     and (since is None or e["t"] >= since) and (until is None or e["t"] <= until)]
+            return JSONResponse({"items": items[-max(1, min(limit, 5000)):], "kinds": sorted(
+                {e["kind"] for e in hub.state.events}), "stored": False}, headers={"Cache-Control": "no-store"})
+        from fusion_server.monitor.history import history_kinds_and_items
+
+        body = history_kinds_and_items(history, recordings, kind, since, until, max(1, min(limit, 5000)))
+        return JSONResponse({**body, "stored": True}, headers={"Cache-Control": "no-store"})
+
+    @app.get("/api/recordings/{name}")
+    async def recording_file(request: Request, name: str) -> Response:
+        """One MCAP file of the recordings directory (open it in Foxglove, or replay it with dps play)."""
+        _may_view(request)
+        path = recordings.path_of(name) if recordings is not None else None
+        if path is None:
+            raise HTTPException(404, "no such recording")
+        return FileResponse(path, media_type="application/octet-stream", filename=name,
+                            headers={"Cache-Control": "no-store"})
 
     @app.get("/api/image/{agent}/{kind}")
     async def image(request: Request, agent: str, kind: str) -> Response:
@@ -509,12 +557,17 @@ def resolve_paths(cfg: MonitorConfig, config_path: str | None) -> MonitorConfig:
         users.with_name("monitor_audit.jsonl") if config_path and users else None)
     base = Path(config_path).resolve().parent if config_path else Path.cwd()
     work = users_path(config_path, cfg.work_dir) if cfg.work_dir else base
+    history = users_path(config_path, cfg.history_file or "monitor_events.sqlite") if (
+        cfg.history_file or config_path) else None
+    recordings = users_path(config_path, cfg.recordings_dir) if cfg.recordings_dir else None
     tls = cfg.tls
     if isinstance(tls, TlsFiles):
         tls = TlsFiles(cert=str(users_path(config_path, tls.cert) or tls.cert),
                        key=str(users_path(config_path, tls.key) or tls.key))
     return cfg.model_copy(update={"users_file": str(users) if users else None,
-                                  "command_log": str(audit) if audit else None, "work_dir": str(work), "tls": tls})
+                                  "command_log": str(audit) if audit else None, "work_dir": str(work), "tls": tls,
+                                  "history_file": str(history) if history else None,
+                                  "recordings_dir": str(recordings) if recordings else None})
 
 
 def serve(cfg: MonitorConfig) -> int:
@@ -550,6 +603,21 @@ def serve(cfg: MonitorConfig) -> int:
     if files is None and cfg.bind not in ("127.0.0.1", "localhost", "::1"):
         log.warning("serving plain HTTP on %s: passwords and session cookies travel in clear; set tls: {cert, key} "
                     "or tls: self_signed", cfg.bind)
+    from fusion_server.monitor.history import EventHistory, RecordingIndex
+
+    history = None
+    if cfg.history_file:
+        try:
+            history = EventHistory(cfg.history_file, max_rows=cfg.history_max_rows)
+        except (OSError, ValueError, sqlite3.Error) as e:
+            print(f"dps monitor: history_file: {e}", flush=True)
+            return 2
+        past = history.last(state.events.maxlen or 300)
+        state.events.extend(past)  # the timeline of a restarted monitor starts with what happened before
+        state._event_seq = max([int(e.get("seq") or 0) for e in past] + [0])
+    else:
+        log.warning("no event history file (history_file): the timeline lives in memory only")
+    recordings = RecordingIndex(cfg.recordings_dir) if cfg.recordings_dir else None
     with Node(cfg, role="monitor", install_signals=False) as node:
         def status_extra() -> dict:  # runs on the status thread while the loop changes the audio rows
             try:
@@ -582,7 +650,8 @@ def serve(cfg: MonitorConfig) -> int:
 
             loop.create_task(watch_bus())
 
-        app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup, users=users)
+        app = create_app(cfg, hub, node.publish, now=node.clock.now, on_startup=on_startup, users=users,
+                         history=history, recordings=recordings)
         ucfg = uvicorn.Config(app, host=cfg.bind, port=cfg.port, log_level="warning", lifespan="on",
                               ws_ping_interval=20, ws_ping_timeout=20,
                               **({"ssl_certfile": files[0], "ssl_keyfile": files[1]} if files else {}))

@@ -544,6 +544,46 @@
     const ol = $("events"); ol.prepend(li);
     while (ol.children.length > 300) ol.lastChild.remove();
   }
+  // The event history (GET /api/events, SQLite on the monitor's disk): newest first, by kind and time, each
+  // event linked to the recording (dps record's MCAP file) that covers its time when there is one.
+  async function loadHistory() {
+    const q = new URLSearchParams({ limit: "200" });
+    const kind = $("history-kind").value, since = $("history-since").value, until = $("history-until").value;
+    if (kind) q.set("kind", kind);
+    if (since) q.set("since", String(new Date(since).getTime() / 1000));
+    if (until) q.set("until", String(new Date(until).getTime() / 1000));
+    const state = $("history-state");
+    state.textContent = "loading...";
+    let body;
+    try {
+      const r = await fetch("/api/events?" + q.toString(), { credentials: "same-origin", cache: "no-store" });
+      if (!r.ok) { state.textContent = `history unavailable (HTTP ${r.status})`; return; }
+      body = await r.json();
+    } catch (err) { state.textContent = "history unavailable (no connection)"; return; }
+    const sel = $("history-kind"), cur = sel.value;
+    sel.replaceChildren(elt("option", { value: "", text: "every kind" }),
+      ...body.kinds.map((k) => elt("option", { value: String(k), text: String(k) })));
+    sel.value = cur;
+    const ol = $("history-list");
+    ol.replaceChildren();
+    for (const e of body.items.slice().reverse()) {
+      const li = elt("li", { data: { kind: String(e.kind), trackId: e.track_id == null ? "" : String(e.track_id) } },
+        elt("span", { cls: "tm", text: new Date(e.t * 1000).toLocaleString() }),
+        elt("span", { cls: "k", text: String(e.kind) }),
+        (e.track_id == null ? "" : `#${e.track_id} `) + String(e.text || ""));
+      if (e.recording) {
+        li.append(" ", elt("a", { cls: "rec", href: "/api/recordings/" + encodeURIComponent(e.recording.file),
+          download: String(e.recording.file), title: `${e.recording.file}, ${e.recording.offset_s} s into the file`,
+          text: `recording +${e.recording.offset_s} s` }));
+      }
+      ol.append(li);
+    }
+    state.textContent = body.items.length ? `${body.items.length} events` + (body.stored ? "" : " (in memory only)")
+      : "no event";
+  }
+  dps.loadHistory = loadHistory;
+  $("history-form").addEventListener("submit", (ev) => { ev.preventDefault(); loadHistory(); });
+  $("history").addEventListener("toggle", () => { if ($("history").open) loadHistory(); });
   // One figure per (agent, kind): robot close-ups first, then camera thumbnails / foregrounds.
   const KIND_ORDER = { closeup: 0, thumbnail: 1, foreground: 2 };
   // A camera's SVA image is frame | foreground | history side by side (attrs.panels): one pane at a time with
