@@ -14,6 +14,10 @@ publication tick the owner calls :meth:`Fuser.age`, so with every sensor silent 
 ``coasting`` after ``coast_after_s + clock_grace_s`` and ``deleted`` (with ``track_lost``) after
 ``delete_after_s + clock_grace_s``; every published track carries ``attrs["age_s"]``. The node is ``ready``
 once serving, ``degraded`` ("no measurements for 5 s") when measurements stopped, ready again when they resume.
+
+Restarts (:mod:`fusion_server.snapshot`): at start a recent snapshot of the tracks and the out-of-order window is
+restored (same ids; the next measurements continue those tracks), one is written every ``snapshot_period_s``
+and on a clean stop, and track ids are never reused after a restart (an id high-water mark on disk).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from common.node import Node, NodeConfig
 from fusion_server.admission import Admission, AdmissionConfig, FairInbox
 from fusion_server.agent_health import AgentHealth
 from fusion_server.fuser import Fuser, IngestResult
+from fusion_server.snapshot import Snapshots
 from fusion_server.tracker_config import TrackerConfig
 
 log = logging.getLogger("dps.fusion")
@@ -73,6 +78,23 @@ class FusionConfig(NodeConfig):
         5.0, gt=0, description="state 'degraded' (no measurements for this long) once measurements stop, s"
     )
     agent_lag_window_s: float = Field(10.0, gt=0, description="per-agent lag percentiles over this window, s")
+    snapshot_dir: str | None = Field(
+        None, description="snapshots and the track-id file (fusion_server/snapshot.py); None: $DPS_STATE_DIR/fusion, "
+        "else $XDG_STATE_HOME/dps/fusion, else ~/.local/state/dps/fusion")
+    snapshot_period_s: float = Field(
+        1.0, ge=0, le=3600, description="write a snapshot of the tracks and the out-of-order window this often, s "
+        "(0 = no snapshots, none restored; the id file is kept anyway)")
+    snapshot_max_age_s: float = Field(
+        30.0, gt=0, description="restore a snapshot at start only when it is at most this old, s")
+    snapshot_max_window_items: int = Field(
+        5000, ge=0, description="measurements of the window a snapshot holds at most (beyond: the current state "
+        "alone; older late measurements are then too late after a restore)")
+    snapshot_max_tracks: int = Field(
+        1000, ge=1, description="tracks a snapshot holds at most (beyond: established first, most recent first)")
+    snapshot_max_bytes: int = Field(
+        64 * 1024 * 1024, ge=1024, description="a larger snapshot is neither written nor read, bytes")
+    id_block: int = Field(
+        100, ge=1, description="track ids reserved on disk per write of the id file (a restart skips at most this many)")
 
 
 class FusionServer:
@@ -81,7 +103,13 @@ class FusionServer:
     def __init__(self, cfg: FusionConfig, node: Node):
         self.cfg = cfg
         self.node = node
-        self.fuser = Fuser(cfg.tracker, max_future_s=cfg.max_future_s, clock_grace_s=cfg.clock_grace_s)
+        self.snapshots = Snapshots(
+            cfg.snapshot_dir, site=cfg.site, agent_id=cfg.agent_id, period_s=cfg.snapshot_period_s,
+            max_age_s=cfg.snapshot_max_age_s, max_window_items=cfg.snapshot_max_window_items,
+            max_tracks=cfg.snapshot_max_tracks, max_bytes=cfg.snapshot_max_bytes, id_block=cfg.id_block)
+        self.fuser = self.snapshots.load(  # restored when a recent snapshot is usable, ids above every earlier one
+            Fuser(cfg.tracker, max_future_s=cfg.max_future_s, clock_grace_s=cfg.clock_grace_s), node.clock.now(),
+            restore=cfg.snapshot_period_s > 0)
         self.health = AgentHealth(window_s=cfg.agent_lag_window_s)
         self.admission = Admission(cfg.admission)
         self.outcomes: Counter = Counter()  # what became of every measurement that reached on_measurement
@@ -148,6 +176,9 @@ class FusionServer:
                 self._snapshot = self.status_extra()
                 last_snapshot = now_m
                 self._update_state(now_m)
+            if self.snapshots.due(now_m):
+                self.snapshots.offer(self.fuser, node.clock.now(), now_m)
+        self.snapshots.close(self.fuser, node.clock.now())  # a clean stop: the last state on disk
 
     def _age(self, now: float) -> None:
         """Publish the deletions (and track_lost events) of tracks the server clock aged out."""
@@ -234,6 +265,7 @@ class FusionServer:
             "admission": admission,
             "outcomes": outcomes,  # per measurement received: in_order, late, too_late, future, door refusals, ...
             "last_measurement_age_s": self.health.last_measurement_age_s(now_m),
+            "snapshot": {**self.snapshots.status, "counters": dict(self.snapshots.counters)},
         }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import socket
@@ -35,10 +36,23 @@ def wait_tcp(port: int, timeout_s: float = 15.0) -> None:
     raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout_s} s")
 
 
+_STATE_ROOT: list[str] = []
+
+
+def _fresh_state_dir() -> str:
+    """An empty state directory (fusion snapshots, ids) under one temporary root removed at exit."""
+    if not _STATE_ROOT:
+        _STATE_ROOT.append(tempfile.mkdtemp(prefix="dps-test-state-"))
+        atexit.register(shutil.rmtree, _STATE_ROOT[0], True)
+    return tempfile.mkdtemp(dir=_STATE_ROOT[0])
+
+
 def child_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("OMP_NUM_THREADS", "1")
+    # each process its own DPS_STATE_DIR: no fusion server restores the tracks another test left
+    env["DPS_STATE_DIR"] = _fresh_state_dir()
     return env
 
 

@@ -283,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
         launcher.start(Component(
             "fusion", "fusion_server.service", ["fusion", "run"],
             config={"agent_id": "fusion", "site": SITE, "bus": bus_of("fusion"), "clock": clock,
+                    "snapshot_dir": str(workdir / "fusion-state"),  # (a new demo never restores an older one's tracks)
                     "tracker": {"motion": "imm", "q_m2ps3": 1.0, "site_polygon_m": _site_polygon(args.scenario)}},
             # site_polygon_m: the room's floor; a position outside the walls is no person (site_area.py)
             # q 1.0 (default 0.5): the demo's one camera runs at 3-5 processed frames/s on a busy machine, and the
