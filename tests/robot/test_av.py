@@ -178,6 +178,10 @@ def test_algorithm_2_occluded_face_gives_the_audio_azimuth_in_view_the_face():
     v = video_curve([FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)], sigma_deg=5.0)
     assert v[90 + 14] == pytest.approx(0.5 + 0.49 * math.exp(-0.3 ** 2 / 50), abs=1e-9)
     assert v[90 - 30] == pytest.approx(0.01, abs=1e-9) and v[0] == pytest.approx(0.5, abs=1e-9)
+    # 000 Fig. 7: a boosted face in view does not push an occluded speaker (0.4 of its audio peak) under the floor
+    two = fuse(_bump(17.0) + _bump(-40.0, height=0.4), [FaceInView("p", 14.3, True)])
+    assert [(sp.face_id, sp.azimuth_deg) for sp in two.speakers] == [("p", 14.3), (None, -40.0)]
+    assert [sp.azimuth_deg for sp in audio_only(_bump(17.0) + _bump(-40.0, height=0.25))] == [17.0]  # under 0.3
     with pytest.raises(ValueError, match="audio_curve"):
         fuse(np.ones(10), [])
 

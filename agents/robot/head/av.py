@@ -243,14 +243,13 @@ def video_curve(faces: list[FaceInView], sigma_deg: float, p_active: float = 0.9
     return np.clip(v, 0.0, 1.0)
 
 
-def _peaks(curve: np.ndarray, min_rel: float, max_peaks: int) -> list[int]:
+def _peaks(curve: np.ndarray, floor: float, max_peaks: int) -> list[int]:
+    """Local maxima of ``curve`` at or above ``floor`` (> 0), strongest first, at most ``max_peaks``."""
     c = np.asarray(curve, dtype=float)
     if c.size < 3 or not np.any(c > 0):
         return []
     pad = np.concatenate([[-np.inf], c, [-np.inf]])
-    idx = [i for i in range(len(c)) if pad[i + 1] > pad[i] and pad[i + 1] >= pad[i + 2]]
-    top = c.max()
-    idx = [i for i in idx if c[i] >= min_rel * top]
+    idx = [i for i in range(len(c)) if pad[i + 1] > pad[i] and pad[i + 1] >= pad[i + 2] and c[i] >= floor]
     return sorted(idx, key=lambda i: -c[i])[:max_peaks]
 
 
@@ -260,11 +259,12 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
     """000 Algorithm II on one audio azimuth curve ``A`` (181,) (Eq. 5, >= 0) and the faces in view.
 
     1) ``F = A V`` (Eq. 10) with V from :func:`video_curve`, median-filtered over ``median_width`` degrees;
-    2) peaks below ``min_rel`` of the highest removed (at most ``max_speakers``), each placed at the maximum of
-       the unfiltered F within the filter's half width;
+    2) peaks below ``min_rel`` of the highest peak of ``A min(V, 0.5)`` (F without the active faces' boost, so
+       that a boosted face does not push an occluded speaker under the floor) removed (at most
+       ``max_speakers``), each placed at the maximum of the unfiltered F within the filter's half width;
     3) each remaining peak within ``gate_deg`` (None: 2 ``sigma_deg``) of an active face is that face (reported
-       at the face's azimuth), else an audio-only speaker at the peak. With no faces (occluded, out of view) this is the audio-only
-       result of the same curve."""
+       at the face's azimuth), else an audio-only speaker at the peak. With no faces (occluded, out of view)
+       this is the audio-only result of the same curve."""
     a = np.asarray(audio_curve, dtype=float)
     if a.shape != grid_deg.shape or not np.all(np.isfinite(a)) or np.any(a < 0):
         raise ValueError(f"audio_curve: {grid_deg.shape} finite values >= 0 expected, got {a.shape}")
@@ -273,11 +273,16 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
     gate = 2.0 * sigma_deg if gate_deg is None else float(gate_deg)
     v = video_curve(faces, sigma_deg, p_active, grid_deg)
     raw = a * v  # Eq. 10
-    f = median_filter(raw, size=median_width, mode="nearest") if median_width > 1 else raw
+    smooth = (lambda x: median_filter(x, size=median_width, mode="nearest")) if median_width > 1 else (lambda x: x)
+    f = smooth(raw)
+    # the floor is relative to F without the boost of the active faces (V capped at 0.5): a face that doubles its
+    # speaker's peak must not push an occluded speaker's peak under the floor (000 Fig. 7); the dip of an
+    # inactive face (a false lip movement) still removes the audio peak at it and does not raise the floor
+    floor = max(min_rel * float(smooth(a * np.minimum(v, 0.5)).max()), 1e-300)
     speakers = []
     used: set[str] = set()
     half = median_width // 2
-    for i in _peaks(f, min_rel, max_speakers):
+    for i in _peaks(f, floor, max_speakers):
         # the median filter removes narrow spurious peaks but flattens the top: the peak is the product's
         # maximum within the filter's reach
         lo, hi = max(0, i - half), min(len(raw), i + half + 1)

@@ -156,7 +156,8 @@ def mouth_darkness(grey: np.ndarray, box: tuple[int, int, int, int], dark_rel: f
     median grey of the face's cheek band (rows 45-65 %, columns 20-80 % of the box)."""
     x, y, w, h = box
     H, W = grey.shape
-    cheeks = grey[max(0, y + int(0.45 * h)):min(H, y + int(0.65 * h)), max(0, x + int(0.2 * w)):min(W, x + int(0.8 * w))]
+    cheeks = grey[max(0, y + int(0.45 * h)):min(H, y + int(0.65 * h)),
+                  max(0, x + int(0.2 * w)):min(W, x + int(0.8 * w))]
     ref = float(np.median(cheeks)) if cheeks.size else 128.0
     mx, my, mw, mh = mouth_region(box)
     roi = grey[max(0, my):min(H, my + mh), max(0, mx):min(W, mx + mw)]
