@@ -402,3 +402,50 @@ def mouth_opening(talker: Talker, fs_hz: int, t_s, range_db: float = 30.0) -> np
     tc, lev = speech_envelope_db(talker.signal_pa, fs_hz)
     o = np.clip((lev - (lev.max() - range_db)) / range_db, 0.0, 1.0)
     return np.interp(t - talker.start_s, tc, o, left=0.0, right=0.0)
+
+
+def active_segments(talker: Talker, fs_hz: int, seg_start_s, seg_s: float, range_db: float = 20.0) -> np.ndarray:
+    """Ground truth of speaker activity per segment (S,) bool: the talker is audible and its own dry signal has a
+    20 ms frame within ``range_db`` of its loudest inside ``[start, start + seg_s)`` (scene seconds)."""
+    starts = np.asarray(seg_start_s, dtype=float)
+    if not talker.audible:
+        return np.zeros(len(starts), bool)
+    tc, lev = speech_envelope_db(talker.signal_pa, fs_hz)
+    tc = tc + talker.start_s
+    loud = lev > lev.max() - range_db
+    return np.array([bool(np.any(loud[(tc >= s) & (tc < s + seg_s)])) for s in starts])
+
+
+def benchmark_scene(seed: int, rt60_s: float, n_talkers: int, false_lip: bool = False, duration_s: float = 4.0,
+                    fs_hz: int = 16000, azimuth_range_deg: float = 60.0, min_separation_deg: float = 20.0,
+                    distance_m: tuple[float, float] = (1.5, 2.5), occluded: int = 0,
+                    room: tuple[float, float, float] = (6.0, 5.0, 3.0)) -> BinauralScene:
+    """A seeded scene for the benchmark (issue 23, item 8): ``n_talkers`` (1-3) speaking talkers plus, with
+    ``false_lip``, one silent talker moving its lips, at azimuths within +-``azimuth_range_deg`` of the head, at
+    least ``min_separation_deg`` apart, ``distance_m`` away, mouths at 1.6 m; the head at the middle of the room
+    (1.2 m high) facing +y; the first ``occluded`` speaking talkers are hidden from the camera. Talker ids are
+    ``t0``, ``t1``, ... and ``lips`` for the false lip movement."""
+    if not 1 <= n_talkers <= 3:
+        raise ValueError(f"n_talkers: must be within 1..3, got {n_talkers}")
+    if not 0 <= occluded <= n_talkers:
+        raise ValueError(f"occluded: must be within 0..n_talkers, got {occluded}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 2308])
+    head = HeadPose(room[0] / 2.0, room[1] * 0.3, 1.2, heading_deg=90.0)
+    n = n_talkers + (1 if false_lip else 0)
+    for _ in range(1000):
+        az = rng.uniform(-azimuth_range_deg, azimuth_range_deg, n)
+        if n == 1 or np.min(np.abs(np.subtract.outer(az, az))[~np.eye(n, dtype=bool)]) >= min_separation_deg:
+            break
+    else:
+        raise ValueError("min_separation_deg: no placement found (too many talkers for the range)")
+    talkers = []
+    for k in range(n):
+        d = rng.uniform(*distance_m)
+        a = math.radians(head.azimuth_deg + az[k])
+        pos = (head.x_m + d * math.cos(a), head.y_m + d * math.sin(a), 1.6)
+        sig = speech_like_signal(duration_s, fs_hz, rng)
+        if k < n_talkers:
+            talkers.append(Talker(f"t{k}", pos, sig, speaking=True, visible=k >= occluded))
+        else:
+            talkers.append(Talker("lips", pos, sig, speaking=False))
+    return BinauralScene(RoomSpec(dims_m=room, rt60_s=rt60_s), head, tuple(talkers), fs_hz)

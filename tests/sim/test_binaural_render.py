@@ -9,8 +9,8 @@ import pytest
 from scipy.signal import butter, sosfiltfilt
 
 from agents.robot.head.sphere import itd_s
-from agents.sim.binaural import (BinauralScene, HeadPose, RoomSpec, Talker, mouth_opening, render_binaural,
-                                 speech_like_signal)
+from agents.sim.binaural import (BinauralScene, HeadPose, RoomSpec, Talker, active_segments, benchmark_scene,
+                                 mouth_opening, render_binaural, speech_like_signal)
 
 FS = 16000
 HEAD = HeadPose(3.0, 2.5, 1.2, heading_deg=30.0, pan_deg=-10.0)  # faces 20 deg in the room frame
@@ -126,3 +126,23 @@ def test_seeded_noise_and_bad_input():
         BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0)), Talker("a", _at(10.0))))
     with pytest.raises(ValueError, match="signal_pa"):
         BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), np.array([np.nan, 1.0])),))
+
+
+def test_benchmark_scene_and_activity_truth():
+    sc = benchmark_scene(3, 0.4, 2, false_lip=True, occluded=1)
+    assert [t.id for t in sc.talkers] == ["t0", "t1", "lips"]
+    assert [t.audible for t in sc.talkers] == [True, True, False]
+    assert [t.visible for t in sc.talkers] == [False, True, True]
+    az = [render_binaural(BinauralScene(sc.room, sc.head, (t,), FS, noise_spl_db=None), duration_s=0.1)
+          .azimuth_deg[t.id] for t in sc.talkers]
+    assert all(abs(a) <= 60.0 for a in az)
+    assert min(abs(a - b) for i, a in enumerate(az) for b in az[i + 1:]) >= 20.0
+    assert benchmark_scene(3, 0.4, 2, false_lip=True, occluded=1).talkers[0].position_m == sc.talkers[0].position_m
+    starts = np.arange(0.0, 4.0, 0.5)
+    assert active_segments(sc.talkers[2], FS, starts, 0.5).sum() == 0  # the false lip movement never speaks
+    t0 = active_segments(sc.talkers[0], FS, starts, 0.5)
+    assert t0.mean() > 0.6
+    silent_start = Talker("x", sc.talkers[0].position_m, sc.talkers[0].signal_pa, start_s=10.0)
+    assert active_segments(silent_start, FS, starts, 0.5).sum() == 0
+    with pytest.raises(ValueError, match="n_talkers"):
+        benchmark_scene(0, 0.4, 4)
