@@ -2,7 +2,8 @@
 pyroomacoustics' SRP-PHAT and MUSIC on the same two microphones.
 
 Scenes: a 6 x 5 x 3 m shoebox room at RT60 0.2 / 0.4 / 0.6 s, the head (rigid sphere, ears 18 cm apart) at
-(3.0, 2.5, 1.2) m facing +x, 1-3 simultaneous talkers 1.2-2.2 m away at azimuths within +-60 deg (two or three
+(3.0, 2.5) m, 1.6 m high (``--head-z``; the talkers' mouths are at 1.5-1.7 m: two ears measure the lateral angle,
+which equals the azimuth only for a source near the ears' plane), facing +x, 1-3 simultaneous talkers 1.2-2.2 m away at azimuths within +-60 deg (two or three
 talkers at least 25 deg apart), real dry speech (``../shared/realdata/dry_speech``, one voice per talker, looped to
 the scene length; ``--synthetic``: the simulator's speech-like signals), sensor noise 20 dB SPL. The ear signals
 are rendered by ``agents/sim/binaural.py`` (pyroomacoustics image sources, each image through the rigid-sphere
@@ -51,7 +52,7 @@ from agents.sim.binaural import (BinauralScene, HeadPose, RoomSpec, Talker, rend
 
 FS = 16000
 ROOM = (6.0, 5.0, 3.0)
-HEAD = HeadPose(3.0, 2.5, 1.2, 0.0, 0.0)
+HEAD_XY = (3.0, 2.5)
 WINDOW_S = 1.0
 BLOCK_S = 0.1
 FOUND_DEG = 5.0
@@ -89,16 +90,18 @@ def draw_azimuths(rng: np.random.Generator, n: int, min_sep_deg: float = 25.0) -
             return az
 
 
-def make_scene(rng: np.random.Generator, rt60_s: float, n_talkers: int, dur_s: float, synthetic: bool):
+def make_scene(rng: np.random.Generator, rt60_s: float, n_talkers: int, dur_s: float, synthetic: bool,
+               head_z_m: float = 1.6):
+    head = HeadPose(HEAD_XY[0], HEAD_XY[1], head_z_m, 0.0, 0.0)
     pool = voices(int(dur_s * FS), synthetic, rng)
     pick = rng.choice(len(pool), n_talkers, replace=False)
     talkers = []
     for k, (az, vi) in enumerate(zip(draw_azimuths(rng, n_talkers), pick)):
         r = rng.uniform(1.2, 2.2)
-        pos = (HEAD.x_m + r * math.cos(math.radians(az)), HEAD.y_m + r * math.sin(math.radians(az)),
+        pos = (head.x_m + r * math.cos(math.radians(az)), head.y_m + r * math.sin(math.radians(az)),
                rng.uniform(1.5, 1.7))
         talkers.append(Talker(f"t{k}", pos, pool[vi]))
-    return BinauralScene(RoomSpec(ROOM, rt60_s), HEAD, tuple(talkers), FS), [pool[v] for v in pick]
+    return BinauralScene(RoomSpec(ROOM, rt60_s), head, tuple(talkers), FS), [pool[v] for v in pick]
 
 
 def lateral(az_deg: float) -> float:
@@ -189,7 +192,7 @@ def audio_only_section(args) -> list[tuple]:
     stats = {(m, c): {"err": [], "found": [], "cpu": 0.0, "audio_s": 0.0} for m in methods for c in conds}
     for ci, (rt60, n) in enumerate(conds):
         for s in range(args.scenes):
-            scene, dry = make_scene(rng, rt60, n, args.duration, args.synthetic)
+            scene, dry = make_scene(rng, rt60, n, args.duration, args.synthetic, args.head_z)
             ren = render_binaural(scene, duration_s=args.duration, seed=s)
             truth = [ren.azimuth_deg[t.id] for t in scene.talkers]
             n_w = int(args.duration / WINDOW_S)
@@ -235,6 +238,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=None, help="scenes per condition (default 6, quick 2)")
     ap.add_argument("--duration", type=float, default=4.0, help="scene length (s)")
     ap.add_argument("--seed", type=int, default=23)
+    ap.add_argument("--head-z", type=float, default=1.6, help="height of the head's centre (m); the mouths are at "
+                    "1.5-1.7 m: a lower head hears them from above, on a cone of smaller lateral angle")
     ap.add_argument("--synthetic", action="store_true", help="speech-like signals instead of the real voices")
     ap.add_argument("--methods", default="bob,sig,srp,music")
     args = ap.parse_args(argv)

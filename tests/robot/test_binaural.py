@@ -119,13 +119,11 @@ def test_two_talkers_and_per_speaker_audio():
     a = voiced(1.0, 120.0, seed=4, syllable_hz=2.0)
     b = voiced(1.0, 210.0, seed=5, syllable_hz=3.3, phase=1.0)
     lr = render(a, -30.0) + render(b, 40.0)
-    cfg = BinauralConfig(method="bob", integration_s=1.0)
+    cfg = BinauralConfig(method="bob", integration_s=1.0, pe_threshold=1.0)   # 000: Thres_PE 1.0
     out = make_localizer(cfg).process(lr[0], lr[1])
     found = sorted(p[0] for p in out.peaks[-1][:2])
     assert found[0] == pytest.approx(-30.0, abs=3.0) and found[1] == pytest.approx(40.0, abs=3.0)
-    assert out.extra["pe_threshold"] <= cfg.pe_threshold
-    kept_e = out.extra["unit_energy"][out.extra["unit_kept"]].sum()
-    assert kept_e >= 0.25 * out.extra["unit_energy"].sum() - 1e-9    # the automatic threshold control
+    assert np.all(out.extra["pe_threshold"] <= cfg.pe_threshold)
     pa, sig_a = extract_speaker(out, -30.0, 10.0)
     pb, _ = extract_speaker(out, 40.0, 10.0)
     assert sig_a.shape == (out.n_frames * 160,)
@@ -155,3 +153,19 @@ def test_localizer_bad_input():
     bob = make_localizer(BinauralConfig(method="bob"))
     out = bob.process(np.zeros(3200), np.zeros(3200))
     assert out.n_frames > 0 and all(p == [] for p in out.peaks)
+
+
+def test_precedence_threshold_keeps_a_quarter_of_the_energy():
+    """000 Eq. 5's automatic control: the threshold drops until the units above it hold >= 25 % of the energy."""
+    from agents.robot.head.binaural_bob import precedence_threshold
+    rng = np.random.default_rng(7)
+    w = rng.uniform(0.2, 1.5, (16, 50))
+    e = rng.uniform(0.0, 1.0, (16, 50))
+    assert precedence_threshold(w, e, 0.5, 0.25) == 0.5                   # enough above 0.5 already: unchanged
+    thr = precedence_threshold(w, e, 1.4, 0.25)
+    assert thr < 1.4
+    share = e[w > thr].sum() / e.sum()
+    assert share >= 0.25
+    # and it is the highest such threshold: the next weight up would keep less than 25 %
+    above = np.sort(w[w > thr])
+    assert e[w > above[0]].sum() / e.sum() < 0.25

@@ -42,9 +42,13 @@ class BinauralConfig(BaseModel):
     f_low_hz: float = Field(80.0, gt=20.0, description="lowest gammatone centre frequency (Hz)")
     f_high_hz: float = Field(5000.0, gt=500.0, description="highest gammatone centre frequency (Hz)")
     spine_min_hz: float = Field(1500.0, gt=0.0, description="000 Eq. 3: ILD selects one spine above this (Hz)")
-    pe_threshold: float = Field(1.0, gt=0.0, description="000 Eq. 5: Thres_PE on the unit energy ratio")
+    pe_threshold: float = Field(2.0, gt=0.0, description="000 Eq. 5: Thres_PE on the unit energy ratio (000 found "
+                                                          "1.0 best in its room; in bench_binaural's simulated "
+                                                          "rooms 1.0 lets reflections in, 2-4 do not)")
     pe_min_energy: float = Field(0.25, gt=0.0, le=1.0,
                                  description="000: the kept units hold at least this share of the energy")
+    pe_horizon_s: float = Field(1.0, gt=0.0, le=30.0,
+                                description="000 Eq. 5: the 25 %-energy control counts the units of this past (s)")
     pe_max_weight: float = Field(10.0, ge=1.0, description="cap of the precedence weight w (our choice)")
     sigma_low: float = Field(4.5, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, lowest channel (deg)")
     sigma_high: float = Field(0.75, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, highest channel")

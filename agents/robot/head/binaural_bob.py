@@ -16,9 +16,10 @@ Per block of the two ear signals (``process(left, right)``, any block length, st
 4. skeleton (000 Eq. 4): ``Q(i, j, phi)`` keeps only the local maxima, weighted by the unit's energy, and is
    convolved with a Gaussian whose sigma falls linearly from 4.5 degrees (lowest channel) to 0.75 (highest);
 5. precedence effect (000 Eq. 5): ``w_ij = E_ij / E_i,j-1`` (energy ratio of the unit to the channel's previous
-   frame); only units with ``w > Thres_PE`` count (1.0), unless they hold less than 25 % of the block's energy,
-   in which case the threshold is lowered until they do (000's automatic threshold control);
-   ``A_j(phi) = sum_i w_ij S(i, j, phi)``; ``w`` is capped at ``pe_max_weight`` (our choice: an onset after
+   frame); only units with ``w > Thres_PE`` count, unless they hold less than 25 % of the energy of the last
+   ``pe_horizon_s`` (000: "of the overall signal energy"), in which case the threshold is lowered until they do
+   (000's automatic threshold control);
+   ``A_j(phi) = sum_i w_ij S(i, j, phi)`` (``Thres_PE`` 2 by default, see ``BinauralConfig``); ``w`` is capped at ``pe_max_weight`` (our choice: an onset after
    silence would otherwise weigh without bound);
 6. per-speaker audio (000 Eq. 6): :func:`extract_speaker` sums, per frame, the units kept by the precedence filter
    whose location cue (the azimuth of their strongest spine) is within ``Range_A`` of the speaker.
@@ -40,6 +41,8 @@ from agents.robot.head.gammatone import GammatoneFilterbank, hair_cell
 
 MAX_LAG_S = 1e-3
 UPSAMPLE = 4
+#: the precedence threshold's automatic control is renewed every this many frames (0.1 s at 10 ms)
+PE_UPDATE_FRAMES = 10
 
 
 @functools.lru_cache(maxsize=8)
@@ -138,6 +141,9 @@ class BobLocalizer:
         self._raw = np.zeros((2, c, self.L), dtype=np.float32)
         self._prev_energy = None
         self._frames_done = 0
+        self._pe_hist_w = np.zeros((self.cfg.n_channels, 0), dtype=np.float32)
+        self._pe_hist_e = np.zeros((self.cfg.n_channels, 0), dtype=np.float32)
+        self._thr = float(self.cfg.pe_threshold)
 
     # --------------------------------------------------------------------------------------------- the steps
     def _correlogram(self, rates: np.ndarray, n_frames: int):
@@ -215,8 +221,24 @@ class BobLocalizer:
         e_prev = np.concatenate([(prev if prev is not None else energy[:, :1]), energy[:, :-1]], axis=1) \
             if n_frames > 1 else (prev if prev is not None else energy[:, :1])
         w = energy / (e_prev + 1e-12 * (energy.mean() + 1e-30))
-        thr = precedence_threshold(w, energy, cfg.pe_threshold, cfg.pe_min_energy)
-        kept = (w > thr) & has_peak
+        # the automatic control looks at the past pe_horizon_s of units, not at this block alone (a block of
+        # reverberant decay has no onsets, and 25 % of *its* energy would let the tail in); the threshold is
+        # renewed every PE_UPDATE_FRAMES frames from the frames before, so blocks of any size give the same result
+        thr = np.empty(n_frames, dtype=np.float32)
+        keep_n = max(1, int(round(cfg.pe_horizon_s / cfg.frame_s)))
+        j = 0
+        while j < n_frames:
+            g = self._frames_done + j
+            if g % PE_UPDATE_FRAMES == 0 and self._pe_hist_w.shape[1] > 0:
+                self._thr = precedence_threshold(self._pe_hist_w, self._pe_hist_e, cfg.pe_threshold,
+                                                 cfg.pe_min_energy)
+            end = min(n_frames, j + PE_UPDATE_FRAMES - g % PE_UPDATE_FRAMES)
+            thr[j:end] = self._thr
+            self._pe_hist_w = np.concatenate([self._pe_hist_w, w[:, j:end].astype(np.float32)], axis=1)[:, -keep_n:]
+            self._pe_hist_e = np.concatenate([self._pe_hist_e, energy[:, j:end].astype(np.float32)],
+                                             axis=1)[:, -keep_n:]
+            j = end
+        kept = (w > thr[None, :]) & has_peak
         weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
         # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i
         frame_curve = np.einsum("cfk,ckm->fm", Q * weight[..., None], self._gauss, optimize=True).astype(float)
