@@ -25,13 +25,14 @@ def on_terminal(stream: IO[str] | None = None) -> bool:
 
 
 class Progress:
-    """``update(n)`` / ``set_text(text)``; ``close()`` (or the ``with`` block) prints the final line."""
+    """``update(n)`` / ``set_text(text)``; ``close()`` (or the ``with`` block) prints the final line (unless
+    ``final_line=False``: the caller says the outcome itself)."""
 
     def __init__(self, what: str, total: int | None = None, unit: str = "", stream: IO[str] | None = None,
-                 interval_s: float = 5.0, quiet: bool = False, bar: bool | None = None):
+                 interval_s: float = 5.0, quiet: bool = False, bar: bool | None = None, final_line: bool = True):
         self.what, self.total, self.unit = what, total, unit
         self.stream = stream if stream is not None else sys.stderr
-        self.interval_s, self.quiet = interval_s, quiet
+        self.interval_s, self.quiet, self.final_line = interval_s, quiet, final_line
         self.n = 0
         self.text = ""
         self._t0 = time.monotonic()
@@ -80,7 +81,7 @@ class Progress:
         self._closed = True
         if self._bar is not None:
             self._bar.close()
-        elif not self.quiet:
+        elif not self.quiet and self.final_line:
             print(self._line(final=True), file=self.stream, flush=True)
 
     def __enter__(self) -> Progress:

@@ -54,6 +54,8 @@ def cmd_train(args) -> int:
 
 def cmd_prepare(args) -> int:
     """Fill the disk caches a simulated acoustic agent needs (voices, absorption, room impulse responses)."""
+    import time
+
     from agents.sim.acoustics import SceneRenderer, VoiceSynthesisError
     from agents.sim.scenario import ScenarioError, load_scenario
     from agents.sim.world import World
@@ -64,8 +66,10 @@ def cmd_prepare(args) -> int:
         ids = args.array_id or [a.id for a in sc.sensors.arrays]
         world = World(sc, 0)
         for array_id in ids:
-            with Progress(array_id) as shown:  # a bar on a terminal, a line every few seconds in a log
+            t = time.monotonic()
+            with Progress(array_id, final_line=False) as shown:  # a bar on a terminal, periodic lines in a log
                 SceneRenderer(world, array_id, quiet=True, progress=shown.set_text)
+            print(f"{array_id}: ready in {time.monotonic() - t:.1f} s", file=sys.stderr, flush=True)
     except (ScenarioError, ValueError, KeyError, VoiceSynthesisError) as exc:
         print(f"\ndps acoustic prepare: {exc}", file=sys.stderr)
         return 2
