@@ -222,7 +222,14 @@ def encode_snapshot(fuser: Fuser, *, site: str, agent_id: str, t_written: float,
     """The snapshot file's bytes and a summary (tracks, window items, dropped tracks). ``wire_cache``: window
     key -> bytes of its measurement (:func:`measurement_bytes`), kept between calls (a key names one
     measurement: duplicates are refused), so each measurement is encoded once however many snapshots hold it."""
-    ex = fuser.export_state(max_window_items, max_tracks)
+    return encode_export(fuser.export_state(max_window_items, max_tracks), motion=fuser.cfg.motion, site=site,
+                         agent_id=agent_id, t_written=t_written, wire_cache=wire_cache)
+
+
+def encode_export(ex: dict, *, motion: str, site: str, agent_id: str, t_written: float,
+                  wire_cache: dict | None = None) -> tuple[bytes, dict]:
+    """:func:`encode_snapshot` of a :meth:`Fuser.export_state` (independent copies and read-only measurements:
+    this may run on another thread than the fuser's owner)."""
     content = dict(ex)
     content["base_state"] = state_to_map(ex["base_state"])
     old = wire_cache if wire_cache is not None else {}
@@ -236,7 +243,7 @@ def encode_snapshot(fuser: Fuser, *, site: str, agent_id: str, t_written: float,
     content["base_key"] = list(ex["base_key"])
     body = _pack(content)
     outer = {"format": FORMAT, "version": VERSION, "site": site, "agent_id": agent_id,
-             "motion": fuser.cfg.motion, "t_written": float(t_written), "crc32": zlib.crc32(body), "body": body}
+             "motion": motion, "t_written": float(t_written), "crc32": zlib.crc32(body), "body": body}
     data = msgpack.packb(outer, use_bin_type=True)
     return data, {"tracks": len(ex["live_ids"]), "window_items": len(ex["items"]),
                   "dropped_tracks": ex["dropped_tracks"], "bytes": len(data)}
@@ -284,8 +291,9 @@ def decode_snapshot(data: bytes, *, site: str, agent_id: str, motion: str, now: 
 class Snapshots:
     """The fusion server's snapshot files: restore at start, periodic writes, id reservation.
 
-    ``load`` and ``reserve_ids`` run on the owner thread; ``offer`` builds the bytes on the owner thread
-    (consistent state) and hands them to a writer thread (the fsync never stalls the tracker)."""
+    ``load`` and ``reserve_ids`` run on the owner thread; ``offer`` takes independent copies of the state on the
+    owner thread and hands them to a writer thread that encodes and writes them (neither the encoding nor the
+    fsync stalls the tracker)."""
 
     def __init__(self, directory: Path | str | None, *, site: str, agent_id: str, period_s: float = 1.0,
                  max_age_s: float = 30.0, max_window_items: int = 5000, max_tracks: int = 1000,
@@ -299,12 +307,13 @@ class Snapshots:
         self.max_window_items, self.max_tracks, self.max_bytes = max_window_items, max_tracks, max_bytes
         self.id_block = id_block
         self.status: dict = {"path": str(self.path), "restored": None, "refused": None, "writes": 0,
-                             "errors": 0, "last_write_ms": None, "last_encode_ms": None, "last_bytes": None,
+                             "errors": 0, "last_write_ms": None, "last_export_ms": None, "last_encode_ms": None,
+                             "last_bytes": None,
                              "id_floor": None}
         self.counters: dict[str, int] = {}
         self._next_due = time.monotonic() + period_s
         self._lock = threading.Condition()
-        self._pending: bytes | None = None
+        self._pending: tuple | None = None  # (export, motion, t) for the writer thread
         self._stop = False
         self._thread: threading.Thread | None = None
         self._logged: set[str] = set()
@@ -410,14 +419,35 @@ class Snapshots:
         return self.period_s > 0 and now_m >= self._next_due
 
     def offer(self, fuser: Fuser, now: float, now_m: float | None = None, wait: bool = False) -> None:
-        """Build the snapshot of ``fuser`` now (owner thread) and write it (writer thread; ``wait``: here)."""
+        """Take the state of ``fuser`` now (owner thread: independent copies, ~1 ms) and encode and write it on
+        the writer thread (``wait``: here)."""
         now_m = time.monotonic() if now_m is None else now_m
         self._next_due = now_m + self.period_s
         t0 = time.perf_counter()
         try:
-            data, summary = encode_snapshot(fuser, site=self.site, agent_id=self.agent_id, t_written=now,
-                                            max_window_items=self.max_window_items, max_tracks=self.max_tracks,
-                                            wire_cache=self._wire)
+            job = (fuser.export_state(self.max_window_items, self.max_tracks), fuser.cfg.motion, now)
+        except Exception as e:  # a bug: the server goes on without this snapshot
+            self._count(f"snapshot_error:{type(e).__name__}")
+            self.status["errors"] += 1
+            log.exception("snapshot: could not export the state (%s)", type(e).__name__)
+            return
+        self.status["last_export_ms"] = round((time.perf_counter() - t0) * 1e3, 3)
+        if wait:
+            self._encode_and_write(job)
+            return
+        with self._lock:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._writer, name="fusion-snapshot", daemon=True)
+                self._thread.start()
+            self._pending = job  # (the newest wins: a slow disk never queues up old states)
+            self._lock.notify()
+
+    def _encode_and_write(self, job: tuple) -> None:
+        ex, motion, now = job
+        t0 = time.perf_counter()
+        try:
+            data, summary = encode_export(ex, motion=motion, site=self.site, agent_id=self.agent_id, t_written=now,
+                                          wire_cache=self._wire)
         except Exception as e:  # a bug: the server goes on without this snapshot
             self._count(f"snapshot_error:{type(e).__name__}")
             self.status["errors"] += 1
@@ -436,15 +466,7 @@ class Snapshots:
                 self._logged.add("big")
                 log.warning("snapshot: %d bytes > snapshot_max_bytes %d: not written", len(data), self.max_bytes)
             return
-        if wait:
-            self._write(data)
-            return
-        with self._lock:
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._writer, name="fusion-snapshot", daemon=True)
-                self._thread.start()
-            self._pending = data  # (the newest wins: a slow disk never queues up old states)
-            self._lock.notify()
+        self._write(data)
 
     def _write(self, data: bytes) -> None:
         t0 = time.perf_counter()
@@ -466,10 +488,10 @@ class Snapshots:
             with self._lock:
                 while self._pending is None and not self._stop:
                     self._lock.wait()
-                data, self._pending = self._pending, None
-                if data is None:
+                job, self._pending = self._pending, None
+                if job is None:
                     return
-            self._write(data)
+            self._encode_and_write(job)
 
     def close(self, fuser: Fuser | None = None, now: float | None = None) -> None:
         """Stop the writer; with ``fuser``, write a last snapshot (a clean stop loses nothing)."""

@@ -8,10 +8,11 @@ before any new measurement), first new measurement -> both people confirmed (und
 snapshot; under new ids without), ids kept. Floors (issue 22): the same ids confirmed again within 1 s of the
 first new measurement, and without a snapshot every new id above every earlier one.
 
-Second table: the snapshot's cost on the owner thread at a heavy load (``fusion_server.scenario``: 10
-walkers, 3 sensors, 40 % late, as bench_fusion), per snapshot: encode time (the window's measurements are
-encoded once and cached), bytes, restore time (decode + re-run of the window), against the tracking CPU time
-of the same second of measurements (the ratio = the share of the owner thread the snapshots take)::
+Second table: the snapshot's cost (``fusion_server.scenario``: 10 walkers, 40 % late; the default 3 sensors,
+and 4 cameras at 25 Hz = 100 measurements/s as bench_fusion --bus), per snapshot: the owner thread's part
+(copies of the state; fastest of 3), the writer thread's (encoding; each measurement encoded once and cached),
+bytes, restore time (decode + re-run of the window), against the tracking CPU time of the same second of
+measurements. "start->status": the process start (imports, bus) until its first status message::
 
     OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_restart.py [--restarts 3]
 """
@@ -158,16 +159,20 @@ def restarts(n: int) -> list[dict]:
     return rows
 
 
-def snapshot_cost() -> dict:
+def snapshot_cost(heavy: bool = False) -> dict:
     from fusion_server import snapshot as snap
     from fusion_server.fuser import Fuser
-    from fusion_server.scenario import generate
+    from fusion_server.scenario import SensorSpec, generate
     from fusion_server.tracker_config import TrackerConfig
 
-    sc = generate(n_targets=10, duration_s=12.0, seed=1)
+    sensors = None
+    if heavy:  # 4 cameras at 25 Hz around the site: 100 measurements/s of ~10 detections (as bench_fusion --bus)
+        poses = ((0.0, 0.0, 0.0), (20.0, 0.0, 1.57), (20.0, 20.0, 3.14), (0.0, 20.0, -1.57))
+        sensors = [SensorSpec(f"cam{i}", "position", 25.0, 0.3, pose, 0.95, 1.0) for i, pose in enumerate(poses)]
+    sc = generate(n_targets=10, duration_s=12.0, seed=1, sensors=sensors)
     f = Fuser(TrackerConfig())
     order = np.argsort(sc.arrival_s, kind="stable")
-    enc, nbytes, items, restore, track_cpu = [], [], [], [], []
+    exp, enc, nbytes, items, restore, track_cpu = [], [], [], [], [], []
     cache: dict = {}
     t_next = sc.arrival_s[order[0]] + 4.0
     cpu0 = time.process_time()
@@ -176,10 +181,15 @@ def snapshot_cost() -> dict:
         f.ingest(m, now=arr)
         if arr >= t_next:
             track_cpu.append(time.process_time() - cpu0)
-            t0 = time.perf_counter()
-            data, s = snap.encode_snapshot(f, site="b", agent_id="f", t_written=arr, max_window_items=5000,
-                                           max_tracks=1000, wire_cache=cache)
-            enc.append(time.perf_counter() - t0)
+            dt = []
+            for _ in range(3):  # the owner thread's part, the fastest of 3 identical exports (no side effect)
+                t0 = time.perf_counter()
+                ex = f.export_state(5000, 1000)
+                dt.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            data, s = snap.encode_export(ex, motion="cv", site="b", agent_id="f", t_written=arr, wire_cache=cache)
+            exp.append(min(dt))
+            enc.append(time.perf_counter() - t1)  # the writer thread's part (once: it fills the encoding cache)
             nbytes.append(len(data))
             items.append(s["window_items"])
             t0 = time.perf_counter()
@@ -190,7 +200,8 @@ def snapshot_cost() -> dict:
             assert np.array_equal(g.window.state.X, f.window.state.X)
             t_next = arr + 1.0
             cpu0 = time.process_time()
-    return {"enc_ms": 1e3 * float(np.median(enc)), "enc_max_ms": 1e3 * max(enc), "bytes": int(np.median(nbytes)),
+    return {"exp_ms": 1e3 * float(np.median(exp)), "exp_max_ms": 1e3 * max(exp),
+            "enc_ms": 1e3 * float(np.median(enc)), "enc_max_ms": 1e3 * max(enc), "bytes": int(np.median(nbytes)),
             "items": int(np.median(items)), "restore_ms": 1e3 * float(np.median(restore)),
             "track_ms": 1e3 * float(np.median(track_cpu)), "n": len(enc),
             "rate": len(sc.measurements) / 12.0}
@@ -220,17 +231,19 @@ def main(argv=None) -> int:
     if with_s and without:
         print(f"median 1st meas -> both confirmed: with {np.median(with_s):.3f} s, without {np.median(without):.3f} s "
               f"(ratio {np.median(with_s) / np.median(without):.2f})")
-    c = snapshot_cost()
-    share = c["enc_ms"] / 1000.0
-    print(f"\nsnapshot cost at {c['rate']:.0f} measurements/s (10 walkers, 3 sensors, 40 % late; {c['n']} snapshots, "
-          "1 per s)")
-    print(f"{'encode ms (median/max)':>24} {'bytes':>9} {'window items':>12} {'restore ms':>10} "
-          f"{'tracking CPU ms per s':>21} {'encode/tracking':>15}  floor")
-    ok = share < 0.05
-    fails += not ok
-    print(f"{c['enc_ms']:11.2f} / {c['enc_max_ms']:<10.2f} {c['bytes']:9d} {c['items']:12d} {c['restore_ms']:10.1f} "
-          f"{c['track_ms']:21.1f} {c['enc_ms'] / c['track_ms']:15.3f}  encode < 5 % of the owner's second: "
-          f"{'ok' if ok else 'FAIL'}")
+    print("\nsnapshot cost, 1 snapshot per s (10 walkers, ~1 clutter per scan, 40 % late; median over the snapshots);"
+          " owner = the tracker's thread (export: copies), writer = the snapshot thread (encode)")
+    print(f"{'load':34} {'owner ms (med/max)':>18} {'writer ms (med/max)':>19} {'bytes':>8} {'items':>5} "
+          f"{'restore ms':>10} {'tracking ms/s':>13} {'owner/tracking':>14}  floor")
+    for heavy in (False, True):
+        c = snapshot_cost(heavy)
+        ok = c["exp_ms"] < 5.0 and c["enc_ms"] / 1000.0 < 0.05
+        fails += not ok
+        load = f"{c['rate']:.0f} meas/s ({'4 cameras at 25 Hz' if heavy else '3 sensors, 3-10 Hz'})"
+        print(f"{load:34} {c['exp_ms']:8.2f} / {c['exp_max_ms']:<7.2f} {c['enc_ms']:8.2f} / {c['enc_max_ms']:<8.2f} "
+              f"{c['bytes']:8d} {c['items']:5d} {c['restore_ms']:10.1f} {c['track_ms']:13.1f} "
+              f"{c['exp_ms'] / c['track_ms']:14.4f}  median owner < 5 ms, writer < 5 % of a second: "
+              f"{'ok' if ok else 'FAIL'}")
     return 1 if fails else 0
 
 

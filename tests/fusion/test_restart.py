@@ -94,6 +94,21 @@ def test_the_downtime_is_not_aging_on_the_server_clock(tmp_path):
     assert len(a.age(t_restart + 0.2).deleted) == 2  # (the server that never stopped deletes them at once)
 
 
+def test_the_writer_thread_and_a_clean_stop(tmp_path):
+    rng = np.random.default_rng(7)
+    a = Fuser(TrackerConfig())
+    store = _snapshots(tmp_path, period_s=1.0)
+    for k in range(30):
+        a.ingest(_meas(k, T0 + 0.1 * k, rng), now=T0 + 0.1 * k)
+        if k == 10:
+            store.offer(a, T0 + 1.0)  # the writer thread encodes and writes it
+    store.close(a, T0 + 3.0)  # then the last state, here
+    assert store.status["writes"] == 2 and store.status["errors"] == 0
+    b = _snapshots(tmp_path).load(Fuser(TrackerConfig()), T0 + 3.5)
+    assert b.window.state.t == a.window.state.t == T0 + 2.9
+    assert np.array_equal(a.window.state.X, b.window.state.X)
+
+
 def test_bounds_beyond_the_caps(tmp_path):
     cfg = TrackerConfig()
     rng = np.random.default_rng(1)
