@@ -368,6 +368,8 @@ class Snapshots:
         """The fuser to run: ``fuser`` (fresh) restored from the snapshot when one is usable, else a fresh one
         (one log line says why). Ids start above the persisted high-water mark either way (also with
         ``restore=False``: snapshots off)."""
+        for stale in (*self.dir.glob(f".{self.path.name}.tmp-*"), *self.dir.glob(f".{self.ids_path.name}.tmp-*")):
+            stale.unlink(missing_ok=True)  # (a server killed while writing; the complete file is untouched)
         floor = self.read_id_floor()
         restored = self._restore(fuser, now) if restore else None
         f = restored if restored is not None else Fuser(fuser.cfg, fuser.max_future_s, fuser.clock_grace_s)

@@ -52,7 +52,9 @@ def test_a_restored_fuser_is_the_same_computation_as_one_that_never_stopped(tmp_
     store = _snapshots(tmp_path)
     store.offer(a, T0 + 4.0, wait=True)  # atomic write
     assert store.status["writes"] == 1 and not list(store.dir.glob(".*tmp*"))
+    (store.dir / ".s.f.snapshot.tmp-99999").write_bytes(b"half")  # a server killed while writing
     b = _snapshots(tmp_path).load(Fuser(cfg), T0 + 5.0)
+    assert not list(store.dir.glob(".*tmp*"))  # removed; the complete file was used
     sa, sb = a.window.state, b.window.state
     assert [m.id for m in sb.meta] == [m.id for m in sa.meta] and len(sa.meta) >= 2
     assert np.array_equal(sa.X, sb.X) and np.array_equal(sa.P, sb.P)  # bit-identical
