@@ -151,8 +151,8 @@ class VoiceVerifier:
     @property
     def db(self):
         if self._db is None:
-            from agents.acoustic.speaker.database import SpeakerDB
-            self._db = SpeakerDB(self.cfg.speaker_db).load()
+            from agents.acoustic.speaker.room_db import open_db     # GMM-UBM or HMM database (issue 21)
+            self._db = open_db(self.cfg.speaker_db).load()
         return self._db
 
     def prompt(self, text: str | None = None, out_dir: Path | None = None) -> Path | None:
@@ -175,6 +175,8 @@ class VoiceVerifier:
             ident = self.db.identify(np.asarray(audio, dtype=float), rate_hz)
         except ValueError as e:
             return VoiceResult("unknown", "unknown", None, float("nan"), float("nan"), {"reason": str(e)})
+        if getattr(ident, "status", "ok") != "ok":          # "too little speech" (GMM-UBM database)
+            return VoiceResult("unknown", "unknown", None, float("nan"), float(ident.threshold), {"reason": ident.status})
         v = verdict(ident.name, self.cfg.authorized)
         return VoiceResult(v, ident.name, ident.best, float(ident.score), float(ident.threshold),
                            {"scores": {k: round(float(s), 3) for k, s in ident.scores.items()},

@@ -26,6 +26,7 @@ class Identification:
     n_frames: int = 0
     ranking: dict[str, float] = field(default_factory=dict)  # per-speaker scores that chose ``best``
     snr_db: float | None = None   # the utterance's SNR estimate that chose ``threshold`` (None: not used)
+    status: str = "ok"             # "ok", or "too little speech" (name too; GMM-UBM method, speaker/vad.py)
 
 
 

@@ -1,0 +1,382 @@
+"""Speaker database of the GMM-UBM method (``method: gmm-ubm``): speaker id that holds in a room (issue 21).
+
+Enrollment: each acquisition and ``AugmentConfig.n_copies`` copies of it through simulated rooms (RT60
+0.2-0.8 s, 1-4 m) with white noise (5-30 dB) (:mod:`agents.acoustic.speaker.augment`) -> features on the
+frames the WebRTC VAD calls speech (:func:`agents.acoustic.speaker.features.room_features`) -> Baum-Welch
+statistics against the cohort's UBM (:mod:`agents.acoustic.speaker.ubm`). A speaker's model is the UBM with
+MAP-adapted means from all its statistics (computed at load; only statistics are stored).
+
+Identification of an utterance: its statistics, the linear-scoring log-likelihood ratio against every model,
+S-norm against the cohort (Z-norm: the model against the cohort's room copies; T-norm: the utterance against
+the cohort's voices). Best speaker = the highest normalised score; ``unknown`` below the threshold;
+``too little speech`` (``Identification.status``) when the VAD finds less than ``min_speech_s`` of speech.
+
+Calibration (once per enrollment batch, :func:`calibrate`), on reverberant trials only:
+
+* genuine: each enrolled acquisition's room copies against its speaker's model trained WITHOUT that
+  acquisition (leave one acquisition out);
+* impostor: each cohort voice's room copies against every enrolled model, that voice left out of both
+  normalisations (its signals out of the Z-norm set, its model out of the T-norm set); the open-set score
+  of a trial is the best enrolled model's;
+* threshold: the ``1 - false_accept_target`` quantile of the impostor scores. The genuine trials give
+  the expected fraction of enrolled voices rejected, stored and printed by ``dps speaker list``.
+
+Layout of ``DIR``::
+
+    meta.json           format, version, method "gmm-ubm", settings, cohort (file, sha256), threshold,
+                        calibration, speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
+    stats/<name>.npz    N (utterances, copies, C) and F (utterances, copies, C, D), float32
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agents.acoustic.speaker import cohort as cohort_mod
+from agents.acoustic.speaker import ubm as U
+from agents.acoustic.speaker.augment import AugmentConfig, copies
+from agents.acoustic.speaker.decision import UNKNOWN, Identification
+from agents.acoustic.speaker.features import FeatureConfig, resample, room_features, snr_estimate_db
+from agents.acoustic.speaker.vad import TOO_LITTLE_SPEECH, speech_seconds
+
+DB_FORMAT = "dps-speaker-db"
+DB_VERSION = 7          # 7: the GMM-UBM method (meta "method": "gmm-ubm"); 6 and below: the HMM method
+METHOD = "gmm-ubm"
+
+
+class UBMSpeakerConfig(BaseModel):
+    """Settings of a GMM-UBM speaker database; stored in its meta.json."""
+    model_config = ConfigDict(extra="forbid")
+    augment: AugmentConfig = Field(default_factory=AugmentConfig, description="room + noise copies at enrollment")
+    vad_mode: int = Field(2, ge=0, le=3, description="WebRTC VAD aggressiveness (0-3)")
+    min_speech_s: float = Field(1.0, gt=0, description="less speech than this is 'too little speech'")
+    false_accept_target: float = Field(
+        0.02, gt=0, lt=0.5, description="threshold: the fraction of the calibration's impostor trials (cohort "
+        "voices in rooms) accepted")
+    min_utterances: int = Field(3, ge=2, description="enrollment needs at least this many acquisitions")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for b in iter(lambda: f.read(1 << 20), b""):
+            h.update(b)
+    return h.hexdigest()
+
+
+def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndarray]],
+              false_accept_target: float) -> dict:
+    """Genuine and impostor trials on room copies and the threshold (module docstring).
+
+    stats: ``{name: (N (U, K, C), F (U, K, C, D))}``, copy 0 of each acquisition the clean one. Returns
+    ``{"threshold", "genuine", "impostor", "eer", "false_reject", "false_accept_target"}``.
+    """
+    r = coh.relevance
+    names = sorted(stats)
+    coh_off = coh.model_offsets()                                   # (L, C, D)
+    rev = ~coh.clean
+    Nz, Fz, spk_z = coh.N[rev], coh.F[rev], coh.speaker[rev]
+    full = np.stack([U.map_offsets(stats[n][0].sum(axis=(0, 1)), stats[n][1].sum(axis=(0, 1)), r) for n in names])
+    genuine = []
+    for n in names:
+        N, F = stats[n]
+        if N.shape[0] < 2 or N.shape[1] < 2:
+            continue
+        for i in range(N.shape[0]):
+            others = np.arange(N.shape[0]) != i
+            off = U.map_offsets(N[others].sum(axis=(0, 1)), F[others].sum(axis=(0, 1)), r)[None]
+            Nt, Ft = N[i, 1:], F[i, 1:]
+            genuine.append(U.snorm(U.linear_scores(coh.ubm, off, Nt, Ft), U.linear_scores(coh.ubm, off, Nz, Fz),
+                                   U.linear_scores(coh.ubm, coh_off, Nt, Ft).T)[0])
+    genuine = np.concatenate(genuine) if genuine else np.zeros(0)
+    z_all = U.linear_scores(coh.ubm, full, Nz, Fz)                  # (S, Kz)
+    t_all = U.linear_scores(coh.ubm, coh_off, Nz, Fz).T             # (Kz, L)
+    raw = z_all
+    impostor = []
+    L = coh_off.shape[0]
+    for j in range(L):
+        mine = spk_z == j
+        if not mine.any() or (~mine).sum() < 2:
+            continue
+        s = U.snorm(raw[:, mine], z_all[:, ~mine], t_all[mine][:, np.arange(L) != j])
+        impostor.append(s.max(axis=0))
+    impostor = np.concatenate(impostor) if impostor else np.zeros(0)
+    thr = float(np.quantile(impostor, 1.0 - false_accept_target)) if impostor.size else 0.0
+    from agents.acoustic.speaker.decision import eer
+    return {"threshold": thr, "genuine": genuine, "impostor": impostor,
+            "eer": eer(genuine, impostor)[0] if genuine.size and impostor.size else None,
+            "false_reject": float(np.mean(genuine < thr)) if genuine.size else None,
+            "false_accept_target": false_accept_target}
+
+
+class RoomSpeakerDB:
+    """A GMM-UBM speaker database directory. State: metadata, the cohort, the speakers' statistics and models."""
+
+    def __init__(self, root: str | Path | None = None, cohort: str | Path | None = None,
+                 cfg: UBMSpeakerConfig | None = None, progress=None):
+        """root: the directory (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers``); cohort: the cohort
+        file of a NEW database (default: the shipped one); cfg: settings of a NEW database; progress:
+        ``f(done, total, what)``."""
+        from agents.acoustic.speaker.database import default_db_dir
+        self.root = Path(root) if root is not None else default_db_dir()
+        self.meta_path = self.root / "meta.json"
+        self._new_cohort = str(cohort) if cohort else None
+        self._new_cfg = cfg or UBMSpeakerConfig()
+        self.progress = progress
+        self.meta: dict = {}
+        self.cohort: cohort_mod.Cohort | None = None
+        self.stats: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ state
+    @property
+    def cfg(self) -> UBMSpeakerConfig:
+        return UBMSpeakerConfig.model_validate(self.meta["settings"]["ubm"])
+
+    @property
+    def feature_cfg(self) -> FeatureConfig:
+        return FeatureConfig.model_validate(self.meta["settings"]["features"])
+
+    @property
+    def threshold(self) -> float:
+        return float(self.meta.get("threshold", float("inf")))
+
+    def names(self) -> list[str]:
+        return sorted(self.meta.get("speakers", {}))
+
+    def _error(self, msg: str):
+        from agents.acoustic.speaker.database import SpeakerDBError
+        return SpeakerDBError(msg)
+
+    def _cohort_path(self) -> Path:
+        p = self.meta["cohort"]["file"]
+        return cohort_mod.DEFAULT_COHORT if p == "default" else Path(p)
+
+    def load(self, require_speakers: bool = True) -> RoomSpeakerDB:
+        """Read meta.json, the cohort and every speaker's statistics; SpeakerDBError naming the file."""
+        if not self.meta_path.exists():
+            if require_speakers:
+                raise self._error(f"{self.root}: no speaker database here (run 'dps speaker enroll' first)")
+            self._new_meta()
+            return self
+        try:
+            self.meta = json.loads(self.meta_path.read_text())
+        except (OSError, ValueError) as e:
+            raise self._error(f"{self.meta_path}: corrupt metadata ({e})") from None
+        if self.meta.get("format") != DB_FORMAT or self.meta.get("method") != METHOD:
+            raise self._error(f"{self.meta_path}: not a {METHOD} speaker database")
+        try:
+            self.cfg, self.feature_cfg   # noqa: B018 - validation
+        except Exception as e:  # noqa: BLE001
+            raise self._error(f"{self.meta_path}: invalid settings ({e})") from None
+        self._load_cohort()
+        if require_speakers and not self.names():
+            raise self._error(f"{self.root}: the speaker database is empty (run 'dps speaker enroll')")
+        self.stats = {n: self._load_stats(n) for n in self.names()}
+        self._prepare()
+        return self
+
+    def _new_meta(self) -> None:
+        path = Path(self._new_cohort) if self._new_cohort else cohort_mod.DEFAULT_COHORT
+        self.cohort = self._read_cohort(path)
+        fcfg = FeatureConfig.model_validate(self.cohort.settings["features"])
+        self.meta = {"format": DB_FORMAT, "version": DB_VERSION, "method": METHOD,
+                     "settings": {"ubm": self._new_cfg.model_dump(), "features": fcfg.model_dump()},
+                     "cohort": {"file": "default" if self._new_cohort is None else str(path.resolve()),
+                                "sha256": _sha256(path), "voices": len(self.cohort.names)},
+                     "threshold": float("inf"), "calibration": {}, "speakers": {}}
+        self.stats = {}
+
+    def _read_cohort(self, path: Path) -> cohort_mod.Cohort:
+        try:
+            return cohort_mod.load(path)
+        except cohort_mod.CohortError as e:
+            raise self._error(str(e)) from None
+
+    def _load_cohort(self) -> None:
+        path = self._cohort_path()
+        if not path.exists():
+            raise self._error(f"{self.meta_path}: field 'cohort.file': {path} missing")
+        if _sha256(path) != self.meta["cohort"].get("sha256"):
+            raise self._error(f"{self.meta_path}: field 'cohort.sha256': {path} is not the cohort this database "
+                              "was enrolled with (re-enroll the speakers)")
+        self.cohort = self._read_cohort(path)
+
+    def _load_stats(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        path = self.root / "stats" / f"{name}.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                N, F = z["N"].astype(float), z["F"].astype(float)
+        except FileNotFoundError:
+            raise self._error(f"{path}: statistics file missing") from None
+        except Exception as e:  # noqa: BLE001
+            raise self._error(f"{path}: unreadable statistics ({type(e).__name__}: {e})") from None
+        C, D = self.cohort.ubm.means.shape
+        if N.ndim != 3 or N.shape[2] != C or F.shape != (*N.shape, D) or not np.all(np.isfinite(F)):
+            raise self._error(f"{path}: statistics have inconsistent shapes or invalid values")
+        return N, F
+
+    def _prepare(self) -> None:
+        """Models, their Z-norm moments and the cohort models from the loaded statistics."""
+        c, r = self.cohort, self.cohort.relevance
+        names = self.names()
+        self.coh_offsets = c.model_offsets()
+        if names:
+            self.offsets = np.stack([U.map_offsets(self.stats[n][0].sum(axis=(0, 1)),
+                                                   self.stats[n][1].sum(axis=(0, 1)), r) for n in names])
+            rev = ~c.clean
+            self.z_scores = U.linear_scores(c.ubm, self.offsets, c.N[rev], c.F[rev])
+        else:
+            self.offsets = np.zeros((0, *c.ubm.means.shape))
+            self.z_scores = np.zeros((0, 1))
+
+    # ------------------------------------------------------------------ actions
+    def enroll(self, name: str, signals: list[tuple[np.ndarray, int]], sources: list[str] | None = None) -> dict:
+        return self.enroll_many({name: (signals, sources)})[name]
+
+    def enroll_many(self, speakers: dict[str, tuple[list[tuple[np.ndarray, int]], list[str] | None]]) -> dict:
+        """Enroll several speakers ``{name: (signals, sources)}`` and calibrate once; ``{name: metadata}``.
+        Nothing is written if any input is invalid (ValueError naming the speaker and the utterance)."""
+        from agents.acoustic.speaker.database import NAME_RE
+        for name in speakers:
+            if not NAME_RE.match(name or "") or name == UNKNOWN or name.startswith("_"):
+                raise ValueError(f"speaker name {name!r} invalid: use letters, digits, '_', '-', '.' "
+                                 f"(not 'unknown', not starting with '_')")
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.load(require_speakers=False)
+        cfg, fcfg = self.cfg, self.feature_cfg
+        total = sum(len(s) for s, _ in speakers.values())
+        done = 0
+        new = {}
+        for name, (signals, sources) in speakers.items():
+            if len(signals) < cfg.min_utterances:
+                raise ValueError(f"enrollment of {name!r} needs at least {cfg.min_utterances} utterances, "
+                                 f"got {len(signals)}")
+            Ns, Fs, n_frames = [], [], 0
+            for k, (x, fs) in enumerate(signals):
+                src = sources[k] if sources else f"#{k}"
+                x = np.asarray(x, dtype=float)
+                x = resample(x.mean(axis=1) if x.ndim == 2 else x, fs, fcfg.fs_hz)
+                feats = [room_features(y, fcfg.fs_hz, fcfg, cfg.vad_mode)
+                         for y in copies(x, cfg.augment, f"{name}/{k}", fcfg.fs_hz)]
+                if speech_seconds(feats[0].shape[0], fcfg.hop_s) < cfg.min_speech_s:
+                    raise ValueError(f"enrollment utterance {src} of {name!r}: {TOO_LITTLE_SPEECH} "
+                                     f"({feats[0].shape[0]} speech frames, need {cfg.min_speech_s:g} s)")
+                st = [U.bw_stats(self.cohort.ubm, X) for X in feats]
+                Ns.append(np.stack([s[0] for s in st]))
+                Fs.append(np.stack([s[1] for s in st]))
+                n_frames += feats[0].shape[0]
+                done += 1
+                if self.progress:
+                    self.progress(done, total, "enrollment utterances (with room copies)")
+            new[name] = (np.stack(Ns), np.stack(Fs), n_frames, list(sources or []))
+        for name, (N, F, n_frames, sources) in new.items():
+            self.stats[name] = (N, F)
+            self.meta["speakers"][name] = {"enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                                           "n_utterances": int(N.shape[0]), "n_frames": int(n_frames),
+                                           "sources": sources}
+        self._write(list(new), [])
+        return {n: self.meta["speakers"][n] for n in new}
+
+    def _write(self, changed: list[str], removed: list[str]) -> None:
+        """Recalibrate and write the changed speakers' statistics and meta.json (atomically per file)."""
+        if self.progress:
+            self.progress(0, 1, "calibration")
+        if self.names():
+            c = calibrate(self.cohort, {n: self.stats[n] for n in self.names()}, self.cfg.false_accept_target)
+            self.meta["threshold"] = c["threshold"]
+            self.meta["calibration"] = {
+                "genuine": [round(float(v), 3) for v in c["genuine"]],
+                "impostor": [round(float(v), 3) for v in c["impostor"]],
+                "eer": c["eer"], "false_reject": c["false_reject"],
+                "false_accept_target": c["false_accept_target"],
+                "method": "S-normalised linear-scoring llr; genuine: room copies of each acquisition against its "
+                          "speaker's model without it; impostor: room copies of each cohort voice against every "
+                          "enrolled model, that voice out of the normalisation; threshold at the impostor "
+                          "quantile 1 - false_accept_target"}
+        else:
+            self.meta["threshold"], self.meta["calibration"] = float("inf"), {}
+        if self.progress:
+            self.progress(1, 1, "calibration")
+        (self.root / "stats").mkdir(parents=True, exist_ok=True)
+        for n in changed:
+            N, F = self.stats[n]
+            tmp = self.root / "stats" / f"{n}.tmp.npz"
+            np.savez(tmp, N=N.astype(np.float32), F=F.astype(np.float32))
+            tmp.replace(self.root / "stats" / f"{n}.npz")
+        for n in removed:
+            (self.root / "stats" / f"{n}.npz").unlink(missing_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".meta", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(self.meta, f, indent=2, allow_nan=True)
+        os.replace(tmp, self.meta_path)
+        self._prepare()
+
+    def recalibrate(self) -> float:
+        self.load()
+        self._write([], [])
+        return self.threshold
+
+    def remove(self, name: str) -> None:
+        self.load(require_speakers=False)
+        if name not in self.meta["speakers"]:
+            raise self._error(f"{self.root}: no speaker named {name!r} (have: {', '.join(self.names()) or 'none'})")
+        del self.meta["speakers"][name]
+        self.stats.pop(name, None)
+        self._write([], [name])
+
+    def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> Identification:
+        """Identify a mono utterance (module docstring): a speaker's name, ``unknown``, or ``too little speech``
+        (``status``) when the VAD finds less than ``min_speech_s`` of speech."""
+        if self.cohort is None:
+            self.load()
+        if not self.names():
+            raise self._error(f"{self.root}: the speaker database is empty (run 'dps speaker enroll')")
+        fcfg, cfg = self.feature_cfg, self.cfg
+        x = np.asarray(x, dtype=float)
+        X = room_features(x, fs_hz, fcfg, cfg.vad_mode)
+        thr = self.threshold if threshold is None else float(threshold)
+        snr = snr_estimate_db(x, fs_hz)
+        snr = None if not np.isfinite(snr) else snr
+        if speech_seconds(X.shape[0], fcfg.hop_s) < cfg.min_speech_s:
+            return Identification(TOO_LITTLE_SPEECH, None, float("nan"), thr, {}, int(X.shape[0]), {}, snr,
+                                  status=TOO_LITTLE_SPEECH)
+        c = self.cohort
+        N, F = U.bw_stats(c.ubm, X)
+        raw = U.linear_scores(c.ubm, self.offsets, N[None], F[None])
+        s = U.snorm(raw, self.z_scores, U.linear_scores(c.ubm, self.coh_offsets, N[None], F[None]).T)[:, 0]
+        names = self.names()
+        k = int(np.argmax(s))
+        return Identification(names[k] if s[k] >= thr else UNKNOWN, names[k], float(s[k]), thr,
+                              {n: float(v) for n, v in zip(names, s)}, int(X.shape[0]),
+                              {n: float(v) for n, v in zip(names, raw[:, 0])}, snr)
+
+    def destroy(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def is_room_db(root: str | Path) -> bool:
+    """True when ``root/meta.json`` is a GMM-UBM database."""
+    try:
+        return json.loads((Path(root) / "meta.json").read_text()).get("method") == METHOD
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def open_db(root: str | Path | None = None, **kwargs):
+    """The speaker database at ``root`` (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers``) with the
+    class of its method: :class:`RoomSpeakerDB` for a GMM-UBM database, else the HMM ``SpeakerDB`` (also for a
+    missing directory, whose errors name it). Both have ``load``, ``names``, ``identify``, ``threshold``."""
+    from agents.acoustic.speaker.database import SpeakerDB, default_db_dir
+    root = Path(root) if root is not None else default_db_dir()
+    if is_room_db(root):
+        return RoomSpeakerDB(root, progress=kwargs.get("progress"))
+    return SpeakerDB(root, **kwargs)
