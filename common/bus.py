@@ -13,7 +13,7 @@ Outages (issue 22): a process may start before its router and outlive it. Zenoh 
 endpoints with the backoff of ``retry_init_s``..``retry_max_s`` (its ``connect/retry`` settings), a peer opens
 its session at once and joins when the router appears, a client (which Zenoh will not open without a router)
 is retried by :func:`open_session` (``wait=True``) until it gets in; a dead link is noticed by Zenoh after
-``lease_s`` without traffic (at once when the router's socket closes). :class:`LinkWatch` polls the session's
+``lease_s`` to twice that without traffic (at once when the router's socket closes). :class:`LinkWatch` polls the session's
 routers and peers, logs once per outage that it is waiting and for which endpoints, and tells its owner when
 the link goes and comes back (the :class:`~common.node.Node` buffers measurements meanwhile).
 """
@@ -90,7 +90,7 @@ class BusConfig(BaseModel):
     retry_max_s: float = Field(2.0, gt=0, le=300, description="longest wait between two connection attempts, s")
     lease_s: float = Field(
         3.0, ge=0.5, le=600, description="a link silent for this long is declared dead, s (Zenoh's "
-        "transport/link/tx/lease; keep-alives every quarter of it): how long a cut cable goes unnoticed")
+        "transport/link/tx/lease; keep-alives every quarter of it): a cut cable goes unnoticed for 1 to 2 leases")
 
     @field_validator("connect", "listen")
     @classmethod
@@ -236,7 +236,8 @@ class LinkWatch:
         self._thread: threading.Thread | None = None
         self.up: bool | None = None  # None: not decided yet (during grace_s)
         self.routers = self.peers = 0
-        self.outages = 0  # ended or ongoing, the start-up wait included
+        self.outages = 0  # losses of a link that was up, ended or ongoing (the start-up wait is not one)
+        self.start_wait_s: float | None = None  # how long it waited for a first link (None: linked at once)
         self.down_since: float | None = None  # monotonic s
         self.last_outage_s: float | None = None
         self.last_up_t: float | None = None  # monotonic s of the last return
@@ -273,14 +274,18 @@ class LinkWatch:
             if up == self.up:
                 return
             first = self.up is None
+            starting = first or (self.last_up_t is None and self.down_since is not None)
             self.up = up
             if not up:
-                self.outages += 1
+                self.outages += 0 if first else 1
                 self.down_since = self._t0 if first else now  # the start-up wait counts from the start
             else:
-                if self.down_since is not None:
-                    self.last_outage_s = now - self.down_since
-                    self.total_down_s += self.last_outage_s
+                took = None if self.down_since is None else now - self.down_since
+                if took is not None and starting:
+                    self.start_wait_s = took
+                elif took is not None:
+                    self.last_outage_s = took
+                    self.total_down_s += took
                 self.down_since = None
                 self.last_up_t = now
         if not up:
@@ -289,7 +294,8 @@ class LinkWatch:
             else:
                 log.warning("bus: link lost (no router or peer reachable); %s", waiting_line(self.cfg)[5:])
         elif not first:
-            log.info("bus: link back after %.1f s (%d router(s), %d peer(s))", self.last_outage_s or 0.0, routers, peers)
+            log.info("bus: %s after %.1f s (%d router(s), %d peer(s))", "joined" if starting else "link back",
+                     took or 0.0, routers, peers)
         if self.on_change is not None:
             try:
                 self.on_change(up)
@@ -297,19 +303,24 @@ class LinkWatch:
                 log.warning("link watch: on_change raised %r", e)
 
     def state(self, now: float | None = None) -> dict[str, Any]:
-        """``{"up", "routers", "peers", "outages", "down_s", "last_outage_s", "since_up_s", "total_down_s"}``
-        (``down_s``: of the ongoing outage, else 0; ``since_up_s``: time since the last outage ended)."""
+        """``{"up", "routers", "peers", "outages", "down_s", "last_outage_s", "since_up_s", "total_down_s",
+        "start_wait_s"}`` (``down_s``: of the ongoing outage or start-up wait, else 0; ``since_up_s``: time since
+        the last outage ended, None before any; ``start_wait_s``: the wait for a first link, not an outage)."""
         now = time.monotonic() if now is None else now
         with self._lock:
+            ongoing = now - self.down_since if self.down_since is not None else 0.0
+            r = lambda v: None if v is None else round(v, 3)  # noqa: E731
             return {
                 "up": bool(self.up) if self.up is not None else None,
                 "routers": self.routers,
                 "peers": self.peers,
                 "outages": self.outages,
-                "down_s": round(now - self.down_since, 3) if self.down_since is not None else 0.0,
-                "last_outage_s": None if self.last_outage_s is None else round(self.last_outage_s, 3),
-                "since_up_s": None if self.last_up_t is None or self.outages == 0 else round(now - self.last_up_t, 3),
-                "total_down_s": round(self.total_down_s + (now - self.down_since if self.down_since else 0.0), 3),
+                "down_s": round(ongoing, 3),
+                "last_outage_s": r(self.last_outage_s),
+                "since_up_s": r(now - self.last_up_t) if self.last_up_t is not None and self.last_outage_s is not None
+                else None,
+                "total_down_s": round(self.total_down_s + (ongoing if self.last_up_t is not None else 0.0), 3),
+                "start_wait_s": r(self.start_wait_s),
             }
 
 

@@ -17,6 +17,14 @@ leave), starts the NTP clock, publishes an :class:`~common.messages.AgentStatus`
 turns SIGINT/SIGTERM into ``stop_event``, and decodes every subscribed payload through the validating codec:
 a bad payload is counted by reason, logged once per reason per interval, and never reaches the callback
 nor stops the subscriber.
+
+Outages (issue 22): a Node starts before its router or outlives it. A client waits (Zenoh retrying, said once
+in the log) before ``__enter__`` returns; a peer returns at once. A :class:`~common.bus.LinkWatch` follows the
+link; while no subscriber can receive this process's measurements (no router or peer, or the subscribers of
+the key are gone: Zenoh's matching status) they are kept in the :class:`~common.outbox.Outbox` (images and audio
+newest-only) and sent, oldest first, when they can be delivered again, as far as they are still inside the
+fusion server's window (``outbox.window_s``); the rest are counted. The status carries ``extra["link"]``
+(:meth:`LinkWatch.state`) and ``extra["outbox"]`` (:meth:`Outbox.summary`).
 """
 
 from __future__ import annotations
@@ -33,11 +41,12 @@ from typing import Any
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from common import codec
-from common.bus import BusConfig, Keys, check_name, open_session
+from common import codec, logs
+from common.bus import BusConfig, Keys, LinkWatch, Stopped, check_name, open_session
 from common.clock import ClockConfig, NtpClock
 from common.fair_queue import FairQueue
-from common.messages import AGENT_STATES, AgentStatus
+from common.messages import AGENT_STATES, AgentStatus, AudioChunk, Image, Measurement
+from common.outbox import LATEST, MEASUREMENT, Outbox, OutboxConfig
 
 log = logging.getLogger("dps")
 
@@ -58,6 +67,9 @@ class NodeConfig(BaseModel):
     max_payload_bytes: int = Field(4 * 1024 * 1024, gt=0, description="refuse larger payloads before decoding")
     log_interval_s: float = Field(10.0, gt=0, description="a rejection reason is logged at most once per interval")
     log_level: str = Field("INFO", description="Python logging level")
+    outbox: OutboxConfig = Field(
+        default_factory=OutboxConfig,
+        description="measurements kept while the link is down, sent when it returns (window_s: the fusion server's)")
 
     @field_validator("agent_id", "site")
     @classmethod
@@ -158,16 +170,36 @@ class Node:
         self._declared: list[Any] = []
         self.session: zenoh.Session | None = None
         self._status_thread: threading.Thread | None = None
+        self.link: LinkWatch | None = None
+        #: (the tail covers how long a dead link can go unnoticed: Zenoh checks the lease once per lease, so up
+        #: to twice the lease, plus two polls)
+        self.outbox = Outbox(cfg.outbox, tail_s=2 * cfg.bus.lease_s + 2 * self.LINK_POLL_S)
+        self._out_lock = threading.RLock()  # publication order: the outbox's flush before any newer message
+        self._deliverable = True  # a subscriber can receive our measurements (else they go to the outbox)
+        self._meas_keys: set[str] = set()
+        self._matched_once: set[str] = set()  # measurement keys a subscriber was seen for
+        self._outbox_thread: threading.Thread | None = None
+
+    #: how often the link and the subscribers' presence are checked, s
+    LINK_POLL_S = 0.1
 
     # -- lifecycle ---------------------------------------------------------------------------------------
     def __enter__(self) -> Node:
-        logging.basicConfig(level=self.cfg.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-        self.session = open_session(self.cfg.bus)
+        logs.configure(self.cfg.log_level, process=self.role, agent=self.cfg.agent_id)  # text or JSON lines
+        if self._install_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):  # (before the wait for the router: a stop ends it)
+                signal.signal(sig, lambda *_: self.stop_event.set())
+        try:
+            self.session = open_session(self.cfg.bus, wait=True, stop=self.stop_event)
+        except Stopped as e:
+            log.info("%s '%s': %s", self.role, self.cfg.agent_id, e)
+            raise SystemExit(0) from None
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.cfg.agent_id))
         self.clock.start()
-        if self._install_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self.stop_event.set())
+        if self.cfg.bus.mode != "router":
+            self.link = LinkWatch(self.session, self.cfg.bus, poll_s=self.LINK_POLL_S).start()
+            self._outbox_thread = threading.Thread(target=self._outbox_loop, name="outbox", daemon=True)
+            self._outbox_thread.start()
         self._publish_status()  # others see "starting" at once
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
         self._status_thread.start()
@@ -178,6 +210,14 @@ class Node:
         self.stop_event.set()
         if self._status_thread is not None:
             self._status_thread.join(timeout=2)
+        if self._outbox_thread is not None:
+            self._outbox_thread.join(timeout=2)
+            try:
+                self.check_outbox()  # what is kept goes out now if it can (a short-lived process)
+            except Exception as e:
+                log.warning("outbox: last check failed: %r", e)
+        if self.link is not None:
+            self.link.stop()
         self.clock.stop()
         for d in reversed(self._declared):
             try:
@@ -212,8 +252,25 @@ class Node:
 
     # -- publishing --------------------------------------------------------------------------------------
     def publish(self, key: str, msg: Any) -> None:
-        """Encode and publish a message on ``key``."""
+        """Encode and publish a message on ``key`` (a measurement, image or audio chunk that nobody can receive
+        now goes to the outbox, see the module docstring)."""
         assert self.session is not None, "publish() outside 'with Node(...)'"
+        payload = codec.encode(msg)
+        kind = MEASUREMENT if isinstance(msg, Measurement) else LATEST if isinstance(msg, (Image, AudioChunk)) else None
+        with self._out_lock:
+            if kind == MEASUREMENT and key not in self._meas_keys:
+                self._publisher(key)
+                self._meas_keys.add(key)
+            if kind is not None and not self._deliverable:
+                self.outbox.hold(kind, key, float(msg.t), payload, time.monotonic())
+                self.rates.tick(f"held:{type(msg).TYPE}")
+                return
+            self._publisher(key).put(payload)
+            if kind == MEASUREMENT:
+                self.outbox.sent(key, float(msg.t), payload, time.monotonic())
+        self.rates.tick(f"pub:{type(msg).TYPE}")
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
             with self._lock:
@@ -222,8 +279,59 @@ class Node:
                     pub = self.session.declare_publisher(key)
                     self._publishers[key] = pub
                     self._declared.append(pub)
-        pub.put(codec.encode(msg))
-        self.rates.tick(f"pub:{type(msg).TYPE}")
+        return pub
+
+    # -- outages -----------------------------------------------------------------------------------------
+    def _can_deliver(self) -> tuple[bool, str]:
+        """Whether our measurements reach someone now, and if not why (in words)."""
+        link = self.link
+        if link is not None and link.up is False:  # (None: a peer's first link, still within its grace)
+            return False, "no link to the bus"
+        matching = {k: self._publishers[k].matching_status.matching for k in list(self._meas_keys)}
+        self._matched_once.update(k for k, m in matching.items() if m)
+        if matching and not any(matching.values()):
+            # a subscriber that was there and left (a router restart: we may be back before the fusion server);
+            # a key nobody subscribed to yet is published as before (its matching status takes a moment to
+            # settle after the declaration), unless what the start-up wait kept is still waiting for someone
+            if self._matched_once:
+                return False, f"nobody subscribes to {next(iter(matching))} any more"
+            if not self._deliverable:
+                return False, f"nobody subscribes to {next(iter(matching))} yet"
+        return True, ""
+
+    def _outbox_loop(self) -> None:
+        while not self.stop_event.wait(self.LINK_POLL_S):
+            try:
+                self.check_outbox()
+            except Exception as e:  # a closing session: never end the process for this
+                self._log_once("outbox_error", "outbox check failed: %r", e)
+
+    def check_outbox(self) -> None:
+        """Follow deliverability: keep measurements when it goes, send what is still in the window when it
+        returns (the outbox thread calls it every ``LINK_POLL_S``)."""
+        ok, why = self._can_deliver()
+        with self._out_lock:
+            if ok == self._deliverable:
+                return
+            if not ok:
+                self._deliverable = False
+                n = self.outbox.link_down(time.monotonic())
+                if self._meas_keys:  # (a process without measurements has nothing to keep)
+                    log.warning("outbox: keeping measurements (%s); the %d sent in the last %.1f s may be lost and "
+                                "are kept too", why, n, self.outbox.tail_s)
+                return
+            before = self.outbox.summary()
+            items = self.outbox.take(self.clock.now())
+            for key, payload in items:
+                self._publisher(key).put(payload)
+            self._deliverable = True
+        after = self.outbox.summary()
+        if after["sent"] + after["expired"] + after["sent_latest"] + after["stale"] > \
+                before["sent"] + before["expired"] + before["sent_latest"] + before["stale"]:
+            log.info("outbox: delivering again: sent %d kept measurements (oldest first) and %d images/audio; %d "
+                     "too old for the %.1f s window (counted as expired)", after["sent"] - before["sent"],
+                     after["sent_latest"] - before["sent_latest"], after["expired"] - before["expired"],
+                     self.cfg.outbox.window_s)
 
     # -- subscribing -------------------------------------------------------------------------------------
     def reject(self, reason: str, detail: str, key: str = "") -> None:
@@ -357,6 +465,10 @@ class Node:
         lat = self.latency.summary()
         if lat is not None:
             extra.setdefault("capture_latency_ms", lat)
+        if self.link is not None:
+            extra.setdefault("link", self.link.state())
+        with self._out_lock:
+            extra.setdefault("outbox", self.outbox.summary())
         return AgentStatus(
             agent=self.cfg.agent_id,
             role=self.role,
