@@ -9,6 +9,9 @@ first, each ``{"level": "bad"|"warn"|"info", "agent": id, "kind": ..., "text": .
 - ``offline``       "cam1 is offline: no status for 4 s" (an agent that was seen, then fell silent or left)
 - ``degraded``      "robot is degraded: <reason>"
 - ``starting``      "array1 is starting: <reason>" (info)
+- ``outage``        "cam1 was cut off from the bus for 6.2 s, 12 s ago: 30 kept measurements sent, 27 too old"
+                    (info, for ``OUTAGE_SHOW_S`` after its link came back; from the status ``extra["link"]`` and
+                    ``extra["outbox"]``, :func:`link_view`)
 - ``behind``        "cam1 is 12 s behind: its detections are being discarded" (from the fusion server's
                     per-agent arrival statistics ``extra["agents"][id]``: ``lag_ms_p50``, ``too_late``)
 - ``discarded``     "fusion discarded 3 of cam1's measurements in the last 5 s as too late"
@@ -37,6 +40,9 @@ CLOCK_AHEAD_WARN_S = 0.5
 DISCARD_WINDOW_S = 5.0
 #: the fusion server idle (no measurement) for longer than this is reported
 FUSION_IDLE_S = 5.0
+
+#: an agent's last outage is shown for this long after its link came back, s
+OUTAGE_SHOW_S = 60.0
 
 LEVEL_ORDER = {"bad": 0, "warn": 1, "info": 2}
 
@@ -69,6 +75,17 @@ def agent_online(row: dict, now: float, timeout_s: float = STATUS_TIMEOUT_S) -> 
     return now - ls < timeout_s
 
 
+def link_view(link: Any, outbox: Any) -> dict | None:
+    """The outage numbers of an agent's status (``extra["link"]``, ``extra["outbox"]`` of common/node.py):
+    ``outages``, ``last_outage_s``, ``since_up_s``, ``sent``, ``expired`` (None when absent or junk)."""
+    if not isinstance(link, dict):
+        return None
+    out = {k: _num(link.get(k)) for k in ("outages", "last_outage_s", "since_up_s")}
+    ob = outbox if isinstance(outbox, dict) else {}
+    out.update({k: _num(ob.get(k)) for k in ("sent", "expired")})
+    return out
+
+
 def _fmt_s(s: float) -> str:
     return f"{s:.1f} s" if s < 10 else f"{s:.0f} s"
 
@@ -97,6 +114,13 @@ def agent_items(row: dict, now: float) -> list[dict]:
         out.append(_item("warn", agent, "degraded", f"{agent} is degraded: {reason or 'no reason given'}"))
     elif state == "starting" and online:
         out.append(_item("info", agent, "starting", f"{agent} is starting: {reason or 'starting up'}"))
+    link = row.get("link") if isinstance(row.get("link"), dict) else {}
+    lost, since = link.get("last_outage_s"), link.get("since_up_s")
+    if online and lost is not None and since is not None and since < OUTAGE_SHOW_S:
+        kept = "" if link.get("sent") is None else \
+            f": {link['sent']:.0f} kept measurements sent, {link.get('expired') or 0:.0f} too old (counted)"
+        out.append(_item("info", agent, "outage", f"{agent} was cut off from the bus for {_fmt_s(lost)}, "
+                                                  f"{_fmt_s(since)} ago{kept}"))
     return out
 
 

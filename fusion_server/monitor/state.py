@@ -47,7 +47,7 @@ import numpy as np
 
 from fusion_server.monitor.audio import AudioStore, check_chunk
 from fusion_server.monitor.convert import CHI2_2DOF_95, ellipse_from_cov, finite, jsonable, rgb_list
-from fusion_server.monitor.health import DISCARD_WINDOW_S, STATUS_TIMEOUT_S, agent_online, health_items
+from fusion_server.monitor.health import DISCARD_WINDOW_S, STATUS_TIMEOUT_S, agent_online, health_items, link_view
 
 __all__ = ["CHI2_2DOF_95", "MonitorState", "apply_update", "ellipse_from_cov"]
 
@@ -453,6 +453,7 @@ class MonitorState:
         extra = getattr(msg, "extra", None)
         extra = extra if isinstance(extra, dict) else {}
         row["capture_latency_ms"] = _latency(extra.get("capture_latency_ms"))
+        row["link"] = link_view(extra.get("link"), extra.get("outbox"))  # its last outage (issue 22)
         counters = row["counters"] if isinstance(row["counters"], dict) else {}
         row["dropped_frames"] = _count(counters.get("dropped_frames"))
         row["dropped_blocks"] = _count(counters.get("dropped_blocks"))
