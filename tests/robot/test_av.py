@@ -182,6 +182,13 @@ def test_algorithm_2_occluded_face_gives_the_audio_azimuth_in_view_the_face():
     two = fuse(_bump(17.0) + _bump(-40.0, height=0.4), [FaceInView("p", 14.3, True)])
     assert [(sp.face_id, sp.azimuth_deg) for sp in two.speakers] == [("p", 14.3), (None, -40.0)]
     assert [sp.azimuth_deg for sp in audio_only(_bump(17.0) + _bump(-40.0, height=0.25))] == [17.0]  # under 0.3
+    # 000 Fig. 8: two close speakers under one broad audio peak are both found at their faces; a silent face
+    # (stage 1: inactive) beside them is not
+    close = fuse(_bump(3.0, width_deg=9.0), [FaceInView("l", 9.2, True), FaceInView("r", -3.4, True),
+                                            FaceInView("m", -18.0, False)])
+    assert sorted((sp.face_id, sp.azimuth_deg) for sp in close.speakers) == [("l", 9.2), ("r", -3.4)]
+    far = fuse(_bump(3.0, width_deg=3.0), [FaceInView("l", 9.2, True), FaceInView("x", 40.0, True)])
+    assert [sp.face_id for sp in far.speakers] == ["l"]  # no audio at 40 deg: that face is not a speaker
     with pytest.raises(ValueError, match="audio_curve"):
         fuse(np.ones(10), [])
 

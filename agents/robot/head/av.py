@@ -16,8 +16,8 @@ view (the leakage follows the speaker's mouth). And a 0.5 s segment holds only a
 unrelated syllable trains can correlate by chance: the decision stays per segment, but the cross-correlation
 spans the segment with ``context_s`` (0.5 s) on each side. With these two, on simulated rooms (RT60 0.3-0.6 s,
 seed 000's localizer and Eq. 6 extraction) every false-lip segment was rejected and every speaking one kept;
-the defaults were chosen on those runs (``threshold`` 0.6 sits between the false lips' < 0.5 and the talkers'
-> 0.8).
+the defaults were chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
+talkers' above 0.8, two close talkers' in a reverberant room down to 0.55).
 
 Stage 2, integration (000 Algorithm II, Eq. 8-10): the video curve is 0.5 where nothing is known and, around each
 face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the face's activity
@@ -58,7 +58,7 @@ class ActivityConfig:
 
     segment_s: float = 0.5
     max_lag_s: float = 0.08
-    threshold: float = 0.6
+    threshold: float = 0.5
     audio_floor_db: float = 10.0
     mouth_min_std: float = 0.004
     smooth_s: float = 0.04
@@ -263,7 +263,8 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
        that a boosted face does not push an occluded speaker under the floor) removed (at most
        ``max_speakers``), each placed at the maximum of the unfiltered F within the filter's half width;
     3) each remaining peak within ``gate_deg`` (None: 2 ``sigma_deg``) of an active face is that face (reported
-       at the face's azimuth), else an audio-only speaker at the peak. With no faces (occluded, out of view)
+       at the face's azimuth), else an audio-only speaker at the peak; an active face that no peak claimed (two
+       close speakers under one audio peak, 000 Fig. 8) is a speaker too where F at it clears the floor. With no faces (occluded, out of view)
        this is the audio-only result of the same curve."""
     a = np.asarray(audio_curve, dtype=float)
     if a.shape != grid_deg.shape or not np.all(np.isfinite(a)) or np.any(a < 0):
@@ -295,6 +296,14 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
             speakers.append(FusedSpeaker(float(fc.azimuth_deg), peak, float(f[i]), fc.id))
         else:
             speakers.append(FusedSpeaker(peak, peak, float(f[i]), None))
+    # close speakers: an active face that no peak claimed (its neighbour's peak was nearer) is a speaker too when
+    # the fused curve at it clears the floor (stage 1 says it speaks, Eq. 10 says the audio supports it)
+    for fc in faces:
+        if fc.active and fc.id not in used and math.isfinite(fc.azimuth_deg) and len(speakers) < max_speakers:
+            j = int(np.argmin(np.abs(grid_deg - fc.azimuth_deg)))
+            if f[j] >= floor:
+                used.add(fc.id)
+                speakers.append(FusedSpeaker(float(fc.azimuth_deg), float(grid_deg[j]), float(f[j]), fc.id))
     return Fusion(v, f, speakers)
 
 

@@ -56,14 +56,16 @@ class AvCaseResult:
 
 def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[float], np.ndarray], video_times_s,
             faces: list[FaceSeries], truth: list[TalkerTruth], cfg: ActivityConfig = ActivityConfig(),
-            sigma_deg: float = 5.0, match_deg: float = 4.0) -> AvCaseResult:
+            sigma_deg: float = 5.0, match_deg: float = 4.0, power_times_s=None) -> AvCaseResult:
     """Score one rendered case.
 
     ``audio_times_s`` (F,) frame times and ``audio_curve`` (F, 181) the localizer's per-frame azimuth curve (000
     Eq. 5 or 001's belief), ``extract_power(azimuth_deg)`` -> (F,) the audio extracted for a direction (000 Eq. 6,
     e.g. ``lambda az: binaural_bob.extract_speaker(frames, az, range_deg)[0]``), ``video_times_s`` (N,) and
     ``faces`` from :func:`agents.robot.head.faces.track_faces`, ``truth`` the talkers. Faces are matched to the
-    nearest talker within ``match_deg`` (unmatched ones are counted, not scored)."""
+    nearest talker within ``match_deg`` (unmatched ones are counted, not scored). ``power_times_s``: the frame
+    times of the extracted power when another localizer made it (e.g. seed 001's curve scored with seed 000's
+    Eq. 6 extraction); it is interpolated onto ``audio_times_s``."""
     ta = np.asarray(audio_times_s, dtype=float)
     curve = np.asarray(audio_curve, dtype=float)
     if curve.ndim != 2 or curve.shape != (len(ta), 181):
@@ -79,10 +81,13 @@ def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[flo
         t = min(near, key=lambda t: abs(t.azimuth_deg - az))
         matched[t.id] = (s, t)
     res.faces_matched = len(matched)
+    def power(az: float) -> np.ndarray:
+        p = np.asarray(extract_power(az), dtype=float)
+        return p if power_times_s is None else np.interp(ta, np.asarray(power_times_s, dtype=float), p)
+
     act = {}
     if matched:
-        act = speaker_activity(ta, {k: np.asarray(extract_power(s.mean_azimuth_deg()), float)
-                                    for k, (s, _) in matched.items()},
+        act = speaker_activity(ta, {k: power(s.mean_azimuth_deg()) for k, (s, _) in matched.items()},
                                video_times_s, {k: s.mouth_dark_px for k, (s, _) in matched.items()}, cfg)
     dt = float(np.median(np.diff(ta)))
     per_seg = max(2, int(round(cfg.segment_s / dt)))
