@@ -118,7 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=2, help="room draws per genuine test utterance and condition")
     ap.add_argument("--hmm-conditions", default="0.3/20,0.6/10",
                     help="conditions (RT60/SNR) on which the previous DPS HMMs are run ('' = none; they are slow)")
-    ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--systems", default="dps-ubm,dps-hmm,mfcc-gmm", help="comma-separated subset to run")
+    ap.add_argument("--conditions", default="", help="RT60/SNR list, e.g. 0.3/20,0.6/10 (default: all)")
     ap.add_argument("--quick", action="store_true", help="three conditions, one draw")
     a = ap.parse_args(argv)
     lib = Path(a.data) / "librispeech"
@@ -128,6 +129,9 @@ def main(argv=None) -> int:
         print(f"{lib}: need enrolled/<speaker>/ folders and strangers/*.flac", file=sys.stderr)
         return 2
     conditions = CONDITIONS[:4] if a.quick else CONDITIONS
+    if a.conditions:
+        conditions = [tuple(float(v) for v in c.split("/")) for c in a.conditions.split(",")]
+    systems = set(a.systems.split(","))
     draws = 1 if a.quick else a.draws
     hmm_conds = {tuple(float(v) for v in c.split("/")) for c in a.hmm_conditions.split(",") if c}
     enroll = {f"s{d.name}": [read(f) for f in sorted(d.glob("*.flac"))[: a.n_enroll]] for d in enrolled_dirs}
@@ -141,7 +145,7 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench_real_speech_"))
     halves = {"A": [i for i in range(len(strange)) if i % 2 == 0], "B": [i for i in range(len(strange)) if i % 2 == 1]}
     dbs, t_cohort, t_enroll, cpu_enroll = {}, {}, {}, {}
-    for h, idx in halves.items():
+    for h, idx in (halves.items() if "dps-ubm" in systems else ()):
         t0 = time.perf_counter()
         c = cohort_mod.build({strangers[i].stem: [(strange[i], 16000)] for i in idx}, seed=0)
         c.save(tmp / f"cohort_{h}.npz")
@@ -157,10 +161,11 @@ def main(argv=None) -> int:
     test_half = {i: ("B" if i % 2 == 0 else "A") for i in range(len(strange))}   # never the stranger's own half
 
     baselines = {}
-    if not a.no_baselines:
+    if "mfcc-gmm" in systems:
         t0 = time.perf_counter()
         baselines["mfcc-gmm"] = MfccGmm(enroll)
         print(f"mfcc-gmm: trained in {time.perf_counter() - t0:.1f} s, threshold {baselines['mfcc-gmm'].threshold:.3f}")
+    if "dps-hmm" in systems:
         if hmm_conds:
             from agents.acoustic.speaker.database import SpeakerDB
             t0, c0 = time.perf_counter(), time.process_time()
@@ -173,25 +178,26 @@ def main(argv=None) -> int:
 
     rows = []
     for ci, (rt60, snr) in enumerate(conditions):
-        rng = np.random.default_rng([21, ci])
+        rng = np.random.default_rng([21, round(100 * rt60), round(snr)])   # same draws in any run
         gen = [(n, room_copy(x, rt60, rng.uniform(1.0, 4.0), snr, rng)) for n, xs in tests.items() for x in xs
                for _ in range(draws)]
         imp = [(i, room_copy(x, rt60, rng.uniform(1.0, 4.0), snr, rng)) for i, x in enumerate(strange)]
         res = {}
         t0 = time.perf_counter()
         g_s, g_ok, g_rej, i_s, i_acc = [], 0, 0, [], 0
-        for n, y in gen:
+        for n, y in (gen if dbs else ()):
             for h in ("A", "B"):
                 r = dbs[h].identify(y, 16000)
                 g_ok += r.best == n and r.status == "ok"
                 g_rej += r.name in REJECT
                 g_s.append(r.scores.get(n, -np.inf))
-        for i, y in imp:
+        for i, y in (imp if dbs else ()):
             r = dbs[test_half[i]].identify(y, 16000)
             i_acc += r.name not in REJECT
             i_s.append(r.score if r.status == "ok" else -np.inf)
-        res["dps-ubm"] = (g_ok / (2 * len(gen)), g_rej / (2 * len(gen)), i_acc / len(imp),
-                          eer(np.array(g_s), np.array(i_s))[0], time.perf_counter() - t0)
+        if dbs:
+            res["dps-ubm"] = (g_ok / (2 * len(gen)), g_rej / (2 * len(gen)), i_acc / len(imp),
+                              eer(np.array(g_s), np.array(i_s))[0], time.perf_counter() - t0)
         for bname, sys_ in baselines.items():
             if bname == "dps-hmm" and (rt60, snr) not in hmm_conds:
                 continue
@@ -243,6 +249,12 @@ def main(argv=None) -> int:
         print(f"{rt60:6.2f} {snr:6.0f}  {sysname:<9s} {100 * acc:9.1f}% {100 * rej:12.1f}% {100 * accd:13.1f}% "
               f"{100 * e:5.1f}% {ng:>4d}/{ni:<5d} {dt:6.1f}  {verdict}")
     print()
+    if not dbs:
+        for k in ("hmm",):
+            if k in t_enroll:
+                print(f"enrollment of {len(enroll)} speakers, previous DPS HMMs: {t_enroll[k]:.1f} s wall, "
+                      f"{cpu_enroll[k]:.1f} s CPU (one process)")
+        return 0 if all_ok else 1
     te, ce = max(t_enroll["A"], t_enroll["B"]), max(cpu_enroll["A"], cpu_enroll["B"])
     ok = ce <= FLOOR_ENROLL_S
     all_ok &= ok

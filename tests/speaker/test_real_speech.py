@@ -82,3 +82,46 @@ def test_webrtc_vad_finds_speech_in_speech_not_in_silence():
     assert not vad.webrtc_speech(np.zeros(FS), FS).any()
     with pytest.raises(ValueError, match="fs_hz=22050"):
         vad.webrtc_speech(x, 22050)
+
+
+def test_cli_batch_enroll_and_identify_many(tmp_path, capsys):
+    """``dps speaker enroll --batch DIR`` (one folder per speaker, one calibration) and ``identify`` of many files
+    (table, JSON lines), progress on stderr."""
+    import argparse
+    import json
+    import shutil
+
+    from agents.acoustic import speaker_cli
+    for name, stems in ENROLL.items():
+        (tmp_path / "batch" / name).mkdir(parents=True)
+        for s in stems:
+            shutil.copy(DATA / f"{s}.flac", tmp_path / "batch" / name)
+
+    def run(argv):
+        p = argparse.ArgumentParser(prog="dps")
+        speaker_cli.add_commands(p.add_subparsers(dest="cmd", required=True))
+        args = p.parse_args(argv)
+        return args.func(args)
+    db = str(tmp_path / "db")
+    assert run(["speaker", "enroll", "--batch", str(tmp_path / "batch"), "--db", db]) == 0
+    cap = capsys.readouterr()
+    assert "enrolled s1688: 5 utterances" in cap.out and "enrolled s2414: 5 utterances" in cap.out
+    assert "calibrated once" in cap.out and "enrollment utterances (with room copies): 10/10" in cap.err
+    meta = json.loads((tmp_path / "db" / "meta.json").read_text())
+    assert meta["method"] == "gmm-ubm" and sorted(meta["speakers"]) == ["s1688", "s2414"]
+    silence = tmp_path / "silence.wav"
+    sf.write(str(silence), np.zeros(2 * FS), FS)
+    files = [str(DATA / f"{HELD_OUT['s1688']}.flac"), str(DATA / f"{STRANGERS[0]}.flac"), str(silence)]
+    assert run(["speaker", "identify", *files, "--db", db, "--json"]) == 0
+    cap = capsys.readouterr()
+    rows = [json.loads(line) for line in cap.out.splitlines()]
+    assert [r["file"] for r in rows] == files
+    assert [r["speaker"] for r in rows] == ["s1688", UNKNOWN, vad.TOO_LITTLE_SPEECH]
+    assert "identifying: 3/3" in cap.err
+    assert run(["speaker", "identify", *files, str(tmp_path / "missing.wav"), "--db", db]) == 1   # a bad file is a row
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split()[:3] == ["file", "speaker", "best"] and len(out) == 5 and "cannot read audio" in out[4]
+    assert run(["speaker", "list", "--db", db]) == 0
+    assert "GMM-UBM speaker models (cohort of 57 voices)" in capsys.readouterr().out
+    assert run(["speaker", "enroll", "--batch", str(tmp_path / "nothing"), "--db", db]) == 2
+    assert "--batch" in capsys.readouterr().err
