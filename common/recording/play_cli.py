@@ -36,6 +36,9 @@ def add_commands(subparsers) -> None:
                    help="play only the channels whose key starts with PREFIX (repeatable)")
     p.add_argument("--restamp", action="store_true", help="move every message time to when it is replayed")
     p.add_argument("--progress-s", type=float, default=2.0, metavar="S", help="a progress line every S s")
+    p.add_argument("--settle-s", type=float, default=1.0, metavar="S",
+                   help="wait S s after joining the bus before the first message, so that the subscribers are "
+                        "known (a client on a secured router sends nothing before; default 1)")
     p.set_defaults(func=_play)
 
 
@@ -125,6 +128,7 @@ def _play(args: argparse.Namespace) -> int:
     with Node(cfg, role="player") as node:
         node.status_extra = lambda: {"played": played, "files": args.files}
         node.set_state("ready")
+        node.wait(max(0.0, args.settle_s))
         print(f"dps play: {', '.join(args.files)} at {args.speed:g}x on site '{cfg.site}'"
               + (f" (recorded as '{src_site}')" if remap else "") + (", restamped" if args.restamp else ""),
               flush=True)

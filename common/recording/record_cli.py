@@ -35,13 +35,24 @@ def _positive(kind):
     return conv
 
 
+def default_keys(cfg) -> list[str]:
+    """Everything of the site: ``dps/<site>/**`` on a plain bus; on a secured one the keys the ``recorder`` role
+    may read, one by one (the router's access control refuses a subscription wider than its grants)."""
+    if cfg.bus.tls is None:
+        return [f"dps/{cfg.site}/**"]
+    from common.acl import keys_of
+
+    return keys_of(cfg.site, cfg.agent_id, ["recorder"])["subscribe"]
+
+
 def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "record", help="record the site's messages to MCAP files (Foxglove opens them; dps play replays them)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p, DEFAULT_ID)
     p.add_argument("--key", action="append", metavar="KEYEXPR",
-                   help="Zenoh key expression to record (repeatable; default dps/<site>/**)")
+                   help="Zenoh key expression to record (repeatable; default dps/<site>/**, on a secured bus "
+                        "every key the recorder role may read)")
     p.add_argument("--out", default="recordings", metavar="DIR", help="where the files go (default ./recordings)")
     p.add_argument("--prefix", default="dps", help="file names: <prefix>-<UTC time>-<n>.mcap (default dps)")
     split = p.add_mutually_exclusive_group()
@@ -70,7 +81,7 @@ def _record(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"dps record: {e}", file=sys.stderr)
         return 2
-    keys = args.key or [f"dps/{cfg.site}/**"]
+    keys = args.key or default_keys(cfg)
     mb = 1024 * 1024
     try:
         rec = McapRecorder(

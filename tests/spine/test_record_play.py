@@ -360,3 +360,63 @@ def test_play_refuses_a_file_that_is_not_mcap(tmp_path):
     r = subprocess.run([sys.executable, "-m", "common.cli", "play", str(f)], capture_output=True, text=True,
                        env=child_env(), timeout=60)
     assert r.returncode == 2 and "not an MCAP file" in r.stderr, r.stderr
+
+
+def test_record_and_play_on_a_secured_bus(tmp_path):
+    """With the site PKI: the recorder joins the TLS router with its own certificate (role recorder) and gets the
+    images other readers are denied; the player (role player) republishes them to the monitor."""
+    from common import acl, pki
+    from common.bus import BusConfig, open_session
+    from tests.conftest import free_port, wait_tcp, wait_until
+
+    d = tmp_path / "pki"
+    pki.init(d)
+    for name, roles in {"router": ["router"], "cam1": ["vision"], "recorder": ["recorder"], "player": ["player"],
+                        "monitor": ["monitor"]}.items():
+        pki.issue(d, name, roles, known_roles=set(acl.ROLES))
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    router = spawn(["-m", "common.cli", "router", "--pki", str(d), "--site", SITE, "--listen", endpoint],
+                   stdout=subprocess.DEVNULL)
+    procs = [router]
+    try:
+        wait_tcp(port)
+        cam = open_session(BusConfig(**pki.client_bus(d, "cam1", endpoint)))
+        rec_dir = tmp_path / "rec"
+        recorder = spawn(["-m", "common.cli", "record", "--pki", str(d), "--connect", endpoint, "--site", SITE,
+                          "--out", str(rec_dir)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(recorder)
+        wait_until(lambda: list(rec_dir.glob("*.mcap")), 30, "the recorder's first file (its own status)")
+        time.sleep(1.0)  # (its subscriptions reach the router)
+        t = time.time()
+        sent = [(k.replace("cam9", "cam1"), m) for k, m in _one_of_each(t) if k.endswith(("/meas/cam9", "/image/cam9"))]
+        for key, msg in sent:
+            msg.agent = "cam1"
+            cam.put(key, codec.encode(msg))
+        time.sleep(1.0)
+        assert stop(recorder) == 0
+        out = recorder.stdout.read()
+        (f,) = sorted(rec_dir.glob("*.mcap"))
+        got = {r.topic: r.msg for r in read_recording(f)}
+        for key, msg in sent:
+            assert key in got and type(got[key]) is type(msg), (key, sorted(got), out[-2000:])
+        assert got[f"{SITE_ROOT}/image/cam1"].jpeg == _jpeg()
+        monitor = open_session(BusConfig(**pki.client_bus(d, "monitor", endpoint)))
+        inbox = Collector(monitor, f"{SITE_ROOT}/meas/*")  # (the router refuses a subscription wider than the
+        images = Collector(monitor, f"{SITE_ROOT}/image/*")  # role's grants, such as dps/<site>/**)
+        time.sleep(1.0)
+        play = spawn(["-m", "common.cli", "play", str(f), "--pki", str(d), "--connect", endpoint, "--restamp",
+                      "--key-prefix", f"{SITE_ROOT}/meas/", "--key-prefix", f"{SITE_ROOT}/image/"],
+                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(play)
+        play_out, _ = play.communicate(timeout=60)
+        assert play.returncode == 0, play_out
+        wait_until(lambda: inbox.messages() and images.messages(), 10, "the replayed messages")
+        assert isinstance(inbox.messages()[0], Measurement), play_out
+        img = images.messages()[0]
+        assert img.jpeg == _jpeg() and abs(img.t - time.time()) < 10  # restamped to now
+        cam.close()
+        monitor.close()
+    finally:
+        for p in procs:
+            stop(p)
