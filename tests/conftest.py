@@ -39,10 +39,25 @@ def wait_tcp(port: int, timeout_s: float = 15.0) -> None:
 _STATE_ROOT: list[str] = []
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
 def _fresh_state_dir() -> str:
-    """An empty state directory (fusion snapshots, ids) under one temporary root removed at exit."""
+    """An empty state directory (fusion snapshots, ids) under one temporary root per test run, removed at exit
+    (and, should the run have been killed, by the next run: the root is named by its process id)."""
     if not _STATE_ROOT:
-        _STATE_ROOT.append(tempfile.mkdtemp(prefix="dps-test-state-"))
+        for old in Path(tempfile.gettempdir()).glob("dps-test-state-*-*"):
+            pid = old.name.split("-")[3]
+            if pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(old, ignore_errors=True)
+        _STATE_ROOT.append(tempfile.mkdtemp(prefix=f"dps-test-state-{os.getpid()}-"))
         atexit.register(shutil.rmtree, _STATE_ROOT[0], True)
     return tempfile.mkdtemp(dir=_STATE_ROOT[0])
 
