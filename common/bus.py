@@ -87,7 +87,7 @@ class BusConfig(BaseModel):
     retry_init_s: float = Field(
         0.25, gt=0, le=60, description="first wait before connecting again to an unreachable endpoint, s (Zenoh's "
         "connect/retry; doubles up to retry_max_s)")
-    retry_max_s: float = Field(2.0, gt=0, le=300, description="longest wait between two connection attempts, s")
+    retry_max_s: float = Field(1.0, gt=0, le=300, description="longest wait between two connection attempts, s")
     lease_s: float = Field(
         3.0, ge=0.5, le=600, description="a link silent for this long is declared dead, s (Zenoh's "
         "transport/link/tx/lease; keep-alives every quarter of it): a cut cable goes unnoticed for 1 to 2 leases")

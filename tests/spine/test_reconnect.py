@@ -184,16 +184,24 @@ class Proc:
         return self.log.read_text()
 
 
-def probe(tmp: Path, agent: str, endpoint: str, mode: str = "peer", prefix=None, **node) -> Proc:
+def probe(tmp: Path, agent: str, endpoint: str, mode: str = "peer", prefix=None, bus: dict | None = None,
+          **node) -> Proc:
     cfg = tmp / f"{agent}.yaml"
     cfg.write_text(yaml.safe_dump({"agent_id": agent, "site": SITE, "status_period_s": 0.25,
-                                   "bus": {"mode": mode, "connect": [endpoint], **FAST}, **node}))
+                                   "bus": {"mode": mode, "connect": [endpoint], **(FAST if bus is None else bus)},
+                                   **node}))
     return Proc(["-m", "tests.spine.probe_agent", "--config", str(cfg), "--mode", "publish", "--period-s", "0.1"],
                 tmp / f"{agent}.log", prefix)
 
 
-def start_router(endpoint: str, log: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "router", "--listen", endpoint], env=child_env(),
+def start_router(endpoint: str, log: Path, bus: dict | None = None) -> subprocess.Popen:
+    """``dps router`` listening on ``endpoint`` (``bus``: more BusConfig fields, e.g. its lease)."""
+    args = ["-m", "common.cli", "router", "--listen", endpoint]
+    if bus:
+        cfg = log.with_suffix(".yaml")
+        cfg.write_text(yaml.safe_dump({"bus": {"mode": "router", "listen": [endpoint], **bus}}))
+        args += ["--config", str(cfg)]
+    proc = subprocess.Popen([sys.executable, *args], env=child_env(),
                             cwd=ROOT, stdout=open(log, "a"), stderr=subprocess.STDOUT)
     STARTED.append(proc)
     return proc
