@@ -42,6 +42,9 @@ _CITE = r"(?:(?:paper|seed)s? )?0\d\d(?:[ ,]+(?:sec\.|section|Eq\.|Eqs\.|Fig\.|T
 _CITE_ALONE = re.compile(r"\s*\((?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)\)")
 _CITE_LEAD = re.compile(r"\((?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)[;,] *")
 _CITE_TAIL = re.compile(r"[;,] *(?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\d+)*)\)")
+_CITE_ANY = re.compile(r",?\s*(?:of |in |from )?(?:the )?(?:paper|seed)s? 0\d\d(?:[ ,]+(?:sec\.|section|Eq\.|Eqs\.|Fig\.|"
+                       r"Table|Algorithm) ?[\dIVX]+(?:\.\d+)*)*|,?\s*\(?issues? \d+(?:[, ]+(?:item )?\d+)*\)?")
+_EMPTY = re.compile(r"\s*\(\s*[,;]?\s*\)")
 
 
 def user_text(text: str | None) -> str | None:
@@ -54,7 +57,8 @@ def user_text(text: str | None) -> str | None:
     text = _CITE_ALONE.sub("", text)
     text = _CITE_LEAD.sub("(", text)
     text = _CITE_TAIL.sub(")", text)
-    return text
+    text = _CITE_ANY.sub("", text)  # what is left: "the GMM-HMMs of paper 002", "as in issue 6"
+    return _EMPTY.sub("", text)
 
 
 def _clean(parser: argparse.ArgumentParser) -> None:
