@@ -172,12 +172,16 @@ def test_algorithm_2_occluded_face_gives_the_audio_azimuth_in_view_the_face():
     assert top.face_id == "p" and abs(top.azimuth_deg - 14.3) < 1.0
     assert 14.3 <= top.peak_deg <= 17.0 and top.peak_deg < 17.0  # Eq. 10 pulls the peak toward the face
     assert seen.speakers[1].face_id is None and seen.speakers[1].azimuth_deg == -48.0  # no face: audio only
-    # an inactive face (false lip movement) suppresses the audio peak at it (Eq. 8, p = 1 - 0.99)
-    fooled = fuse(_bump(17.0) + _bump(-30.0, height=0.9), [FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)])
-    assert [s.face_id for s in fooled.speakers] == ["p"]
-    v = video_curve([FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)], sigma_deg=5.0)
+    # an inactive face (false lip movement) is never reported as a speaker; Eq. 8 leaves V at 0.5 there, so an
+    # audio peak at it stays an audio-only speaker; with inactive_dip (p = 1 - 0.99) that peak is removed
+    faces = [FaceInView("p", 14.3, True), FaceInView("m", -30.0, False)]
+    a2 = _bump(17.0) + _bump(-30.0, height=0.9)
+    assert [(s.face_id, s.azimuth_deg) for s in fuse(a2, faces).speakers] == [("p", 14.3), (None, -30.0)]
+    assert [s.face_id for s in fuse(a2, faces, inactive_dip=True).speakers] == ["p"]
+    v = video_curve(faces, sigma_deg=5.0)
     assert v[90 + 14] == pytest.approx(0.5 + 0.49 * math.exp(-0.3 ** 2 / 50), abs=1e-9)
-    assert v[90 - 30] == pytest.approx(0.01, abs=1e-9) and v[0] == pytest.approx(0.5, abs=1e-9)
+    assert v[90 - 30] == pytest.approx(0.5, abs=1e-9) and v[0] == pytest.approx(0.5, abs=1e-9)
+    assert video_curve(faces, sigma_deg=5.0, inactive_dip=True)[90 - 30] == pytest.approx(0.01, abs=1e-9)
     # 000 Fig. 7: a boosted face in view does not push an occluded speaker (0.4 of its audio peak) under the floor
     two = fuse(_bump(17.0) + _bump(-40.0, height=0.4), [FaceInView("p", 14.3, True)])
     assert [(sp.face_id, sp.azimuth_deg) for sp in two.speakers] == [("p", 14.3), (None, -40.0)]

@@ -20,9 +20,10 @@ the defaults were chosen on those runs (``threshold`` 0.5: the false lips' score
 talkers' above 0.8, two close talkers' in a reverberant room down to 0.55).
 
 Stage 2, integration (000 Algorithm II, Eq. 8-10): the video curve is 0.5 where nothing is known and, around each
-face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the face's activity
-probability from stage 1 (``p_active`` = 0.99 when active, ``1 - p_active`` when not) and ``sigma`` half the
-audio's maximum error; ``F(phi) = A(phi) V(phi)`` (Eq. 10), median-filtered; peaks below ``min_rel`` of the highest
+active face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the activity
+probability from stage 1 (``p_active`` = 0.99) and ``sigma`` half the audio's maximum error; an inactive face
+leaves V at 0.5 as Eq. 8 says (``inactive_dip``: our option to give it ``1 - p_active`` instead, which removes
+audio peaks at silent faces but also lets a false face detection hide a speaker); ``F(phi) = A(phi) V(phi)`` (Eq. 10), median-filtered; peaks below ``min_rel`` of the highest
 are removed; the remaining peaks are the speakers. "The location of each active speaker in view can be used as the
 final localization result" (000 III-B): a peak within ``2 sigma`` of an active face is reported at that face's
 azimuth (video accuracy, < 1 degree); a peak with no face (occluded, out of view) keeps its audio azimuth, which
@@ -226,17 +227,18 @@ class Fusion:
     speakers: list[FusedSpeaker]
 
 
-def video_curve(faces: list[FaceInView], sigma_deg: float, p_active: float = 0.99,
+def video_curve(faces: list[FaceInView], sigma_deg: float, p_active: float = 0.99, inactive_dip: bool = False,
                 grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> np.ndarray:
     """000 Eq. 8-9: ``V(phi) = 0.5 + sum_k (p_k - 0.5) exp(-(phi - phi_k)^2 / (2 sigma^2))``, clipped to 0..1;
-    ``p_k = p_active`` for an active face, ``1 - p_active`` for an inactive one, 0.5 (no effect) when unknown."""
+    ``p_k = p_active`` for an active face; an inactive face has no effect (Eq. 8: 0.5 "otherwise"), or with
+    ``inactive_dip`` ``p_k = 1 - p_active``; a face of unknown activity (None) has no effect."""
     if not sigma_deg > 0:
         raise ValueError(f"sigma_deg: must be > 0, got {sigma_deg}")
     if not 0.5 < p_active < 1.0:
         raise ValueError(f"p_active: must be within 0.5..1, got {p_active}")
     v = np.full(len(grid_deg), 0.5)
     for f in faces:
-        if f.active is None or not math.isfinite(f.azimuth_deg):
+        if f.active is None or not math.isfinite(f.azimuth_deg) or (not f.active and not inactive_dip):
             continue
         p = p_active if f.active else 1.0 - p_active
         v += (p - 0.5) * np.exp(-((grid_deg - f.azimuth_deg) ** 2) / (2.0 * sigma_deg ** 2))
@@ -255,7 +257,7 @@ def _peaks(curve: np.ndarray, floor: float, max_peaks: int) -> list[int]:
 
 def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.0, p_active: float = 0.99,
          median_width: int = 5, min_rel: float = 0.3, max_speakers: int = 4, gate_deg: float | None = None,
-         grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
+         inactive_dip: bool = False, grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
     """000 Algorithm II on one audio azimuth curve ``A`` (181,) (Eq. 5, >= 0) and the faces in view.
 
     1) ``F = A V`` (Eq. 10) with V from :func:`video_curve`, median-filtered over ``median_width`` degrees;
@@ -272,13 +274,13 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
     if median_width < 1 or median_width % 2 == 0:
         raise ValueError(f"median_width: must be odd and >= 1, got {median_width}")
     gate = 2.0 * sigma_deg if gate_deg is None else float(gate_deg)
-    v = video_curve(faces, sigma_deg, p_active, grid_deg)
+    v = video_curve(faces, sigma_deg, p_active, inactive_dip, grid_deg)
     raw = a * v  # Eq. 10
     smooth = (lambda x: median_filter(x, size=median_width, mode="nearest")) if median_width > 1 else (lambda x: x)
     f = smooth(raw)
     # the floor is relative to F without the boost of the active faces (V capped at 0.5): a face that doubles its
     # speaker's peak must not push an occluded speaker's peak under the floor (000 Fig. 7); the dip of an
-    # inactive face (a false lip movement) still removes the audio peak at it and does not raise the floor
+    # inactive face (with inactive_dip) still removes the audio peak at it and does not raise the floor
     floor = max(min_rel * float(smooth(a * np.minimum(v, 0.5)).max()), 1e-300)
     speakers = []
     used: set[str] = set()
