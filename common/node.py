@@ -326,12 +326,12 @@ class Node:
                 self._publisher(key).put(payload)
             self._deliverable = True
         after = self.outbox.summary()
-        if after["sent"] + after["expired"] + after["sent_latest"] + after["stale"] > \
-                before["sent"] + before["expired"] + before["sent_latest"] + before["stale"]:
-            log.info("outbox: delivering again: sent %d kept measurements (oldest first) and %d images/audio; %d "
-                     "too old for the %.1f s window (counted as expired)", after["sent"] - before["sent"],
-                     after["sent_latest"] - before["sent_latest"], after["expired"] - before["expired"],
-                     self.cfg.outbox.window_s)
+        d = {k: after[k] - before[k] for k in ("sent", "sent_latest", "expired", "unconfirmed_expired", "stale")}
+        if any(d.values()):
+            log.info("outbox: delivering again: sent %d kept measurements (oldest first) and %d images/audio; too old "
+                     "for the %.1f s window: %d kept during the outage (counted as expired), %d published before it "
+                     "was noticed (may have arrived)", d["sent"], d["sent_latest"], self.cfg.outbox.window_s,
+                     d["expired"], d["unconfirmed_expired"])
 
     # -- subscribing -------------------------------------------------------------------------------------
     def reject(self, reason: str, detail: str, key: str = "") -> None:

@@ -42,6 +42,7 @@ class _Item:
     t: float  # capture time (bus clock, s)
     payload: bytes
     sent_at: float  # monotonic s of the first publication (tail), or of the hold
+    unconfirmed: bool = False  # published once before the outage was noticed (it may have arrived)
 
 
 class Outbox:
@@ -76,6 +77,7 @@ class Outbox:
         n = len(self._tail)
         tail, self._tail = list(self._tail), deque()
         for it in tail:
+            it.unconfirmed = True
             self._keep(it)
         self.counts["unconfirmed"] += n
         return n
@@ -106,10 +108,14 @@ class Outbox:
     def take(self, now_t: float) -> list[tuple[str, bytes]]:
         """The link is back: ``(key, payload)`` of the kept messages still inside the window at bus time
         ``now_t``, oldest capture time first (measurements, then the newest image/audio of each key); the
-        older ones are counted as ``expired`` (measurements) or ``stale`` (images, audio). Empties the buffer."""
+        older ones are counted as ``expired`` (measurements published during the known outage: never sent),
+        ``unconfirmed_expired`` (published before the outage was noticed: they may have arrived) or ``stale``
+        (images, audio). Empties the buffer."""
         horizon = now_t - self.cfg.window_s
         keep = sorted((it for it in self._held if it.t >= horizon), key=lambda it: it.t)  # stable: seq order kept
-        self.counts["expired"] += len(self._held) - len(keep)
+        old = [it for it in self._held if it.t < horizon]
+        self.counts["unconfirmed_expired"] += sum(it.unconfirmed for it in old)
+        self.counts["expired"] += sum(not it.unconfirmed for it in old)
         latest = [it for it in self._latest.values() if it.t >= horizon]
         self.counts["stale"] += len(self._latest) - len(latest)
         self._held.clear()
@@ -123,9 +129,11 @@ class Outbox:
         return len(self._held) + len(self._latest)
 
     def summary(self) -> dict[str, int]:
-        """Counters for the status: ``held``, ``unconfirmed``, ``sent``, ``expired``, ``overflow``, ``replaced``,
-        ``stale``, ``sent_latest``, ``dropped`` (all since start) and ``queued`` (in the buffer now)."""
+        """Counters for the status: ``held``, ``unconfirmed``, ``sent``, ``expired``, ``unconfirmed_expired``,
+        ``overflow``, ``replaced``, ``stale``, ``sent_latest``, ``dropped`` (all since start) and ``queued`` (in the
+        buffer now)."""
         out = {k: int(self.counts.get(k, 0)) for k in
-               ("held", "unconfirmed", "sent", "expired", "overflow", "replaced", "stale", "sent_latest", "dropped")}
+               ("held", "unconfirmed", "sent", "expired", "unconfirmed_expired", "overflow", "replaced", "stale",
+                "sent_latest", "dropped")}
         out["queued"] = len(self)
         return out

@@ -34,7 +34,7 @@ def test_outbox_sends_what_is_inside_the_window_oldest_first_and_counts_the_rest
     out = ob.take(now_t=105.0)
     assert [p for _, p in out] == [_m(i) for i in range(20, 50)]
     s = ob.summary()
-    assert s["expired"] == 9 + 10  # 1..9 from the tail and 10..19 held
+    assert (s["unconfirmed_expired"], s["expired"]) == (9, 10)  # 1..9 from the tail (may have arrived), 10..19 held
     assert (s["held"], s["unconfirmed"], s["sent"], s["queued"]) == (40, 9, 30, 0)
 
 
@@ -443,7 +443,10 @@ def test_a_cut_link_buffers_and_sends_what_is_still_inside_the_window_oldest_fir
             missing = sorted(set(made) - got)
             assert missing and all(made[s] < t_flush - window_s + 0.3 for s in missing if made[s] < t_restore)
             assert [s for s in missing if made[s] >= t_restore] == []
-            assert len(missing) <= ob["expired"] <= len(missing) + ob["unconfirmed"]
+            # (those published once before the cut was noticed may have arrived: counted apart; the ones kept
+            # during the known outage and too old were never sent: each of them is missing)
+            assert ob["expired"] <= len(missing) <= ob["expired"] + ob["unconfirmed_expired"]
+            assert ob["expired"] > 0
             assert ob["held"] >= (cut_s - 2.0) * 10 * 0.8  # 10 Hz while the outage was known (lease 1.5 s)
             text = agent.log_text()
             assert text.count("link lost") == 1 and "waiting for the router at " + ep in text, text[-3000:]
