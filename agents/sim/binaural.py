@@ -419,18 +419,19 @@ def active_segments(talker: Talker, fs_hz: int, seg_start_s, seg_s: float, range
 def benchmark_scene(seed: int, rt60_s: float, n_talkers: int, false_lip: bool = False, duration_s: float = 4.0,
                     fs_hz: int = 16000, azimuth_range_deg: float = 60.0, min_separation_deg: float = 20.0,
                     distance_m: tuple[float, float] = (1.5, 2.5), occluded: int = 0,
-                    room: tuple[float, float, float] = (6.0, 5.0, 3.0)) -> BinauralScene:
+                    room: tuple[float, float, float] = (6.0, 5.0, 3.0), head_z_m: float = 1.2) -> BinauralScene:
     """A seeded scene for the benchmark (issue 23, item 8): ``n_talkers`` (1-3) speaking talkers plus, with
     ``false_lip``, one silent talker moving its lips, at azimuths within +-``azimuth_range_deg`` of the head, at
     least ``min_separation_deg`` apart, ``distance_m`` away, mouths at 1.6 m; the head at the middle of the room
-    (1.2 m high) facing +y; the first ``occluded`` speaking talkers are hidden from the camera. Talker ids are
+    (``head_z_m`` high: below the mouths, two ears hear the lateral angle ``asin(cos(elevation) sin(azimuth))``,
+    slightly less than the azimuth) facing +y; the first ``occluded`` speaking talkers are hidden from the camera. Talker ids are
     ``t0``, ``t1``, ... and ``lips`` for the false lip movement."""
     if not 1 <= n_talkers <= 3:
         raise ValueError(f"n_talkers: must be within 1..3, got {n_talkers}")
     if not 0 <= occluded <= n_talkers:
         raise ValueError(f"occluded: must be within 0..n_talkers, got {occluded}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 2308])
-    head = HeadPose(room[0] / 2.0, room[1] * 0.3, 1.2, heading_deg=90.0)
+    head = HeadPose(room[0] / 2.0, room[1] * 0.3, float(head_z_m), heading_deg=90.0)
     n = n_talkers + (1 if false_lip else 0)
     for _ in range(1000):
         az = rng.uniform(-azimuth_range_deg, azimuth_range_deg, n)
