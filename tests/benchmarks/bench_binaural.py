@@ -3,8 +3,8 @@ pyroomacoustics' SRP-PHAT and MUSIC on the same two microphones.
 
 Scenes: a 6 x 5 x 3 m shoebox room at RT60 0.2 / 0.4 / 0.6 s, the head (rigid sphere, ears 18 cm apart) at
 (3.0, 2.5) m, 1.6 m high (``--head-z``; the talkers' mouths are at 1.5-1.7 m: two ears measure the lateral angle,
-which equals the azimuth only for a source near the ears' plane), facing +x, 1-3 simultaneous talkers 1.2-2.2 m away at azimuths within +-60 deg (two or three
-talkers at least 25 deg apart), real dry speech (``../shared/realdata/dry_speech``, one voice per talker, looped to
+which equals the azimuth only for a source near the ears' plane), facing +x, 1-3 simultaneous talkers 1.2-2.2 m
+away at azimuths within +-60 deg (two or three talkers at least 25 deg apart), real dry speech (``../shared/realdata/dry_speech``, one voice per talker, looped to
 the scene length; ``--synthetic``: the simulator's speech-like signals), sensor noise 20 dB SPL. The ear signals
 are rendered by ``agents/sim/binaural.py`` (pyroomacoustics image sources, each image through the rigid-sphere
 transfer of ``agents/robot/head/sphere.py`` on each ear).
@@ -128,7 +128,8 @@ def run_ours(method: str, left: np.ndarray, right: np.ndarray, n_src: int):
     for w in range(int(len(left) / FS / WINDOW_S)):
         t_end = (w + 1) * WINDOW_S
         j = int(np.searchsorted(t, t_end - frame / 2 + 1e-9)) - 1   # last frame ending in the window
-        peaks.append(find_peaks(curve[j], max(3, n_src), cfg.peak_min_rel) if j >= 0 else [])
+        peaks.append(find_peaks(curve[j], max(3, n_src), cfg.peak_min_rel,
+                                min_separation_deg=cfg.peak_min_separation_deg) if j >= 0 else [])
     return peaks, cpu
 
 

@@ -57,7 +57,7 @@ FS = 16000
 
 
 def voiced(dur_s: float, f0_hz: float, seed: int, syllable_hz: float = 3.0, phase: float = 0.0) -> np.ndarray:
-    """A synthetic voiced talker: harmonics of a slowly gliding F0 (1/k roll-off) in on/off syllables, a little noise."""
+    """A synthetic voiced talker: harmonics of a gliding F0 (1/k roll-off) in on/off syllables, a little noise."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(dur_s * FS)) / FS
     f = f0_hz * (1 + 0.04 * np.sin(2 * np.pi * 0.8 * t + phase))
@@ -169,3 +169,15 @@ def test_precedence_threshold_keeps_a_quarter_of_the_energy():
     # and it is the highest such threshold: the next weight up would keep less than 25 %
     above = np.sort(w[w > thr])
     assert e[w > above[0]].sum() / e.sum() < 0.25
+
+
+def test_find_peaks_refines_and_separates():
+    from agents.robot.head.binaural import AZIMUTH_GRID_DEG, find_peaks
+    az = AZIMUTH_GRID_DEG
+    curve = np.exp(-0.5 * ((az - 20.3) / 3.0) ** 2) + 0.6 * np.exp(-0.5 * ((az - 26.0) / 1.5) ** 2) \
+        + 0.5 * np.exp(-0.5 * ((az + 40.0) / 3.0) ** 2)
+    pk = find_peaks(curve, 3, 0.2)
+    assert pk[0][0] == pytest.approx(20.3, abs=0.6) and len(pk) == 3
+    sep = find_peaks(curve, 3, 0.2, min_separation_deg=10.0)      # the 26 deg shoulder is one source with 20
+    assert [round(p[0]) for p in sep] == [20, -40]
+    assert find_peaks(np.zeros(181), 3, 0.2) == [] and find_peaks(np.full(181, np.nan), 3, 0.2) == []

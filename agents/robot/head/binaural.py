@@ -37,6 +37,9 @@ class BinauralConfig(BaseModel):
     max_peaks: int = Field(3, ge=1, le=10, description="peaks reported per frame")
     peak_min_rel: float = Field(0.25, gt=0.0, lt=1.0,
                                 description="a peak must reach this fraction of the frame's highest peak")
+    peak_min_separation_deg: float = Field(10.0, ge=0.0, le=60.0,
+                                           description="peaks closer than this to a stronger one are left out "
+                                                       "(001: events within 10 deg are one stream)")
     # seed 000
     n_channels: int = Field(128, ge=8, le=256, description="gammatone channels (000: 128)")
     f_low_hz: float = Field(80.0, gt=20.0, description="lowest gammatone centre frequency (Hz)")
@@ -95,10 +98,12 @@ class Localizer(Protocol):
 
 
 def find_peaks(curve: np.ndarray, max_peaks: int, min_rel: float,
-               azimuth_deg: np.ndarray = AZIMUTH_GRID_DEG) -> list[tuple[float, float]]:
+               azimuth_deg: np.ndarray = AZIMUTH_GRID_DEG,
+               min_separation_deg: float = 0.0) -> list[tuple[float, float]]:
     """Local maxima of ``curve`` (181,) at least ``min_rel`` of its highest, strongest first, at most ``max_peaks``.
 
-    Each azimuth is refined by a parabola through the maximum and its two neighbours (sub-degree resolution).
+    A maximum closer than ``min_separation_deg`` to a stronger one is left out (one source, e.g. a peak split by
+    reverberation). Each azimuth is refined by a parabola through the maximum and its two neighbours.
     """
     c = np.asarray(curve, dtype=float)
     if c.size < 3 or not np.isfinite(c).all():
@@ -114,6 +119,12 @@ def find_peaks(curve: np.ndarray, max_peaks: int, min_rel: float,
         idx.append(len(c) - 1)
     idx = [i for i in idx if c[i] >= min_rel * top]
     idx.sort(key=lambda i: -c[i])
+    if min_separation_deg > 0:
+        chosen: list[int] = []
+        for i in idx:
+            if all(abs(float(azimuth_deg[i] - azimuth_deg[k])) >= min_separation_deg for k in chosen):
+                chosen.append(i)
+        idx = chosen
     step = float(azimuth_deg[1] - azimuth_deg[0])
     out = []
     for i in idx[:max_peaks]:

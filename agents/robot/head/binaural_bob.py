@@ -19,8 +19,8 @@ Per block of the two ear signals (``process(left, right)``, any block length, st
    frame); only units with ``w > Thres_PE`` count, unless they hold less than 25 % of the energy of the last
    ``pe_horizon_s`` (000: "of the overall signal energy"), in which case the threshold is lowered until they do
    (000's automatic threshold control);
-   ``A_j(phi) = sum_i w_ij S(i, j, phi)`` (``Thres_PE`` 2 by default, see ``BinauralConfig``); ``w`` is capped at ``pe_max_weight`` (our choice: an onset after
-   silence would otherwise weigh without bound);
+   ``A_j(phi) = sum_i w_ij S(i, j, phi)`` (``Thres_PE`` 2 by default, see ``BinauralConfig``); ``w`` is capped
+   at ``pe_max_weight`` (our choice: an onset after silence would otherwise weigh without bound);
 6. per-speaker audio (000 Eq. 6): :func:`extract_speaker` sums, per frame, the units kept by the precedence filter
    whose location cue (the azimuth of their strongest spine) is within ``Range_A`` of the speaker.
 
@@ -249,7 +249,8 @@ class BobLocalizer:
         used = n_frames * T
         self._rates = self._rates[..., used:]
         self._raw = self._raw[..., used:]
-        pk = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel) for c in curve]
+        sep = cfg.peak_min_separation_deg
+        pk = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel, min_separation_deg=sep) for c in curve]
         extra = {"unit_loc_deg": unit_loc, "unit_energy": energy, "unit_kept": kept, "unit_weight": weight,
                  "unit_signal": unit_signal, "pe_threshold": thr, "ild_db": ild,
                  "centre_hz": self.fb.centre_hz}

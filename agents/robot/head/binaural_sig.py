@@ -210,7 +210,8 @@ class SigLocalizer:
             np.add.at(votes, (np.flatnonzero(ev)[:, None], top[ev]), w[None, :])
             best[ev, s] = grid[top[ev, 0]]
         curve = self._int(votes)
-        peaks = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel) for c in curve]
+        sep = cfg.peak_min_separation_deg
+        peaks = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel, min_separation_deg=sep) for c in curve]
         times = ((self._frames_done + np.arange(n_frames)) * self.hop + self.nfft / 2 - (self.nfft - self.hop)) \
             / cfg.fs_hz
         self._frames_done += n_frames
