@@ -21,6 +21,13 @@ Calibration (once per enrollment batch, :func:`calibrate`), on reverberant trial
 * threshold: the ``1 - false_accept_target`` quantile of the impostor scores. The genuine trials give
   the expected fraction of enrolled voices rejected, stored and printed by ``dps speaker list``.
 
+Known bias (open, issue 21): the cohort voices are in the UBM, so their leave-one-out impostor scores run lower
+than a real stranger's (half cohort of 30 LibriSpeech voices, rooms at 5-30 dB: impostor median 0.55-1.15, 90th
+percentile 1.3-1.9; 30 strangers never seen by the UBM, same rooms: median 1.44, 90th percentile 2.7-3.0), and
+the threshold accepts more strangers than ``false_accept_target`` says, most at 10 dB
+(tests/benchmarks/bench_real_speech.py). The fix in view: calibrate with a UBM trained on half of the cohort and
+impostor trials from the other half (both halves' statistics in the cohort file).
+
 Layout of ``DIR``::
 
     meta.json           format, version, method "gmm-ubm", settings, cohort (file, sha256), threshold,
