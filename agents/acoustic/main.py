@@ -206,6 +206,7 @@ def run(node, cfg: AcousticAgentConfig) -> int:
     node.status_extra = lambda: {
         "array": array.array_id, "method": cfg.localizer.method, "frames": loc.frames_seen,
         "frames_active": loc.frames_active, "fixes": loc.fixes, "incoherent": loc.rejected,
+        "no_fix": dict(loc.no_fix),  # windows without a fix, by reason (localize.py: incoherent, unobservable, ...)
         "coverage": dict(COVERAGE), **hearing.status(node.clock.now()),
         "load": round(load.load, 2), "work": shedding.describe(),
         **({"track_audio": dict(ta.counters)} if ta is not None else {}),

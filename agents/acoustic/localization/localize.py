@@ -22,7 +22,9 @@ to R (agents/acoustic/localization/timing.py); blocks after a gap in capture tim
 Any other array (issue 21; selection.py ``selection_mode``): below 8 microphones every pair, one
 steered search all around; otherwise a first steered search on every pair gives the direction and
 the pairs informative for it are searched +-20 deg around it. The covariance then comes from the
-data (covariance.py ``coherence``). A linear array hears a source and its mirror image across the
+data (covariance.py ``coherence``), and the published bearing is the maximum of the all-pair steered
+response near the fit, with the sandwich variance of its curvature (srp_refine.py; REFINE_* below); a
+linear array adds the broadside pull of reverberation to it and gives no fix below LINEAR_MIN_COHERENCE. A linear array hears a source and its mirror image across the
 array axis alike: its fixes are 'bearing' fixes in the half-plane CCW of the axis from mic 0 toward
 the last microphone (for ``layout: linear``, y >= 0 of the sensor frame: the "front"), with
 ``attrs["front_back_ambiguous"] = True`` and ``attrs["mirror_bearing_rad"]`` the other hypothesis
@@ -50,6 +52,7 @@ from agents.acoustic.localization.mcsp import (MCSPParams, averaged_cross_spectr
                                                pick_delays, spectra, steering_matrix)
 from agents.acoustic.localization.selection import (all_pairs, informative_pairs, is_paper_ring, pair_indices,
                                                     select_facing_bearing, select_facing_energy, selection_mode)
+from agents.acoustic.localization.srp_refine import refine_bearing
 from agents.acoustic.localization.timing import (add_bearing_var, add_range_var, bearing_rate, motion_bearing_var,
                                                  range_rate, window_time)
 from agents.acoustic.settings import LocalizerConfig  # noqa: F401  (re-exported)
@@ -67,6 +70,22 @@ class Fix:
     attrs: dict = field(default_factory=dict)
 
 
+# Arrays other than the paper's ring (issue 21): the bearing of the all-pair steered response (srp_refine.py)
+# and its variance. Calibrated on seeded pyroomacoustics rooms that are NOT the benchmark's (7 x 4.5 x 2.8 m at
+# RT60 0.4 / 0.7 s and 5.5 x 6 x 3.2 m at 0.35 / 0.55 s, seeds 5000+ and 7000+, bench_real_localization's
+# talkers and dry speech): the band where every small array beat the peers there (speech above 5 kHz is
+# mostly sensor noise under PHAT; below 300 Hz the diffuse field), the scale of the sandwich variance that
+# brings the NEES of the three planar arrays to 0.6-1.9 there, and the linear array's terms (below).
+REFINE_BAND_HZ = (300.0, 5000.0)
+REFINE_SIGMA_SCALE = 1.5
+# A linear array measures cos(angle from its axis) times a delay scale that reverberation shrinks (the diffuse
+# field's GCC peaks at lag 0: broadside): bearing variance + (LINEAR_SCALE_BIAS (1 - C) / C cot(phi))^2 with C
+# the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing - steered bearing)^2 (two
+# estimators that disagree flag a pulled fix), + a floor; below LINEAR_MIN_COHERENCE no fix.
+LINEAR_MIN_COHERENCE = 0.45
+LINEAR_SCALE_BIAS = 0.1
+LINEAR_DISAGREEMENT = 2.0
+LINEAR_BEARING_FLOOR_DEG = 2.0
 _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
@@ -119,6 +138,24 @@ def _steering_operator(array: ArrayConfig, pairs: np.ndarray, dz: float, lags: n
     else:
         _STEER_CACHE.move_to_end(key)
     return A
+
+
+def _band_slice(band_hz: tuple[float, float], nfft: int, fs: float) -> slice:
+    """The rfft bins of band_hz (Hz) for nfft at fs."""
+    lo = max(1, int(np.floor(band_hz[0] * nfft / fs)))
+    return slice(lo, min(nfft // 2, int(np.ceil(band_hz[1] * nfft / fs))) + 1)
+
+
+def _refine_cross_spectra(frames: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Frame-averaged cross-spectra (P, F) for the steered refinement: Hann-windowed frames plus the frames
+    straddling each consecutive two (50 % overlap, Welch), which halves the periodogram's scatter of
+    rectangular, disjoint frames. frames: (k, n_mics, N)."""
+    N = frames.shape[-1]
+    fr = frames.astype(np.float32)
+    if fr.shape[0] > 1:
+        fr = np.concatenate([fr, np.concatenate([fr[:-1, :, N // 2:], fr[1:, :, : N // 2]], axis=-1)])
+    X, _ = spectra(fr * np.hanning(N).astype(np.float32))
+    return averaged_cross_spectra(X, pairs)
 
 
 def _wrap(a: float) -> float:
@@ -263,6 +300,7 @@ def localize_frames(
     ma, mb = mics[pairs[:, 0]], mics[pairs[:, 1]]
     cov_mode = cfg.covariance if cfg.covariance != "auto" else ("residual" if mode == "facing_half" else "coherence")
     sigma_p = None
+    refined = None
     if cov_mode == "coherence":
         # each pair's delay variance from its own cross-spectrum (covariance.py), then a weighted refit
         lo = max(1, int(np.floor(cfg.band_low_hz * nfft / fs)))
@@ -283,9 +321,22 @@ def localize_frames(
         if not (np.isfinite(fit.theta_rad) and np.isfinite(fit.rho_inv_m)):
             return no_fix("numerical failure: non-finite fit")
         sigma_s = float(np.sqrt(np.mean(sigma_p[np.isfinite(sigma_p)] ** 2)))
+        if mode != "facing_half":
+            # the all-pair steered response around the fit (srp_refine.py): its maximum and curvature
+            th_r, var_r, coh_r = refine_bearing(
+                _refine_cross_spectra(frames, pairs), _band_slice(REFINE_BAND_HZ, nfft, fs), nfft, fs, ma, mb, c,
+                fit.theta_rad, fit.rho_inv_m, dz, fit.scale,
+                corr_bins=int(round(cfg.coherence_corr_hz * nfft / fs)))
+            if axis is not None and coh_r < LINEAR_MIN_COHERENCE:
+                return no_fix(f"incoherent: steered coherence {coh_r:.2f} below {LINEAR_MIN_COHERENCE} (a linear "
+                              "array's delays shrink toward broadside in a reverberant field)")
+            if np.isfinite(var_r) and np.isfinite(th_r):
+                refined = (fit.theta_rad, th_r, var_r, coh_r)
     else:
         sigma_s = cov.tdoa_sigma_s(fit.residual_s, cfg.tdoa_sigma_floor_samples / fs)
     theta, rho = fit.theta_rad, fit.rho_inv_m
+    if refined is not None:
+        theta = refined[1]
     nn_cfg = nn_model.pair_config if nn_model is not None else feature_pair_config
     if mode != "facing_half":
         nn_cfg = None  # the network's 8 delays exist only for the paper's 16 facing microphones
@@ -306,9 +357,12 @@ def localize_frames(
         # the network's validated error statistics, in (theta, rho); d rho = -rho * (dr / r)
         P_nn = np.diag([nn_model.sigma_bearing_rad**2, (rho * nn_model.sigma_range_rel) ** 2])
         method = "nn"
-    J = jacobian_polar(theta, rho, ma, mb, c, dz)
+    # the Fisher information at the fit (its range block is published; a refined bearing brings its own
+    # variance below, and a linear array's steered maximum may sit at endfire, where d tau / d theta = 0)
+    th_J = fit.theta_rad if refined is not None else theta
+    J = jacobian_polar(th_J, rho, ma, mb, c, dz)
     if cfg.delay_scale_std > 0:
-        J = np.c_[J * fit.scale, tdoa_polar_s(theta, rho, ma, mb, c, dz)]
+        J = np.c_[J * fit.scale, tdoa_polar_s(th_J, rho, ma, mb, c, dz)]
     # pairs sharing microphones are not independent: the 16 signals carry 15 delays' worth
     n_eff = min(len(pairs), len(np.unique(pairs)) - 1) / cfg.variance_inflation
     if sigma_p is None:
@@ -329,6 +383,16 @@ def localize_frames(
                                                     cfg.delay_scale_std)
         if P_polar is None:
             return no_fix(reason)
+        if refined is not None:
+            var_b = REFINE_SIGMA_SCALE**2 * refined[2]
+            if axis is not None:
+                phi = theta - axis
+                coh = max(refined[3], 1e-3)
+                cot = abs(np.cos(phi)) / max(abs(np.sin(phi)), 1e-3)
+                var_b += ((LINEAR_SCALE_BIAS * (1.0 - coh) / coh) * cot) ** 2
+                var_b += LINEAR_DISAGREEMENT * _wrap(refined[1] - refined[0]) ** 2
+                var_b += np.deg2rad(LINEAR_BEARING_FLOOR_DEG) ** 2
+            P_polar = np.array([[var_b, 0.0], [0.0, P_polar[1, 1]]])
         # aperture floor: capsule placement tolerance over the aperture (rad)
         P_polar = P_polar + np.diag([(array.position_tolerance_m / aperture_m(array)) ** 2, 0.0])
     if P_nn is not None:  # bearing: the better of geometry and network; range: the network's
@@ -353,6 +417,8 @@ def localize_frames(
         "n_frames": int(frames.shape[0]),
         "arc_start": int(selected[0]),
     }
+    if refined is not None:
+        attrs.update(fit_bearing_rad=float(_wrap(refined[0])), steered_coherence=round(float(refined[3]), 3))
     if mode != "facing_half":
         attrs.update(n_pairs=int(len(pairs)), n_mics_used=int(len(np.unique(pairs))), selection=mode,
                      second_peak_ratio=round(second[0], 3), second_peak_offset_rad=round(second[1], 4))
@@ -361,6 +427,8 @@ def localize_frames(
         # the one CCW of the axis (the "front"), say so, and give the other
         if np.sin(theta - axis) < 0:
             theta = 2.0 * axis - theta
+        if "fit_bearing_rad" in attrs and np.sin(attrs["fit_bearing_rad"] - axis) < 0:
+            attrs["fit_bearing_rad"] = _wrap(2.0 * axis - attrs["fit_bearing_rad"])
         attrs.update(front_back_ambiguous=True, mirror_bearing_rad=_wrap(2.0 * axis - theta),
                      array_axis_rad=_wrap(axis))
         return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
