@@ -11,6 +11,7 @@ overlaps what is already written is trimmed, and after a longer gap the file sim
 chunk whose rate differs from the file's is counted as ``rate_change`` and skipped.
 
     dps acoustic record --connect tcp/127.0.0.1:7447 --site lab --out evidence/ [--agent array1]
+    dps acoustic record --pki /etc/dps/pki --agent-id guard1 --connect tls/10.0.0.1:7447 --site lab --out evidence/
                         [--track 3] [--duration 60]
 """
 
@@ -99,14 +100,14 @@ class TrackRecorder:
 def cmd_record(args) -> int:
     import queue
 
-    from common.bus import BusConfig
+    from common.bus_args import node_config
+    from common.config import ConfigError
     from common.messages import AudioChunk
-    from common.node import Node, NodeConfig
+    from common.node import Node
 
     try:
-        cfg = NodeConfig(agent_id=args.id or f"recorder-{os.getpid()}", site=args.site,
-                         bus=BusConfig(mode="peer", connect=args.connect or []), log_level="WARNING")
-    except ValueError as exc:
+        cfg = node_config(args, f"recorder-{os.getpid()}", log_level="WARNING")
+    except ConfigError as exc:
         print(f"dps acoustic record: {exc}", file=sys.stderr)
         return 2
     rec = TrackRecorder(Path(args.out), args.max_gap, args.track)
@@ -144,12 +145,13 @@ def add_commands(sub) -> None:
     """``dps acoustic record`` (sub = the acoustic subparsers)."""
     p = sub.add_parser("record", help="save tracks' beamformed audio from the bus as WAV files",
                        description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint (repeatable), e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--site", default="default", help="site namespace (default: default)")
+    from common.bus_args import add_bus_arguments
+
+    add_bus_arguments(p, default_id="recorder-<pid>")  # --site, --connect, --pki DIR --agent-id NAME (an operator)
     p.add_argument("--agent", default=None, help="only this acoustic agent (default: all)")
     p.add_argument("--track", type=int, default=None, help="only this track id (default: all)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory of the WAV files")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     p.add_argument("--max-gap", type=float, default=5.0, metavar="S", help="fill gaps up to S seconds with silence")
-    p.add_argument("--id", default=None, help="agent id of this process on the bus (default: recorder-<pid>)")
+    p.add_argument("--id", dest="agent_id", help="the same as --agent-id")
     p.set_defaults(func=cmd_record)

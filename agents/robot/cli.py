@@ -8,6 +8,8 @@ from __future__ import annotations
 
 
 def add_commands(subparsers) -> None:
+    from common.bus_args import add_bus_arguments
+
     p = subparsers.add_parser("robot", help="mobile robot agent (holonomic drive, go-to-intruder, recognition, voice)",
                               description="Mobile robot agent commands.")
     p.set_defaults(_parser=p)
@@ -26,9 +28,9 @@ def add_commands(subparsers) -> None:
     send.add_argument("action", help="goto_track | goto_point | patrol | stop | estop | home | nudge | verify_voice")
     send.add_argument("--args", default="{}", help='JSON arguments, e.g. \'{"track_id": 3}\'')
     send.add_argument("--robot", default="robot", help="robot id (its agent_id)")
-    send.add_argument("--site", default="default")
-    send.add_argument("--connect", action="append", default=[], help="Zenoh endpoint, e.g. tcp/127.0.0.1:7447")
-    send.add_argument("--sender", default="monitor", help="sender id (must be on the robot's allow-list)")
+    add_bus_arguments(send, default_id="robot-cli")  # --site, --connect, --pki DIR --agent-id NAME (an operator)
+    send.add_argument("--sender", default=None,
+                      help="sender id the robot checks against its allow-list (default: --agent-id, else monitor)")
     send.add_argument("--request-id", default=None, help="request id (default: a fresh uuid)")
     send.add_argument("--timeout-s", type=float, default=120.0)
     send.set_defaults(func=_send)
@@ -52,17 +54,29 @@ def _send(args) -> int:
     import uuid
 
     from common import codec
-    from common.bus import BusConfig, Keys, open_session
+    from common.bus import Keys, open_session
+    from common.bus_args import node_config
+    from common.config import ConfigError
     from common.messages import RobotCommand, RobotReply
     try:
         cmd_args = json.loads(args.args)
     except json.JSONDecodeError as e:
         print(f"error: --args is not JSON: {e}")
         return 2
-    keys = Keys(args.site)
+    try:
+        cfg = node_config(args, "robot-cli")
+    except ConfigError as e:
+        print(f"dps robot send: {e}")
+        return 2
+    sender = args.sender or (cfg.agent_id if args.agent_id or args.pki else "monitor")
+    keys = Keys(cfg.site)
     rid = args.request_id or uuid.uuid4().hex[:12]
     replies: queue.Queue = queue.Queue()
-    session = open_session(BusConfig(mode="peer", connect=args.connect))
+    try:
+        session = open_session(cfg.bus)
+    except Exception as e:  # no router, a refused certificate: said in words, not a traceback
+        print(f"dps robot send: cannot join the bus: {e}")
+        return 2
     try:
         def on_reply(sample) -> None:
             try:
@@ -76,7 +90,7 @@ def _send(args) -> int:
         sub = session.declare_subscriber(keys.robot_reply(args.robot), on_reply)
         time.sleep(0.5)  # let the subscription propagate
         session.put(keys.robot_cmd(args.robot), codec.encode(RobotCommand(
-            request_id=rid, sender=args.sender, t=time.time(), action=args.action, args=cmd_args)))
+            request_id=rid, sender=sender, t=time.time(), action=args.action, args=cmd_args)))
         print(f"sent {args.action} {cmd_args} as request {rid}")
         deadline = time.monotonic() + args.timeout_s
         while time.monotonic() < deadline:

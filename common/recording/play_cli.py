@@ -21,7 +21,7 @@ import sys
 import time
 from collections import Counter
 
-from common.recording.bus_args import add_bus_arguments, node_config
+from common.bus_args import add_bus_arguments, node_config
 
 DEFAULT_ID = "player"
 

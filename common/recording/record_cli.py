@@ -18,7 +18,7 @@ import argparse
 import sys
 import time
 
-from common.recording.bus_args import add_bus_arguments, node_config
+from common.bus_args import add_bus_arguments, node_config
 
 DEFAULT_ID = "recorder"
 

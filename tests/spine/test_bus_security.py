@@ -33,7 +33,7 @@ SITE = "test"
 K = Keys(SITE)
 #: certificate name -> roles of the test site
 PEOPLE = {"router": ["router"], "arr1": ["acoustic"], "cam1": ["vision"], "fusion": ["fusion"],
-          "monitor": ["monitor"], "rob1": ["robot"]}
+          "monitor": ["monitor"], "rob1": ["robot"], "guard1": ["operator"]}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def secure_router(pki_dir):
     proc = spawn(["-m", "common.cli", "router", "--pki", str(pki_dir), "--site", SITE,
                   "--listen", f"tls/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
-    assert "access control for 6 names on site 'test'" in line, line
+    assert "access control for 7 names on site 'test'" in line, line
     wait_tcp(port)
     yield SecureRouter(port, proc, pki_dir)
     assert proc.poll() is None, "the router died during the tests"
@@ -321,3 +321,45 @@ def test_two_machine_sample_matches_the_role_table():
         bus = BusConfig(**read_mapping(d / f)["bus"])
         assert bus.tls is not None and bus.mode == "client" and all(e.startswith("tls/") for e in bus.connect), f
     assert RouterConfig(**read_mapping(d / "router.yaml")).access_control is not None
+
+
+def test_operator_command_line_tools_join_the_secured_router(secure_router, tmp_path):
+    """``dps robot send`` and ``dps acoustic record`` with an operator's certificate (``--pki DIR --agent-id
+    guard1``): the command reaches the robot's key, and the beamformed audio of the acoustic agent is recorded."""
+    import sys
+
+    import numpy as np
+
+    from common import codec
+    from common.messages import AudioChunk, RobotCommand
+    from tests.conftest import child_env
+
+    robot = secure_router.session("rob1")
+    inbox = Inbox(robot, K.robot_cmd("rob1"))
+    arr = secure_router.session("arr1")
+    rec = spawn(["-m", "common.cli", "acoustic", "record", "--pki", str(secure_router.pki_dir), "--agent-id", "guard1",
+                 "--connect", secure_router.endpoint, "--site", SITE, "--out", str(tmp_path / "wav"),
+                 "--duration", "8"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(2.5)  # the recorder joins over TLS and subscribes
+        cmd = subprocess.run([sys.executable, "-m", "common.cli", "robot", "send", "stop", "--robot", "rob1",
+                              "--site", SITE, "--pki", str(secure_router.pki_dir), "--agent-id", "guard1",
+                              "--connect", secure_router.endpoint, "--timeout-s", "2"],
+                             capture_output=True, text=True, timeout=60, env=child_env(), cwd=ROOT)
+        assert "sent stop" in cmd.stdout, cmd.stdout + cmd.stderr
+        wait_until(lambda: inbox.payloads(), 10, "the operator's command at the robot")
+        msg = codec.decode(inbox.payloads()[0], RobotCommand)
+        assert msg.action == "stop" and msg.sender == "guard1"
+        pcm = (np.sin(np.arange(1600) * 0.2) * 8000).astype("<i2").tobytes()
+        for k in range(20):
+            arr.put(K.audio("arr1"), codec.encode(AudioChunk(agent="arr1", t=time.time(), track_id=5,
+                                                              rate_hz=16000, pcm=pcm)))
+            time.sleep(0.1)
+        out, _ = rec.communicate(timeout=30)
+    finally:
+        stop(rec)
+        robot.close()
+        arr.close()
+    assert rec.returncode == 0, out
+    wavs = list((tmp_path / "wav").glob("arr1_track5*.wav"))
+    assert wavs and wavs[0].stat().st_size > 20 * 1600, out

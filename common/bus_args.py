@@ -1,9 +1,12 @@
-"""How ``dps record`` and ``dps play`` join the bus: a config file (NodeConfig) or flags, like every process.
+"""How a command-line tool joins the bus (``dps record``, ``dps play``, ``dps robot send``, ``dps acoustic
+record``): a config file (NodeConfig) or flags, like every process.
 
-``--config F`` gives ``agent_id``, ``site``, ``bus`` (with ``tls``), ``clock``; flags override it. Without a
-``bus`` section: ``--connect`` endpoints (default ``tcp/127.0.0.1:7447``, the local router), or with
-``--pki DIR`` the secured router at ``--connect tls/HOST:PORT`` with the certificate ``DIR/<agent id>.crt``
-(issue it with the ``recorder`` or ``player`` role: ``dps pki issue recorder --role recorder --dir DIR``).
+``--config F`` gives ``agent_id``, ``site``, ``bus`` (with ``tls``), ``clock`` (it may name the site file); flags
+override it. Without a ``bus`` section: ``--connect`` endpoints (default ``tcp/127.0.0.1:7447``, the local router),
+or with ``--pki DIR`` the secured router at ``--connect tls/HOST:PORT`` with the certificate
+``DIR/<agent id>.crt``: the router grants rights by that name, so give ``--agent-id`` the name of a certificate
+issued with the role the tool needs (``recorder``, ``player``, or ``operator`` for robot commands and audio:
+``dps pki issue guard1 --role operator --dir DIR``).
 """
 
 from __future__ import annotations
