@@ -245,8 +245,11 @@ def test_agents_started_before_the_router_deliver_once_it_starts(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     early = [probe(tmp_path, "early_peer", ep, "peer"), probe(tmp_path, "early_client", ep, "client")]
+    quitter = probe(tmp_path, "quitter", ep, "client")
     time.sleep(5.0)  # 5 s without a router: nobody dies
     assert all(p.proc.poll() is None for p in early), [p.log_text()[-2000:] for p in early]
+    quitter.proc.terminate()  # a stop while waiting for the router ends the wait cleanly
+    assert quitter.proc.wait(10) == 0 and "stopped while waiting for the router at " + ep in quitter.log_text()
     router = start_router(ep, tmp_path / "router.log")
     wait_tcp(port)
     t_up = time.time()
