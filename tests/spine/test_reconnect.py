@@ -66,6 +66,13 @@ def test_outbox_max_bytes_and_tail_expiry():
     assert sum(len(p) for _, p in out) <= 1024 and ob.summary()["overflow"] == 3  # 10 + 5*300 bytes -> 3 out
 
 
+def test_the_outbox_window_default_is_the_fusion_servers():
+    """Agents may not import fusion_server: the window is their own config field, with the same default."""
+    from fusion_server.tracker_config import TrackerConfig
+
+    assert OutboxConfig().window_s == TrackerConfig().window_s
+
+
 # -- the link watch (pure: chosen observations) ------------------------------------------------------------
 
 
