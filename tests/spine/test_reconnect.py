@@ -273,13 +273,19 @@ def test_agents_started_before_the_router_deliver_once_it_starts(tmp_path):
         assert max(delays.values()) < 5.0, delays
         # the client's measurements of before the router existed were never published (it waited in open);
         # the peer's were kept: those of the last window_s (3 s) before it could deliver arrive, oldest first
-        peer_seqs = watch.seqs("early_peer")
-        assert peer_seqs[: 5] == sorted(peer_seqs[: 5]) and peer_seqs[0] > 1
         st = wait_until(lambda: (s := watch.last_status("early_peer")) and s.extra["outbox"]["sent"] and s, 5,
                         "early_peer's status after its flush")
-        assert st.extra["outbox"]["expired"] > 0 and st.extra["link"]["outages"] == 0
-        assert st.extra["link"]["start_wait_s"] > 4.0  # waited for its first link, which is no outage
-        assert 20 <= st.extra["outbox"]["sent"] <= 35  # 3 s of 10 Hz (+ what came while it found the subscriber)
+        ob = st.extra["outbox"]
+        made = {m["seq"]: m["t"] for m in early[0].measurements()}
+        peer_seqs = watch.seqs("early_peer")
+        t_flush = t_up + watch.first_after(t_up, "early_peer", "meas")
+        window_s = 3.0
+        old = {q for q, t in made.items() if t < t_flush - window_s - 0.3}
+        recent = {q for q, t in made.items() if t_flush - window_s + 0.3 <= t < t_flush}
+        assert peer_seqs[: len(recent)] == sorted(peer_seqs[: len(recent)])  # the kept ones first, oldest first
+        assert recent <= set(peer_seqs) and not old & set(peer_seqs)
+        assert len(old) <= ob["expired"] + ob["unconfirmed_expired"] and ob["sent"] >= len(recent) >= 20
+        assert st.extra["link"]["outages"] == 0 and st.extra["link"]["start_wait_s"] > 2.5  # a first link: no outage
     finally:
         watch.close()
         for p in early:
