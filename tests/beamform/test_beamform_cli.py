@@ -80,7 +80,7 @@ def test_das_and_blind_mvdr(recording, tmp_path):
 def test_bad_inputs_give_clear_errors(recording, tmp_path, capsys):
     d = recording["dir"]
     bad = tmp_path / "bad.yaml"
-    bad.write_text("n_mics: 7\n")
+    bad.write_text("n_mics: 1\n")  # (any count from 2 is an array: 7 with a centre capsule is one)
     assert run(["beamform", str(d / "rec.wav"), "--array", str(bad), "--at", "1", "1", "--out", str(tmp_path / "o.wav")]) == 2
     assert "n_mics" in capsys.readouterr().err
     small = tmp_path / "small.yaml"
