@@ -1,8 +1,5 @@
 """``dps demo``: the whole system simulated on this machine, as separate processes over loopback Zenoh.
 
-The launcher of every part, so it sits above them, beside the simulator's runner (``runner.py``, which it
-resembles and starts): it may import ``common``, ``fusion_server`` (the score) and the simulator.
-
 Starts a router, the fusion server, the simulator (which starts the simulated agents), and the monitor page;
 prints what runs where; stops everything on Ctrl-C (or after ``--duration``) leaving no process behind.
 The scenario starts once every simulated agent reports ``ready`` (their start-up work done); state changes
@@ -10,6 +7,9 @@ are printed as they happen, and an agent that fails (or is not ready within ``--
 its reason and makes the exit status 1. With ``--headless --duration S`` it ends with a one-line score of the
 fused tracks against ground truth, S seconds after the scenario's start.
 """
+
+# The launcher of every part, so it sits above them, beside the simulator's runner (runner.py, which it resembles
+# and starts): it may import common, fusion_server (the score) and the simulator.
 
 from __future__ import annotations
 
