@@ -26,7 +26,8 @@ data (covariance.py ``coherence``), and the published bearing is the maximum of 
 response near the fit, with the sandwich variance of its curvature (srp_refine.py; REFINE_* below); a
 linear array adds the broadside pull of reverberation to it and gives no fix below LINEAR_MIN_COHERENCE.
 A linear array hears a source and its mirror image across the array axis alike: its fixes are
-'bearing' fixes in the half-plane CCW of the axis from mic 0 toward the last microphone (for ``layout: linear``, y >= 0 of the sensor frame: the "front"), with
+'bearing' fixes in the half-plane CCW of the axis from mic 0 toward the last microphone (for
+``layout: linear``, y >= 0 of the sensor frame: the "front"), with
 ``attrs["front_back_ambiguous"] = True`` and ``attrs["mirror_bearing_rad"]`` the other hypothesis
 (sensor frame). A localization that cannot give a fix says why (``Localizer.no_fix`` counts the
 reasons: incoherent, inconsistent delays, bearing unobservable, numerical failure); nothing raises.
