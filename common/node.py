@@ -189,6 +189,13 @@ class Node:
         if self._install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):  # (before the wait for the router: a stop ends it)
                 signal.signal(sig, lambda *_: self.stop_event.set())
+        if self.cfg.bus.tls is not None and self.cfg.bus.mode != "router":
+            from common.pki import name_mismatch
+
+            why = name_mismatch(self.cfg.bus.tls.cert, self.cfg.agent_id)
+            if why is not None:  # said at start, in words, instead of a process whose every message is refused
+                log.error("%s '%s' cannot start: %s", self.role, self.cfg.agent_id, why)
+                raise SystemExit(2)
         try:
             self.session = open_session(self.cfg.bus, wait=True, stop=self.stop_event)
         except Stopped as e:

@@ -217,6 +217,20 @@ def common_name(cert_path: str | Path) -> str:
     return str(attrs[0].value)
 
 
+def name_mismatch(cert_path: str | Path, agent_id: str) -> str | None:
+    """Why a process named ``agent_id`` must not start with this certificate (the router grants rights by the
+    certificate's common name, so a different name would have none of its own), or None when they agree or the
+    file cannot be read (opening the session reports missing files)."""
+    try:
+        cn = common_name(cert_path)
+    except (OSError, ValueError):
+        return None
+    if cn == agent_id:
+        return None
+    return (f"bus.tls.cert: the certificate '{cert_path}' names '{cn}', not this process's agent_id '{agent_id}' "
+            f"(the router grants rights by that name: issue one with dps pki issue {agent_id} --role ROLE)")
+
+
 def client_bus(directory: str | Path, name: str, endpoint: str, timeout_s: float = 10.0) -> dict:
     """The ``bus`` config section of process ``name`` joining the router at ``endpoint`` (``tls/host:port``) with
     its certificate from the PKI in ``directory`` (what a launcher such as ``dps demo`` writes per process)."""

@@ -13,6 +13,7 @@ import logging
 import os
 import stat
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from common import acl, pki
 from common.bus import INSECURE_WARNING, NO_TLS_WARNING, BusConfig, Keys, open_session, security_warning
 from common.codec import from_json_line
 from common.router import RouterConfig
-from tests.conftest import ROOT, free_port, spawn, stop, wait_tcp, wait_until
+from tests.conftest import ROOT, child_env, free_port, spawn, stop, wait_tcp, wait_until
 from tests.spine._bus import start_probe
 
 SITE = "test"
@@ -282,7 +283,8 @@ def test_acoustic_certificate_cannot_subscribe_to_images(secure_router):
 
 def test_agent_processes_with_certificates(secure_router, tmp_path):
     """Real agent processes (the production Node skeleton) over TLS: the honest acoustic agent's measurements reach
-    the fusion-side receiver; a process holding arr1's certificate but claiming to be cam1 gets nothing through."""
+    the fusion-side receiver; a process holding arr1's certificate but configured as cam1 refuses to start, naming
+    the mismatch (a raw session doing the same is refused by the router: the tests above)."""
     def config(agent_id: str, cert_of: str) -> Path:
         p = tmp_path / f"{agent_id}-{cert_of}.yaml"
         p.write_text(yaml.safe_dump({"agent_id": agent_id, "site": SITE, "bus": secure_router.bus(cert_of)}))
@@ -292,7 +294,11 @@ def test_agent_processes_with_certificates(secure_router, tmp_path):
     start_probe(config("fusion", "fusion"), "receive", "--out", str(out))
     time.sleep(1.0)
     start_probe(config("arr1", "arr1"), "publish", "--period-s", "0.1")
-    start_probe(config("cam1", "arr1"), "publish", "--period-s", "0.1")
+    forged = subprocess.run([sys.executable, "-m", "tests.spine.probe_agent", "--config", str(config("cam1", "arr1")),
+                             "--mode", "publish"], capture_output=True, text=True, timeout=60, cwd=ROOT,
+                            env=child_env())
+    assert forged.returncode == 2, forged.stdout + forged.stderr
+    assert "names 'arr1', not this process's agent_id 'cam1'" in forged.stderr, forged.stderr
 
     def agents() -> list[str]:
         if not out.exists():
