@@ -29,7 +29,8 @@ DETECTION_DIMS: dict[str, int] = {
 }
 
 TRACK_STATUSES = ("tentative", "confirmed", "coasting", "deleted")
-ROBOT_ACTIONS = ("goto_track", "goto_point", "patrol", "stop", "estop", "home", "nudge", "verify_voice")
+ROBOT_ACTIONS = ("goto_track", "goto_point", "patrol", "stop", "estop", "home", "nudge", "verify_voice",
+                 "look_at")  # look_at (issue 23): turn the robot's head; args {bearing_deg} or {track_id}
 REPLY_STATES = ("accepted", "refused", "running", "done", "failed")
 #: Lifecycle of a process, in its AgentStatus: starting (heavy start-up work, not yet measuring), ready
 #: (working at its rate), degraded (working, but behind, dropping or missing a part; ``reason`` says what),

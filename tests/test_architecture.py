@@ -21,7 +21,7 @@ INTERFACES = {
     "agents.vision": ("agents.vision.interface", "agents.vision.omnicam"),
     "agents.acoustic": ("agents.acoustic.interface", "agents.acoustic.array", "agents.acoustic.offline"),
     "agents.robot": ("agents.robot.interface", "agents.robot.drive", "agents.robot.head.sphere",
-                     "agents.robot.head.camera", "agents.robot.offline"),
+                     "agents.robot.head.camera", "agents.robot.head.drive", "agents.robot.offline"),
 }
 #: What the robot reuses of the other agents: the vision agent's image code for its own camera (same camera
 #: model and blobs), and the acoustic agent's speaker identification for voice verification.

@@ -25,7 +25,8 @@ def add_commands(subparsers) -> None:
     send = sub.add_parser("send", help="send one command to a robot and print its replies",
                           description="Publish a RobotCommand on dps/<site>/robot/<robot>/cmd and print every "
                                       "RobotReply for its request id until done, failed or refused.")
-    send.add_argument("action", help="goto_track | goto_point | patrol | stop | estop | home | nudge | verify_voice")
+    send.add_argument("action", help="goto_track | goto_point | patrol | stop | estop | home | nudge | verify_voice "
+                                     "| look_at")
     send.add_argument("--args", default="{}", help='JSON arguments, e.g. \'{"track_id": 3}\'')
     send.add_argument("--robot", default="robot", help="robot id (its agent_id)")
     add_bus_arguments(send, default_id="robot-cli")  # --site, --connect, --pki DIR --agent-id NAME (an operator)

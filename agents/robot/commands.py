@@ -32,7 +32,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Annotated, Any, Callable, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, ValidationInfo, field_validator
+from pydantic import (BaseModel, ConfigDict, Field, Strict, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from common.messages import ROBOT_ACTIONS
 
@@ -154,13 +155,26 @@ class VerifyVoiceArgs(_Args):
         return v
 
 
+class LookAtArgs(_Args):
+    """``look_at``: turn the head to a site-frame bearing (deg, counter-clockwise from +x) or to a track."""
+
+    bearing_deg: Num | None = Field(None, ge=-360.0, le=360.0, description="site-frame bearing to look along")
+    track_id: TrackId | None = Field(None, description="the fused track to look at (followed while it lasts)")
+
+    @model_validator(mode="after")
+    def _one(self) -> "LookAtArgs":
+        if (self.bearing_deg is None) == (self.track_id is None):
+            raise ValueError("give exactly one of bearing_deg and track_id")
+        return self
+
+
 class NoArgs(_Args):
     pass
 
 
 ACTION_ARGS: dict[str, type[_Args]] = {
     "goto_track": GotoTrackArgs, "goto_point": GotoPointArgs, "patrol": PatrolArgs, "nudge": NudgeArgs,
-    "verify_voice": VerifyVoiceArgs, "stop": NoArgs, "estop": NoArgs, "home": NoArgs,
+    "verify_voice": VerifyVoiceArgs, "look_at": LookAtArgs, "stop": NoArgs, "estop": NoArgs, "home": NoArgs,
 }
 assert set(ACTION_ARGS) == set(ROBOT_ACTIONS)
 MOTION_ACTIONS = {"goto_track", "goto_point", "patrol", "nudge", "home", "stop", "estop"}
@@ -365,14 +379,16 @@ class BehaviourExecutor:
     """Maps actions onto ``behaviours.Behaviours`` (motion) and a voice-job callback."""
 
     def __init__(self, behaviours, pose_xy: Callable[[], tuple[float, float]],
-                 start_voice: Callable[[VerifyVoiceArgs, str], None] | None = None):
+                 start_voice: Callable[[VerifyVoiceArgs, str], None] | None = None,
+                 start_look: Callable[[LookAtArgs, str], None] | None = None):
         self.beh = behaviours
         self.pose_xy = pose_xy
         self.start_voice = start_voice
+        self.start_look = start_look  # None: the robot has no head
 
     def start(self, action: str, args: _Args, request_id: str) -> int | None:
         b = self.beh
-        if action in ("goto_track", "verify_voice"):
+        if action in ("goto_track", "verify_voice") or (action == "look_at" and args.track_id is not None):
             tv = b.tracks.get(args.track_id)
             if tv is not None and tv.entity is not None:
                 raise ValueError(f"track {args.track_id} is the known entity {tv.entity!r}, not an intruder")
@@ -397,6 +413,13 @@ class BehaviourExecutor:
             if args.track_id not in b.tracks:
                 raise KeyError(f"unknown track {args.track_id}")
             self.start_voice(args, request_id)
+            return None
+        elif action == "look_at":
+            if self.start_look is None:
+                raise RuntimeError("this robot has no head to turn")
+            if args.track_id is not None and args.track_id not in b.tracks:
+                raise KeyError(f"unknown track {args.track_id}")
+            self.start_look(args, request_id)
             return None
         return b.status.mission
 

@@ -26,6 +26,11 @@ A real robot implements, in its own plugin module (registered in ``agents.plugin
   (``"source.<field>: reason"``) when the section cannot be served; the agent then reports ``failed`` with it.
   Besides the three objects, :class:`RobotIO` carries the home pose (where the odometry starts), the body radius,
   the time scale of the drive (1 on a real robot) and, in a simulator only, the robot's true state (``truth``).
+- optionally a head (issue 23): a plugin that serves one has ``open_head(head_cfg, io, node) -> HeadIO``, called
+  once after ``open`` when the robot's config has a ``head:`` section (``agents.robot.head.pipeline.HeadConfig``);
+  :class:`HeadIO` holds the pan axis (``agents.robot.head.drive.PanHead``) and the :class:`HeadSenses` (two ear
+  signals, the head camera). A plugin without ``open_head`` and a config without ``head:``: no head, the robot
+  behaves as before.
 
 Units: poses ``[x_m, y_m, heading_rad]`` in the site frame, body velocities ``[vx_mps, vy_mps, omega_radps]``
 (x forward, y left, omega CCW), times in seconds.
@@ -210,6 +215,32 @@ class WallClock:
         return True
 
 
+class HeadSenses(Protocol):
+    """The head's two ears and forward camera (issue 23). ``t_s`` is the senses' time (:meth:`RobotClock.time_s`).
+
+    A real head: ``ears`` returns the newest ``duration_s`` of its two microphones from a ring buffer (the block
+    ending at ``t_s``), ``frame`` the newest image of the head camera; both at the head's pan at that moment."""
+
+    #: sample rate of the ear signals (Hz)
+    fs_hz: float
+
+    def ears(self, t_s: float, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The left and right ear signals (n,) float (Pa) of the ``duration_s`` ending at ``t_s``."""
+        ...
+
+    def frame(self, t_s: float) -> np.ndarray:
+        """The head camera's image (H, W, 3) uint8 BGR at ``t_s`` (the camera model: ``head.camera`` config)."""
+        ...
+
+
+@dataclass
+class HeadIO:
+    """What ``open_head`` builds: the pan axis (``agents.robot.head.drive.PanHead``) and the senses."""
+
+    pan: Any
+    senses: HeadSenses
+
+
 # ---------------------------------------------------------------------------------------------------- plugin
 @dataclass
 class RobotIO:
@@ -227,6 +258,7 @@ class RobotIO:
     radius_m: float
     time_scale: float = 1.0
     truth: Callable[[], TruthObject] | None = None
+    head: HeadIO | None = None
 
 
 class RobotPlugin(Protocol):

@@ -27,6 +27,15 @@ the tracks the robot knows (``extra["tracks"]``), the coverage of its pose measu
 (``extra["camera"]``).
 A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frames``), never rendered late.
 
+The head (issue 23; optional ``head:`` section, ``agents/robot/head/pipeline.py``: without it nothing of this
+paragraph exists): the source plugin's ``open_head`` gives the pan axis and the ears/camera
+(``interface.HeadIO``). A head worker thread takes the newest ``head.block_s`` of the ears and the head camera's
+frames of it, runs ``HeadPipeline`` and hands the result to the control loop, which publishes the ``bearing``
+detections as a ``Measurement`` whose sensor pose is the robot's pose + the measured pan, steers the pan
+(``head/attention.py``: ``look_at``, the speaker after a ``goto_track`` is done - with that face's close-up -, the
+loudest new voice out of view) and reports ``extra["head"]`` in the status. A block the worker could not take
+within ``max_lag_blocks`` block lengths is skipped (newest first) and counted (``head_dropped_blocks``).
+
 Nothing a message contains ends the robot (issue 20): commands are validated at the door
 (``commands.CommandHandler``: types, finite numbers, points inside the site map + margin, bounded args; a refusal
 names the field and is counted in ``extra["commands"]["refused"]``), every plan is bounded
@@ -58,6 +67,7 @@ from agents.plugins import PluginError, PluginSourceConfig, resolve
 from agents.robot.behaviours import BehaviourConfig, Behaviours, TrackView, predict_track_xy
 from agents.robot.commands import BehaviourExecutor, CommandConfig, CommandHandler, ReplyState, SiteBounds
 from agents.robot.drive import DriveConfig
+from agents.robot.head.pipeline import HeadConfig
 from agents.robot.interface import RobotIO
 from agents.robot.planner import PathPlanner, PlannerConfig
 from agents.robot.pose import PoseConfig, PoseEstimator
@@ -153,6 +163,8 @@ class RobotConfig(NodeConfig):
                                  "this long (so the people on site have tracks to exclude)")
     map_check_period_s: float = Field(1.0, gt=0, description="how often the site map is checked for moved boxes")
     closeup_period_s: float = Field(3.0, gt=0, description="at most one close-up per track per this period")
+    head: HeadConfig | None = Field(None, description="the robot's pan head with two ears and a forward camera "
+                                    "(issue 23); None: no head")
 
 
 
@@ -235,7 +247,9 @@ class RobotAgent:
         self.beh = Behaviours(PathPlanner(self.senses.site_map(t_s), cfg.planner), cfg.behaviour,
                               home_xy=(float(start[0]), float(start[1])))
         self.voice = VoiceVerifier(cfg.voice)
-        self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice)
+        self.head = io.head if cfg.head is not None else None
+        self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice,
+                                          self._start_look if self.head is not None else None)
         self.handler = CommandHandler(self.executor, cfg.commands)
         self.inbox: queue.Queue = queue.Queue(maxsize=cfg.inputs.inbox_tracks)  # fused tracks
         self.cmd_inbox: queue.Queue = queue.Queue(maxsize=cfg.inputs.inbox_commands)  # commands (own queue: a
@@ -244,6 +258,7 @@ class RobotAgent:
         self.results: queue.Queue = queue.Queue()
         self.background = ColourBackground(cfg.recognition)
         self.seq = 0
+        self._seq_lock = threading.Lock()  # the pose and the head's measurements share the sequence
         # a simulator running at speed k: the robot's physics advance k scenario seconds per wall second, like
         # the people; speeds and limits are per scenario second, message times and timeouts wall-clock
         self.time_scale = float(io.time_scale)
@@ -256,6 +271,8 @@ class RobotAgent:
         self.coverage = pose_coverage(io.radius_m)
         self.camera_coverage = robot_camera_coverage(self.senses.cam, cfg.recognition)
         self.control = ControlRate(cfg.control_rate_hz)
+        if self.head is not None:
+            self._init_head(now)
 
     # ------------------------------------------------------------------ bus callbacks (other threads)
     def on_track(self, tr: Track) -> None:
@@ -363,12 +380,15 @@ class RobotAgent:
         r = self.handler.poll_mission(st.mission, st.state, st.progress, st.detail, now)
         if r is not None:
             self._send(r, now)
+        if self.head is not None:
+            self._step_head(now, dt_s)
         self._maybe_camera(now, t_s)
 
     def publish_pose(self, now: float) -> None:
         """Pose measurement (entity robot) and, in the simulator (``RobotIO.truth``), the true pose as ground truth."""
         x = self.pose.pose()
-        self.seq += 1
+        with self._seq_lock:
+            self.seq += 1
         det = Detection("position", x[:2].copy(), self.pose.position_cov(),
                         {"distance_since_fix_m": round(self.pose.distance_since_fix_m, 3),
                          "heading_rad": float(x[2])}, entity=self.cfg.robot_entity)
@@ -483,6 +503,8 @@ class RobotAgent:
                 r = self.handler.report(rid, "done", res.verdict, 1.0, now)
                 if r is not None:
                     self._send(r, now)
+            elif kind == "head":
+                self._on_head_result(now, *item[1:])
             elif kind == "error":
                 job = item[1]
                 self.node.count(f"{job[0]}_errors")
@@ -518,6 +540,189 @@ class RobotAgent:
             t=t_cap, kind="recognition", track_id=tid, text=f"track {tid} recognised (score {rec.score:.2f})",
             attrs=attrs, source=self.cfg.agent_id))
 
+    # ------------------------------------------------------------------ head (issue 23; only with head:)
+    def _init_head(self, now: float) -> None:
+        from agents.robot.head.attention import Attention
+        from agents.robot.head.pipeline import HeadPipeline
+
+        hc = self.cfg.head
+        self.head_pipe = HeadPipeline(hc)
+        self.attention = Attention(hc.attention)
+        self._head_snapshot = (np.array(self.io.home_pose, dtype=float), self.head.pan.pan_deg())
+        self._head_look: tuple[str, float] | None = None  # (request id of the running look_at, started)
+        self._head_counts = {"blocks": 0, "dropped_blocks": 0, "measurements": 0, "errors": 0, "closeups": 0}
+        self._head_proc_s = 0.0
+        self._head_latency_s: float | None = None  # block end (capture) -> published, s (mean of the recent)
+        self._head_last: dict = {"speaking": [], "faces": 0, "level_db": None, "goal": None}
+        self._head_closeup_t: dict[int, float] = {}
+        self._goto_done_mission: int | None = None
+        self.head_coverage = {"kind": "audible"}  # a silent person is never missed by ears; the camera's misses
+        # are not claimed either (faces turn away, the head pans)
+
+    def _start_look(self, args, request_id: str) -> None:
+        """``look_at`` (a job): the attention's top goal; done when the pan has reached it (commands.py rules)."""
+        now = self.node.clock.now()
+        if self._head_look is not None:
+            r = self.handler.report(self._head_look[0], "failed", f"preempted by {request_id}", 0.0, now)
+            if r is not None:
+                self._send(r, now)
+        self.attention.look_at(now, request_id, args.bearing_deg, args.track_id)
+        self._head_look = (request_id, now)
+
+    def _goal_azimuth_deg(self, now: float) -> float | None:
+        g = self.attention.goal
+        if g is None:
+            return None
+        if g.track_id is not None:
+            tv = self.beh.tracks.get(g.track_id)
+            if tv is None:
+                self.attention.forget_track(g.track_id)
+                return None
+            xy, p = predict_track_xy(tv, now, 1.0), self.pose.pose()
+            return math.degrees(math.atan2(xy[1] - p[1], xy[0] - p[0]))
+        return g.azimuth_deg
+
+    def _step_head(self, now: float, dt_s: float) -> None:
+        from agents.robot.head.streams import wrap_deg
+
+        st = self.beh.status
+        if st.mode == "goto_track" and st.state == "done" and self._goto_done_mission != st.mission:
+            self._goto_done_mission = st.mission
+            self.attention.goto_done(now)
+        pan = self.head.pan
+        if self.attention.goal is not None and now >= self.attention.goal.until_s:
+            self.attention.goal = None
+        az = self._goal_azimuth_deg(now)
+        heading_deg = math.degrees(float(self.pose.pose()[2]))
+        if az is not None:
+            pan.command_pan(wrap_deg(az - heading_deg))
+        pan.step(dt_s * self.time_scale)
+        self._head_snapshot = (self.pose.pose().copy(), pan.pan_deg())
+        if self._head_look is not None:
+            rid, _ = self._head_look
+            g = self.attention.goal
+            if g is None or g.request_id != rid:
+                r = self.handler.report(rid, "failed", "look_at ended before the head got there", 0.0, now)
+                self._head_look = None
+            elif not pan.moving and az is not None:
+                want = wrap_deg(az - heading_deg)
+                at_limit = abs(pan.cfg.clamp(want) - want) > 1e-6
+                r = self.handler.report(rid, "done", f"pan {pan.pan_deg():.1f} deg" +
+                                        (" (at the pan limit)" if at_limit else ""), 1.0, now)
+                self._head_look = None
+            else:
+                r = self.handler.report(rid, "running", f"pan {pan.pan_deg():.1f} deg", 0.5, now)
+            if r is not None:
+                self._send(r, now)
+
+    def head_worker(self) -> None:
+        """The head's blocks, newest first: ears + frames of ``block_s`` -> ``HeadPipeline`` -> the control loop."""
+        hc = self.cfg.head
+        senses = self.head.senses
+        block_wall_s = hc.block_s / max(self.time_scale, 1e-6)
+        n_frames = max(2, int(round(hc.block_s * hc.camera.fps)))
+        t0 = time.monotonic()
+        k_last = 0
+        while not self.node.stop_event.is_set():
+            k = k_last + 1
+            due = t0 + k * block_wall_s
+            wait = due - time.monotonic()
+            if wait > 0:
+                if self.node.stop_event.wait(wait):
+                    return
+            else:
+                k_newest = int((time.monotonic() - t0) // block_wall_s)
+                if k_newest - k >= hc.max_lag_blocks:  # behind: skip to the newest block, count the skipped
+                    self._head_counts["dropped_blocks"] += k_newest - k
+                    self.node.count("head_dropped_blocks", k_newest - k)
+                    self.head_pipe.reset_audio()
+                    k = k_newest
+            k_last = k
+            now = self.node.clock.now()
+            t_s = self.clock.time_s(now)
+            pose, pan_deg = self._head_snapshot
+            try:
+                from agents.robot.head.pipeline import HeadPose
+                tp = time.perf_counter()
+                left, right = senses.ears(t_s, hc.block_s)
+                ft = t_s - hc.block_s + (np.arange(n_frames) + 0.5) / n_frames * hc.block_s
+                frames = [senses.frame(float(t)) for t in ft]
+                hp = HeadPose(float(pose[0]), float(pose[1]), float(pose[2]), float(pan_deg))
+                res = self.head_pipe.process(now, left, right, frames, now - (t_s - ft), hp)
+                self._head_proc_s = 0.8 * self._head_proc_s + 0.2 * (time.perf_counter() - tp) \
+                    if self._head_counts["blocks"] else time.perf_counter() - tp
+                self._head_counts["blocks"] += 1
+                self.results.put(("head", res, hp, now))
+            except Exception as e:  # a bad block must not stop the head
+                self._head_counts["errors"] += 1
+                self.node.count(f"head_error:{type(e).__name__}")
+                log.exception("head block failed")
+
+    def _on_head_result(self, now: float, res, hp, t_cap: float) -> None:
+        """Publish a block's bearings (sensor pose = robot pose + pan), steer the attention, send close-ups."""
+        goal = self.attention.on_result(now, res)
+        self._head_last = {"speaking": [round(a, 1) for _, a, _ in res.speaking_streams], "faces": len(res.faces),
+                           "level_db": round(res.level_db, 1), "goal": None if goal is None else goal.why}
+        if res.detections:
+            with self._seq_lock:
+                self.seq += 1
+                seq = self.seq
+            self.node.publish(self.node.keys.measurement(self.cfg.agent_id), Measurement(
+                agent=self.cfg.agent_id, seq=seq, t=t_cap,
+                sensor=Pose2D(hp.x_m, hp.y_m, math.radians(hp.heading_deg)), detections=res.detections,
+                attrs={"role": "robot_head", "pan_deg": round(hp.pan_deg, 2), "coverage": self.head_coverage,
+                       "method": self.cfg.head.binaural.method},
+                sensor_cov=self.pose.pose_cov()))
+            self._head_counts["measurements"] += 1
+            lat = self.node.clock.now() - t_cap
+            self.node.latency.observe(lat)
+            self._head_latency_s = lat if self._head_latency_s is None else 0.8 * self._head_latency_s + 0.2 * lat
+        if goal is not None and goal.why == "speaker" and res.frame is not None:
+            self._head_closeup(res, goal, t_cap)
+
+    def _head_closeup(self, res, goal, t_cap: float) -> None:
+        """The close-up of the speaking face (the face of the goal's associated stream, if in view)."""
+        vid = next((v for s, _, v in res.speaking_streams if s == goal.stream_id), None)
+        face = next((f for f in res.faces if f.stream_id == vid), None) if vid is not None else None
+        if face is None:
+            return
+        last = self._head_closeup_t.get(face.stream_id, -math.inf)
+        if t_cap - last < self.cfg.head.attention.closeup_period_s:
+            return
+        self._head_closeup_t[face.stream_id] = t_cap
+        x, y, w, h = face.box
+        m = self.cfg.head.attention.closeup_margin
+        H, W = res.frame.shape[:2]
+        x0, y0 = max(0, int(x - m * w)), max(0, int(y - m * h))
+        x1, y1 = min(W, int(x + w + m * w)), min(H, int(y + h + m * h))
+        if x1 - x0 < 4 or y1 - y0 < 4:
+            return
+        jpeg, jw, jh = encode_jpeg(res.frame[y0:y1, x0:x1], self.cfg.recognition)
+        target = self.beh.target_track_id if self.beh.status.mode == "goto_track" else None
+        attrs = {"source": "head", "speaking": True, "stream": int(goal.stream_id), "visual_stream": int(vid),
+                 "azimuth_site_deg": round(float(goal.azimuth_deg), 2), "pan_deg": round(self.head.pan.pan_deg(), 2)}
+        if target is not None:
+            attrs["track_id"] = int(target)
+        self.node.publish(self.node.keys.image(self.cfg.agent_id), Image(
+            agent=self.cfg.agent_id, t=t_cap, kind="closeup", jpeg=jpeg, width=jw, height=jh, attrs=attrs))
+        self._head_counts["closeups"] += 1
+
+    def head_status(self) -> dict:
+        """``extra["head"]``: what the monitor draws (direction, field of view, who speaks) and the head's health."""
+        pan = self.head.pan
+        hc = self.cfg.head
+        heading = math.degrees(float(self.pose.pose()[2]))
+        g = self.attention.goal
+        return {"pan_deg": round(pan.pan_deg(), 2), "target_deg": round(pan.target_deg(), 2),
+                "heading_site_deg": round(heading + pan.pan_deg(), 2), "hfov_deg": hc.camera.hfov_deg,
+                "range_deg": [pan.cfg.pan_min_deg, pan.cfg.pan_max_deg], "method": hc.binaural.method,
+                "goal": None if g is None else {"why": g.why, "azimuth_deg": g.azimuth_deg, "track_id": g.track_id},
+                "speaking_site_deg": self._head_last["speaking"], "faces": self._head_last["faces"],
+                "level_db": self._head_last["level_db"], "block_s": hc.block_s,
+                "proc_s_per_block": round(self._head_proc_s, 4),
+                "latency_s": None if self._head_latency_s is None else round(self._head_latency_s, 3),
+                **self._head_counts}
+
     def status_extra(self) -> dict:
         st = self.beh.status
         x = self.pose.pose()
@@ -530,7 +735,8 @@ class RobotAgent:
                 "tracks": sorted(int(k) for k, v in list(self.beh.tracks.items()) if v.entity is None),
                 "commands": {"refused": dict(self.handler.refusals), "duplicates": self.handler.duplicates},
                 "planner": {"last_expanded": self.beh.planner.last.expanded, "budget": self.cfg.planner.max_expansions,
-                            "over_budget": self.beh.planner.over_budget}}
+                            "over_budget": self.beh.planner.over_budget},
+                **({"head": self.head_status()} if self.head is not None else {})}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -554,6 +760,11 @@ def run(cfg: RobotConfig) -> int:
         node.set_state("starting", "loading the site map and the camera")
         try:
             io = plugin.open(source_cfg, node, cfg.drive)
+            if cfg.head is not None:
+                open_head = getattr(plugin, "open_head", None)
+                if open_head is None:
+                    raise ValueError(f"head: the source plugin {cfg.source.type!r} serves no head")
+                io.head = open_head(cfg.head, io, node)
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             node.set_state("failed", str(e))
@@ -575,6 +786,10 @@ def run(cfg: RobotConfig) -> int:
             print("ready", flush=True)
         worker = threading.Thread(target=agent.worker, name="perception", daemon=True)
         worker.start()
+        head_worker = None
+        if agent.head is not None:
+            head_worker = threading.Thread(target=agent.head_worker, name="head", daemon=True)
+            head_worker.start()
         period = 1.0 / cfg.control_rate_hz
         pub_period = 1.0 / cfg.publish_rate_hz
         t_prev = time.monotonic()
@@ -598,6 +813,8 @@ def run(cfg: RobotConfig) -> int:
                 node.set_state("degraded" if degraded else "ready", why)
             node.wait(max(0.0, period - (time.monotonic() - t_mono)))
         worker.join(timeout=5)
+        if head_worker is not None:
+            head_worker.join(timeout=5)
     return 0
 
 

@@ -18,6 +18,7 @@ and builds the interfaces of ``agents.robot.interface`` on the world of that sce
   ``GroundTruth`` (kind ``robot``) for the simulated static cameras;
 - the senses (:class:`SimSenses`): camera frames rendered at the true pose, the site map from the world's room
   and boxes where they are at scenario time, the scripted voices of the intruders as heard at the robot;
+- the head (``open_head``, with a ``head:`` section in the robot's config): ``agents/sim/head_io.py``;
 - the clock (:class:`SimClock`): the scenario clock (``agents.sim.source.ScenarioClock``) and, with
   ``await_start``, the wait for ``ScenarioStart`` (``StartSignal``).
 """
@@ -189,6 +190,12 @@ class SimRobotPlugin:
 
         return RobotIO(drive=base, senses=SimSenses(world, base.true_pose), clock=clock, home_pose=home,
                        radius_m=r.radius_m, time_scale=speed, truth=truth)
+
+    def open_head(self, head_cfg, io: RobotIO, node: Node):
+        """The simulated head (``agents/sim/head_io.py``) on the robot that :meth:`open` built: its ears and camera
+        at the drive's true pose + the pan, in the same world."""
+        from agents.sim.head_io import open_head
+        return open_head(io.senses.world, io.drive.true_pose, head_cfg)
 
 
 #: the plugin object of ``PLUGINS[("robot", "sim")]``

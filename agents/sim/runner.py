@@ -76,6 +76,10 @@ def agent_config(role: str, agent_id: str, sensor: str, site: str, bus: dict, so
         loc = installer_localizer(load_scenario(source.scenario))
         if loc:
             cfg["localizer"] = loc
+    if role == "robot":
+        head = load_scenario(source.scenario).robot.head
+        if head is not None:  # the scenario's robot has a head (issue 23)
+            cfg["head"] = dict(head)
     if ntp_servers:
         cfg["clock"] = {"servers": list(ntp_servers)}
     return cfg

@@ -77,6 +77,22 @@ class VoiceConfig(_Model):
     level_db: float = Field(65.0, description="speech level at 1 m, dB SPL")
 
 
+class TalkConfig(_Model):
+    """A stretch of talking heard by the robot's head (issue 23): speech-like sound from the mouth, or only the lips
+    moving (``lips_only``: seed 000's false lip movement)."""
+
+    start_s: float = Field(ge=0.0, description="scenario time the talking starts, s")
+    end_s: float = Field(gt=0.0, description="scenario time it ends, s")
+    lips_only: bool = Field(False, description="the lips move, no sound")
+    level_db: float = Field(68.0, ge=30.0, le=100.0, description="speech level at 1 m, dB SPL")
+
+    @model_validator(mode="after")
+    def _order(self) -> "TalkConfig":
+        if self.end_s <= self.start_s:
+            raise ValueError("end_s must be after start_s")
+        return self
+
+
 class IntruderConfig(_Model):
     id: str
     path_m: list[XY] = Field(min_length=1, description="waypoints, site frame, m")
@@ -88,6 +104,8 @@ class IntruderConfig(_Model):
     height_m: float = Field(1.75, gt=0.5, le=2.3)
     radius_m: float = Field(0.2, gt=0.05, le=0.5, description="torso radius, m (legs 0.8x, head 0.55x)")
     voice: VoiceConfig | None = None
+    talking: list[TalkConfig] = Field(default_factory=list, description="what the robot's head hears and sees "
+                                      "the person say (binaural audio, moving lips); none: silent, still lips")
     footsteps: bool = Field(True, description="render impulsive footsteps while walking")
     footstep_level_db: float = Field(60.0, description="footstep level at 1 m, dB SPL")
     visible: bool = Field(True, description="False: not drawn in any image")
@@ -132,6 +150,8 @@ class RobotConfig(_Model):
     camera_noise_sigma: float = Field(2.5, ge=0.0, le=50.0, description="robot camera sensor noise, grey levels")
     script: list[RobotScriptPoint] = Field(default_factory=list,
                                            description="offline-rendering path (live runs follow commands)")
+    head: dict | None = Field(None, description="the robot agent's head: section when the simulator runs it "
+                              "(issue 23, agents/robot/head/pipeline.py HeadConfig; {} = defaults); None: no head")
 
 
 class ArrayConfig(_Model):

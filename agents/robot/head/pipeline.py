@@ -1,0 +1,380 @@
+"""The head's processing per block (issue 23, items 5-7): ears -> localizer -> faces -> Algorithm I/II -> streams.
+
+One :class:`HeadPipeline` per robot, fed by the robot agent's head worker with the newest block of the two ear
+signals (``block_s``, default 0.5 s: seed 000's segment) and the head camera frames of that block, together with
+where the head was (``HeadPose``: the robot's estimated pose and the measured pan). Per block:
+
+1. the binaural localizer (``binaural.method``: ``bob`` seed 000, ``sig`` seed 001) turns the ears into
+   azimuth curves (head frame, + left); a block quieter than ``min_level_db`` (ear level, dB SPL) has no sound;
+2. the Haar face detector (``faces.py``) on the first frame of the block, the mouths measured on every frame;
+   each face is a visual event (site position from its azimuth and distance) of the stream tracker, whose
+   visual stream id is the face's identity across blocks;
+3. Algorithm I (``av.speaker_activity``, 000 Eq. 7) per face over the last ``history_s``: the audio extracted
+   toward the face (000 Eq. 6, ``binaural_bob.extract_speaker``; with ``sig``: its curve at the face) against
+   its mouth's dark-pixel fraction;
+4. Algorithm II (``av.fuse``, 000 Eq. 8-10) of the block's audio curve with the faces in view: the speakers,
+   at a face's azimuth when one is there, else at the audio peak (occluded, out of view);
+5. each speaker is an auditory event (001 Sec. 3.3), in the SITE frame (robot heading + pan + azimuth), so a
+   stream keeps its direction while the head turns; ``StreamTracker.records`` are the detections to publish.
+
+The output (:class:`HeadResult`) holds the ``bearing`` detections (``z`` relative to the head's heading in the
+site frame, i.e. the sensor pose robot pose + pan; variance tight for video, loose for audio; ``attrs``:
+``speaking``, ``stream``, ``stream_kind``, ``kind`` audio | video | av, ``level`` the speaker's strength) and what
+active perception needs (faces with their boxes, the speakers out of view).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agents.robot.head.av import ActivityConfig, FaceInView, fuse, speaker_activity
+from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig
+from agents.robot.head.camera import HeadCameraModel
+from agents.robot.head.drive import PanConfig
+from agents.robot.head.streams import AuditoryEvent, StreamConfig, StreamTracker, VisualEvent, wrap_deg
+from common.messages import Detection
+
+P_REF_PA = 20e-6
+KIND_OF_STREAM = {"auditory": "audio", "visual": "video", "associated": "av"}
+
+
+class HeadCameraConfig(BaseModel):
+    """The head camera (``head.camera:``): pinhole size and horizontal field of view (issue: 43-60 deg)."""
+
+    model_config = ConfigDict(extra="forbid")
+    width_px: int = Field(640, ge=64, le=4096)
+    height_px: int = Field(480, ge=48, le=4096)
+    hfov_deg: float = Field(50.0, ge=43.0, le=60.0, description="horizontal field of view (deg)")
+    fps: float = Field(10.0, ge=2.0, le=60.0, description="frames taken per second of audio")
+    detect_every: int = Field(3, ge=1, le=100, description="run the face cascade on every n-th frame (the mouths "
+                              "are measured in every frame; a face the cascade misses once is held)")
+    detect_scale: float = Field(0.7, ge=0.25, le=1.0, description="the cascade runs on the frame scaled by this "
+                                "(0.7: half the time of full size; at 0.5 the simulator's drawn faces are missed)")
+    min_skin_fraction: float = Field(0.3, ge=0.0, le=1.0, description="a face box whose centre has less skin "
+                                     "colour (YCrCb, Chai and Ngan 1999) than this is not a face")
+    min_face_px: int = Field(40, ge=16, le=1000, description="smallest face box side (px)")
+    min_neighbors: int = Field(4, ge=1, le=50, description="Haar cascade detections that must agree (OpenCV's "
+                               "minNeighbors)")
+
+    def model(self) -> HeadCameraModel:
+        return HeadCameraModel(self.width_px, self.height_px, self.hfov_deg)
+
+
+class AttentionConfig(BaseModel):
+    """Active perception (issue 23 item 7): where the head looks."""
+
+    model_config = ConfigDict(extra="forbid")
+    turn_to_new_voice: bool = Field(True, description="turn toward the loudest new voice outside the camera's view")
+    look_hold_s: float = Field(10.0, gt=0.0, le=600.0, description="a look_at holds this long (track: while it "
+                               "lasts), then the head is free again")
+    speaker_after_goto_s: float = Field(15.0, gt=0.0, le=600.0, description="after goto_track is done, look for "
+                                        "whoever speaks for this long and send the close-up of that face")
+    follow_deg: float = Field(15.0, gt=0.0, le=90.0, description="a voice looked at is followed to the speaking "
+                              "stream within this of it (a face once in view)")
+    voice_hold_s: float = Field(3.0, gt=0.0, le=60.0, description="after turning to a voice, stay at least this long")
+    closeup_period_s: float = Field(3.0, gt=0.0, le=600.0, description="one head close-up per stream per period")
+    closeup_margin: float = Field(0.6, ge=0.0, le=3.0, description="margin around the face box (box sizes)")
+
+
+class HeadConfig(BaseModel):
+    """The robot config's ``head:`` section (absent: the robot has no head and behaves as before)."""
+
+    model_config = ConfigDict(extra="forbid")
+    pan: PanConfig = Field(default_factory=PanConfig)
+    camera: HeadCameraConfig = Field(default_factory=HeadCameraConfig)
+    binaural: BinauralConfig = Field(default_factory=BinauralConfig)
+    streams: StreamConfig = Field(default_factory=StreamConfig)
+    attention: AttentionConfig = Field(default_factory=AttentionConfig)
+    height_m: float = Field(1.4, gt=0.2, le=2.5, description="head centre above the floor (m)")
+    block_s: float = Field(0.5, ge=0.1, le=2.0, description="audio processed per block (s)")
+    history_s: float = Field(1.5, ge=0.5, le=10.0, description="Algorithm I looks at this much past (s)")
+    min_level_db: float = Field(40.0, ge=0.0, le=120.0, description="a block quieter than this at the ears "
+                                "(dB SPL) has no sound to localize")
+    extract_range_deg: float = Field(8.0, gt=0.0, le=45.0, description="000 Eq. 6 Range_A (deg)")
+    fusion_sigma_deg: float = Field(5.0, gt=0.0, le=30.0, description="000 Eq. 9 sigma (deg)")
+    speaker_min_rel: float = Field(0.7, gt=0.0, lt=1.0, description="Algorithm II: a speaker's peak reaches this "
+                                   "share of the block's highest (000 uses 0.3; in the simulator the floor and "
+                                   "ceiling reflections of one talker 50 deg aside reach 0.5-0.6 of its peak at "
+                                   "lateral 15-25 deg over 0.5 s blocks)")
+    max_speakers: int = Field(2, ge=1, le=4, description="Algorithm II: speakers per block at most")
+    min_auditory_events: int = Field(2, ge=1, le=100, description="a voice without a face is published (and "
+                                     "turned to) once its stream has this many events (blocks): a talker talks "
+                                     "for more than a second, a reflection's peak comes and goes")
+    max_lag_blocks: float = Field(2.0, ge=1.0, le=20.0, description="a block older than this many block lengths "
+                                  "when the worker takes it is dropped (newest first, counted)")
+    coverage_range_m: float = Field(4.0, gt=0.0, le=50.0, description="the head camera sees faces this far")
+
+
+@dataclass
+class HeadPose:
+    """Where the head was for a block: robot pose (site, estimated) and the measured pan (deg, + left)."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    pan_deg: float
+
+    @property
+    def heading_deg(self) -> float:
+        """The head's heading in the site frame (deg): robot heading + pan."""
+        return math.degrees(self.heading_rad) + self.pan_deg
+
+
+@dataclass
+class FaceSeen:
+    """A face of the block: visual stream id, head-frame azimuth (deg), box in the last frame, distance, active."""
+
+    stream_id: int
+    azimuth_deg: float
+    box: tuple[int, int, int, int]
+    distance_m: float
+    active: bool | None
+
+
+@dataclass
+class HeadResult:
+    """One block's output: detections to publish, the faces, speakers out of view (site azimuth, strength)."""
+
+    t_s: float
+    detections: list[Detection]
+    faces: list[FaceSeen]
+    voices_out_of_view: list[tuple[int, float, float]]  # (auditory stream id, site azimuth deg, strength)
+    speaking_streams: list[tuple[int, float, int | None]]  # (record stream id, site azimuth deg, visual id)
+    level_db: float
+    frame: np.ndarray | None = None
+    timing_s: dict = field(default_factory=dict)
+
+
+def join_faces(frames: list[list], gate_deg: float = 4.0) -> list[list]:
+    """The faces of a block's frames joined into one list per person (nearest azimuth within ``gate_deg`` of the
+    person's last one, as ``faces.track_faces``), each ``len(frames)`` long with None where not seen."""
+    people: list[list] = []
+    last: list[float] = []
+    for i, faces in enumerate(frames):
+        taken: set[int] = set()
+        for f in sorted(faces, key=lambda f: f.azimuth_deg):
+            cands = [(abs(f.azimuth_deg - az), k) for k, az in enumerate(last) if k not in taken
+                     and abs(f.azimuth_deg - az) <= gate_deg]
+            if cands:
+                k = min(cands)[1]
+            else:
+                people.append([None] * len(frames))
+                last.append(f.azimuth_deg)
+                k = len(people) - 1
+            taken.add(k)
+            last[k] = f.azimuth_deg
+            people[k][i] = f
+    return people
+
+
+def skin_fraction(img: np.ndarray, box: tuple[int, int, int, int]) -> float:
+    """Share of skin-coloured pixels in the middle half of a face box of a BGR image: Cr in [133, 173] and Cb in
+    [77, 127] (Chai and Ngan 1999's YCrCb skin range); rejects the cascade's false faces on walls."""
+    import cv2
+
+    x, y, w, h = box
+    H, W = img.shape[:2]
+    x0, y0, x1, y1 = max(0, x + w // 4), max(0, y + h // 4), min(W, x + 3 * w // 4), min(H, y + 3 * h // 4)
+    if x1 <= x0 or y1 <= y0 or img.ndim != 3:
+        return 0.0
+    ycc = cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_BGR2YCrCb)
+    cr, cb = ycc[..., 1], ycc[..., 2]
+    return float(np.mean((cr >= 133) & (cr <= 173) & (cb >= 77) & (cb <= 127)))
+
+
+def _iou(a, b) -> float:
+    ax0, ay0, aw, ah = a
+    bx0, by0, bw, bh = b
+    ix = max(0, min(ax0 + aw, bx0 + bw) - max(ax0, bx0))
+    iy = max(0, min(ay0 + ah, by0 + bh) - max(ay0, by0))
+    inter = ix * iy
+    return inter / float(aw * ah + bw * bh - inter) if inter else 0.0
+
+
+def ear_level_db(left: np.ndarray, right: np.ndarray) -> float:
+    """RMS level of the two ear signals (Pa) in dB SPL."""
+    p2 = 0.5 * (float(np.mean(np.square(left))) + float(np.mean(np.square(right))))
+    return 10.0 * math.log10(max(p2, 1e-30) / P_REF_PA ** 2)
+
+
+class HeadPipeline:
+    """Per-block head processing (module docstring). State: the localizer (continuous audio), the stream tracker,
+    Algorithm I's history per visual stream, the auditory streams' last strengths, the face detector."""
+
+    def __init__(self, cfg: HeadConfig):
+        from agents.robot.head.faces import FaceDetector
+        from agents.robot.head.localize import make_localizer
+
+        self.cfg = cfg
+        self.localizer = make_localizer(cfg.binaural)
+        self.camera = cfg.camera.model()
+        self.detector = FaceDetector(self.camera, min_face_px=cfg.camera.min_face_px,
+                                     min_neighbors=cfg.camera.min_neighbors)
+        self.small_detector = FaceDetector(self.camera, min_face_px=max(16, int(cfg.camera.min_face_px
+                                                                                 * cfg.camera.detect_scale)),
+                                           min_neighbors=cfg.camera.min_neighbors)
+        self._kept: list = []  # (box, detection rounds missed)
+        self._frame_no = 0
+        self.tracker = StreamTracker(cfg.streams)
+        self.activity_cfg = ActivityConfig()
+        self._audio_t: deque = deque()  # (times (F,), {visual id: power (F,)})
+        self._video: deque = deque()  # (times (N,), {visual id: mouth (N,)})
+        self.strength: dict[int, float] = {}
+        self.blocks = 0
+
+    def reset_audio(self) -> None:
+        """Audio continuity is broken (a dropped block): the localizer starts afresh."""
+        self.localizer.reset()
+
+    def process(self, t_end_s: float, left: np.ndarray, right: np.ndarray, frames: list[np.ndarray],
+                frame_times_s: np.ndarray, pose: HeadPose) -> HeadResult:
+        """One block of ``block_s`` ending at ``t_end_s`` (the clock of the published messages, s)."""
+        import time as _time
+
+        cfg = self.cfg
+        tm0 = _time.perf_counter()
+        left, right = np.asarray(left, float), np.asarray(right, float)
+        if left.shape != right.shape or left.ndim != 1 or len(left) < 32 or not (
+                np.all(np.isfinite(left)) and np.all(np.isfinite(right))):
+            raise ValueError(f"ears: two finite 1-D signals of the same length expected, got {left.shape}, "
+                             f"{right.shape}")
+        self.blocks += 1
+        level = ear_level_db(left, right)
+        fr = self.localizer.process(left, right)
+        tm1 = _time.perf_counter()
+        n = fr.n_frames
+        t_audio = t_end_s - cfg.block_s + (np.arange(n) + 0.5) * (cfg.block_s / max(n, 1))
+        head_deg = pose.heading_deg
+        # faces: cascade on every detect_every-th frame, mouths on every frame
+        faces_per_frame = self._faces(frames)
+        tm2 = _time.perf_counter()
+        faces: list[FaceSeen] = []
+        mouths: dict[int, np.ndarray] = {}
+        for obs in join_faces(faces_per_frame):
+            seen = [(i, ob) for i, ob in enumerate(obs) if ob is not None]
+            if len(seen) < max(1, len(obs) // 2):
+                continue  # a face in fewer than half of the block's frames: a flicker of the cascade
+            az_head = float(np.mean([ob.azimuth_deg for _, ob in seen]))
+            dist_m = float(np.median([ob.distance_m for _, ob in seen]))
+            az_site = wrap_deg(az_head + head_deg)
+            a = math.radians(az_site)
+            t_seen = float(frame_times_s[seen[-1][0]])
+            sid = self.tracker.add_visual(VisualEvent(t_seen, pose.x_m + dist_m * math.cos(a),
+                                                      pose.y_m + dist_m * math.sin(a), az_site))
+            if sid is None:
+                continue
+            mouths[sid] = np.array([np.nan if ob is None else ob.mouth_dark_frac for ob in obs])
+            faces.append(FaceSeen(sid, az_head, seen[-1][1].box, dist_m, None))
+        # Algorithm I over the history: extracted audio toward each face against its mouth
+        powers = {f.stream_id: self._power_toward(fr, f.azimuth_deg) for f in faces}
+        self._audio_t.append((t_audio, powers))
+        self._video.append((np.asarray(frame_times_s, float), mouths))
+        keep = max(1, int(round(cfg.history_s / cfg.block_s)))
+        while len(self._audio_t) > keep:
+            self._audio_t.popleft()
+            self._video.popleft()
+        active = self._activity(faces)
+        for f in faces:
+            f.active = active.get(f.stream_id)
+        # Algorithm II on the block's curve, then auditory events in the site frame
+        voices_out: list[tuple[int, float, float]] = []
+        if level >= cfg.min_level_db and n:
+            curve = np.clip(np.nan_to_num(fr.frame_curve.sum(axis=0)), 0.0, None)
+            if np.any(curve > 0):
+                in_view = [FaceInView(str(f.stream_id), f.azimuth_deg, f.active) for f in faces]
+                fusion = fuse(curve, in_view, sigma_deg=cfg.fusion_sigma_deg, min_rel=cfg.speaker_min_rel,
+                              max_speakers=cfg.max_speakers)
+                for sp in fusion.speakers:
+                    if sp.face_id is None and any(f.active is False and abs(f.azimuth_deg - sp.azimuth_deg)
+                                                  <= 2 * cfg.fusion_sigma_deg for f in faces):
+                        continue  # the audio peak at a face Algorithm I found silent: leakage or a false lip
+                    az_site = wrap_deg(sp.azimuth_deg + head_deg)
+                    sid = self.tracker.add_auditory(AuditoryEvent(t_end_s, az_site, None, 1.0))
+                    if sid is None:
+                        continue
+                    self.strength[sid] = float(sp.strength)
+                    if not self.camera.in_view(sp.azimuth_deg):
+                        voices_out.append((sid, az_site, float(sp.strength)))
+        self.tracker.update(t_end_s)
+        self.strength = {k: v for k, v in self.strength.items() if k in self.tracker.streams}
+        voices_out = [v for v in voices_out if self._established(v[0])]
+        dets, speaking = [], []
+        for r in self.tracker.records():
+            if r.kind == "auditory" and not self._established(r.stream_id):
+                continue
+            z = np.array([r.bearing_rad(head_deg)])
+            attrs = {**r.detection_attrs(), "kind": KIND_OF_STREAM[r.kind],
+                     "azimuth_site_deg": round(r.azimuth_deg, 2)}
+            if r.auditory_id is not None and r.auditory_id in self.strength:
+                attrs["level"] = round(self.strength[r.auditory_id], 4)
+            if r.visual_id is not None:
+                act = next((f.active for f in faces if f.stream_id == r.visual_id), None)
+                if act is not None:
+                    attrs["active"] = bool(act)
+            dets.append(Detection("bearing", z, np.array([[r.var_rad2]]), attrs))
+            if r.speaking:
+                speaking.append((r.stream_id, r.azimuth_deg, r.visual_id))
+        tm3 = _time.perf_counter()
+        return HeadResult(t_end_s, dets, faces, voices_out, speaking, level, frames[-1] if frames else None,
+                          {"localize": tm1 - tm0, "faces": tm2 - tm1, "rest": tm3 - tm2})
+
+    def _faces(self, frames: list[np.ndarray]) -> list[list]:
+        """Faces per frame: the Haar cascade on every ``detect_every``-th frame (across blocks) at
+        ``detect_scale`` of the size, kept only where the box's centre is skin-coloured; the mouths measured on
+        every frame at full size with the newest boxes (a face the cascade misses once is held one round)."""
+        import cv2
+
+        c = self.cfg.camera
+        out = []
+        for img in frames:
+            if self._frame_no % c.detect_every == 0:
+                f = c.detect_scale
+                small = cv2.resize(img, (max(16, int(img.shape[1] * f)), max(16, int(img.shape[0] * f))),
+                                   interpolation=cv2.INTER_AREA)
+                found = [tuple(int(round(v / f)) for v in ob.box) for ob in self.small_detector.detect(small)]
+                found = [b for b in found if skin_fraction(img, b) >= c.min_skin_fraction]
+                self._kept = [(b, 0) for b in found] + [(b, m + 1) for b, m in self._kept
+                                                        if m < 1 and all(_iou(b, g) < 0.3 for g in found)]
+            self._frame_no += 1
+            out.append(self.detector.measure(img, sorted(b for b, _ in self._kept)))
+        return out
+
+    def _established(self, stream_id: int) -> bool:
+        s = self.tracker.streams.get(stream_id)
+        return s is not None and s.n_events >= self.cfg.min_auditory_events
+
+    def _power_toward(self, fr, azimuth_deg: float) -> np.ndarray:
+        """000 Eq. 6 extracted power toward a face (seed 000's units), or the curve at the face (seed 001)."""
+        if "unit_loc_deg" in fr.extra:
+            from agents.robot.head.binaural_bob import extract_speaker
+            return extract_speaker(fr, azimuth_deg, self.cfg.extract_range_deg)[0]
+        i = int(np.argmin(np.abs(AZIMUTH_GRID_DEG - azimuth_deg)))
+        return np.clip(np.nan_to_num(fr.frame_curve[:, i]), 0.0, None)
+
+    def _activity(self, faces: list[FaceSeen]) -> dict[int, bool]:
+        """Algorithm I's decision for the newest segment of each face seen now (None: not enough history)."""
+        if not faces or len(self._audio_t) < 2:
+            return {}
+        ids = [f.stream_id for f in faces]
+        ta = np.concatenate([t for t, _ in self._audio_t])
+        tv = np.concatenate([t for t, _ in self._video])
+        if len(ta) < 4 or len(tv) < 4 or not (np.all(np.diff(ta) > 0) and np.all(np.diff(tv) > 0)):
+            return {}
+        powers, mouths = {}, {}
+        for k in ids:
+            powers[k] = np.concatenate([p.get(k, np.zeros(len(t))) for t, p in self._audio_t])
+            mouths[k] = np.concatenate([m.get(k, np.full(len(t), np.nan)) for t, m in self._video])
+        try:
+            act = speaker_activity(ta, powers, tv, mouths, self.activity_cfg)
+        except ValueError:
+            return {}
+        out = {}
+        for k, a in act.items():
+            if len(a.valid) and a.valid[-1]:
+                out[k] = bool(a.active[-1])
+        return out

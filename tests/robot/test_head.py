@@ -1,0 +1,157 @@
+"""The robot's head without a bus (issue 23, items 1, 6, 7): the pan axis, the head config, look_at at the door,
+the attention's priorities and the per-block pipeline on the simulated head of the head_talkers scenario."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from agents.robot.commands import BehaviourExecutor, CommandHandler
+from agents.robot.head.attention import Attention
+from agents.robot.head.drive import PanConfig, PanHead, SimPanHead
+from agents.robot.head.pipeline import AttentionConfig, HeadConfig, HeadPipeline, HeadPose, HeadResult
+from agents.robot.main import RobotConfig
+from agents.sim.scenario import load_scenario
+
+
+# ------------------------------------------------------------------------------------------------ pan axis
+def test_pan_axis_limits_speed_and_range():
+    head = SimPanHead(PanConfig(pan_min_deg=-60, pan_max_deg=45, max_speed_dps=90, max_accel_dps2=1e4))
+    assert isinstance(head, PanHead)
+    head.command_pan(120.0)
+    assert head.target_deg() == 45.0  # clamped to the range
+    head.step(0.25)
+    assert head.pan_deg() == pytest.approx(22.5, abs=0.5)  # 90 deg/s (acceleration nearly instant)
+    for _ in range(20):
+        head.step(0.05)
+    assert head.pan_deg() == 45.0 and not head.moving
+    head.command_pan(-1e9)
+    assert head.target_deg() == -60.0
+    with pytest.raises(ValueError, match="target_deg"):
+        head.command_pan(float("nan"))
+    assert head.target_deg() == -60.0  # a bad target leaves the axis alone
+    with pytest.raises(ValueError, match="dt_s"):
+        head.step(0.0)
+
+
+def test_pan_axis_accelerates_and_stops_at_the_target():
+    head = SimPanHead(PanConfig(max_speed_dps=100, max_accel_dps2=200))
+    head.command_pan(30.0)
+    pans = []
+    for _ in range(100):
+        head.step(0.02)
+        pans.append(head.pan_deg())
+    rates = np.diff([0.0] + pans) / 0.02
+    assert rates.max() <= 100.0 + 1e-6 and np.all(np.diff(rates[:10]) <= 200 * 0.02 + 1e-6)
+    assert pans[-1] == 30.0 and max(pans) <= 30.0  # no overshoot
+
+
+def test_head_config_is_optional_and_validated():
+    base = {"agent_id": "robot", "source": {"scenario": "robot_pursuit"}}
+    assert RobotConfig.model_validate(base).head is None  # no head: the robot as before
+    cfg = RobotConfig.model_validate({**base, "head": {"binaural": {"method": "sig"}, "pan": {"max_speed_dps": 60}}})
+    assert cfg.head.binaural.method == "sig" and cfg.head.camera.hfov_deg == 50.0
+    with pytest.raises(ValidationError, match="hfov_deg"):
+        RobotConfig.model_validate({**base, "head": {"camera": {"hfov_deg": 90}}})  # the issue's 43-60 deg
+    with pytest.raises(ValidationError, match="pan_max_deg"):
+        PanConfig(pan_min_deg=-0.2, pan_max_deg=0.3)
+
+
+def test_old_scenarios_have_no_talking_and_head_talkers_does():
+    assert all(not p.talking for p in load_scenario("robot_pursuit").intruders)
+    sc = load_scenario("head_talkers")
+    talk = {p.id: p.talking for p in sc.intruders}
+    assert talk["ana"][0].start_s == 2.0 and not talk["ana"][0].lips_only
+    assert talk["cem"][0].lips_only
+
+
+# ------------------------------------------------------------------------------------------------ look_at
+class _Beh:
+    def __init__(self):
+        self.tracks = {4: type("T", (), {"entity": None})()}
+        self.planner = type("P", (), {"site": type("S", (), {"x_min_m": 0, "y_min_m": 0, "x_max_m": 8,
+                                                              "y_max_m": 6})()})()
+
+
+def test_look_at_at_the_door():
+    started = []
+    ex = BehaviourExecutor(_Beh(), lambda: (0.0, 0.0), None, lambda a, rid: started.append((a, rid)))
+    h = CommandHandler(ex)
+    assert h.handle("l1", "monitor", "look_at", {"bearing_deg": 45.0})[0].state == "accepted"
+    assert h.handle("l2", "monitor", "look_at", {"track_id": 4})[0].state == "accepted"
+    assert [(a.bearing_deg, a.track_id, rid) for a, rid in started] == [(45.0, None, "l1"), (None, 4, "l2")]
+    r = h.handle("l1", "monitor", "look_at", {"bearing_deg": 0.0})  # a repeated id is answered, not run again
+    assert r[0].state == "accepted" and len(started) == 2 and h.duplicates == 1
+    for rid, args, why in [("b1", {}, "exactly one"), ("b2", {"bearing_deg": 1.0, "track_id": 4}, "exactly one"),
+                           ("b3", {"bearing_deg": "1"}, "args.bearing_deg"), ("b4", {"bearing_deg": 1e9}, "360"),
+                           ("b5", {"track_id": 9}, "unknown track 9")]:
+        rep = h.handle(rid, "monitor", "look_at", args)[0]
+        assert rep.state == "refused" and why in rep.detail, (args, rep.detail)
+    assert len(started) == 2
+    headless = CommandHandler(BehaviourExecutor(_Beh(), lambda: (0.0, 0.0)))
+    rep = headless.handle("n1", "monitor", "look_at", {"bearing_deg": 0.0})[0]
+    assert rep.state == "refused" and "no head" in rep.detail
+
+
+# ------------------------------------------------------------------------------------------------ attention
+def _res(voices=(), speaking=()):
+    return HeadResult(0.0, [], [], list(voices), list(speaking), 60.0)
+
+
+def test_attention_priorities():
+    a = Attention(AttentionConfig(voice_hold_s=2.0, look_hold_s=5.0, speaker_after_goto_s=4.0))
+    assert a.on_result(0.0, _res()) is None  # nothing heard: the head stays
+    g = a.on_result(0.0, _res(voices=[(1, 40.0, 0.2), (2, -70.0, 0.9)]))
+    assert (g.why, g.azimuth_deg, g.stream_id) == ("voice", -70.0, 2)  # the loudest new voice out of view
+    g = a.on_result(1.0, _res(speaking=[(2, -66.0, None)]))
+    assert g.azimuth_deg == -66.0  # followed while it is held
+    g = a.on_result(3.0, _res(voices=[(2, -66.0, 0.9), (1, 40.0, 0.2)]))
+    assert (g.why, g.stream_id) == ("voice", 1)  # stream 2 was visited: the next new voice
+    g = a.look_at(3.5, "req", azimuth_deg=10.0)
+    assert a.on_result(4.0, _res(voices=[(7, 80.0, 5.0)])) is g  # the operator's look_at comes first
+    assert a.on_result(9.0, _res()) is None and a.goal is None  # held look_hold_s, then free
+    a.goto_done(10.0)
+    g = a.on_result(10.5, _res(speaking=[(3, 20.0, None), (5, 30.0, 11)]))
+    assert (g.why, g.azimuth_deg, g.stream_id) == ("speaker", 30.0, 5)  # a speaker with a face first
+    with pytest.raises(ValueError):
+        a.look_at(11.0, "x")
+
+
+# ------------------------------------------------------------------------------------------------ pipeline
+def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips():
+    """Blocks of the head_talkers scenario with the head turned to ana (52 deg left of the robot): her voice and
+    face become one associated stream that speaks, within 1.5 deg of her true bearing; nobody else speaks."""
+    from agents.sim.head_io import open_head
+    from agents.sim.world import World
+
+    world = World("head_talkers", 0)
+    pose = np.array([4.0, 1.5, math.pi / 2])
+    cfg = HeadConfig()
+    hio = open_head(world, lambda: pose, cfg)
+    hio.pan.command_pan(52.0)
+    for _ in range(40):
+        hio.pan.step(0.05)
+    truth = hio.senses.truth_azimuths(10.0)
+    pipe = HeadPipeline(cfg)
+    speaking, av = [], []
+    for k in range(6):
+        t = 8.0 + 0.5 * k
+        left, right = hio.senses.ears(t, cfg.block_s)
+        ft = t - 0.5 + (np.arange(5) + 0.5) / 10.0
+        frames = [hio.senses.frame(float(x)) for x in ft]
+        res = pipe.process(t, left, right, frames, ft, HeadPose(*pose, hio.pan.pan_deg()))
+        assert res.level_db > 50.0 and len(res.faces) == 1  # ana's face only (bob and cem are out of view)
+        for d in res.detections:
+            az = math.degrees(d.z[0]) + 90.0 + hio.pan.pan_deg()
+            assert d.R.shape == (1, 1) and d.attrs["kind"] in ("audio", "video", "av")
+            if d.attrs["kind"] == "video":
+                assert d.R[0, 0] == pytest.approx(math.radians(1.0) ** 2)
+            if d.attrs["speaking"]:
+                speaking.append(az)
+            if d.attrs["kind"] == "av":
+                av.append(az)
+    assert len(av) >= 3 and all(abs(a - truth["ana"]) <= 1.5 for a in av), (av, truth)
+    assert speaking and all(abs(a - truth["ana"]) <= 10.0 for a in speaking), (speaking, truth)
