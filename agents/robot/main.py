@@ -686,10 +686,15 @@ class RobotAgent:
         face = next((f for f in res.faces if f.stream_id == vid), None) if vid is not None else None
         if face is None:
             return
+        if self.head.pan.moving:
+            return  # the frame's boxes lag a turning head
         last = self._head_closeup_t.get(face.stream_id, -math.inf)
         if t_cap - last < self.cfg.head.attention.closeup_period_s:
             return
         self._head_closeup_t[face.stream_id] = t_cap
+        from agents.robot.head.pipeline import skin_fraction
+        if skin_fraction(res.frame, face.box) < self.cfg.head.camera.min_skin_fraction:
+            return  # a box held from an earlier frame while the head turns: not on the face any more
         x, y, w, h = face.box
         m = self.cfg.head.attention.closeup_margin
         H, W = res.frame.shape[:2]

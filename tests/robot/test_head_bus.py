@@ -14,10 +14,13 @@ import time
 import numpy as np
 import yaml
 
+from agents.robot.head.pipeline import skin_fraction
 from agents.sim.scenario import SCENARIO_DIR
+from agents.sim.world import World
 from common import codec
-from common.messages import AgentStatus, Measurement, RobotCommand
+from common.messages import AgentStatus, Image, Measurement, RobotCommand
 from tests.conftest import spawn, stop
+from tests.robot._fuser import FakeFuser
 from tests.spine._bus import Collector, bus_session
 
 HOME = (4.0, 1.5, math.pi / 2)
@@ -104,5 +107,65 @@ def test_head_turns_to_the_speaker_and_only_she_is_speaking(tmp_path, router):
         _, st2 = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.t > done.t and "head" in m.extra, 5.0)
         assert abs(st2.extra["head"]["pan_deg"]) <= 2.5 and st2.extra["head"]["goal"]["why"] == "look_at"
     finally:
+        stop(proc)
+        s.close()
+
+
+def test_after_goto_track_the_head_turns_to_the_speaker_and_sends_her_closeup(tmp_path, router):
+    """The robot goes to the pair (goto_track ana); when it is there, the head (which does not turn to new voices
+    in this run) turns to whoever speaks - ana - and the close-up it sends shows her face."""
+    import cv2
+
+    scenario = _scenario(tmp_path)
+    t0 = time.time() + 1.0
+    cfg = {"agent_id": "robot", "site": "test", "bus": router.bus(), "status_period_s": 0.5,
+           "source": {"scenario": str(scenario), "t0_unix": t0, "sensor": "robot_cam"},
+           "commands": {"allowed_senders": ["monitor"]}, "behaviour": {"stale_stop_s": 2.0},
+           "head": {"attention": {"turn_to_new_voice": False}}}
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(cfg))
+    s = bus_session(router)
+    status = Collector(s, "dps/test/status/robot")
+    replies = Collector(s, "dps/test/robot/robot/reply")
+    images = Collector(s, "dps/test/image/robot")
+    cmd = s.declare_publisher("dps/test/robot/robot/cmd")
+    proc = spawn(["-m", "agents.robot.main", "--config", str(tmp_path / "robot.yaml")], stdout=subprocess.PIPE,
+                 text=True)
+    fuser = FakeFuser(s, "test", World(str(scenario)), t0)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        ana_id = fuser.ids["ana"]
+        status.wait_for(lambda m: isinstance(m, AgentStatus) and ana_id in m.extra.get("tracks", []), 15.0)
+        _, st0 = status.wait_for(lambda m: isinstance(m, AgentStatus) and "head" in m.extra, 5.0)
+        assert abs(st0.extra["head"]["pan_deg"]) < 1.0  # no new-voice turning in this run: still ahead
+        cmd.put(codec.encode(RobotCommand(request_id="go-1", sender="monitor", t=time.time(), action="goto_track",
+                                          args={"track_id": ana_id, "standoff_m": 1.0, "follow": False})))
+        _, done = replies.wait_for(lambda m: m.request_id == "go-1" and m.state == "done", 20.0)
+        try:
+            _, img = images.wait_for(lambda m: isinstance(m, Image) and m.attrs.get("source") == "head", 15.0)
+        except TimeoutError:
+            heads = [m.extra.get("head") for m in status.messages()][-2:]
+            raise AssertionError(f"no head close-up after the goto_track was done: {heads}") from None
+        _, st = status.wait_for(lambda m: isinstance(m, AgentStatus) and m.t >= img.t, 5.0)
+        x, y, _ = st.extra["pose"]
+        assert math.hypot(x - HOME[0], y - HOME[1]) >= 0.4  # the robot did go to the pair
+
+        def ana_deg(m):
+            x, y, _ = m.extra["pose"]
+            return math.degrees(math.atan2(ANA[1] - y, ANA[0] - x))
+
+        assert img.kind == "closeup" and img.attrs["track_id"] == ana_id and img.attrs["speaking"] is True
+        assert _diff_deg(img.attrs["azimuth_site_deg"], ana_deg(st)) <= 5.0, (img.attrs, ana_deg(st))
+        # the head settles on her (the close-up may be sent while it still turns: her face is in view)
+        status.wait_for(lambda m: isinstance(m, AgentStatus) and m.t >= img.t and "head" in m.extra
+                        and _diff_deg(m.extra["head"]["heading_site_deg"], ana_deg(m)) <= 10.0, 5.0)
+        print("head status after the close-up:", st.extra["head"])  # load evidence: blocks dropped, latency
+        (tmp_path / "closeup.jpg").write_bytes(img.jpeg)
+        face = cv2.imdecode(np.frombuffer(img.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert face is not None and face.shape[:2] == (img.height, img.width)
+        h, w = face.shape[:2]
+        # the face fills the middle of the close-up (its box with a margin around it): skin there
+        assert skin_fraction(face, (w // 4, h // 4, w // 2, h // 2)) >= 0.5
+    finally:
+        fuser.close()
         stop(proc)
         s.close()

@@ -90,7 +90,8 @@ class HeadConfig(BaseModel):
     binaural: BinauralConfig = Field(default_factory=BinauralConfig)
     streams: StreamConfig = Field(default_factory=StreamConfig)
     attention: AttentionConfig = Field(default_factory=AttentionConfig)
-    height_m: float = Field(1.4, gt=0.2, le=2.5, description="head centre above the floor (m)")
+    height_m: float = Field(1.55, gt=0.2, le=2.5, description="head centre above the floor (m); at 1.55 m a "
+                            "standing adult's whole face stays in the camera's view from 0.8 m")
     block_s: float = Field(0.5, ge=0.1, le=2.0, description="audio processed per block (s)")
     history_s: float = Field(1.5, ge=0.5, le=10.0, description="Algorithm I looks at this much past (s)")
     min_level_db: float = Field(40.0, ge=0.0, le=120.0, description="a block quieter than this at the ears "
