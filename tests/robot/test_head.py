@@ -64,7 +64,7 @@ def test_old_scenarios_have_no_talking_and_head_talkers_does():
     assert all(not p.talking for p in load_scenario("robot_pursuit").intruders)
     sc = load_scenario("head_talkers")
     talk = {p.id: p.talking for p in sc.intruders}
-    assert talk["ana"][0].start_s == 2.0 and not talk["ana"][0].lips_only
+    assert talk["ana"][0].start_s == 5.0 and not talk["ana"][0].lips_only
     assert talk["cem"][0].lips_only
 
 

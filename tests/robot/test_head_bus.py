@@ -35,7 +35,8 @@ def _scenario(tmp_path):
     sc = yaml.safe_load((SCENARIO_DIR / "head_talkers.yaml").read_text())
     sc["name"] = "head_two"
     sc["intruders"] = [p for p in sc["intruders"] if p["id"] in ("ana", "bob")]
-    for p in sc["intruders"]:
+    for p in sc["intruders"]:  # standing there from the start; ana talks from 1 s on
+        p["path_m"], p["start_s"] = [list(ANA if p["id"] == "ana" else BOB)], 0.0
         p["talking"] = [{"start_s": 1.0, "end_s": 45.0}] if p["id"] == "ana" else []
     path = tmp_path / "head_two.yaml"
     path.write_text(yaml.safe_dump(sc))

@@ -1,9 +1,9 @@
 name: head_talkers
 description: >
-  Three people stand near the robot (issue 23, the robot's head). Bob, ahead of the robot and in its head
-  camera's view, is silent at first; Ana, 52 deg to the robot's left and outside the camera's view, talks from
-  2 s to 20 s: the head turns to her. Cem, to the right of Bob, moves his lips without a sound (seed 000's false lip
-  movement) from 4 s to 40 s. Bob talks from 24 s to 36 s. The robot runs with its head (`robot.head`).
+  Three people walk in (from 1 s) and stand near the robot (issue 23, the robot's head). Bob, ahead of the robot
+  and in its head camera's view, is silent at first; Ana, 52 deg to the robot's left and outside the camera's view,
+  talks from 5 s to 22 s: the head turns to her. Cem, to the right of Bob, moves his lips without a sound (seed
+  000's false lip movement) from 6 s to 40 s. Bob talks from 24 s to 36 s. The robot runs with its head (`robot.head`).
 duration_s: 45
 site: lab
 room:
@@ -12,23 +12,23 @@ room:
   rt60_s: 0.35
 intruders:
   - id: ana
-    path_m: [[2.6, 2.6]]
-    start_s: 0.0
+    path_m: [[0.6, 1.2], [2.6, 2.6]]
+    start_s: 1.0
     colours_rgb: [[40, 60, 140], [200, 40, 40], [230, 200, 40]]
     footsteps: false
-    talking: [{start_s: 2.0, end_s: 20.0}]
+    talking: [{start_s: 5.0, end_s: 22.0}]
   - id: bob
-    path_m: [[4.1, 3.3]]
-    start_s: 0.0
+    path_m: [[4.1, 5.6], [4.1, 3.3]]
+    start_s: 1.0
     colours_rgb: [[60, 60, 60], [40, 150, 60], [210, 170, 140]]
     footsteps: false
     talking: [{start_s: 24.0, end_s: 36.0}]
   - id: cem
-    path_m: [[4.7, 3.2]]
-    start_s: 0.0
+    path_m: [[7.4, 3.2], [4.7, 3.2]]
+    start_s: 1.5
     colours_rgb: [[90, 70, 40], [60, 90, 200], [200, 160, 120]]
     footsteps: false
-    talking: [{start_s: 4.0, end_s: 40.0, lips_only: true}]
+    talking: [{start_s: 6.0, end_s: 40.0, lips_only: true}]
 robot:
   id: robot
   home: {x_m: 4.0, y_m: 1.5, heading_rad: 1.5708}
