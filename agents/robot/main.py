@@ -53,6 +53,7 @@ the wall clock.
 from __future__ import annotations
 
 import argparse
+import collections
 import logging
 import math
 import queue
@@ -552,6 +553,7 @@ class RobotAgent:
         self._head_look: tuple[str, float] | None = None  # (request id of the running look_at, started)
         self._head_counts = {"blocks": 0, "dropped_blocks": 0, "measurements": 0, "errors": 0, "closeups": 0}
         self._head_proc_s = 0.0
+        self._head_drops: collections.deque = collections.deque(maxlen=1000)  # (monotonic s, blocks skipped)
         self._head_latency_s: float | None = None  # block end (capture) -> published, s (mean of the recent)
         self._head_last: dict = {"speaking": [], "faces": 0, "level_db": None, "goal": None}
         self._head_closeup_t: dict[int, float] = {}
@@ -634,6 +636,7 @@ class RobotAgent:
                 k_newest = int((time.monotonic() - t0) // block_wall_s)
                 if k_newest - k >= hc.max_lag_blocks:  # behind: skip to the newest block, count the skipped
                     self._head_counts["dropped_blocks"] += k_newest - k
+                    self._head_drops.append((time.monotonic(), k_newest - k))
                     self.node.count("head_dropped_blocks", k_newest - k)
                     self.head_pipe.reset_audio()
                     k = k_newest
@@ -725,6 +728,7 @@ class RobotAgent:
                 "speaking_site_deg": self._head_last["speaking"], "faces": self._head_last["faces"],
                 "level_db": self._head_last["level_db"], "block_s": hc.block_s,
                 "proc_s_per_block": round(self._head_proc_s, 4),
+                "dropped_last_10s": sum(n for t, n in list(self._head_drops) if t >= time.monotonic() - 10.0),
                 "latency_s": None if self._head_latency_s is None else round(self._head_latency_s, 3),
                 **self._head_counts}
 
