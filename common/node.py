@@ -45,10 +45,13 @@ from common import codec, logs
 from common.bus import BusConfig, Keys, LinkWatch, Stopped, check_name, open_session
 from common.clock import ClockConfig, NtpClock
 from common.fair_queue import FairQueue
-from common.messages import AGENT_STATES, AgentStatus, AudioChunk, Image, Measurement
+from common.messages import AGENT_STATES, AgentStatus, AudioChunk, Event, Image, Measurement, RobotCommand, RobotReply
 from common.outbox import LATEST, MEASUREMENT, Outbox, OutboxConfig
 
 log = logging.getLogger("dps")
+
+#: messages Zenoh must never drop under congestion (rare, and each one matters): published with BLOCK
+_NEVER_DROPPED = (RobotCommand, RobotReply, Event)
 
 
 class NodeConfig(BaseModel):
@@ -272,18 +275,22 @@ class Node:
                 self.outbox.hold(kind, key, float(msg.t), payload, time.monotonic())
                 self.rates.tick(f"held:{type(msg).TYPE}")
                 return
-            self._publisher(key).put(payload)
+            self._publisher(key, blocking=isinstance(msg, _NEVER_DROPPED)).put(payload)
             if kind == MEASUREMENT:
                 self.outbox.sent(key, float(msg.t), payload, time.monotonic())
         self.rates.tick(f"pub:{type(msg).TYPE}")
 
-    def _publisher(self, key: str) -> zenoh.Publisher:
+    def _publisher(self, key: str, blocking: bool = False) -> zenoh.Publisher:
+        """The publisher of ``key``; ``blocking``: a message Zenoh must not drop when its queue is full under load
+        (robot commands and replies, events: rare and each one matters), sent ahead of the data streams."""
         pub = self._publishers.get(key)
         if pub is None:
             with self._lock:
                 pub = self._publishers.get(key)
                 if pub is None:
-                    pub = self.session.declare_publisher(key)
+                    pub = self.session.declare_publisher(key, **(
+                        {"congestion_control": zenoh.CongestionControl.BLOCK,
+                         "priority": zenoh.Priority.INTERACTIVE_HIGH} if blocking else {}))
                     self._publishers[key] = pub
                     self._declared.append(pub)
         return pub

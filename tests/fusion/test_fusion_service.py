@@ -21,7 +21,7 @@ def test_fusion_server_on_the_bus(router, tmp_path):
         tracks = Collector(session, "dps/test/tracks")
         events = Collector(session, "dps/test/events")
         status = Collector(session, "dps/test/status/fusion")
-        status.wait_for(lambda m: isinstance(m, AgentStatus), 20.0)  # server is up
+        status.wait_for(lambda m: isinstance(m, AgentStatus) and m.state == "ready", 30.0)  # subscribed, serving
         pub = session.declare_publisher("dps/test/meas/cam1")
         bad = session.declare_publisher("dps/test/meas/junk")
         rng = np.random.default_rng(0)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+import zenoh
 
 from agents.robot.behaviours import BehaviourConfig
 from agents.robot.drive import DriveConfig
@@ -75,7 +76,9 @@ class Bus:
         self.truth = Collector(self.s, "dps/test/truth")
         self.meas = Collector(self.s, "dps/test/meas/robot")
         self.images = Collector(self.s, "dps/test/image/robot")
-        self.cmd = self.s.declare_publisher("dps/test/robot/robot/cmd")
+        # (like the monitor's: BLOCK, a command is never dropped when the queue is full under load)
+        self.cmd = self.s.declare_publisher("dps/test/robot/robot/cmd", congestion_control=zenoh.CongestionControl.BLOCK,
+                                            priority=zenoh.Priority.INTERACTIVE_HIGH)
 
     def send(self, rid, action, args, sender="monitor"):
         self.cmd.put(codec.encode(RobotCommand(request_id=rid, sender=sender, t=time.time(), action=action,
