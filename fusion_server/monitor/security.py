@@ -313,6 +313,16 @@ def check_command_args(action: str, args: dict, *, bounds: Any, margin_m: float,
             _inside(x, y, bounds, margin_m, f"args.waypoints[{i}]")
             wps.append([x, y])
         return {"waypoints": wps, "loop": True}
+    if action == "look_at":  # the robot's head: a track on the map, or a site-frame bearing
+        if "track_id" in args:
+            tid = _track_id(args)
+            if tid not in tracks:
+                raise BadRequest(409, f"field 'args.track_id': track {tid} is not on the map")
+            return {"track_id": tid}
+        b = _number(args, "bearing_deg", action)
+        if abs(b) > 360.0:
+            raise BadRequest(400, "field 'args.bearing_deg': a bearing in degrees, -360..360")
+        return {"bearing_deg": b}
     return {}
 
 

@@ -137,6 +137,8 @@ def deep(n: int) -> bytes:
     ({"action": "nudge", "args": {"dx_m": 1e308, "dy_m": 0}}, "args.dx_m/dy_m"),
     ({"action": "goto_track", "args": {"track_id": 10**30}}, "args.track_id"),
     ({"action": "goto_track", "args": {"track_id": -1}}, "args.track_id"),
+    ({"action": "look_at", "args": {}}, "args.bearing_deg"),
+    ({"action": "look_at", "args": {"bearing_deg": 1e308}}, "args.bearing_deg"),
     ({"action": ["stop"]}, "action"),
     ({"action": "stop", "args": [1]}, "args"),
 ])
@@ -192,3 +194,12 @@ def test_page_runs_under_its_csp(browser, monitor):
         assert pg.evaluate("() => window.__csp") == [] and problems == []
     finally:
         ctx.close()
+
+
+def test_look_at_reaches_the_robot_with_its_bearing(monitor, cmd_watcher):
+    """The head's ``look_at`` (issue 23): a site-frame bearing passes the checks and is published as given."""
+    status, reply = monitor.post("/api/robot/command", {"action": "look_at", "args": {"bearing_deg": 30.5}}, OP)
+    assert status == 200, reply
+    wait_until(lambda: any(getattr(m, "action", "") == "look_at" for m in cmd_watcher.messages()), 10, "look_at")
+    cmd = next(m for m in cmd_watcher.messages() if getattr(m, "action", "") == "look_at")
+    assert cmd.args == {"bearing_deg": 30.5}
