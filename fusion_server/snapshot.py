@@ -45,6 +45,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from common.files import atomic_write, temporary_files
 from common.messages import Detection, Measurement, Pose2D
 from fusion_server.fuser import Fuser
 from fusion_server.track_state import LostTrack, TrackerState, TrackMeta
@@ -81,29 +82,7 @@ def _safe(name: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------- atomic files
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that the file is always either the old or the new complete content."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)  # (the rename itself survives a power cut)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+write_atomic = atomic_write  # (common/files.py: the old or the new complete content, never half of one)
 
 
 # ------------------------------------------------------------------------------------------ msgpack codec
@@ -368,7 +347,7 @@ class Snapshots:
         """The fuser to run: ``fuser`` (fresh) restored from the snapshot when one is usable, else a fresh one
         (one log line says why). Ids start above the persisted high-water mark either way (also with
         ``restore=False``: snapshots off)."""
-        for stale in (*self.dir.glob(f".{self.path.name}.tmp-*"), *self.dir.glob(f".{self.ids_path.name}.tmp-*")):
+        for stale in (*temporary_files(self.path), *temporary_files(self.ids_path)):
             stale.unlink(missing_ok=True)  # (a server killed while writing; the complete file is untouched)
         floor = self.read_id_floor()
         restored = self._restore(fuser, now) if restore else None

@@ -44,6 +44,7 @@ from typing import Callable
 import numpy as np
 from scipy.signal import butter, resample_poly, sosfilt
 
+from common.files import atomic_write
 from common.progress import step as progress_step
 
 C_MPS = 343.0
@@ -83,24 +84,6 @@ Progress = Callable[[str], None] | None
 
 class VoiceSynthesisError(RuntimeError):
     """espeak-ng is missing or failed: the scenario's voices cannot be rendered (message says which)."""
-
-
-def atomic_write(path: Path, write: Callable[[object], None]) -> None:
-    """Write a cache file so that no reader (nor a process killed meanwhile) ever sees it half-written:
-    ``write(f)`` fills a temporary file in the same directory (binary file object), which is flushed,
-    synced and renamed over ``path`` (``os.replace``, atomic on POSIX). A failed write leaves ``path``
-    as it was and removes the temporary file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _progress(msg: str, i: int, n: int, quiet: bool) -> None:

@@ -290,7 +290,7 @@ def test_agent_without_espeak_ng_reports_failed_and_exits_nonzero(router, tmp_pa
 _KILLED_WRITER = r"""
 import os, signal, sys
 from pathlib import Path
-from agents.sim.acoustics import atomic_write
+from common.files import atomic_write
 
 def write(f):
     f.write(b"x" * 500_000)
@@ -303,7 +303,7 @@ atomic_write(Path(sys.argv[1]), write)
 
 
 def test_cache_file_is_never_half_written_even_when_the_writer_is_killed(tmp_path):
-    from agents.sim.acoustics import atomic_write
+    from common.files import atomic_write
 
     target = tmp_path / "grid.npy"
     run = lambda: subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(target)], env=child_env(),  # noqa: E731

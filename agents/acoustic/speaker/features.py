@@ -194,6 +194,16 @@ def resample(x: np.ndarray, fs_in_hz: int, fs_out_hz: int) -> np.ndarray:
     return resample_poly(np.asarray(x, dtype=float), int(fs_out_hz) // g, int(fs_in_hz) // g)
 
 
+def mono_at(x: np.ndarray, fs_hz: int, to_fs_hz: int) -> np.ndarray:
+    """Audio (N,) or (N, C) as mono (the mean of the channels) resampled to ``to_fs_hz``; ValueError otherwise."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 2:
+        x = x.mean(axis=1)
+    if x.ndim != 1:
+        raise ValueError(f"audio must be mono (N,) or (N, C), got shape {x.shape}")
+    return resample(x, fs_hz, to_fs_hz)
+
+
 def features(x: np.ndarray, fs_hz: int, cfg: FeatureConfig | None = None) -> np.ndarray:
     """Speaker features ``(T, 3 n_mfcc)``: MFCC + deltas + delta-deltas on speech frames, CMVN.
 
@@ -201,12 +211,7 @@ def features(x: np.ndarray, fs_hz: int, cfg: FeatureConfig | None = None) -> np.
     Raises ValueError if no speech frame is found (silence or too short).
     """
     cfg = cfg or FeatureConfig()
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 2:
-        x = x.mean(axis=1)
-    if x.ndim != 1:
-        raise ValueError(f"audio must be mono (N,) or (N, C), got shape {x.shape}")
-    x = resample(x, fs_hz, cfg.fs_hz)
+    x = mono_at(x, fs_hz, cfg.fs_hz)
     C, e_db = mfcc(x, cfg)
     D = deltas(C, cfg.delta_width)
     A = deltas(D, cfg.delta_width)
@@ -243,12 +248,7 @@ def room_features(x: np.ndarray, fs_hz: int, cfg: FeatureConfig | None = None, v
     """
     from agents.acoustic.speaker.vad import frame_mask
     cfg = cfg or FeatureConfig()
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 2:
-        x = x.mean(axis=1)
-    if x.ndim != 1:
-        raise ValueError(f"audio must be mono (N,) or (N, C), got shape {x.shape}")
-    x = resample(x, fs_hz, cfg.fs_hz)
+    x = mono_at(x, fs_hz, cfg.fs_hz)
     x = np.where(np.isfinite(x), x, 0.0)
     D = 2 * (cfg.n_mfcc - 1)
     L, H = round(cfg.frame_s * cfg.fs_hz), round(cfg.hop_s * cfg.fs_hz)
