@@ -454,6 +454,7 @@ class MonitorState:
         extra = extra if isinstance(extra, dict) else {}
         row["capture_latency_ms"] = _latency(extra.get("capture_latency_ms"))
         row["link"] = link_view(extra.get("link"), extra.get("outbox"))  # its last outage (issue 22)
+        row["head"] = _head(extra.get("head"))  # the robot's head: where it looks, who speaks (issue 23)
         counters = row["counters"] if isinstance(row["counters"], dict) else {}
         row["dropped_frames"] = _count(counters.get("dropped_frames"))
         row["dropped_blocks"] = _count(counters.get("dropped_blocks"))
@@ -697,6 +698,27 @@ def _latency(v: Any) -> dict | None:
         return None
     out = {k: jsonable(v.get(k)) for k in ("p50", "p95", "max", "n")}
     return out if isinstance(out["p50"], (int, float)) and not isinstance(out["p50"], bool) else None
+
+
+def _num(v: Any, lo: float, hi: float) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and \
+        lo <= v <= hi else None
+
+
+def _head(v: Any) -> dict | None:
+    """A robot's head from its status ``extra["head"]``: ``heading_site_deg`` (where the head camera looks, site
+    frame), ``hfov_deg``, ``pan_deg`` and ``speaking_site_deg`` (bearings of who speaks, at most 8); finite and in
+    range only, else None."""
+    if not isinstance(v, dict):
+        return None
+    heading = _num(v.get("heading_site_deg"), -720.0, 720.0)
+    if heading is None:
+        return None
+    speaking = v.get("speaking_site_deg")
+    speaking = speaking if isinstance(speaking, (list, tuple)) else []
+    return {"heading_site_deg": heading, "hfov_deg": _num(v.get("hfov_deg"), 1.0, 360.0) or 50.0,
+            "pan_deg": _num(v.get("pan_deg"), -360.0, 360.0),
+            "speaking_site_deg": [b for b in (_num(x, -720.0, 720.0) for x in speaking[:8]) if b is not None]}
 
 
 def _count(v: Any) -> int:

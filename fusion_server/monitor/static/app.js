@@ -167,6 +167,7 @@
       const near = tracks.some((t) => t.entity === "robot" && Math.hypot(t.x_m - v.robot_pose.x_m, t.y_m - v.robot_pose.y_m) < 0.5);
       drawRobotSelf(v.robot_pose, dpr, !near);
     }
+    drawHead(v, dpr);
     if (homeLabel) placeLabel("home", homeLabel[0], homeLabel[1], "#78aaff", 11, [[-9 * dpr - 30 * dpr, 18 * dpr]]);
     // display lag: capture time t -> this frame drew the track (one sample per new track message)
     const now = nowS();
@@ -372,6 +373,29 @@
     ctx.closePath(); ctx.stroke();
     if (withLabel) placeLabel(`${p.agent} (self)`, px, py, "#b9d2ff", 11, [[10 * dpr, 18 * dpr]]);
     canvas.dataset.robotPose = JSON.stringify([+p.x_m.toFixed(3), +p.y_m.toFixed(3), +h.toFixed(3)]);
+  }
+
+  // The robot's head (its status extra.head): the head camera's field of view as a wedge from the robot, and a ray
+  // toward each person it hears speaking.
+  function drawHead(v, dpr) {
+    const row = v.agents && v.agents[v.robot || "robot"], h = row && row.head, p = v.robot_pose;
+    if (!h || !p) { delete canvas.dataset.head; return; }
+    const R = 2.5, rad = Math.PI / 180, a0 = (h.heading_site_deg - h.hfov_deg / 2) * rad;
+    ctx.fillStyle = "rgba(255,209,102,0.13)"; ctx.strokeStyle = "rgba(255,209,102,0.6)"; ctx.lineWidth = 1 * dpr;
+    ctx.beginPath(); ctx.moveTo(sx(p.x_m), sy(p.y_m));
+    for (let k = 0; k <= 16; k++) {
+      const a = a0 + (k / 16) * h.hfov_deg * rad;
+      ctx.lineTo(sx(p.x_m + R * Math.cos(a)), sy(p.y_m + R * Math.sin(a)));
+    }
+    ctx.closePath(); ctx.fill(); ctx.stroke();
+    ctx.strokeStyle = "#ffd166"; ctx.lineWidth = 2 * dpr;
+    for (const b of h.speaking_site_deg || []) {
+      const ex = p.x_m + 1.3 * R * Math.cos(b * rad), ey = p.y_m + 1.3 * R * Math.sin(b * rad);
+      ctx.beginPath(); ctx.moveTo(sx(p.x_m), sy(p.y_m)); ctx.lineTo(sx(ex), sy(ey)); ctx.stroke();
+      placeLabel("speaking", sx(ex), sy(ey), "#ffd166", 11, [[6 * dpr, -6 * dpr]]);
+    }
+    canvas.dataset.head = JSON.stringify({ heading_deg: h.heading_site_deg, hfov_deg: h.hfov_deg,
+      speaking_deg: h.speaking_site_deg || [] });
   }
 
   function drawMeas(m) {
