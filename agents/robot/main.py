@@ -696,6 +696,7 @@ class RobotAgent:
             return
         self._head_closeup_t[face.stream_id] = t_cap
         from agents.robot.head.pipeline import skin_fraction
+        from agents.robot.head.streams import wrap_deg
         if skin_fraction(res.frame, face.box) < self.cfg.head.camera.min_skin_fraction:
             return  # a box held from an earlier frame while the head turns: not on the face any more
         x, y, w, h = face.box
@@ -708,7 +709,8 @@ class RobotAgent:
         jpeg, jw, jh = encode_jpeg(res.frame[y0:y1, x0:x1], self.cfg.recognition)
         target = self.beh.target_track_id if self.beh.status.mode == "goto_track" else None
         attrs = {"source": "head", "speaking": True, "stream": int(goal.stream_id), "visual_stream": int(vid),
-                 "azimuth_site_deg": round(float(goal.azimuth_deg), 2), "pan_deg": round(self.head.pan.pan_deg(), 2)}
+                 "azimuth_site_deg": round(float(wrap_deg(face.azimuth_deg + res.head_site_deg)), 2),
+                 "goal_azimuth_site_deg": round(float(goal.azimuth_deg), 2), "pan_deg": round(self.head.pan.pan_deg(), 2)}
         if target is not None:
             attrs["track_id"] = int(target)
         self.node.publish(self.node.keys.image(self.cfg.agent_id), Image(

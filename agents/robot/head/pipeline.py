@@ -149,6 +149,7 @@ class HeadResult:
     level_db: float
     frame: np.ndarray | None = None
     timing_s: dict = field(default_factory=dict)
+    head_site_deg: float = math.nan  # the head's heading in the site frame during the block (robot + pan), deg
 
 
 def join_faces(frames: list[list], gate_deg: float = 4.0) -> list[list]:
@@ -322,7 +323,7 @@ class HeadPipeline:
                 speaking.append((r.stream_id, r.azimuth_deg, r.visual_id))
         tm3 = _time.perf_counter()
         return HeadResult(t_end_s, dets, faces, voices_out, speaking, level, frames[-1] if frames else None,
-                          {"localize": tm1 - tm0, "faces": tm2 - tm1, "rest": tm3 - tm2})
+                          {"localize": tm1 - tm0, "faces": tm2 - tm1, "rest": tm3 - tm2}, head_deg)
 
     def _faces(self, frames: list[np.ndarray]) -> list[list]:
         """Faces per frame: the Haar cascade on every ``detect_every``-th frame (across blocks) at
