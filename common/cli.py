@@ -45,6 +45,8 @@ _CITE_TAIL = re.compile(r"[;,] *(?:" + _CITE + r"|issues? \d+(?:[, ]+(?:item )?\
 _CITE_ANY = re.compile(r",?\s*(?:of |in |from )?(?:the )?(?:paper|seed)s? 0\d\d(?:[ ,]+(?:sec\.|section|Eq\.|Eqs\.|Fig\.|"
                        r"Table|Algorithm) ?[\dIVX]+(?:\.\d+)*)*|,?\s*\(?issues? \d+(?:[, ]+(?:item )?\d+)*\)?")
 _EMPTY = re.compile(r"\s*\(\s*[,;]?\s*\)")
+_BLOCK_ALONE = re.compile(r"(?m)^[ \t]*::[ \t]*\n?")  # a literal block's marker on its own line
+_BLOCK_TAIL = re.compile(r"(?<=\S)::(?=[ \t]*$)", re.M)  # "the layout::" -> "the layout:"
 
 
 def user_text(text: str | None) -> str | None:
@@ -58,6 +60,7 @@ def user_text(text: str | None) -> str | None:
     text = _CITE_LEAD.sub("(", text)
     text = _CITE_TAIL.sub(")", text)
     text = _CITE_ANY.sub("", text)  # what is left: "the GMM-HMMs of paper 002", "as in issue 6"
+    text = _BLOCK_TAIL.sub(":", _BLOCK_ALONE.sub("", text))
     return _EMPTY.sub("", text)
 
 

@@ -187,7 +187,8 @@ def test_help_texts_are_in_user_language():
 
     from common.cli import user_text
 
-    bad = re.compile(r"``|:class:|:func:|:mod:|\bissues? \d|\bpaper 0\d\d|\(0\d\d[ )]|\b0\d\d sec\.|\b0\d\d Eq\.")
+    bad = re.compile(r"``|:class:|:func:|:mod:|\bissues? \d|\bpaper 0\d\d|\(0\d\d[ )]|\b0\d\d sec\.|\b0\d\d Eq\."
+                     r"|^\s*::\s*$|\S::\s*$")  # the last two: a literal block's marker
     seen = []
 
     def walk(parser, path):
@@ -202,3 +203,5 @@ def test_help_texts_are_in_user_language():
     assert user_text("localization (paper 002 sec. 4.1; any array)") == "localization (any array)"
     assert user_text("the beam (issue 6) of :class:`common.node.Node` on ``dps/x``") == \
         "the beam of common.node.Node on dps/x"
+    assert user_text("the layout::\n\n    dps pki init DIR\n") == "the layout:\n\n    dps pki init DIR\n"
+    assert user_text("Usage:\n\n::\n\n    dps x\n") == "Usage:\n\n\n    dps x\n"
