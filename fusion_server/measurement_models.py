@@ -61,6 +61,25 @@ class Group:
         return self._rows
 
 
+def mirror_hypotheses(g: Group) -> np.ndarray | None:
+    """The other hypothesis of a linear array's bearings: a source and its mirror across the array axis give
+    the same delays, so such a detection says ``attrs["front_back_ambiguous"]`` and gives the mirror as
+    ``attrs["mirror_bearing_rad"]`` (sensor frame; agents/acoustic/localization/localize.py). Returns (M, 1):
+    each detection's mirror, or the detection itself when it is not ambiguous (or its mirror is not a finite
+    number); None when no detection of the group is ambiguous. Association takes, per track, the hypothesis
+    nearer the track's predicted bearing (tracker._associate)."""
+    if g.kind != "bearing" or not g.attrs:
+        return None
+    alt, any_alt = g.Z.copy(), False
+    for j, a in enumerate(g.attrs):
+        if a.get("front_back_ambiguous") is True:
+            m = a.get("mirror_bearing_rad")
+            if isinstance(m, (int, float)) and not isinstance(m, bool) and math.isfinite(m):
+                alt[j, 0] = wrap_angle(np.array(float(m)))
+                any_alt = True
+    return alt if any_alt else None
+
+
 class PositionModel:
     """``position``: z = [x_m, y_m] in the site frame; linear, H = [I 0]."""
 

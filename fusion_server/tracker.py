@@ -225,6 +225,7 @@ class TrackerCore:
         M = len(Z)
         assigned: list[int] = []  # detections given to a track
         gated_any = None  # (M,) detections inside some track's init-exclusion gate
+        Zpair = None  # (N, M, d) the hypothesis each track-detection pair uses, when a bearing has two
         meta = st.meta
         if any(m.entity is not None for m in meta):
             r = np.array([i for i, m in enumerate(meta) if m.entity is None], dtype=int)
@@ -258,6 +259,13 @@ class TrackerCore:
                     HPHt = HP @ np.swapaxes(H, 1, 2)  # (N, d, d)
                 S = HPHt[:, None] + Rm[None]  # S = H P H' + R   (N, M, d, d)
                 nu = model.residual(Z[None], zhat[:, None])  # (N, M, d)
+                Zalt = mm.mirror_hypotheses(g)
+                if Zalt is not None:
+                    # a front-back ambiguous bearing: per track, the hypothesis nearer its predicted bearing
+                    nu_alt = model.residual(Zalt[None], zhat[:, None])
+                    use = np.abs(nu_alt[..., 0]) < np.abs(nu[..., 0])  # (N, M)
+                    nu = np.where(use[..., None], nu_alt, nu)
+                    Zpair = np.where(use[..., None], Zalt[None], Z[None])  # (N, M, d)
                 if model.dim == 1:
                     Sv = S[..., 0, 0]
                     d2 = nu[..., 0] ** 2 / Sv
@@ -300,13 +308,14 @@ class TrackerCore:
                             if H is not None and kind == "bearing" and self.cfg.bearing_update_iterations > 1:
                                 # iterated EKF (re-linearised at the updated state); gating used the prior
                                 Xn, Pn = update_iterated_batch(
-                                    Xr[ti], Pt, Z[di], Rm[di], lambda X_: model.predict(X_, g.sensor),
+                                    Xr[ti], Pt, Z[di] if Zpair is None else Zpair[ti, di], Rm[di],
+                                    lambda X_: model.predict(X_, g.sensor),
                                     model.residual, self.cfg.bearing_update_iterations)
                             else:
                                 Xn, Pn = update_batch(Xr[ti], Pt, nu_p, None if H is None else H[ti], Rm[di], S_p, sel)
                         st.X[tr], st.P[tr] = Xn, Pn
                     else:
-                        self._imm_update(st, tr, model, g.sensor, Z[di], Rm[di],
+                        self._imm_update(st, tr, model, g.sensor, Z[di] if Zpair is None else Zpair[ti, di], Rm[di],
                                          self.cfg.bearing_update_iterations if kind == "bearing" else 1)
                     assigned = di.tolist()
                     rows_u = tr.tolist()
