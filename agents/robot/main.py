@@ -34,7 +34,10 @@ frames of it, runs ``HeadPipeline`` and hands the result to the control loop, wh
 detections as a ``Measurement`` whose sensor pose is the robot's pose + the measured pan, steers the pan
 (``head/attention.py``: ``look_at``, the speaker after a ``goto_track`` is done - with that face's close-up -, the
 loudest new voice out of view) and reports ``extra["head"]`` in the status. A block the worker could not take
-within ``max_lag_blocks`` block lengths is skipped (newest first) and counted (``head_dropped_blocks``).
+within ``max_lag_blocks`` block lengths is skipped (newest first) and counted (``head_dropped_blocks``). Its
+latency is given twice: ``latency_s`` from the block's end (its capture time) to the publication, and
+``latency_after_sense_s`` from the moment the ears and frames were in hand (``sense_s_per_block`` is the reading:
+about nothing for a device, the rendering for the simulator).
 
 Nothing a message contains ends the robot (issue 20): commands are validated at the door
 (``commands.CommandHandler``: types, finite numbers, points inside the site map + margin, bounded args; a refusal
@@ -555,6 +558,8 @@ class RobotAgent:
         self._head_proc_s = 0.0
         self._head_drops: collections.deque = collections.deque(maxlen=1000)  # (monotonic s, blocks skipped)
         self._head_latency_s: float | None = None  # block end (capture) -> published, s (mean of the recent)
+        self._head_sense_s = 0.0  # reading the ears and frames of a block, s (a device: ~0; the simulator renders)
+        self._head_after_sense_s: float | None = None  # data in hand -> published, s (what a real head would see)
         self._head_last: dict = {"speaking": [], "faces": 0, "level_db": None, "goal": None}
         self._head_closeup_t: dict[int, float] = {}
         self._goto_done_mission: int | None = None
@@ -650,18 +655,21 @@ class RobotAgent:
                 left, right = senses.ears(t_s, hc.block_s)
                 ft = t_s - hc.block_s + (np.arange(n_frames) + 0.5) / n_frames * hc.block_s
                 frames = [senses.frame(float(t)) for t in ft]
+                t_in_hand = self.node.clock.now()
+                self._head_sense_s = 0.8 * self._head_sense_s + 0.2 * (t_in_hand - now) \
+                    if self._head_counts["blocks"] else t_in_hand - now
                 hp = HeadPose(float(pose[0]), float(pose[1]), float(pose[2]), float(pan_deg))
                 res = self.head_pipe.process(now, left, right, frames, now - (t_s - ft), hp)
                 self._head_proc_s = 0.8 * self._head_proc_s + 0.2 * (time.perf_counter() - tp) \
                     if self._head_counts["blocks"] else time.perf_counter() - tp
                 self._head_counts["blocks"] += 1
-                self.results.put(("head", res, hp, now))
+                self.results.put(("head", res, hp, now, t_in_hand))
             except Exception as e:  # a bad block must not stop the head
                 self._head_counts["errors"] += 1
                 self.node.count(f"head_error:{type(e).__name__}")
                 log.exception("head block failed")
 
-    def _on_head_result(self, now: float, res, hp, t_cap: float) -> None:
+    def _on_head_result(self, now: float, res, hp, t_cap: float, t_in_hand: float | None = None) -> None:
         """Publish a block's bearings (sensor pose = robot pose + pan), steer the attention, send close-ups."""
         goal = self.attention.on_result(now, res)
         self._head_last = {"speaking": [round(a, 1) for _, a, _ in res.speaking_streams], "faces": len(res.faces),
@@ -680,6 +688,10 @@ class RobotAgent:
             lat = self.node.clock.now() - t_cap
             self.node.latency.observe(lat)
             self._head_latency_s = lat if self._head_latency_s is None else 0.8 * self._head_latency_s + 0.2 * lat
+            if t_in_hand is not None:
+                la = self.node.clock.now() - t_in_hand
+                self._head_after_sense_s = la if self._head_after_sense_s is None else \
+                    0.8 * self._head_after_sense_s + 0.2 * la
         if goal is not None and goal.why == "speaker" and res.frame is not None:
             self._head_closeup(res, goal, t_cap)
 
@@ -732,6 +744,8 @@ class RobotAgent:
                 "proc_s_per_block": round(self._head_proc_s, 4),
                 "dropped_last_10s": sum(n for t, n in list(self._head_drops) if t >= time.monotonic() - 10.0),
                 "latency_s": None if self._head_latency_s is None else round(self._head_latency_s, 3),
+                "sense_s_per_block": round(self._head_sense_s, 4),
+                "latency_after_sense_s": None if self._head_after_sense_s is None else round(self._head_after_sense_s, 3),
                 **self._head_counts}
 
     def status_extra(self) -> dict:

@@ -24,6 +24,10 @@ from agents.sim.binaural import BinauralScene, HeadPose, Talker, mouth_opening
 
 FACE_HEIGHT_M = 0.23  # chin to crown of the drawn face (the ellipse is 1.04 s tall, s = the face scale)
 FACE_CENTRE_ABOVE_MOUTH_M = 0.07
+#: a face nearer than this to the camera is not drawn: closer than a real camera focuses or a person stands,
+#: and its patch grows as 1/distance^2 (one walker 2 cm in front of the lens took a 30 s frame and stalled
+#: the robot's head for 60 blocks in the head_talkers demo)
+NEAR_CLIP_M = 0.3
 SKIN_BGR = np.array([0.74, 0.86, 1.0], dtype=np.float32)  # multiplies the grey shading
 
 
@@ -112,6 +116,8 @@ class FaceCameraRenderer:
         for t in self.scene.talkers:
             fwd, left, up = self._camera_frame(head, (t.position_m[0], t.position_m[1],
                                                       t.position_m[2] + FACE_CENTRE_ABOVE_MOUTH_M))
+            if fwd < NEAR_CLIP_M:
+                continue
             uv = cam.project(fwd, left, up)
             if uv is None:
                 continue

@@ -102,3 +102,23 @@ def test_geometry_and_bad_input():
         HeadCameraModel(640, 480, 200.0)
     with pytest.raises(ValueError, match="detect_every"):
         det.detect_series([], detect_every=0)
+
+
+def test_a_face_at_the_lens_is_not_drawn_and_costs_nothing():
+    """A walker passing through the head (2 cm in front of the lens) once took a 30 s frame: its face patch grows
+    as 1/distance^2. Nearer than NEAR_CLIP_M (0.3 m) the renderer draws no face; at 0.5 m it still does."""
+    import time
+
+    from agents.sim.face_camera import NEAR_CLIP_M
+
+    assert NEAR_CLIP_M == pytest.approx(0.3)
+    for dist_m, drawn in ((0.02, False), (0.2, False), (0.5, True)):
+        x, y, _ = _at(0.0, dist_m)
+        mouth = (x, y, HEAD.z_m - 0.07)  # the face's centre at the camera's height
+        sc = BinauralScene(RoomSpec(dims_m=(6.0, 6.0, 3.0)), HEAD, (Talker("near", mouth),), FS)
+        r = FaceCameraRenderer(sc, HeadCameraModel(), seed=1)
+        t0 = time.process_time()
+        _, truths = r.render(0.5)
+        cpu_s = time.process_time() - t0
+        assert ("near" in {t.id for t in truths}) is drawn, dist_m
+        assert cpu_s < 2.0, (dist_m, cpu_s)  # generous: a frame with one face takes ~10 ms; the 2 cm face took 30 s

@@ -77,6 +77,9 @@ def test_head_turns_to_the_speaker_and_only_she_is_speaking(tmp_path, router):
             raise AssertionError(f"the head did not turn to the speaker at pan {ana_pan:.1f}: {heads}") from None
         h = st.extra["head"]
         assert h["hfov_deg"] == 50.0 and h["range_deg"] == [-90.0, 90.0]
+        assert h["sense_s_per_block"] > 0.0  # the simulator renders the ears and frames of each block
+        if h["latency_s"] is not None:  # the same blocks, from two starting points: the block's end, data in hand
+            assert 0.0 <= h["latency_after_sense_s"] <= h["latency_s"] + 1e-3, h
         assert abs(h["heading_site_deg"] - ana_deg) <= 10.0
         t_turned = time.time()
         time.sleep(4.0)
