@@ -668,6 +668,7 @@ def emissions_from_world(world, fs_hz: int, origin_xy=(0.0, 0.0)) -> list[Emissi
     """Sound events of a World: each intruder's utterances (moving with it) and footsteps (while
     walking, one per step length, static on the floor), and the optional interferer. Positions are
     returned in room coordinates (site minus ``origin_xy``). Deterministic in (scenario, seed)."""
+    from agents.sim.binaural import talk_signal
     from agents.sim.world import interpolate_knots, stable_rng
 
     o = np.asarray(origin_xy, dtype=float)
@@ -691,6 +692,14 @@ def emissions_from_world(world, fs_hz: int, origin_xy=(0.0, 0.0)) -> list[Emissi
                 if v.repeat_s is None:
                     break
                 t += v.repeat_s
+        for k, span in enumerate(p.talking):  # what the robot's head hears, the arrays hear too
+            n_s = min(span.end_s, t_end) - max(span.start_s, p.start_s)
+            if span.lips_only or n_s * fs_hz < 16:
+                continue
+            sig = talk_signal(world.seed, p.id, k, span.end_s - span.start_s, span.level_db, fs_hz)
+            i0 = int(round(max(0.0, p.start_s - span.start_s) * fs_hz))  # not before the person is there
+            sig = sig[i0:i0 + int(n_s * fs_hz)].astype(np.float32)
+            out.append(Emission(p.id, "speech", span.start_s + i0 / fs_hz, sig, where, p.height_m - MOUTH_BELOW_TOP_M))
         if p.footsteps:
             period = STEP_LENGTH_M / (p.speed_mps * world.speed_factors.get(p.id, 1.0))
             t = p.start_s + 0.1

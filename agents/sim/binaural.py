@@ -348,6 +348,16 @@ def render_binaural(scene: BinauralScene, duration_s: float | None = None, seed:
 # ---------------------------------------------------------------------------------------------------------------
 # signals and lips
 # ---------------------------------------------------------------------------------------------------------------
+def talk_signal(seed: int, person_id: str, k: int, duration_s: float, level_db: float, fs_hz: int) -> np.ndarray:
+    """The sound of a person's ``k``-th stretch of talking (scenario ``talking``; issue 23): the seeded
+    speech-like signal (n,) Pa at 1 m at ``level_db`` SPL. The one definition the robot's ears and the static
+    arrays both render, so that everyone in the room hears the same voice."""
+    from agents.sim.world import stable_rng
+
+    level_pa = 20e-6 * 10.0 ** (level_db / 20.0)
+    return speech_like_signal(duration_s, fs_hz, stable_rng(seed, "talk", person_id, str(k)), level_pa)
+
+
 def speech_like_signal(duration_s: float, fs_hz: int, rng: np.random.Generator, level_pa: float = 0.05,
                        syllable_s: tuple[float, float] = (0.12, 0.35), pause_s: tuple[float, float] = (0.05, 0.4),
                        f0_hz: tuple[float, float] = (95.0, 220.0)) -> np.ndarray:

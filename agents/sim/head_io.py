@@ -6,7 +6,7 @@ robot config's ``head:`` section (``agents.robot.head.pipeline.HeadConfig``):
 - the pan axis: ``agents.robot.head.drive.SimPanHead`` (range, speed and acceleration limits);
 - :class:`SimHeadSenses`: the ears and the face camera at the head's TRUE pose (the simulated drive's true pose
   + the pan), ``head.height_m`` above the floor. Every person of the scenario with a ``talking`` schedule has a
-  seeded speech-like signal (``agents.sim.binaural.speech_like_signal``) during each stretch of it; a
+  seeded speech-like signal (``agents.sim.binaural.talk_signal``, which the static arrays hear too) during each stretch of it; a
   ``lips_only`` stretch moves the lips without a sound. The ears hear the talkers where they are at the block's
   time through the room (the bounding box of the room polygon as a shoebox, RT60 of the scenario, image sources
   up to ``rir_max_order`` so a pan costs milliseconds) and the rigid-sphere head (``agents.sim.binaural``);
@@ -23,8 +23,8 @@ import numpy as np
 
 from agents.robot.head.drive import SimPanHead
 from agents.robot.interface import HeadIO
-from agents.sim.binaural import BinauralScene, HeadPose, RoomSpec, Talker, render_binaural, speech_like_signal
-from agents.sim.world import World, stable_rng
+from agents.sim.binaural import BinauralScene, HeadPose, RoomSpec, Talker, render_binaural, talk_signal
+from agents.sim.world import World
 
 MOUTH_BELOW_TOP_M = 0.15
 RIR_MAX_ORDER = 3
@@ -57,9 +57,7 @@ class SimHeadSenses:
                 i0, i1 = int(span.start_s * self.fs_hz), min(n, int(span.end_s * self.fs_hz))
                 if i1 - i0 < 16:
                     continue
-                level_pa = P_REF_PA * 10.0 ** (span.level_db / 20.0)
-                sig = speech_like_signal((i1 - i0) / self.fs_hz, self.fs_hz, stable_rng(world.seed, "talk", p.id,
-                                                                                          str(k)), level_pa)
+                sig = talk_signal(world.seed, p.id, k, (i1 - i0) / self.fs_hz, span.level_db, self.fs_hz)
                 (lip if span.lips_only else snd)[i0:i0 + len(sig)] += sig
                 lip[i0:i0 + len(sig)] += 0.0 if span.lips_only else sig
             self.sound[p.id], self.lips[p.id] = snd, lip
@@ -135,9 +133,6 @@ class SimHeadSenses:
         """Site-frame azimuth (deg) of every person present from the head's true position (for tests)."""
         tp = self._true_pose()
         return {p.id: math.degrees(math.atan2(p.y_m - tp[1], p.x_m - tp[0])) for p in self.world.people_at(t_s)}
-
-
-P_REF_PA = 20e-6
 
 
 def open_head(world: World, true_pose: Callable[[], np.ndarray], head_cfg) -> HeadIO:
