@@ -70,3 +70,47 @@ def test_linear_fix_carries_the_steered_bearing_and_the_broadside_pull_terms():
                      L.LINEAR_SCALE_BIAS * (1 - c) / c * abs(np.cos(phi) / np.sin(phi)))
     assert np.sqrt(f.R[0, 0]) >= least - 1e-12
     assert np.sqrt(f.R[0, 0]) < np.deg2rad(5.0)  # anechoic: the floor dominates, not a huge fallback
+
+
+def test_each_pair_reads_the_band_up_to_one_wavelength_over_its_baseline():
+    arr = ArrayConfig(array_id="six1", n_mics=7, layout="circular", diameter_m=0.0926, center_mic=True,
+                      sample_rate_hz=16000)
+    mics = mic_positions_local(arr)
+    pr = all_pairs(7)
+    W = L.pair_band_weights(mics[pr[:, 0]], mics[pr[:, 1]], NFFT, FS, 343.0)
+    f = np.arange(NFFT // 2 + 1) * FS / NFFT
+    d = np.linalg.norm(mics[pr[:, 0]] - mics[pr[:, 1]], axis=1)
+    for p in range(len(pr)):  # geometry as truth: the last bin read is the last one below c / baseline
+        top = f[W[p] > 0].max()
+        assert top <= L.REFINE_PAIR_CYCLES * 343.0 / d[p] < top + FS / NFFT
+    # a diameter (9.26 cm) stops near 3.7 kHz, a centre pair (4.63 cm) reads the whole 300-5000 Hz band
+    assert 3600 < f[W[np.argmax(d)] > 0].max() < 3710 and f[W[np.argmin(d)] > 0].max() > 5000
+
+
+def test_band_weighted_refine_is_unbiased_and_its_variance_consistent():
+    arr = ArrayConfig(array_id="six1", n_mics=7, layout="circular", diameter_m=0.0926, center_mic=True,
+                      sample_rate_hz=16000)
+    mics = mic_positions_local(arr)
+    rng = np.random.default_rng(11)
+    theta, rho = np.deg2rad(-120.0), 1.0 / 1.6
+    nees, errs = [], []
+    for _ in range(200):
+        G, pr = _cross_spectra(mics, theta, rho, 0.6, rng)
+        W = L.pair_band_weights(mics[pr[:, 0]], mics[pr[:, 1]], NFFT, FS, 343.0)
+        th, var, coh = refine_bearing(G, BAND, NFFT, FS, mics[pr[:, 0]], mics[pr[:, 1]], 343.0,
+                                      theta - np.deg2rad(2.0), rho, weights=W)
+        assert np.isfinite(var) and var > 0 and 0.6 < coh < 1.0
+        errs.append(th - theta)
+        nees.append((th - theta) ** 2 / var)
+    assert abs(np.rad2deg(np.mean(errs))) < 0.1
+    assert 0.7 < np.mean(nees) < 1.4, np.mean(nees)  # chi-square 1 dof (200 trials: +-0.2 at 2 sigma)
+
+
+def test_linear_variance_terms_match_their_formula():
+    axis, theta, fit, C = 0.0, np.deg2rad(40.0), np.deg2rad(43.0), 0.6
+    v = L.refined_bearing_var(1e-4, C, theta, fit, axis, sigma_scale=1.3, scale_bias=0.2, disagreement=0.5,
+                              floor_deg=2.5)
+    want = (1.3**2 * 1e-4 + (0.2 * (1 - C) / C / np.tan(theta)) ** 2 + 0.5 * np.deg2rad(3.0) ** 2
+            + np.deg2rad(2.5) ** 2)
+    assert abs(v - want) < 1e-15
+    assert L.refined_bearing_var(1e-4, C, theta, fit, None, sigma_scale=1.3) == 1.3**2 * 1e-4  # planar: scale only

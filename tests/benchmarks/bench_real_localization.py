@@ -16,7 +16,8 @@ Same blocks for everyone: 0.5 s blocks of active speech (block energy above 10 %
     all-pair steered response's maximum near the hyperbolic fit and the sandwich variance of its curvature
     (srp_refine.py), plus for the linear array the broadside-pull terms; their constants (localize.py
     REFINE_*, LINEAR_*) were calibrated on other rooms and seeds (7 x 4.5 x 2.8 m, RT60 0.4 / 0.7 s, seeds
-    5000+; 5.5 x 6 x 3.2 m, RT60 0.35 / 0.55 s, seeds 7000+), never on this benchmark's;
+    5000+; 5.5 x 6 x 3.2 m, RT60 0.35 / 0.55 s, seeds 7000+: tests/benchmarks/calibrate_localization.py),
+    never on this benchmark's;
   - pyroomacoustics.doa SRP-PHAT, NormMUSIC and MUSIC on the STFT of the same block (nfft 1024, hop 512,
     300-3500 Hz, 1-degree azimuth grid, the array's planar positions).
 A linear array cannot tell front from back: everyone is scored against the nearer of the truth and its
@@ -72,12 +73,13 @@ def _progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def simulate(arr, rt60, src_xy, speech, seed):
-    """(n_mics, n) float signals at the array's microphones (site: array centre at ARRAY_XY)."""
-    e_abs, max_order = pra.inverse_sabine(rt60, ROOM)
-    room = pra.ShoeBox(ROOM, fs=FS, materials=pra.Material(e_abs), max_order=min(max_order, 20))
+def simulate(arr, rt60, src_xy, speech, seed, room_dim=ROOM, array_xy=ARRAY_XY):
+    """(n_mics, n) float signals at the array's microphones (site: array centre at array_xy in a room_dim
+    shoebox; the defaults are this benchmark's, calibrate_localization.py passes its own rooms)."""
+    e_abs, max_order = pra.inverse_sabine(rt60, room_dim)
+    room = pra.ShoeBox(room_dim, fs=FS, materials=pra.Material(e_abs), max_order=min(max_order, 20))
     p = mic_positions_sensor_3d(arr)
-    mics = np.c_[p[:, :2] + np.array(ARRAY_XY), arr.height_m + p[:, 2]].T
+    mics = np.c_[p[:, :2] + np.array(array_xy), arr.height_m + p[:, 2]].T
     room.add_microphone_array(mics)
     room.add_source([src_xy[0], src_xy[1], SRC_Z], signal=speech)
     room.simulate()

@@ -23,7 +23,8 @@ Any other array (issue 21; selection.py ``selection_mode``): below 8 microphones
 steered search all around; otherwise a first steered search on every pair gives the direction and
 the pairs informative for it are searched +-20 deg around it. The covariance then comes from the
 data (covariance.py ``coherence``), and the published bearing is the maximum of the all-pair steered
-response near the fit, with the sandwich variance of its curvature (srp_refine.py; REFINE_* below); a
+response near the fit (each pair read up to one wavelength over its baseline), with the sandwich variance
+of its curvature (srp_refine.py; REFINE_* below); no fix when the response has no maximum there; a
 linear array adds the broadside pull of reverberation to it and gives no fix below LINEAR_MIN_COHERENCE.
 A linear array hears a source and its mirror image across the array axis alike: its fixes are
 'bearing' fixes in the half-plane CCW of the axis from mic 0 toward the last microphone (for
@@ -72,21 +73,31 @@ class Fix:
 
 
 # Arrays other than the paper's ring (issue 21): the bearing of the all-pair steered response (srp_refine.py)
-# and its variance. Calibrated on seeded pyroomacoustics rooms that are NOT the benchmark's (7 x 4.5 x 2.8 m at
-# RT60 0.4 / 0.7 s and 5.5 x 6 x 3.2 m at 0.35 / 0.55 s, seeds 5000+ and 7000+, bench_real_localization's
-# talkers and dry speech): the band where every small array beat the peers there (speech above 5 kHz is
-# mostly sensor noise under PHAT; below 300 Hz the diffuse field), the scale of the sandwich variance that
-# brings the NEES of the three planar arrays to 0.6-1.9 there, and the linear array's terms (below).
+# and its variance. Calibrated by tests/benchmarks/calibrate_localization.py on seeded pyroomacoustics rooms that
+# are NOT the benchmark's (7 x 4.5 x 2.8 m at RT60 0.4 / 0.7 s and 5.5 x 6 x 3.2 m at 0.35 / 0.55 s, seeds 5000+
+# and 7000+, 8 talkers per room and RT60, bench_real_localization's talkers and dry speech): the band (speech
+# above 5 kHz is mostly sensor noise under PHAT; below 300 Hz the diffuse field); each pair's own band
+# (REFINE_PAIR_CYCLES); the scale of the sandwich variance that centres the NEES per dof of the three planar
+# arrays on 1 there (0.51-1.76 over arrays and rooms at 1.3); the linear array's terms (below).
 REFINE_BAND_HZ = (300.0, 5000.0)
-REFINE_SIGMA_SCALE = 1.5
+REFINE_SIGMA_SCALE = 1.3
+# Each pair reads the band only up to REFINE_PAIR_CYCLES c / |baseline| (the frequency of one wavelength over
+# its baseline): above it a long pair's phase wraps more than once over its delay range and a reverberant side
+# lobe competes with the source; its short neighbours carry those frequencies (pair_band_weights). On the
+# calibration rooms it brings the 7-capsule arrays' median / mean error from 0.98 / 1.24 deg to 0.83 / 1.15
+# (respeaker6p1; SRP-PHAT 1.02 / 1.28) and from 1.00 / 1.18 to 0.84 / 1.11 (minidsp_uma8; SRP-PHAT 1.03 / 1.33),
+# and leaves the 4-capsule square (no pair longer than c / 5 kHz) as it was.
+REFINE_PAIR_CYCLES = 1.0
 # A linear array measures cos(angle from its axis) times a delay scale that reverberation shrinks (the diffuse
 # field's GCC peaks at lag 0: broadside): bearing variance + (LINEAR_SCALE_BIAS (1 - C) / C cot(phi))^2 with C
 # the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing - steered bearing)^2 (two
-# estimators that disagree flag a pulled fix), + a floor; below LINEAR_MIN_COHERENCE no fix.
+# estimators that disagree flag a pulled fix), + a floor; below LINEAR_MIN_COHERENCE no fix. The calibration's
+# grid (the four room x RT60 cells) puts the disagreement term at 0: the scale-bias term carries the pull
+# (NEES/dof 0.74 / 1.15 in rooms A / B).
 LINEAR_MIN_COHERENCE = 0.45
-LINEAR_SCALE_BIAS = 0.1
-LINEAR_DISAGREEMENT = 2.0
-LINEAR_BEARING_FLOOR_DEG = 2.0
+LINEAR_SCALE_BIAS = 0.2
+LINEAR_DISAGREEMENT = 0.0
+LINEAR_BEARING_FLOOR_DEG = 2.5
 _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
@@ -157,6 +168,16 @@ def _refine_cross_spectra(frames: np.ndarray, pairs: np.ndarray) -> np.ndarray:
         fr = np.concatenate([fr, np.concatenate([fr[:-1, :, N // 2:], fr[1:, :, : N // 2]], axis=-1)])
     X, _ = spectra(fr * np.hanning(N).astype(np.float32))
     return averaged_cross_spectra(X, pairs)
+
+
+def pair_band_weights(ma: np.ndarray, mb: np.ndarray, nfft: int, fs: float, c: float) -> np.ndarray | None:
+    """(P, F) weights of the steered refinement: 1 where the bin's frequency is at most REFINE_PAIR_CYCLES c /
+    |m_a - m_b| (the pair's own band), else 0; None without the limit (inf). ma, mb: (P, 2 or 3) m; c m/s."""
+    if not np.isfinite(REFINE_PAIR_CYCLES):
+        return None
+    d = np.linalg.norm(np.asarray(ma, dtype=np.float64) - np.asarray(mb, dtype=np.float64), axis=1)
+    f = np.arange(nfft // 2 + 1) * fs / nfft
+    return (f[None, :] <= REFINE_PAIR_CYCLES * c / np.maximum(d, 1e-9)[:, None]).astype(np.float64)
 
 
 def _wrap(a: float) -> float:
@@ -302,6 +323,7 @@ def localize_frames(
     cov_mode = cfg.covariance if cfg.covariance != "auto" else ("residual" if mode == "facing_half" else "coherence")
     sigma_p = None
     refined = None
+    no_steered_max = False
     if cov_mode == "coherence":
         # each pair's delay variance from its own cross-spectrum (covariance.py), then a weighted refit
         lo = max(1, int(np.floor(cfg.band_low_hz * nfft / fs)))
@@ -327,11 +349,17 @@ def localize_frames(
             th_r, var_r, coh_r = refine_bearing(
                 _refine_cross_spectra(frames, pairs), _band_slice(REFINE_BAND_HZ, nfft, fs), nfft, fs, ma, mb, c,
                 fit.theta_rad, fit.rho_inv_m, dz, fit.scale,
-                corr_bins=int(round(cfg.coherence_corr_hz * nfft / fs)))
+                corr_bins=int(round(cfg.coherence_corr_hz * nfft / fs)),
+                weights=pair_band_weights(ma, mb, nfft, fs, c))
             if axis is not None and coh_r < LINEAR_MIN_COHERENCE:
                 return no_fix(f"incoherent: steered coherence {coh_r:.2f} below {LINEAR_MIN_COHERENCE} (a linear "
                               "array's delays shrink toward broadside in a reverberant field)")
-            if np.isfinite(var_r) and np.isfinite(th_r):
+            # not finite: the fit sits where the all-pair response has no maximum (no curvature); unless the
+            # geometry is degenerate (said below) the picked delays and the cross-spectra disagree, and the fit's
+            # own Fisher variance would claim degrees for tens of degrees of error (a linear array's delays
+            # pulled to broadside in a reverberant room): no fix
+            no_steered_max = not (np.isfinite(var_r) and np.isfinite(th_r))
+            if not no_steered_max:
                 refined = (fit.theta_rad, th_r, var_r, coh_r)
     else:
         sigma_s = cov.tdoa_sigma_s(fit.residual_s, cfg.tdoa_sigma_floor_samples / fs)
@@ -384,15 +412,10 @@ def localize_frames(
                                                     cfg.delay_scale_std)
         if P_polar is None:
             return no_fix(reason)
+        if no_steered_max:
+            return no_fix("inconsistent delays: the steered response has no maximum near the fit")
         if refined is not None:
-            var_b = REFINE_SIGMA_SCALE**2 * refined[2]
-            if axis is not None:
-                phi = theta - axis
-                coh = max(refined[3], 1e-3)
-                cot = abs(np.cos(phi)) / max(abs(np.sin(phi)), 1e-3)
-                var_b += ((LINEAR_SCALE_BIAS * (1.0 - coh) / coh) * cot) ** 2
-                var_b += LINEAR_DISAGREEMENT * _wrap(refined[1] - refined[0]) ** 2
-                var_b += np.deg2rad(LINEAR_BEARING_FLOOR_DEG) ** 2
+            var_b = refined_bearing_var(refined[2], refined[3], theta, refined[0], axis)
             P_polar = np.array([[var_b, 0.0], [0.0, P_polar[1, 1]]])
         # aperture floor: capsule placement tolerance over the aperture (rad)
         P_polar = P_polar + np.diag([(array.position_tolerance_m / aperture_m(array)) ** 2, 0.0])
@@ -419,7 +442,8 @@ def localize_frames(
         "arc_start": int(selected[0]),
     }
     if refined is not None:
-        attrs.update(fit_bearing_rad=float(_wrap(refined[0])), steered_coherence=round(float(refined[3]), 3))
+        attrs.update(fit_bearing_rad=float(_wrap(refined[0])), steered_coherence=round(float(refined[3]), 3),
+                     steered_var_rad2=float(refined[2]))
     if mode != "facing_half":
         attrs.update(n_pairs=int(len(pairs)), n_mics_used=int(len(np.unique(pairs))), selection=mode,
                      second_peak_ratio=round(second[0], 3), second_peak_offset_rad=round(second[1], 4))
@@ -457,6 +481,30 @@ def localize_frames(
         z = sensor_to_site(xy, array)
         return Fix(t, "position", np.asarray(z, dtype=np.float64), cov.rotate_cov(P_xy, array.heading_rad), attrs)
     return Fix(t, "bearing", np.array([_wrap(theta)]), np.array([[P_polar[0, 0]]]), attrs)
+
+
+def refined_bearing_var(var_steered_rad2: float, coherence: float, theta_rad: float, theta_fit_rad: float,
+                        axis_rad: float | None, sigma_scale: float | None = None, scale_bias: float | None = None,
+                        disagreement: float | None = None, floor_deg: float | None = None) -> float:
+    """Bearing variance (rad^2) of a steered-refined fix of an array other than the 32-ring (before the aperture
+    and bearing floors): sigma_scale^2 x the sandwich variance of the steered maximum (srp_refine.py), and for a
+    linear array (axis_rad given) the broadside pull (scale_bias (1 - C) / C cot(phi))^2, phi = theta - axis, C
+    the steered coherence, + disagreement x (theta - theta_fit)^2 + floor^2. The constants default to
+    REFINE_SIGMA_SCALE and LINEAR_* (tests/benchmarks/calibrate_localization.py passes its candidates)."""
+    sigma_scale = REFINE_SIGMA_SCALE if sigma_scale is None else sigma_scale
+    var = sigma_scale**2 * var_steered_rad2
+    if axis_rad is None:
+        return float(var)
+    scale_bias = LINEAR_SCALE_BIAS if scale_bias is None else scale_bias
+    disagreement = LINEAR_DISAGREEMENT if disagreement is None else disagreement
+    floor_deg = LINEAR_BEARING_FLOOR_DEG if floor_deg is None else floor_deg
+    phi = theta_rad - axis_rad
+    coh = max(coherence, 1e-3)
+    cot = abs(np.cos(phi)) / max(abs(np.sin(phi)), 1e-3)
+    var += ((scale_bias * (1.0 - coh) / coh) * cot) ** 2
+    var += disagreement * _wrap(theta_rad - theta_fit_rad) ** 2
+    var += np.deg2rad(floor_deg) ** 2
+    return float(var)
 
 
 def second_peak(score_theta: np.ndarray, i_best: int, axis_rad: float | None) -> tuple[float, float]:

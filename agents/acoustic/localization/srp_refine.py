@@ -34,22 +34,32 @@ def _terms(phase: np.ndarray, mag: np.ndarray, om_fs: np.ndarray, theta: float, 
     return eps, g, float((mag * np.cos(eps)).sum())
 
 
+def _coherence(eps: np.ndarray, live: np.ndarray) -> float:
+    """Mean cos of the phase residuals over the pair-bins with power (PHAT's S / count, whatever the weights)."""
+    return float((live * np.cos(eps)).sum() / max(float(live.sum()), 1.0))
+
+
 def refine_bearing(G: np.ndarray, band_bins: slice, nfft: int, fs_hz: float, ma: np.ndarray, mb: np.ndarray,
                    c_mps: float, theta0_rad: float, rho_inv_m: float, dz_m: float = 0.0, scale: float = 1.0,
                    corr_bins: int = 0, max_step_rad: float = np.deg2rad(3.0),
-                   n_iter: int = 6) -> tuple[float, float, float]:
+                   n_iter: int = 6, weights: np.ndarray | None = None) -> tuple[float, float, float]:
     """Maximum of the all-pair steered response S(theta) near theta0 and its variance (module docstring).
 
     G: (P, F) frame-averaged cross-spectra of the pairs (ma, mb: (P, 2 or 3) sensor-frame microphone
     positions, m); band_bins: the bins used; rho_inv_m, dz_m, scale: the fit's inverse range, source
-    height over the array and delay scale (held). Returns (theta_rad, var_rad2, S at the maximum /
+    height over the array and delay scale (held). Returns (theta_rad, var_rad2, PHAT's S at the maximum /
     number of pair-bins: its mean cos, 1 for a perfectly coherent field); var inf when the response has no
-    curvature there (theta then theta0)."""
+    curvature there (theta then theta0). weights: (P, F) non-negative weight of each pair-bin in place of
+    PHAT's 1 (|W_pb| above; localize.pair_band_weights: 0 above a pair's own band); the sandwich holds for
+    any weights fixed before the search."""
     k = np.arange(G.shape[-1])[band_bins]
     om_fs = 2.0 * np.pi * k / nfft  # rad per sample of delay; delays below are in samples
     Gb = G[:, band_bins]
     phase = np.angle(Gb)
     mag = (np.abs(Gb) > 0).astype(np.float64)  # PHAT: every bin with any power weighs 1
+    live = mag.copy()
+    if weights is not None:
+        mag = mag * np.asarray(weights, dtype=np.float64)[:, band_bins]
     ma, mb = np.asarray(ma, dtype=np.float64), np.asarray(mb, dtype=np.float64)
     cs = c_mps / fs_hz  # delays in samples: tdoa (s) * fs = tdoa with c in m/sample
     theta = float(theta0_rad)
@@ -73,9 +83,9 @@ def refine_bearing(G: np.ndarray, band_bins: slice, nfft: int, fs_hz: float, ma:
             break
     d2 = -float((mag * g**2 * np.cos(eps)).sum())
     if not d2 < 0:
-        return float(theta0_rad), float("inf"), s / max(mag.size, 1)
+        return float(theta0_rad), float("inf"), _coherence(eps, live)
     sb = (mag * g * np.sin(eps)).sum(axis=0)  # (B,) per-bin score, pairs summed
     v = float(sb @ sb)
     for lag in range(1, min(corr_bins, len(sb) - 1) + 1):
         v += 2.0 * (1.0 - lag / (corr_bins + 1.0)) * float(sb[lag:] @ sb[:-lag])
-    return theta, max(v, 0.0) / d2**2, s / max(mag.size, 1)
+    return theta, max(v, 0.0) / d2**2, _coherence(eps, live)
