@@ -120,6 +120,21 @@ def test_attention_priorities():
         a.look_at(11.0, "x")
 
 
+def test_a_voice_turned_to_is_centred_on_its_face():
+    """The ears put a voice out of view at 123 deg (reverberation: the talker is at 141.8); once the head has
+    turned, her face is in view and its stream speaks: the goal moves to it (within follow_face_deg, 25), while
+    a stream without a face that far away is not followed (follow_deg, 15)."""
+    a = Attention(AttentionConfig(voice_hold_s=3.0))
+    g = a.on_result(0.0, _res(voices=[(4, 123.0, 0.8)]))
+    assert (g.why, g.azimuth_deg) == ("voice", 123.0)
+    g = a.on_result(0.5, _res(speaking=[(9, 141.8, None)]))
+    assert g.azimuth_deg == 123.0  # an audio-only stream 18.8 deg away: another voice, not followed
+    g = a.on_result(1.0, _res(speaking=[(9, 141.8, 6)]))
+    assert (g.azimuth_deg, g.stream_id) == (141.8, 9)  # her face in view: centred on it
+    g = a.on_result(1.5, _res(speaking=[(12, 170.0, 8)]))
+    assert g.azimuth_deg == 141.8  # a face 28 deg away is someone else
+
+
 # ------------------------------------------------------------------------------------------------ pipeline
 def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips():
     """Blocks of the head_talkers scenario with the head turned to ana (52 deg left of the robot): her voice and

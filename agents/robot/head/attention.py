@@ -88,9 +88,13 @@ class Attention:
         return None
 
     def _follow(self, g: Goal, res: HeadResult) -> None:
-        """Keep a voice centred: the goal moves to the speaking stream nearest to it (within ``follow_deg``),
-        preferring one with a face (an associated stream: video accuracy)."""
-        near = [s for s in res.speaking_streams if abs(wrap_deg(s[1] - g.azimuth_deg)) <= self.cfg.follow_deg]
+        """Keep a voice centred: the goal moves to the speaking stream nearest to it (within ``follow_deg``, or
+        ``follow_face_deg`` for a stream with a face), preferring one with a face (an associated stream: video
+        accuracy). A turn toward a voice out of view goes where the ears said, which reverberation can pull
+        20 degrees aside; once the speaker's face is in view, the head centres on it."""
+        cfg = self.cfg
+        near = [s for s in res.speaking_streams
+                if abs(wrap_deg(s[1] - g.azimuth_deg)) <= (cfg.follow_deg if s[2] is None else cfg.follow_face_deg)]
         if near:
             sid, az, _ = min(near, key=lambda s: (s[2] is None, abs(wrap_deg(s[1] - g.azimuth_deg))))
             g.azimuth_deg, g.stream_id = az, sid

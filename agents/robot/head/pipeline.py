@@ -75,7 +75,10 @@ class AttentionConfig(BaseModel):
     speaker_after_goto_s: float = Field(15.0, gt=0.0, le=600.0, description="after goto_track is done, look for "
                                         "whoever speaks for this long and send the close-up of that face")
     follow_deg: float = Field(15.0, gt=0.0, le=90.0, description="a voice looked at is followed to the speaking "
-                              "stream within this of it (a face once in view)")
+                              "stream within this of it")
+    follow_face_deg: float = Field(25.0, gt=0.0, le=90.0, description="... and to a speaking stream with a face "
+                                   "within this of it (half the camera's view: the face it turned to see, "
+                                   "whatever the first audio-only direction's error)")
     voice_hold_s: float = Field(3.0, gt=0.0, le=60.0, description="after turning to a voice, stay at least this long")
     closeup_period_s: float = Field(3.0, gt=0.0, le=600.0, description="one head close-up per stream per period")
     closeup_margin: float = Field(0.6, ge=0.0, le=3.0, description="margin around the face box (box sizes)")
