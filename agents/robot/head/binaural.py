@@ -53,6 +53,19 @@ class BinauralConfig(BaseModel):
     pe_horizon_s: float = Field(1.0, gt=0.0, le=30.0,
                                 description="000 Eq. 5: the 25 %-energy control counts the units of this past (s)")
     pe_max_weight: float = Field(10.0, ge=1.0, description="cap of the precedence weight w (our choice)")
+    pe_inhibit_gain: float = Field(3.0, ge=0.0, le=10.0,
+                                   description="000 Eq. 1: l_i, r_i are the *precedence-processed* rates: each ear's "
+                                               "rate minus this gain times its low-passed rate, half-wave "
+                                               "rectified (0: no inhibition, the plain rates)")
+    pe_inhibit_tau_s: float = Field(0.005, gt=0.0005, le=0.2,
+                                    description="time constant of the inhibitory low-pass (s)")
+    skeleton_energy: Literal["raw", "precedence"] = Field(
+        "precedence", description="000 Eq. 4: Q is weighted by the frame energy of the raw filter outputs or of "
+                                  "the precedence-processed rates that Eq. 1 correlates")
+    frame_compress: float = Field(0.3, ge=0.0, le=1.0,
+                                  description="several talkers: each frame's curve A_j is scaled so that its maximum "
+                                              "becomes max^frame_compress before the window sums them (1: 000's "
+                                              "plain sum, where the loudest talker's frames hide a quieter one)")
     sigma_low: float = Field(4.5, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, lowest channel (deg)")
     sigma_high: float = Field(0.75, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, highest channel")
     # seed 001

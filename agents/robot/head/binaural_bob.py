@@ -3,7 +3,12 @@ skeleton function and precedence-effect weighting (000 Sec. II-B, Eq. 1-6).
 
 Per block of the two ear signals (``process(left, right)``, any block length, state kept between blocks):
 
-1. gammatone filterbank (128 channels, ``gammatone.py``), half-wave rectified and square-rooted;
+1. gammatone filterbank (128 channels, ``gammatone.py``), half-wave rectified and square-rooted; then the
+   precedence processing that 000 Eq. 1 correlates ("the outputs of the precedence processed auditory filter
+   response at the two ears"): each ear's rate minus ``pe_inhibit_gain`` times its own one-pole low-pass
+   (``pe_inhibit_tau_s``), half-wave rectified - the inhibition lags an onset, so the direct sound passes and the
+   reflections that follow within milliseconds are held down (in the manner of Palomaki, Brown and Wang 2004,
+   whose skeleton 000 takes; gain and time constant are ours, tuned on bench_binaural's simulated rooms);
 2. per channel ``i`` and 10 ms frame ``j``: the cross-correlation of 000 Eq. 1,
    ``C(i, j, tau) = sum_n l_i(jT + n) win(n) r_i(jT + n + tau)`` (Hann window of M = T samples, ``tau`` in
    -1..1 ms; positive ``tau``: the right ear lags, the source is on the left), computed by FFT and interpolated
@@ -13,7 +18,9 @@ Per block of the two ear signals (``process(left, right)``, any block length, st
 3. spine selection (000 Eq. 3): above ``spine_min_hz`` the correlogram has several spines; only the local maximum
    nearest the azimuth given by the unit's ILD ``10 log10(sum l^2 / sum r^2)`` (through the head model's ILD
    table of the channel) is kept;
-4. skeleton (000 Eq. 4): ``Q(i, j, phi)`` keeps only the local maxima, weighted by the unit's energy, and is
+4. skeleton (000 Eq. 4): ``Q(i, j, phi)`` keeps only the local maxima, weighted by the unit's energy (by default
+   the energy of the precedence-processed rates, ``skeleton_energy``: an onset weighs, a reverberant tail
+   hardly), and is
    convolved with a Gaussian whose sigma falls linearly from 4.5 degrees (lowest channel) to 0.75 (highest);
 5. precedence effect (000 Eq. 5): ``w_ij = E_ij / E_i,j-1`` (energy ratio of the unit to the channel's previous
    frame); only units with ``w > Thres_PE`` count, unless they hold less than 25 % of the energy of the last
@@ -24,7 +31,9 @@ Per block of the two ear signals (``process(left, right)``, any block length, st
 6. per-speaker audio (000 Eq. 6): :func:`extract_speaker` sums, per frame, the units kept by the precedence filter
    whose location cue (the azimuth of their strongest spine) is within ``Range_A`` of the speaker.
 
-The frame's curve is ``A_j``; ``curve`` integrates it over ``integration_s``; peaks are picked on ``curve``.
+The frame's curve is ``A_j`` (``frame_curve``); ``curve`` integrates the frames over ``integration_s``, each scaled
+so that its maximum becomes ``max^frame_compress`` (0.3; 1 is 000's plain sum, in which a talker 5 dB louder hides
+the other one); peaks are picked on ``curve``.
 """
 
 from __future__ import annotations
@@ -34,13 +43,14 @@ import math
 
 import numpy as np
 from scipy import fft as sfft
+from scipy.signal import lfilter
 
 from agents.robot.head import sphere
 from agents.robot.head.binaural import AZIMUTH_GRID_DEG, AzimuthFrames, BinauralConfig, RunningSum, find_peaks
 from agents.robot.head.gammatone import GammatoneFilterbank, hair_cell
 
 MAX_LAG_S = 1e-3
-UPSAMPLE = 4
+UPSAMPLE = 8
 #: the precedence threshold's automatic control is renewed every this many frames (0.1 s at 10 ms)
 PE_UPDATE_FRAMES = 10
 
@@ -144,6 +154,21 @@ class BobLocalizer:
         self._pe_hist_w = np.zeros((self.cfg.n_channels, 0), dtype=np.float32)
         self._pe_hist_e = np.zeros((self.cfg.n_channels, 0), dtype=np.float32)
         self._thr = float(self.cfg.pe_threshold)
+        self._inh_zi = np.zeros((2, c, 1), dtype=np.float32)
+
+    def _precedence(self, rates: np.ndarray) -> np.ndarray:
+        """000 Eq. 1's precedence-processed rates (2, C, n): ``[r - G lowpass(r)]^+`` per ear and channel.
+
+        The inhibition, a one-pole low-pass (time constant ``pe_inhibit_tau_s``) of the ear's own rate, lags an
+        onset: the direct sound passes, the reflections and reverberation that follow are held down.
+        """
+        cfg = self.cfg
+        if cfg.pe_inhibit_gain <= 0:
+            return rates
+        a = math.exp(-1.0 / (cfg.pe_inhibit_tau_s * cfg.fs_hz))
+        inh, self._inh_zi = lfilter([1.0 - a], [1.0, -a], rates, axis=-1, zi=self._inh_zi)
+        out = rates - np.float32(cfg.pe_inhibit_gain) * inh.astype(np.float32)
+        return np.maximum(out, 0.0, out=out)
 
     # --------------------------------------------------------------------------------------------- the steps
     def _correlogram(self, rates: np.ndarray, n_frames: int):
@@ -171,7 +196,7 @@ class BobLocalizer:
         a = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :], cc.shape[:2] + self._i0.shape[1:]), -1)
         b = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :] + 1, cc.shape[:2] + self._i0.shape[1:]), -1)
         f = self._frac[:, None, :]
-        return (a * (1 - f) + b * f) / norm[..., None]
+        return (a * (1 - f) + b * f) / norm[..., None], el + er
 
     def process(self, left: np.ndarray, right: np.ndarray) -> AzimuthFrames:
         """Localize one block (``left``, ``right``: (n,) at ``fs_hz``); frames complete 1 ms after their end."""
@@ -185,13 +210,13 @@ class BobLocalizer:
         T, L = self.T, self.L
         raw_new = self.fb.process(np.stack([left, right]))              # (2, C, n)
         self._raw = np.concatenate([self._raw, raw_new], axis=-1)
-        self._rates = np.concatenate([self._rates, hair_cell(raw_new)], axis=-1)
+        self._rates = np.concatenate([self._rates, self._precedence(hair_cell(raw_new))], axis=-1)
         n_frames = max(0, (self._rates.shape[-1] - 2 * L - T) // T + 1)
         grid = AZIMUTH_GRID_DEG
         if n_frames == 0:
             empty = np.zeros((0, len(grid)))
             return AzimuthFrames(grid, np.zeros(0), empty, empty.copy(), [], {})
-        C = self._correlogram(self._rates, n_frames)                   # (Ch, F, 181)
+        C, e_rates = self._correlogram(self._rates, n_frames)          # (Ch, F, 181), (Ch, F)
         # unit energies of the raw filter outputs over each frame (Eq. 3 and the precedence weights)
         seg = self._raw[..., L:L + n_frames * T].reshape(2, cfg.n_channels, n_frames, T)
         e_lr = np.einsum("sctk,k->sct", seg ** 2, self.win)            # (2, Ch, F)
@@ -215,7 +240,8 @@ class BobLocalizer:
         has_peak = peaks.any(axis=-1)
         unit_loc = np.where(has_peak, grid[loc_idx], np.nan)
         # Eq. 4: Q keeps the maxima weighted by the unit's energy; S = Q * Gaussian(sigma_i)
-        Q = np.where(peaks, C, 0.0).astype(np.float32) * energy[..., None]
+        q_energy = e_rates if cfg.skeleton_energy == "precedence" else energy
+        Q = np.where(peaks, C, 0.0).astype(np.float32) * q_energy[..., None]
         # Eq. 5: precedence weights and the automatic threshold
         prev = self._prev_energy
         e_prev = np.concatenate([(prev if prev is not None else energy[:, :1]), energy[:, :-1]], axis=1) \
@@ -242,7 +268,13 @@ class BobLocalizer:
         weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
         # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i
         frame_curve = np.einsum("cfk,ckm->fm", Q * weight[..., None], self._gauss, optimize=True).astype(float)
-        curve = self._integrate(frame_curve)
+        # several talkers: each frame's A_j enters the window's sum with its maximum compressed to
+        # max^frame_compress, so that the frames of a quieter talker are not drowned by the louder one's
+        pooled = frame_curve
+        if cfg.frame_compress < 1.0:
+            top = frame_curve.max(axis=1, keepdims=True)
+            pooled = frame_curve * np.where(top > 0, np.maximum(top, 1e-300) ** (cfg.frame_compress - 1.0), 0.0)
+        curve = self._integrate(pooled)
         times = (self._frames_done + np.arange(n_frames)) * T / cfg.fs_hz + 0.5 * T / cfg.fs_hz
         self._frames_done += n_frames
         self._prev_energy = energy[:, -1:]
