@@ -205,7 +205,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--arrays", default=None, help="comma-separated stems of deploy/arrays/*.yaml (ring32 is the "
                     "paper's path, not calibrated here)")
-    ap.add_argument("--positions", type=int, default=8, help="talker positions per room and RT60")
+    ap.add_argument("--positions", type=int, default=16, help="talker positions per room and RT60")
     ap.add_argument("--cache", default="/tmp/dps-calibrate-localization", help="simulated blocks and peers")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="try another value of a localize.py constant (REFINE_PAIR_CYCLES=1.5, "

@@ -75,17 +75,17 @@ class Fix:
 # Arrays other than the paper's ring (issue 21): the bearing of the all-pair steered response (srp_refine.py)
 # and its variance. Calibrated by tests/benchmarks/calibrate_localization.py on seeded pyroomacoustics rooms that
 # are NOT the benchmark's (7 x 4.5 x 2.8 m at RT60 0.4 / 0.7 s and 5.5 x 6 x 3.2 m at 0.35 / 0.55 s, seeds 5000+
-# and 7000+, 8 talkers per room and RT60, bench_real_localization's talkers and dry speech): the band (speech
+# and 7000+, 16 talkers per room and RT60, bench_real_localization's talkers and dry speech): the band (speech
 # above 5 kHz is mostly sensor noise under PHAT; below 300 Hz the diffuse field); each pair's own band
 # (REFINE_PAIR_CYCLES); the scale of the sandwich variance that centres the NEES per dof of the three planar
-# arrays on 1 there (0.51-1.76 over arrays and rooms at 1.3); the linear array's terms (below).
+# arrays on 1 there (0.75-1.28 over arrays and rooms at 1.45); the linear array's terms (below).
 REFINE_BAND_HZ = (300.0, 5000.0)
-REFINE_SIGMA_SCALE = 1.3
+REFINE_SIGMA_SCALE = 1.45
 # Each pair reads the band only up to REFINE_PAIR_CYCLES c / |baseline| (the frequency of one wavelength over
 # its baseline): above it a long pair's phase wraps more than once over its delay range and a reverberant side
 # lobe competes with the source; its short neighbours carry those frequencies (pair_band_weights). On the
-# calibration rooms it brings the 7-capsule arrays' median / mean error from 0.98 / 1.24 deg to 0.83 / 1.15
-# (respeaker6p1; SRP-PHAT 1.02 / 1.28) and from 1.00 / 1.18 to 0.84 / 1.11 (minidsp_uma8; SRP-PHAT 1.03 / 1.33),
+# calibration rooms it brings the 7-capsule arrays' median / mean error from 1.02 / 1.25 deg to 0.79 / 1.03
+# (respeaker6p1; SRP-PHAT 1.10 / 1.32) and from 0.98 / 1.20 to 0.84 / 1.04 (minidsp_uma8; SRP-PHAT 1.10 / 1.43),
 # and leaves the 4-capsule square (no pair longer than c / 5 kHz) as it was.
 REFINE_PAIR_CYCLES = 1.0
 # A linear array measures cos(angle from its axis) times a delay scale that reverberation shrinks (the diffuse
@@ -93,11 +93,11 @@ REFINE_PAIR_CYCLES = 1.0
 # the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing - steered bearing)^2 (two
 # estimators that disagree flag a pulled fix), + a floor; below LINEAR_MIN_COHERENCE no fix. The calibration's
 # grid (the four room x RT60 cells) puts the disagreement term at 0: the scale-bias term carries the pull
-# (NEES/dof 0.74 / 1.15 in rooms A / B).
+# (NEES/dof 1.30 / 1.04 in rooms A / B).
 LINEAR_MIN_COHERENCE = 0.45
 LINEAR_SCALE_BIAS = 0.2
 LINEAR_DISAGREEMENT = 0.0
-LINEAR_BEARING_FLOOR_DEG = 2.5
+LINEAR_BEARING_FLOOR_DEG = 1.5
 _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
