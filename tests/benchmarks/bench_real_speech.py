@@ -25,7 +25,11 @@ Prints per condition and system: closed-set accuracy, enrolled rejected, strange
 (RT60 <= 0.6 s and SNR >= 10 dB: closed set >= 95 %, enrolled rejected <= 10 %, strangers accepted <= 5 %)
 with ok/FAIL for dps-ubm; and the enrollment time of 5 speakers on one core (floor 3 min) beside the HMMs'.
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_real_speech.py [--quick]``
+The room draws are seeded by ``--seed`` (default 21, the reported run) and the condition. The settings of the
+GMM-UBM method (Z-norm, 8 enrollment copies, ``false_accept_target`` 0.05) were chosen on the draws of seeds 1
+and 2 (agents/acoustic/speaker/room_db.py), not on 21.
+
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_real_speech.py [--quick] [--seed N]``
 """
 
 from __future__ import annotations
@@ -121,6 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument("--systems", default="dps-ubm,dps-hmm,mfcc-gmm", help="comma-separated subset to run")
     ap.add_argument("--conditions", default="", help="RT60/SNR list, e.g. 0.3/20,0.6/10 (default: all)")
     ap.add_argument("--quick", action="store_true", help="three conditions, one draw")
+    ap.add_argument("--seed", type=int, default=21, help="seed of the test rooms, distances and noise (with the "
+                    "condition); 21 is the reported run, others check that a result is not one draw's")
     a = ap.parse_args(argv)
     lib = Path(a.data) / "librispeech"
     enrolled_dirs = sorted(p for p in (lib / "enrolled").iterdir() if p.is_dir())
@@ -178,7 +184,7 @@ def main(argv=None) -> int:
 
     rows = []
     for ci, (rt60, snr) in enumerate(conditions):
-        rng = np.random.default_rng([21, round(100 * rt60), round(snr)])   # same draws in any run
+        rng = np.random.default_rng([a.seed, round(100 * rt60), round(snr)])   # same draws in any run
         gen = [(n, room_copy(x, rt60, rng.uniform(1.0, 4.0), snr, rng)) for n, xs in tests.items() for x in xs
                for _ in range(draws)]
         imp = [(i, room_copy(x, rt60, rng.uniform(1.0, 4.0), snr, rng)) for i, x in enumerate(strange)]

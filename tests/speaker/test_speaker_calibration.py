@@ -169,3 +169,64 @@ def test_the_ranking_picks_the_speaker_and_the_open_set_score_decides_unknown():
     r = spk.decide({"a": 1.0, "b": 0.9}, 0.8, 10, ranking={"a": 1.2, "b": 1.5})
     assert (r.best, r.name, r.score, r.ranking["b"]) == ("b", "b", 0.9, 1.5)
     assert spk.decide({"a": 1.0, "b": 0.9}, 0.8).best == "a"        # without a ranking: the open-set scores
+
+
+@pytest.mark.parametrize("norm", ["z", "s"])
+def test_gmm_ubm_threshold_holds_its_false_accept_target_on_strangers(norm):
+    """The GMM-UBM threshold (agents/acoustic/speaker/room_db.py, calibrate): its impostor trials are cohort voices
+    scored by a calibration half that has never seen them, as an intruder is to the full system; so the fraction
+    of true strangers (voices in no UBM and no normalisation) that the full system accepts is near the target.
+
+    Synthetic voices in 8-D: voice ``mu ~ N(0, I)``, frames ``N(mu + c, I)`` with a room offset ``c ~ N(0, 0.3^2 I)``
+    per copy (none on the clean one); 40 cohort voices, 3 enrolled speakers (4 acquisitions + 3 copies each), 400
+    strangers. Target 5 %: the calibration sees 2 x 60 impostor trials, the strangers' rate has a binomial sd of
+    1.1 %."""
+    from agents.acoustic.speaker import cohort as cohort_mod
+    from agents.acoustic.speaker import ubm as U
+    from agents.acoustic.speaker.room_db import calibrate
+
+    rng = np.random.default_rng(21)
+    dim, frames = 8, 150
+
+    def signals(mu, n_copies):
+        return [mu + rng.standard_normal((frames, dim)) + (rng.normal(0.0, 0.3, dim) if k else 0.0)
+                for k in range(n_copies + 1)]
+    feats, spk, clean = [], [], []
+    for j in range(40):
+        xs = signals(rng.standard_normal(dim), 3)
+        feats += xs
+        spk += [j] * len(xs)
+        clean += [k == 0 for k in range(len(xs))]
+    c = cohort_mod.from_features(feats, np.array(spk), np.array(clean), [f"v{j:02d}" for j in range(40)], 16)
+    assert [h.N.shape for h in c.halves] == [c.N.shape] * 2
+    ubms = [c.ubm] + [h.ubm for h in c.halves]
+    st, hst = {}, {}
+    voices = {f"e{k}": rng.standard_normal(dim) for k in range(3)}
+    for name, mu in voices.items():
+        acq = [signals(mu, 3) for _ in range(4)]
+        per = []
+        for ubm in ubms:
+            s = [[U.bw_stats(ubm, X) for X in a] for a in acq]
+            per.append((np.array([[v[0] for v in a] for a in s]), np.array([[v[1] for v in a] for a in s])))
+        st[name], hst[name] = per[0], per[1:]
+    cal = calibrate(c, st, hst, 0.05, norm)
+    assert cal["impostor"].size == 2 * 20 * 3 and cal["genuine"].size == 3 * 4 * 3
+    assert cal["threshold"] == pytest.approx(np.quantile(cal["impostor"], 0.95))
+    # the full system, as RoomSpeakerDB.identify scores (score_norm z or s)
+    names = sorted(st)
+    off = np.stack([U.map_offsets(st[n][0].sum(axis=(0, 1)), st[n][1].sum(axis=(0, 1)), c.relevance) for n in names])
+    rev = ~c.clean
+    z = U.linear_scores(c.ubm, off, c.N[rev], c.F[rev])
+
+    def best_scores(Xs):
+        N, F = (np.array(v) for v in zip(*[U.bw_stats(c.ubm, X) for X in Xs], strict=True))
+        return U.normalise(norm, U.linear_scores(c.ubm, off, N, F), z,
+                           U.linear_scores(c.ubm, c.model_offsets(), N, F).T)
+    strangers = [signals(rng.standard_normal(dim), 1)[1] for _ in range(400)]
+    accepted = float(np.mean(best_scores(strangers).max(axis=0) >= cal["threshold"]))
+    assert 0.01 <= accepted <= 0.09, accepted
+    genuine = best_scores([signals(voices[n], 1)[1] for n in names for _ in range(100)])
+    true = np.repeat(np.arange(3), 100)
+    assert np.mean(genuine.argmax(axis=0) == true) > 0.95
+    rejected = float(np.mean(genuine[true, np.arange(true.size)] < cal["threshold"]))
+    assert abs(rejected - cal["false_reject"]) < 0.1, (rejected, cal["false_reject"])

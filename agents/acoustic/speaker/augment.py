@@ -16,8 +16,11 @@ from pydantic import BaseModel, ConfigDict, Field
 class AugmentConfig(BaseModel):
     """Ranges of the simulated rooms and noise of the enrollment copies; stored in the speaker database."""
     model_config = ConfigDict(extra="forbid")
-    n_copies: int = Field(4, ge=0, le=32, description="room + noise copies of each enrollment utterance (besides "
-                          "the clean one)")
+    n_copies: int = Field(8, ge=0, le=32, description="room + noise copies of each enrollment utterance (besides "
+                          "the clean one); 8 rather than 4: on bench_real_speech.py room draws of seed 1 (LibriSpeech "
+                          "speakers, RT60 0.3-0.6 s, 10-20 dB), the fraction of enrolled voices rejected at 5 % of "
+                          "the strangers accepted fell from 11.0 to 8.8 % (mean over the conditions, Z-norm); "
+                          "enrollment takes about twice as long")
     rt60_s: tuple[float, float] = Field((0.2, 0.8), description="range of the reverberation time (Sabine target)")
     distance_m: tuple[float, float] = Field((1.0, 4.0), description="range of the talker-microphone distance")
     snr_db: tuple[float, float] = Field((5.0, 30.0), description="range of the white-noise SNR (of the reverberant "

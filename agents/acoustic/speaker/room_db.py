@@ -1,38 +1,45 @@
 """Speaker database of the GMM-UBM method (``method: gmm-ubm``): speaker id that holds in a room (issue 21).
 
-Enrollment: each acquisition and ``AugmentConfig.n_copies`` copies of it through simulated rooms (RT60
+Enrollment: each acquisition and ``AugmentConfig.n_copies`` (8) copies of it through simulated rooms (RT60
 0.2-0.8 s, 1-4 m) with white noise (5-30 dB) (:mod:`agents.acoustic.speaker.augment`) -> features on the
 frames the WebRTC VAD calls speech (:func:`agents.acoustic.speaker.features.room_features`) -> Baum-Welch
 statistics against the cohort's UBM (:mod:`agents.acoustic.speaker.ubm`). A speaker's model is the UBM with
 MAP-adapted means from all its statistics (computed at load; only statistics are stored).
 
 Identification of an utterance: its statistics, the linear-scoring log-likelihood ratio against every model,
-S-norm against the cohort (Z-norm: the model against the cohort's room copies; T-norm: the utterance against
-the cohort's voices). Best speaker = the highest normalised score; ``unknown`` below the threshold;
+normalised against the cohort (``UBMSpeakerConfig.score_norm``): Z-norm (the model against the cohort's room
+copies, the default) or S-norm (its mean with the T-norm, the utterance against the cohort's voices). Z-norm
+because the T-norm half hurt in rooms: on the room draws of seed 1 of bench_real_speech.py (5 conditions, RT60
+0.3-0.6 s, 10-20 dB, 8 enrollment copies) the enrolled voices rejected at 5 % of the strangers accepted were
+8.8 % (mean; worst condition 16 %) with Z-norm, 11.4 % (20 %) with S-norm, 24.6 % (43 %) with T-norm alone.
+Best speaker = the highest normalised score; ``unknown`` below the threshold;
 ``too little speech`` (``Identification.status``) when the VAD finds less than ``min_speech_s`` of speech.
 
 Calibration (once per enrollment batch, :func:`calibrate`), on reverberant trials only:
 
 * genuine: each enrolled acquisition's room copies against its speaker's model trained WITHOUT that
-  acquisition (leave one acquisition out);
-* impostor: each cohort voice's room copies against every enrolled model, that voice left out of both
-  normalisations (its signals out of the Z-norm set, its model out of the T-norm set); the open-set score
-  of a trial is the best enrolled model's;
-* threshold: the ``1 - false_accept_target`` quantile of the impostor scores. The genuine trials give
-  the expected fraction of enrolled voices rejected, stored and printed by ``dps speaker list``.
+  acquisition (leave one acquisition out), in the full system (the cohort's UBM and normalisation);
+* impostor: strangers to the scoring system, as an intruder is to the full system. The cohort file holds two
+  calibration halves (:class:`agents.acoustic.speaker.cohort.CalibrationHalf`); half ``k`` is a system of its
+  own: a UBM trained on the voices of half ``k`` only, the enrolled speakers' models MAP-adapted from it (their
+  statistics against it are computed at enrollment and stored), the Z-norm on the room copies of half ``k``
+  and the T-norm on its voices' models. The room copies of the OTHER half's voices, which that system has
+  never seen, are its impostor trials; the open-set score of a trial is the best enrolled model's;
+* threshold: the ``1 - false_accept_target`` quantile of the impostor trials of both halves. The genuine
+  trials give the expected fraction of enrolled voices rejected, stored and printed by ``dps speaker list``.
 
-Known bias (open, issue 21): the cohort voices are in the UBM, so their leave-one-out impostor scores run lower
-than a real stranger's (half cohort of 30 LibriSpeech voices, rooms at 5-30 dB: impostor median 0.55-1.15, 90th
-percentile 1.3-1.9; 30 strangers never seen by the UBM, same rooms: median 1.44, 90th percentile 2.7-3.0), and
-the threshold accepts more strangers than ``false_accept_target`` says, most at 10 dB
-(tests/benchmarks/bench_real_speech.py). The fix in view: calibrate with a UBM trained on half of the cohort and
-impostor trials from the other half (both halves' statistics in the cohort file).
+Why halves: scored against the full system, a cohort voice is in the UBM even when it is left out of the
+normalisation, and its impostor scores ran lower than a real stranger's (cohort of 30 LibriSpeech voices, rooms
+at 5-30 dB: impostor median 0.55-1.15, 90th percentile 1.3-1.9; 30 strangers never seen by the UBM, same rooms:
+median 1.44, 90th percentile 2.7-3.0, tests/benchmarks/bench_real_speech.py): that threshold let 13 % of the
+strangers in at RT60 0.6 s, 10 dB, against a target of 2 % (issue 21).
 
 Layout of ``DIR``::
 
     meta.json           format, version, method "gmm-ubm", settings, cohort (file, sha256), threshold,
                         calibration, speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
-    stats/<name>.npz    N (utterances, copies, C) and F (utterances, copies, C, D), float32
+    stats/<name>.npz    N (utterances, copies, C) and F (utterances, copies, C, D), float32, against the full
+                        UBM; N_half0, F_half0, N_half1, F_half1 the same against each calibration half's UBM
 """
 
 from __future__ import annotations
@@ -44,6 +51,7 @@ import shutil
 import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -56,7 +64,8 @@ from agents.acoustic.speaker.features import FeatureConfig, resample, room_featu
 from agents.acoustic.speaker.vad import TOO_LITTLE_SPEECH, speech_seconds
 
 DB_FORMAT = "dps-speaker-db"
-DB_VERSION = 7          # 7: the GMM-UBM method (meta "method": "gmm-ubm"); 6 and below: the HMM method
+DB_VERSION = 8          # 8: statistics against the cohort's calibration halves too; 7: the first GMM-UBM
+                        # databases (meta "method": "gmm-ubm"); 6 and below: the HMM method
 METHOD = "gmm-ubm"
 
 
@@ -67,9 +76,17 @@ class UBMSpeakerConfig(BaseModel):
     vad_mode: int = Field(2, ge=0, le=3, description="WebRTC VAD aggressiveness (0-3)")
     min_speech_s: float = Field(1.0, gt=0, description="less speech than this is 'too little speech'")
     false_accept_target: float = Field(
-        0.02, gt=0, lt=0.5, description="threshold: the fraction of the calibration's impostor trials (cohort "
-        "voices in rooms) accepted")
+        0.05, gt=0, lt=0.5, description="threshold: the fraction of the calibration's impostor trials accepted "
+        "(cohort voices in rooms, scored by the calibration half that has not seen them). Those score higher than "
+        "a stranger to the full system (whose UBM and normalisation have twice the voices), so fewer strangers "
+        "are accepted than this says: room draws of seed 1 and 2 of bench_real_speech.py (RT60 0.3-0.6 s, 10-20 dB, "
+        "Z-norm, 8 copies, half cohorts of 30 voices): 0-1.7 % of the strangers accepted at 0.05 (13-44 % of the "
+        "enrolled rejected), 0-5 % at 0.1 (8-22 %); with the shipped cohort of 57 voices 0.1 let a stranger of "
+        "tests/speaker/test_real_speech.py in at 10 dB")
     min_utterances: int = Field(3, ge=2, description="enrollment needs at least this many acquisitions")
+    score_norm: Literal["z", "s"] = Field(
+        "z", description="score normalisation against the cohort: 'z' (each model against the cohort's room "
+        "copies) or 's' (S-norm: the mean of that and the utterance against the cohort's voices)")
 
 
 def _sha256(path: Path) -> str:
@@ -81,18 +98,20 @@ def _sha256(path: Path) -> str:
 
 
 def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndarray]],
-              false_accept_target: float) -> dict:
+              half_stats: dict[str, list[tuple[np.ndarray, np.ndarray]]], false_accept_target: float,
+              norm: str = "z") -> dict:
     """Genuine and impostor trials on room copies and the threshold (module docstring).
 
-    stats: ``{name: (N (U, K, C), F (U, K, C, D))}``, copy 0 of each acquisition the clean one. Returns
+    stats: ``{name: (N (U, K, C), F (U, K, C, D))}`` against the full UBM, copy 0 of each acquisition the clean
+    one; half_stats: ``{name: [(N, F) against the UBM of calibration half 0, (N, F) of half 1]}``; norm: the
+    score normalisation (:func:`agents.acoustic.speaker.ubm.normalise`). Returns
     ``{"threshold", "genuine", "impostor", "eer", "false_reject", "false_accept_target"}``.
     """
     r = coh.relevance
     names = sorted(stats)
     coh_off = coh.model_offsets()                                   # (L, C, D)
     rev = ~coh.clean
-    Nz, Fz, spk_z = coh.N[rev], coh.F[rev], coh.speaker[rev]
-    full = np.stack([U.map_offsets(stats[n][0].sum(axis=(0, 1)), stats[n][1].sum(axis=(0, 1)), r) for n in names])
+    Nz, Fz = coh.N[rev], coh.F[rev]
     genuine = []
     for n in names:
         N, F = stats[n]
@@ -102,19 +121,20 @@ def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndar
             others = np.arange(N.shape[0]) != i
             off = U.map_offsets(N[others].sum(axis=(0, 1)), F[others].sum(axis=(0, 1)), r)[None]
             Nt, Ft = N[i, 1:], F[i, 1:]
-            genuine.append(U.snorm(U.linear_scores(coh.ubm, off, Nt, Ft), U.linear_scores(coh.ubm, off, Nz, Fz),
-                                   U.linear_scores(coh.ubm, coh_off, Nt, Ft).T)[0])
+            genuine.append(U.normalise(norm, U.linear_scores(coh.ubm, off, Nt, Ft),
+                                       U.linear_scores(coh.ubm, off, Nz, Fz),
+                                       U.linear_scores(coh.ubm, coh_off, Nt, Ft).T)[0])
     genuine = np.concatenate(genuine) if genuine else np.zeros(0)
-    z_all = U.linear_scores(coh.ubm, full, Nz, Fz)                  # (S, Kz)
-    t_all = U.linear_scores(coh.ubm, coh_off, Nz, Fz).T             # (Kz, L)
-    raw = z_all
     impostor = []
-    L = coh_off.shape[0]
-    for j in range(L):
-        mine = spk_z == j
-        if not mine.any() or (~mine).sum() < 2:
-            continue
-        s = U.snorm(raw[:, mine], z_all[:, ~mine], t_all[mine][:, np.arange(L) != j])
+    for k, h in enumerate(coh.halves):
+        own = coh.voice_half[coh.speaker] == k                      # (K,) signals of the half's voices
+        models = np.stack([U.map_offsets(half_stats[n][k][0].sum(axis=(0, 1)), half_stats[n][k][1].sum(axis=(0, 1)), r)
+                           for n in names])
+        t_models = coh.model_offsets(h.N, h.F)[coh.voice_half == k]
+        test = ~own & rev                                           # the other half's room copies: strangers
+        s = U.normalise(norm, U.linear_scores(h.ubm, models, h.N[test], h.F[test]),
+                        U.linear_scores(h.ubm, models, h.N[own & rev], h.F[own & rev]),
+                        U.linear_scores(h.ubm, t_models, h.N[test], h.F[test]).T)
         impostor.append(s.max(axis=0))
     impostor = np.concatenate(impostor) if impostor else np.zeros(0)
     thr = float(np.quantile(impostor, 1.0 - false_accept_target)) if impostor.size else 0.0
@@ -142,6 +162,7 @@ class RoomSpeakerDB:
         self.meta: dict = {}
         self.cohort: cohort_mod.Cohort | None = None
         self.stats: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.half_stats: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     # ------------------------------------------------------------------ state
     @property
@@ -180,6 +201,9 @@ class RoomSpeakerDB:
             raise self._error(f"{self.meta_path}: corrupt metadata ({e})") from None
         if self.meta.get("format") != DB_FORMAT or self.meta.get("method") != METHOD:
             raise self._error(f"{self.meta_path}: not a {METHOD} speaker database")
+        if self.meta.get("version") != DB_VERSION:
+            raise self._error(f"{self.meta_path}: field 'version': {self.meta.get('version')}, this is version "
+                              f"{DB_VERSION} (enroll the speakers again into a new database)")
         try:
             self.cfg, self.feature_cfg   # noqa: B018 - validation
         except Exception as e:  # noqa: BLE001
@@ -187,7 +211,9 @@ class RoomSpeakerDB:
         self._load_cohort()
         if require_speakers and not self.names():
             raise self._error(f"{self.root}: the speaker database is empty (run 'dps speaker enroll')")
-        self.stats = {n: self._load_stats(n) for n in self.names()}
+        loaded = {n: self._load_stats(n) for n in self.names()}
+        self.stats = {n: v[0] for n, v in loaded.items()}
+        self.half_stats = {n: v[1] for n, v in loaded.items()}
         self._prepare()
         return self
 
@@ -200,7 +226,7 @@ class RoomSpeakerDB:
                      "cohort": {"file": "default" if self._new_cohort is None else str(path.resolve()),
                                 "sha256": _sha256(path), "voices": len(self.cohort.names)},
                      "threshold": float("inf"), "calibration": {}, "speakers": {}}
-        self.stats = {}
+        self.stats, self.half_stats = {}, {}
 
     def _read_cohort(self, path: Path) -> cohort_mod.Cohort:
         try:
@@ -217,19 +243,22 @@ class RoomSpeakerDB:
                               "was enrolled with (re-enroll the speakers)")
         self.cohort = self._read_cohort(path)
 
-    def _load_stats(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+    def _load_stats(self, name: str) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+        """``((N, F) against the full UBM, [(N, F) against each calibration half's UBM])``."""
         path = self.root / "stats" / f"{name}.npz"
         try:
             with np.load(path, allow_pickle=False) as z:
-                N, F = z["N"].astype(float), z["F"].astype(float)
+                out = [(z[f"N{p}"].astype(float), z[f"F{p}"].astype(float)) for p in ("", "_half0", "_half1")]
         except FileNotFoundError:
             raise self._error(f"{path}: statistics file missing") from None
         except Exception as e:  # noqa: BLE001
             raise self._error(f"{path}: unreadable statistics ({type(e).__name__}: {e})") from None
-        C, D = self.cohort.ubm.means.shape
-        if N.ndim != 3 or N.shape[2] != C or F.shape != (*N.shape, D) or not np.all(np.isfinite(F)):
-            raise self._error(f"{path}: statistics have inconsistent shapes or invalid values")
-        return N, F
+        for (N, F), ubm in zip(out, [self.cohort.ubm] + [h.ubm for h in self.cohort.halves], strict=True):
+            C, D = ubm.means.shape
+            if (N.ndim != 3 or N.shape[2] != C or N.shape != out[0][0].shape[:2] + (C,) or F.shape != (*N.shape, D)
+                    or not np.all(np.isfinite(F))):
+                raise self._error(f"{path}: statistics have inconsistent shapes or invalid values")
+        return out[0], out[1:]
 
     def _prepare(self) -> None:
         """Models, their Z-norm moments and the cohort models from the loaded statistics."""
@@ -277,16 +306,20 @@ class RoomSpeakerDB:
                 if speech_seconds(feats[0].shape[0], fcfg.hop_s) < cfg.min_speech_s:
                     raise ValueError(f"enrollment utterance {src} of {name!r}: {TOO_LITTLE_SPEECH} "
                                      f"({feats[0].shape[0]} speech frames, need {cfg.min_speech_s:g} s)")
-                st = [U.bw_stats(self.cohort.ubm, X) for X in feats]
-                Ns.append(np.stack([s[0] for s in st]))
-                Fs.append(np.stack([s[1] for s in st]))
+                # against the full UBM (the models) and each calibration half's (the threshold, calibrate())
+                ubms = [self.cohort.ubm] + [h.ubm for h in self.cohort.halves]
+                st = [[U.bw_stats(ubm, X) for X in feats] for ubm in ubms]
+                Ns.append([np.stack([s[0] for s in sys_]) for sys_ in st])
+                Fs.append([np.stack([s[1] for s in sys_]) for sys_ in st])
                 n_frames += feats[0].shape[0]
                 done += 1
                 if self.progress:
                     self.progress(done, total, "enrollment utterances (with room copies)")
-            new[name] = (np.stack(Ns), np.stack(Fs), n_frames, list(sources or []))
-        for name, (N, F, n_frames, sources) in new.items():
-            self.stats[name] = (N, F)
+            per = [(np.stack([a[p] for a in Ns]), np.stack([b[p] for b in Fs])) for p in range(len(Ns[0]))]
+            new[name] = (per, n_frames, list(sources or []))
+        for name, (per, n_frames, sources) in new.items():
+            self.stats[name], self.half_stats[name] = per[0], per[1:]
+            N = per[0][0]
             self.meta["speakers"][name] = {"enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
                                            "n_utterances": int(N.shape[0]), "n_frames": int(n_frames),
                                            "sources": sources}
@@ -298,7 +331,9 @@ class RoomSpeakerDB:
         if self.progress:
             self.progress(0, 1, "calibration")
         if self.names():
-            c = calibrate(self.cohort, {n: self.stats[n] for n in self.names()}, self.cfg.false_accept_target)
+            c = calibrate(self.cohort, {n: self.stats[n] for n in self.names()},
+                          {n: self.half_stats[n] for n in self.names()}, self.cfg.false_accept_target,
+                          self.cfg.score_norm)
             self.meta["threshold"] = c["threshold"]
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 3) for v in c["genuine"]],
@@ -306,18 +341,20 @@ class RoomSpeakerDB:
                 "eer": c["eer"], "false_reject": c["false_reject"],
                 "false_accept_target": c["false_accept_target"],
                 "method": "S-normalised linear-scoring llr; genuine: room copies of each acquisition against its "
-                          "speaker's model without it; impostor: room copies of each cohort voice against every "
-                          "enrolled model, that voice out of the normalisation; threshold at the impostor "
-                          "quantile 1 - false_accept_target"}
+                          "speaker's model without it; impostor: in each calibration half of the cohort (its own "
+                          "UBM and normalisation), the room copies of the other half's voices against every "
+                          "enrolled model; threshold at the impostor quantile 1 - false_accept_target"}
         else:
             self.meta["threshold"], self.meta["calibration"] = float("inf"), {}
         if self.progress:
             self.progress(1, 1, "calibration")
         (self.root / "stats").mkdir(parents=True, exist_ok=True)
         for n in changed:
-            N, F = self.stats[n]
+            arrays = {}
+            for p, (N, F) in zip(("", "_half0", "_half1"), [self.stats[n], *self.half_stats[n]], strict=True):
+                arrays |= {f"N{p}": N.astype(np.float32), f"F{p}": F.astype(np.float32)}
             tmp = self.root / "stats" / f"{n}.tmp.npz"
-            np.savez(tmp, N=N.astype(np.float32), F=F.astype(np.float32))
+            np.savez(tmp, **arrays)
             tmp.replace(self.root / "stats" / f"{n}.npz")
         for n in removed:
             (self.root / "stats" / f"{n}.npz").unlink(missing_ok=True)
@@ -338,6 +375,7 @@ class RoomSpeakerDB:
             raise self._error(f"{self.root}: no speaker named {name!r} (have: {', '.join(self.names()) or 'none'})")
         del self.meta["speakers"][name]
         self.stats.pop(name, None)
+        self.half_stats.pop(name, None)
         self._write([], [name])
 
     def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> Identification:
@@ -359,7 +397,8 @@ class RoomSpeakerDB:
         c = self.cohort
         N, F = U.bw_stats(c.ubm, X)
         raw = U.linear_scores(c.ubm, self.offsets, N[None], F[None])
-        s = U.snorm(raw, self.z_scores, U.linear_scores(c.ubm, self.coh_offsets, N[None], F[None]).T)[:, 0]
+        s = U.normalise(cfg.score_norm, raw, self.z_scores,
+                        U.linear_scores(c.ubm, self.coh_offsets, N[None], F[None]).T)[:, 0]
         names = self.names()
         k = int(np.argmax(s))
         return Identification(names[k] if s[k] >= thr else UNKNOWN, names[k], float(s[k]), thr,

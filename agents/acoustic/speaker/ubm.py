@@ -91,6 +91,22 @@ def linear_scores(ubm: UBM, offsets: np.ndarray, N: np.ndarray, F: np.ndarray) -
     return (A @ F.reshape(U, -1).T - 0.5 * q @ N.T) / T[None, :]
 
 
+def znorm(raw: np.ndarray, z_scores: np.ndarray) -> np.ndarray:
+    """Model-side normalisation ``(s - mu_z) / sd_z``: ``raw (M, U)`` the trials, ``z_scores (M, K)`` each model
+    against the K cohort utterances."""
+    mz, sz = z_scores.mean(axis=1), np.maximum(z_scores.std(axis=1), 1e-6)
+    return (raw - mz[:, None]) / sz[:, None]
+
+
+def normalise(kind: str, raw: np.ndarray, z_scores: np.ndarray, t_scores: np.ndarray | None) -> np.ndarray:
+    """``kind`` "z" (:func:`znorm`, ``t_scores`` unused) or "s" (:func:`snorm`)."""
+    if kind == "z":
+        return znorm(raw, z_scores)
+    if kind == "s":
+        return snorm(raw, z_scores, t_scores)
+    raise ValueError(f"score normalisation {kind!r}: use 'z' or 's'")
+
+
 def snorm(raw: np.ndarray, z_scores: np.ndarray, t_scores: np.ndarray) -> np.ndarray:
     """Symmetric normalisation ``1/2 [(s - mu_z) / sd_z + (s - mu_t) / sd_t]``: ``raw (M, U)`` the trials,
     ``z_scores (M, K)`` each model against the K cohort utterances (Z-norm), ``t_scores (U, L)`` each test
