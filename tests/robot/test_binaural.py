@@ -181,3 +181,20 @@ def test_find_peaks_refines_and_separates():
     sep = find_peaks(curve, 3, 0.2, min_separation_deg=10.0)      # the 26 deg shoulder is one source with 20
     assert [round(p[0]) for p in sep] == [20, -40]
     assert find_peaks(np.zeros(181), 3, 0.2) == [] and find_peaks(np.full(181, np.nan), 3, 0.2) == []
+
+
+def test_precedence_processing_localizes_the_lead_of_a_lead_lag_pair():
+    """000 Eq. 1 correlates precedence-processed rates: with a reflection as loud as the direct sound arriving
+    4-8 ms later from another side, the lead's azimuth wins; the plain rates (no inhibition, raw energies, plain
+    window sum) report a phantom between the two."""
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
+    x = voiced(1.0, 140.0, seed=3)
+    plain = {"pe_inhibit_gain": 0.0, "skeleton_energy": "raw", "frame_compress": 1.0}
+    for delay_ms, gain in ((4.0, 0.9), (6.0, 1.0), (8.0, 1.0)):
+        d = int(delay_ms * FS / 1000)
+        lr = render(x, 30.0) + render(np.concatenate([np.zeros(d), x[:-d]]) * gain, -40.0)
+        lead = make_localizer(BinauralConfig(method="bob", integration_s=1.0)).process(lr[0], lr[1]).peaks[-1]
+        assert lead[0][0] == pytest.approx(30.0, abs=2.0), (delay_ms, lead)
+        old = make_localizer(BinauralConfig(method="bob", integration_s=1.0, **plain)).process(lr[0], lr[1])
+        assert abs(old.peaks[-1][0][0] - 30.0) > 5.0, (delay_ms, old.peaks[-1])
