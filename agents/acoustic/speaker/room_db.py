@@ -34,6 +34,14 @@ at 5-30 dB: impostor median 0.55-1.15, 90th percentile 1.3-1.9; 30 strangers nev
 median 1.44, 90th percentile 2.7-3.0, tests/benchmarks/bench_real_speech.py): that threshold let 13 % of the
 strangers in at RT60 0.6 s, 10 dB, against a target of 2 % (issue 21).
 
+Known bias (open, issue 21): the other way now. A half system has half the cohort's voices in its UBM and
+normalisation, and it scores its strangers higher than the full system scores a stranger, so the threshold is
+conservative: tests/benchmarks/bench_real_speech.py (seed 21, half cohorts of 30 voices, RT60 0.3-0.6 s, 10-20 dB)
+accepts 0-1.7 % of the strangers (floor 5 %) but rejects 16-36 % of the enrolled voices (floor 10 %); closed set
+95-98 %, EER 1.8-10 %. Even the threshold at 5 % of the strangers accepted rejects 10-16 % of the enrolled
+at 10 dB (seed 1), so the enrolled-rejected floor needs better separation as well as a closer calibration (more
+folds: systems on (n - 1) / n of the voices).
+
 Layout of ``DIR``::
 
     meta.json           format, version, method "gmm-ubm", settings, cohort (file, sha256), threshold,
