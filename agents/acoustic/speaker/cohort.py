@@ -37,7 +37,8 @@ from agents.acoustic.speaker import augment, ubm as U
 from agents.acoustic.speaker.features import FeatureConfig, room_features
 
 COHORT_FORMAT = "dps-speaker-cohort"
-COHORT_VERSION = 2          # 2: the calibration halves; 1: without them (read no more)
+COHORT_VERSION = 3          # 3: offsets as int8 with a scale; 2: float16 offsets (still read); 1: no halves (not read)
+READABLE_VERSIONS = (2, 3)
 DEFAULT_COHORT = Path(__file__).with_name("cohort") / "librispeech57.npz"
 
 
@@ -94,11 +95,16 @@ class Cohort:
             raise ValueError("a cohort file needs its two calibration halves (build() makes them)")
 
         def system(prefix: str, ubm: U.UBM, N: np.ndarray, F: np.ndarray) -> dict:
-            # first-order statistics as the per-component mean offset F/N (float16: ~1e-3 relative, far below
-            # the spread of a speaker's statistics); F is restored as N * offset
+            # first-order statistics as the per-component mean offset F/N, quantised to int8 with one scale per
+            # signal and component (max |offset| / 127: a step of 0.4 % of that component's largest coordinate,
+            # far below the spread of a speaker's statistics); F is restored as N * q * scale. Keeps the file
+            # under 5 MiB (float16 offsets made it 6.9 MB)
+            off = F / np.maximum(N, 1e-9)[..., None]
+            scale = (np.abs(off).max(axis=-1) / 127.0).astype(np.float32)
+            q = np.rint(off / np.maximum(scale, 1e-30)[..., None]).clip(-127, 127).astype(np.int8)
             return {f"{prefix}ubm_weights": ubm.weights, f"{prefix}ubm_means": ubm.means,
                     f"{prefix}ubm_covars": ubm.covars, f"{prefix}N": N.astype(np.float32),
-                    f"{prefix}Fmean": (F / np.maximum(N, 1e-9)[..., None]).astype(np.float16)}
+                    f"{prefix}Fq": q, f"{prefix}Fscale": scale}
         arrays = system("", self.ubm, self.N, self.F)
         for k, h in enumerate(self.halves):
             arrays |= system(f"half{k}_", h.ubm, h.N, h.F)
@@ -114,15 +120,20 @@ def load(path: str | Path | None = None) -> Cohort:
     path = Path(path) if path else DEFAULT_COHORT
     try:
         with np.load(path, allow_pickle=False) as z:
-            if str(z["format"]) != COHORT_FORMAT or int(z["version"]) != COHORT_VERSION:
+            if str(z["format"]) != COHORT_FORMAT or int(z["version"]) not in READABLE_VERSIONS:
                 raise CohortError(f"{path}: not a {COHORT_FORMAT} version {COHORT_VERSION} file (rebuild it: "
                                   "python -m agents.acoustic.speaker.cohort)")
+            quantised = int(z["version"]) >= 3
 
             def system(prefix: str) -> tuple[U.UBM, np.ndarray, np.ndarray]:
                 N = z[f"{prefix}N"].astype(float)
                 ubm = U.UBM(z[f"{prefix}ubm_weights"].astype(float), z[f"{prefix}ubm_means"].astype(float),
                             z[f"{prefix}ubm_covars"].astype(float))
-                return ubm, N, z[f"{prefix}Fmean"].astype(float) * N[..., None]
+                if quantised:
+                    off = z[f"{prefix}Fq"].astype(float) * z[f"{prefix}Fscale"].astype(float)[..., None]
+                else:
+                    off = z[f"{prefix}Fmean"].astype(float)
+                return ubm, N, off * N[..., None]
             ubm, N, F = system("")
             c = Cohort(ubm, [str(s) for s in z["names"]], z["speaker"].astype(int), z["clean"].astype(bool), N, F,
                        json.loads(str(z["settings"])), str(path),
