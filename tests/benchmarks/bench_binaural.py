@@ -24,7 +24,7 @@ nothing of the head), nfft 512, 300-3500 Hz, the same 181-point grid of -90..90 
 
 Floors (issue 23): audio-only mean error <= 5 deg within +-60 deg with one talker at RT60 0.4 s; both talkers of a
 two-talker scene found in >= 90 % of the 1 s windows; real-time factor < 0.5. The audio-visual rows are a section
-of their own (:func:`av_section`, ``--sections av``): the seed 000 localizer with the head camera's faces,
+of their own (``_binaural_av.py``, ``--sections av``): the seed 000 localizer with the head camera's faces,
 Algorithm I activity (floor >= 97 % with a false lip movement present) and the audio-visual error of talkers in
 view (floor <= 1 deg).
 
@@ -230,69 +230,16 @@ def audio_only_section(args) -> list[tuple]:
     return rows
 
 
-AV_FLOOR_DEG = 1.0
-ACTIVITY_FLOOR = 0.97
-
-
 def av_section(args) -> list[tuple]:
-    """The audio-visual rows (issue 23 item 8; agents/robot/head/av_eval.py): seeded scenes of
-    ``agents.sim.binaural.benchmark_scene`` (1 or 2 talkers and a silent talker moving its lips, within +-20 deg
-    and 12 deg apart so that the faces are in the camera's view, or the first talker occluded) with their head camera (``agents.sim.face_camera``, 25 fps, 50 deg), the seed 000 localizer on the
-    whole scene, faces by the Haar detector on every 5th frame, Algorithm I (activity per 0.5 s segment from the
-    Eq. 6 extraction toward each face) and Algorithm II (fusion per segment). Per RT60 and case: audio-only error,
-    audio-visual error of talkers in view (floor <= 1 deg), of talkers not in view, and activity accuracy
-    (floor >= 97 %, judged where the false lip movement is present). Speech-like signals (the scene's)."""
-    from agents.robot.head.av import ActivityConfig
-    from agents.robot.head.av_eval import TalkerTruth, av_benchmark_rows, av_case
-    from agents.robot.head.binaural_bob import extract_speaker
-    from agents.robot.head.camera import HeadCameraModel
-    from agents.robot.head.faces import FaceDetector, track_faces
-    from agents.sim.binaural import active_segments, benchmark_scene
-    from agents.sim.face_camera import render_frames
-
-    cam = HeadCameraModel(640, 480, 50.0)
-    seg_s = ActivityConfig().segment_s
-    cases = [("1 talker + false lip", 1, 0), ("2 talkers + false lip", 2, 0), ("1 talker occluded + false lip", 1, 1)]
-    rt60s = (0.4,) if args.quick else (0.2, 0.4, 0.6)
-    rows = []
-    for rt60 in rt60s:
-        results = []
-        for label, n, occ in cases:
-            for s in range(args.scenes):
-                seed = args.seed * 1000 + int(rt60 * 10) * 100 + n * 10 + occ * 5 + s
-                scene = benchmark_scene(seed, rt60, n, false_lip=True, duration_s=args.duration, occluded=occ,
-                                        azimuth_range_deg=20.0, min_separation_deg=12.0)  # in the 50 deg view
-                ren = render_binaural(scene, duration_s=args.duration, seed=seed)
-                fr = make_localizer(BinauralConfig(method="bob")).process(ren.left, ren.right)
-                times, frames, _ = render_frames(scene, args.duration, fps=25.0, camera=cam, seed=seed)
-                series = track_faces(times, FaceDetector(cam).detect_series(frames, detect_every=5))
-                starts = np.arange(int(args.duration / seg_s)) * seg_s
-                truth = [TalkerTruth(t.id, ren.azimuth_deg[t.id], ren.audible[t.id], ren.lips_move[t.id],
-                                     ren.visible[t.id] and cam.in_view(ren.azimuth_deg[t.id]),
-                                     active_segments(t, FS, starts, seg_s)) for t in scene.talkers]
-                results.append(av_case(label, fr.times_s, fr.frame_curve,
-                                       lambda az, fr=fr: extract_speaker(fr, az, 8.0)[0], times, series, truth))
-                print(f"  AV RT60 {rt60} s, {label}, scene {s + 1}/{args.scenes}: faces "
-                      f"{results[-1].faces_matched} matched, {results[-1].faces_unmatched} unmatched", flush=True)
-        for r in av_benchmark_rows("bob", results, AV_FLOOR_DEG, ACTIVITY_FLOOR):
-            n = next(c[1] for c in cases if c[0] == r["case"])
-            case = r["case"].replace(" + false lip", "")
-            rows.append(("bob", rt60, n, f"{case}: audio-only error (deg)", r["audio_err_deg"], "", None))
-            in_view = r["av_err_in_view_deg"]
-            rows.append(("bob", rt60, n, f"{case}: AV error, in view (deg)", in_view,
-                         f"<= {AV_FLOOR_DEG}" if math.isfinite(in_view) else "",
-                         (in_view <= AV_FLOOR_DEG) if math.isfinite(in_view) else None))
-            rows.append(("bob", rt60, n, f"{case}: AV error, not in view (deg)", r["av_err_not_in_view_deg"], "",
-                         None))
-            rows.append(("bob", rt60, n, f"{case}: activity accuracy ({r['segments']} segs)", r["activity_acc"],
-                         f">= {ACTIVITY_FLOOR}", r["activity_acc"] >= ACTIVITY_FLOOR))
-            rows.append(("bob", rt60, n, f"{case}: false lip judged silent", r["false_lip_acc"], "", None))
-    return rows
+    """The audio-visual rows: ``_binaural_av.av_rows``."""
+    from tests.benchmarks._binaural_av import av_rows
+    return av_rows(args)
 
 
 #: the table's sections, in order: each takes the parsed arguments and returns rows
 #: (method, RT60 s, talkers, metric, value, floor, ok: True/False or None when the row has no floor)
-SECTIONS = [("audio only", audio_only_section), ("audio-visual (seed 000 Algorithms I and II)", av_section)]
+SECTIONS = {"audio": ("audio only", audio_only_section),
+            "av": ("audio-visual (seed 000 Algorithms I and II)", av_section)}
 
 
 def main(argv=None) -> int:
@@ -313,11 +260,12 @@ def main(argv=None) -> int:
         print("note: set OMP_NUM_THREADS=1 for one-core timings", flush=True)
     names = {k: v[0] for k, v in METHODS.items()}
     all_rows = []
-    wanted = {"audio": audio_only_section, "av": av_section}
-    chosen = [wanted[k] for k in args.sections.split(",") if k in wanted]
-    for title, fn in SECTIONS:
-        if fn not in chosen:
-            continue
+    chosen = [k.strip() for k in args.sections.split(",") if k.strip()]
+    unknown = [k for k in chosen if k not in SECTIONS]
+    if unknown:
+        ap.error(f"--sections: unknown {unknown}; choose from {sorted(SECTIONS)}")
+    for key in [k for k in SECTIONS if k in chosen]:
+        title, fn = SECTIONS[key]
         print(f"== {title}", flush=True)
         rows = fn(args)
         all_rows += rows
