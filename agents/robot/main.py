@@ -29,15 +29,16 @@ A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frame
 
 The head (issue 23; optional ``head:`` section, ``agents/robot/head/pipeline.py``: without it nothing of this
 paragraph exists): the source plugin's ``open_head`` gives the pan axis and the ears/camera
-(``interface.HeadIO``). A head worker thread takes the newest ``head.block_s`` of the ears and the head camera's
-frames of it, runs ``HeadPipeline`` and hands the result to the control loop, which publishes the ``bearing``
-detections as a ``Measurement`` whose sensor pose is the robot's pose + the measured pan, steers the pan
+(``interface.HeadIO``). A head worker thread takes, every hop (``head.block_s``, 0.1 s), the ears and the head
+camera's frames that came in since the last hop, runs ``HeadPipeline`` (its localizer's state runs on across hops)
+and publishes the ``bearing`` detections at once as a ``Measurement`` whose sensor pose is the robot's pose + the
+measured pan (as of the last control step); the control loop gets the result and steers the pan
 (``head/attention.py``: ``look_at``, the speaker after a ``goto_track`` is done - with that face's close-up -, the
-loudest new voice out of view) and reports ``extra["head"]`` in the status. A block the worker could not take
-within ``max_lag_blocks`` block lengths is skipped (newest first) and counted (``head_dropped_blocks``). Its
-latency is given twice: ``latency_s`` from the block's end (its capture time) to the publication, and
-``latency_after_sense_s`` from the moment the ears and frames were in hand (``sense_s_per_block`` is the reading:
-about nothing for a device, the rendering for the simulator).
+loudest new voice out of view) and reports ``extra["head"]`` in the status. A worker late by less than
+``head.max_lag_s`` catches up in one longer hop; older audio is skipped and counted (``head_dropped_blocks``,
+hops). The latency is given twice: ``latency_s`` (``latency_p95_s`` over the last 100 hops) from the hop's end
+(its capture time) to the publication, and ``latency_after_sense_s`` from the moment the ears and frames were in
+hand (``sense_s_per_block`` is the reading: about nothing for a device, the rendering for the simulator).
 
 Nothing a message contains ends the robot (issue 20): commands are validated at the door
 (``commands.CommandHandler``: types, finite numbers, points inside the site map + margin, bounded args; a refusal
@@ -235,6 +236,14 @@ def track_view(tr: Track, received_s: float) -> TrackView:
     data_s = float(t_upd) if isinstance(t_upd, (int, float)) and math.isfinite(t_upd) else float(tr.t)
     return TrackView(id=int(tr.id), t_s=float(tr.t), x=np.asarray(tr.x, dtype=float), status=tr.status,
                      received_s=received_s, entity=tr.entity, attrs=dict(tr.attrs), data_s=data_s)
+
+
+def _frame_times(t0_s: float, t1_s: float, fps: float) -> np.ndarray:
+    """The head camera's frame times in ``(t0_s, t1_s]`` at ``fps`` (on its grid ``k / fps``), at least the newest
+    (``t1_s`` itself when no grid time falls in a short hop)."""
+    k0, k1 = math.floor(t0_s * fps) + 1, math.floor(t1_s * fps + 1e-9)
+    ft = np.arange(k0, k1 + 1) / fps
+    return ft if len(ft) else np.array([t1_s])
 
 
 class RobotAgent:
@@ -552,12 +561,14 @@ class RobotAgent:
         hc = self.cfg.head
         self.head_pipe = HeadPipeline(hc)
         self.attention = Attention(hc.attention)
-        self._head_snapshot = (np.array(self.io.home_pose, dtype=float), self.head.pan.pan_deg())
+        self._head_snapshot = (np.array(self.io.home_pose, dtype=float), self.head.pan.pan_deg(),
+                               self.pose.pose_cov())  # (pose, pan, pose covariance) for the head worker
         self._head_look: tuple[str, float] | None = None  # (request id of the running look_at, started)
         self._head_counts = {"blocks": 0, "dropped_blocks": 0, "measurements": 0, "errors": 0, "closeups": 0}
         self._head_proc_s = 0.0
         self._head_drops: collections.deque = collections.deque(maxlen=1000)  # (monotonic s, blocks skipped)
-        self._head_latency_s: float | None = None  # block end (capture) -> published, s (mean of the recent)
+        self._head_latency_s: float | None = None  # hop end (capture) -> published, s (mean of the recent)
+        self._head_latencies: collections.deque = collections.deque(maxlen=100)  # the last hops' of it, s
         self._head_sense_s = 0.0  # reading the ears and frames of a block, s (a device: ~0; the simulator renders)
         self._head_after_sense_s: float | None = None  # data in hand -> published, s (what a real head would see)
         self._head_last: dict = {"speaking": [], "faces": 0, "level_db": None, "goal": None}
@@ -604,7 +615,7 @@ class RobotAgent:
         if az is not None:
             pan.command_pan(wrap_deg(az - heading_deg))
         pan.step(dt_s * self.time_scale)
-        self._head_snapshot = (self.pose.pose().copy(), pan.pan_deg())
+        self._head_snapshot = (self.pose.pose().copy(), pan.pan_deg(), self.pose.pose_cov())
         if self._head_look is not None:
             rid, _ = self._head_look
             g = self.attention.goal
@@ -623,75 +634,88 @@ class RobotAgent:
                 self._send(r, now)
 
     def head_worker(self) -> None:
-        """The head's blocks, newest first: ears + frames of ``block_s`` -> ``HeadPipeline`` -> the control loop."""
+        """The head's hops: every ``block_s`` the ears and frames that came in since the last hop ->
+        ``HeadPipeline`` -> the measurement published from here (capture -> published does not wait for the
+        control loop), the result to the control loop (attention, close-ups). A worker late by less than
+        ``max_lag_s`` catches up in one longer hop; audio older than that is skipped (counted), the localizer
+        starts afresh."""
+        from agents.robot.head.pipeline import HeadPose
+
         hc = self.cfg.head
         senses = self.head.senses
-        block_wall_s = hc.block_s / max(self.time_scale, 1e-6)
-        n_frames = max(2, int(round(hc.block_s * hc.camera.fps)))
+        scale = max(self.time_scale, 1e-6)
+        hop_wall_s = hc.block_s / scale
         t0 = time.monotonic()
-        k_last = 0
-        while not self.node.stop_event.is_set():
-            k = k_last + 1
-            due = t0 + k * block_wall_s
-            wait = due - time.monotonic()
-            if wait > 0:
-                if self.node.stop_event.wait(wait):
+        k_done = 0  # hops taken so far (their end: t0 + k_done hop_wall_s)
+        t_prev_s: float | None = None  # scenario time the last hop's audio ended
+        try:
+            while not self.node.stop_event.is_set():
+                wait = t0 + (k_done + 1) * hop_wall_s - time.monotonic()
+                if wait > 0 and self.node.stop_event.wait(wait):
                     return
-            else:
-                k_newest = int((time.monotonic() - t0) // block_wall_s)
-                if k_newest - k >= hc.max_lag_blocks:  # behind: skip to the newest block, count the skipped
-                    self._head_counts["dropped_blocks"] += k_newest - k
-                    self._head_drops.append((time.monotonic(), k_newest - k))
-                    self.node.count("head_dropped_blocks", k_newest - k)
+                k_newest = max(k_done + 1, int((time.monotonic() - t0) // hop_wall_s))
+                now = self.node.clock.now()
+                t_s = self.clock.time_s(now)
+                span_s = hc.block_s if t_prev_s is None else t_s - t_prev_s
+                if span_s > hc.max_lag_s * scale or span_s <= 0:  # too far behind (or a clock step): skip
+                    skipped = max(0, k_newest - k_done - 1)
+                    if skipped:
+                        self._head_counts["dropped_blocks"] += skipped
+                        self._head_drops.append((time.monotonic(), skipped))
+                        self.node.count("head_dropped_blocks", skipped)
                     self.head_pipe.reset_audio()
-                    k = k_newest
-            k_last = k
-            now = self.node.clock.now()
-            t_s = self.clock.time_s(now)
-            pose, pan_deg = self._head_snapshot
-            try:
-                from agents.robot.head.pipeline import HeadPose
-                tp = time.perf_counter()
-                left, right = senses.ears(t_s, hc.block_s)
-                ft = t_s - hc.block_s + (np.arange(n_frames) + 0.5) / n_frames * hc.block_s
-                frames = [senses.frame(float(t)) for t in ft]
-                t_in_hand = self.node.clock.now()
-                self._head_sense_s = 0.8 * self._head_sense_s + 0.2 * (t_in_hand - now) \
-                    if self._head_counts["blocks"] else t_in_hand - now
-                hp = HeadPose(float(pose[0]), float(pose[1]), float(pose[2]), float(pan_deg))
-                res = self.head_pipe.process(now, left, right, frames, now - (t_s - ft), hp)
-                self._head_proc_s = 0.8 * self._head_proc_s + 0.2 * (time.perf_counter() - tp) \
-                    if self._head_counts["blocks"] else time.perf_counter() - tp
-                self._head_counts["blocks"] += 1
-                self.results.put(("head", res, hp, now, t_in_hand))
-            except Exception as e:  # a bad block must not stop the head
-                self._head_counts["errors"] += 1
-                self.node.count(f"head_error:{type(e).__name__}")
-                log.exception("head block failed")
+                    span_s = hc.block_s
+                k_done = k_newest
+                pose, pan_deg, pose_cov = self._head_snapshot
+                try:
+                    tp = time.perf_counter()
+                    left, right = senses.ears(t_s, span_s)
+                    ft = _frame_times(t_s - span_s, t_s, hc.camera.fps)
+                    frames = [senses.frame(float(t)) for t in ft]
+                    t_in_hand = self.node.clock.now()
+                    t_prev_s = t_s
+                    self._head_sense_s = 0.8 * self._head_sense_s + 0.2 * (t_in_hand - now) \
+                        if self._head_counts["blocks"] else t_in_hand - now
+                    hp = HeadPose(float(pose[0]), float(pose[1]), float(pose[2]), float(pan_deg))
+                    res = self.head_pipe.process(now, left, right, frames, now - (t_s - ft) / scale, hp)
+                    self._head_proc_s = 0.8 * self._head_proc_s + 0.2 * (time.perf_counter() - tp) \
+                        if self._head_counts["blocks"] else time.perf_counter() - tp
+                    self._head_counts["blocks"] += 1
+                    self._publish_head(res, hp, pose_cov, now, t_in_hand)
+                    self.results.put(("head", res, hp, now))
+                except Exception as e:  # a bad hop must not stop the head
+                    self._head_counts["errors"] += 1
+                    self.node.count(f"head_error:{type(e).__name__}")
+                    log.exception("head block failed")
+        finally:
+            self.head_pipe.close()
 
-    def _on_head_result(self, now: float, res, hp, t_cap: float, t_in_hand: float | None = None) -> None:
-        """Publish a block's bearings (sensor pose = robot pose + pan), steer the attention, send close-ups."""
+    def _publish_head(self, res, hp, pose_cov, t_cap: float, t_in_hand: float) -> None:
+        """(head worker) The hop's bearings as one Measurement, sensor pose = robot pose + pan; its latencies."""
+        if not res.detections:
+            return
+        with self._seq_lock:
+            self.seq += 1
+            seq = self.seq
+        self.node.publish(self.node.keys.measurement(self.cfg.agent_id), Measurement(
+            agent=self.cfg.agent_id, seq=seq, t=t_cap,
+            sensor=Pose2D(hp.x_m, hp.y_m, math.radians(hp.heading_deg)), detections=res.detections,
+            attrs={"role": "robot_head", "pan_deg": round(hp.pan_deg, 2), "coverage": self.head_coverage,
+                   "method": self.cfg.head.binaural.method},
+            sensor_cov=pose_cov))
+        self._head_counts["measurements"] += 1
+        t_pub = self.node.clock.now()
+        lat, la = t_pub - t_cap, t_pub - t_in_hand
+        self.node.latency.observe(lat)
+        self._head_latencies.append(lat)
+        self._head_latency_s = lat if self._head_latency_s is None else 0.8 * self._head_latency_s + 0.2 * lat
+        self._head_after_sense_s = la if self._head_after_sense_s is None else 0.8 * self._head_after_sense_s + 0.2 * la
+
+    def _on_head_result(self, now: float, res, hp, t_cap: float) -> None:
+        """(control loop) A hop's result, its measurement already published: steer the attention, send close-ups."""
         goal = self.attention.on_result(now, res)
         self._head_last = {"speaking": [round(a, 1) for _, a, _ in res.speaking_streams], "faces": len(res.faces),
                            "level_db": round(res.level_db, 1), "goal": None if goal is None else goal.why}
-        if res.detections:
-            with self._seq_lock:
-                self.seq += 1
-                seq = self.seq
-            self.node.publish(self.node.keys.measurement(self.cfg.agent_id), Measurement(
-                agent=self.cfg.agent_id, seq=seq, t=t_cap,
-                sensor=Pose2D(hp.x_m, hp.y_m, math.radians(hp.heading_deg)), detections=res.detections,
-                attrs={"role": "robot_head", "pan_deg": round(hp.pan_deg, 2), "coverage": self.head_coverage,
-                       "method": self.cfg.head.binaural.method},
-                sensor_cov=self.pose.pose_cov()))
-            self._head_counts["measurements"] += 1
-            lat = self.node.clock.now() - t_cap
-            self.node.latency.observe(lat)
-            self._head_latency_s = lat if self._head_latency_s is None else 0.8 * self._head_latency_s + 0.2 * lat
-            if t_in_hand is not None:
-                la = self.node.clock.now() - t_in_hand
-                self._head_after_sense_s = la if self._head_after_sense_s is None else \
-                    0.8 * self._head_after_sense_s + 0.2 * la
         if goal is not None and goal.why == "speaker" and res.frame is not None:
             self._head_closeup(res, goal, t_cap)
 
@@ -744,6 +768,8 @@ class RobotAgent:
                 "proc_s_per_block": round(self._head_proc_s, 4),
                 "dropped_last_10s": sum(n for t, n in list(self._head_drops) if t >= time.monotonic() - 10.0),
                 "latency_s": None if self._head_latency_s is None else round(self._head_latency_s, 3),
+                "latency_p95_s": round(float(np.percentile(list(self._head_latencies), 95)), 3)
+                if self._head_latencies else None,
                 "sense_s_per_block": round(self._head_sense_s, 4),
                 "latency_after_sense_s": None if self._head_after_sense_s is None else round(self._head_after_sense_s, 3),
                 **self._head_counts}

@@ -20,7 +20,9 @@ Talkers whose ``speaking`` is False move their lips (``signal_pa`` drives the fa
 :func:`mouth_opening`) but make no sound: the "false lip movement" case of seed 000.
 
 Binaural RIRs are cached in memory per (room, head, talker position, fs, radius), so a scene re-rendered with
-other signals (or a benchmark sweeping seeds) pays the image-source model once.
+other signals (or a benchmark sweeping seeds) pays the image-source model once; the image sources are cached per
+talker position and the sphere transfer per FFT grid, so that a new head pose (the robot's head turning, a short
+block rendered every 0.1 s) costs only the images' delays and one FFT.
 Conventions: room frame x, y on the floor, z up (m); the head's azimuth ``heading_deg + pan_deg`` is
 counter-clockwise from +x; a talker's azimuth relative to the head is positive to the LEFT (sphere.py's).
 """
@@ -225,8 +227,16 @@ def image_sources(room: RoomSpec, source_m, fs_hz: int) -> tuple[np.ndarray, np.
     src = np.asarray(source_m, dtype=float)
     if room.rt60_s <= 0:
         return src[None, :], np.ones(1)
+    pos, gains = _image_sources_cached(room, tuple(float(v) for v in src), int(fs_hz))
+    return pos.copy(), gains.copy()
+
+
+@lru_cache(maxsize=64)
+def _image_sources_cached(room: RoomSpec, source_m: tuple[float, float, float], fs_hz: int):
+    """The images of a talker standing at ``source_m``, computed once (the head turning or walking past needs new
+    binaural RIRs of the same images)."""
     alpha, order, _ = room_absorption(tuple(map(float, room.dims_m)), float(room.rt60_s), room.max_order)
-    return _pra_images(room.dims_m, alpha, order, src, fs_hz)
+    return _pra_images(room.dims_m, alpha, order, np.asarray(source_m, dtype=float), fs_hz)
 
 
 def _ear_delay_s(theta_deg: np.ndarray, radius_m: float) -> np.ndarray:
@@ -249,7 +259,15 @@ def _sphere_table(fs_hz: int, radius_m: float) -> np.ndarray:
 
 def _transfer_on_grid(fs_hz: int, radius_m: float, theta_idx: np.ndarray, n_bins: int) -> np.ndarray:
     """Sphere transfer of the incidences ``theta_idx`` (J,) on an rFFT grid of ``n_bins`` (J, n_bins): linear
-    interpolation (real and imaginary parts) of :func:`_sphere_table`, the ear's delay put back exactly."""
+    interpolation (real and imaginary parts) of :func:`_sphere_table`, the ear's delay put back exactly (rows of
+    :func:`_transfer_table`, computed once per grid: a turning head needs new RIRs every block)."""
+    return _transfer_table(int(fs_hz), float(radius_m), int(n_bins))[np.asarray(theta_idx, dtype=int)]
+
+
+@lru_cache(maxsize=8)
+def _transfer_table(fs_hz: int, radius_m: float, n_bins: int) -> np.ndarray:
+    """:func:`_transfer_on_grid` of every incidence 0..180 deg (181, n_bins)."""
+    theta_idx = np.arange(181)
     tab = _sphere_table(int(fs_hz), float(radius_m))[theta_idx]
     x = np.linspace(0.0, _TABLE_BINS - 1.0, n_bins)
     i0 = np.minimum(np.floor(x).astype(int), _TABLE_BINS - 2)
@@ -407,11 +425,20 @@ def mouth_opening(talker: Talker, fs_hz: int, t_s, range_db: float = 30.0) -> np
     ``range_db`` below its loudest frame mapping to 0, interpolated in time; 0 before ``start_s``, after the
     signal and for a talker without a signal."""
     t = np.asarray(t_s, dtype=float)
-    if talker.signal_pa is None or len(talker.signal_pa) < fs_hz * 0.04:
+    curve = mouth_curve(talker, fs_hz, range_db)
+    if curve is None:
         return np.zeros_like(t)
+    return np.interp(t - talker.start_s, *curve, left=0.0, right=0.0)
+
+
+def mouth_curve(talker: Talker, fs_hz: int, range_db: float = 30.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """The opening curve of :func:`mouth_opening`: frame times (F,) s from the signal's start and openings (F,)
+    0..1; None for a talker without a signal (or one shorter than 40 ms). A renderer that draws the same talker
+    in many frames computes it once."""
+    if talker.signal_pa is None or len(talker.signal_pa) < fs_hz * 0.04:
+        return None
     tc, lev = speech_envelope_db(talker.signal_pa, fs_hz)
-    o = np.clip((lev - (lev.max() - range_db)) / range_db, 0.0, 1.0)
-    return np.interp(t - talker.start_s, tc, o, left=0.0, right=0.0)
+    return tc, np.clip((lev - (lev.max() - range_db)) / range_db, 0.0, 1.0)
 
 
 def active_segments(talker: Talker, fs_hz: int, seg_start_s, seg_s: float, range_db: float = 20.0) -> np.ndarray:

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from agents.robot.head.camera import HeadCameraModel
-from agents.sim.binaural import BinauralScene, HeadPose, Talker, mouth_opening
+from agents.sim.binaural import BinauralScene, HeadPose, Talker, mouth_curve
 
 FACE_HEIGHT_M = 0.23  # chin to crown of the drawn face (the ellipse is 1.04 s tall, s = the face scale)
 FACE_CENTRE_ABOVE_MOUTH_M = 0.07
@@ -44,8 +44,8 @@ class FaceTruth:
     occluded: bool
 
 
-def _face_patch(scale_px: float, opening: float) -> tuple[np.ndarray, np.ndarray]:
-    """Grey face (H, W) float32 and its alpha mask (H, W) in a patch 1.4 s tall, s wide (s = ``scale_px``)."""
+def _face_base(scale_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The face of :func:`_face_patch` without lips and mouth, before the blur: grey (H, W) and alpha (H, W)."""
     s = float(scale_px)
     H, W = int(round(1.4 * s)), int(round(s))
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
@@ -57,27 +57,49 @@ def _face_patch(scale_px: float, opening: float) -> tuple[np.ndarray, np.ndarray
     hair = (d < 1.08) & (yy < cy - 0.30 * s)
     img[hair] = 45.0
     alpha = (skin | hair).astype(np.float32)
-
-    def ellipse(x, y, rx, ry, value):
-        m = ((xx - x) / max(rx, 0.5)) ** 2 + ((yy - y) / max(ry, 0.5)) ** 2 < 1.0
-        img[m] = value
-
     ey = cy - 0.10 * s
     for side in (-1.0, 1.0):
         ex = cx + side * 0.17 * s
         m = ((xx - ex) / (0.13 * s)) ** 2 + ((yy - ey) / (0.07 * s)) ** 2
         sock = m < 1.0
         img[sock] = np.minimum(img[sock], 100.0 + 40.0 * m[sock])  # eye socket shadow
-        ellipse(ex, ey, 0.08 * s, 0.035 * s, 230.0)  # white of the eye
-        ellipse(ex, ey, 0.035 * s, 0.033 * s, 30.0)  # iris
-        ellipse(ex, ey - 0.09 * s, 0.11 * s, 0.018 * s, 50.0)  # brow
-    ellipse(cx, cy + 0.05 * s, 0.05 * s, 0.12 * s, 195.0)  # bright nose bridge
+        _ellipse(img, ex, ey, 0.08 * s, 0.035 * s, 230.0)  # white of the eye
+        _ellipse(img, ex, ey, 0.035 * s, 0.033 * s, 30.0)  # iris
+        _ellipse(img, ex, ey - 0.09 * s, 0.11 * s, 0.018 * s, 50.0)  # brow
+    _ellipse(img, cx, cy + 0.05 * s, 0.05 * s, 0.12 * s, 195.0)  # bright nose bridge
     for side in (-1.0, 1.0):
-        ellipse(cx + side * 0.04 * s, cy + 0.15 * s, 0.02 * s, 0.012 * s, 70.0)  # nostrils
-    my = cy + 0.28 * s
+        _ellipse(img, cx + side * 0.04 * s, cy + 0.15 * s, 0.02 * s, 0.012 * s, 70.0)  # nostrils
+    return img, alpha
+
+
+def _ellipse(img: np.ndarray, x: float, y: float, rx: float, ry: float, value: float) -> None:
+    """Paint ``value`` inside the ellipse (centre x, y; radii rx, ry px; pixel centres at integers), computed on
+    its bounding rows and columns only."""
+    rx, ry = max(rx, 0.5), max(ry, 0.5)
+    H, W = img.shape
+    r0, r1 = max(0, int(math.floor(y - ry))), min(H, int(math.ceil(y + ry)) + 1)
+    c0, c1 = max(0, int(math.floor(x - rx))), min(W, int(math.ceil(x + rx)) + 1)
+    if r1 <= r0 or c1 <= c0:
+        return
+    yy = np.arange(r0, r1, dtype=np.float32)[:, None]
+    xx = np.arange(c0, c1, dtype=np.float32)[None, :]
+    m = ((xx - np.float32(x)) / np.float32(rx)) ** 2 + ((yy - np.float32(y)) / np.float32(ry)) ** 2 < 1.0
+    img[r0:r1, c0:c1][m] = value
+
+
+def _face_patch(scale_px: float, opening: float,
+                base: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Grey face (H, W) float32 and its alpha mask (H, W) in a patch 1.4 s tall, s wide (s = ``scale_px``); the
+    lips and the dark mouth cavity opened by ``opening`` (0..1) on :func:`_face_base` (``base``: its result for
+    this scale, reused between frames)."""
+    s = float(scale_px)
+    img, alpha = base if base is not None else _face_base(s)
+    img = img.copy()
+    H, W = img.shape
+    cx, my = W / 2.0, H * 0.52 + 0.28 * s
     o = float(np.clip(opening, 0.0, 1.0))
-    ellipse(cx, my, 0.14 * s, 0.02 * s + 0.045 * s * o, 120.0)  # lips
-    ellipse(cx, my, 0.12 * s, 0.004 * s + 0.038 * s * o, 25.0)  # the dark mouth cavity
+    _ellipse(img, cx, my, 0.14 * s, 0.02 * s + 0.045 * s * o, 120.0)  # lips
+    _ellipse(img, cx, my, 0.12 * s, 0.004 * s + 0.038 * s * o, 25.0)  # the dark mouth cavity
     sigma = max(0.6, s / 120.0)
     return cv2.GaussianBlur(img, (0, 0), sigma), cv2.GaussianBlur(alpha, (0, 0), sigma)
 
@@ -98,6 +120,26 @@ class FaceCameraRenderer:
         tex = 150.0 + 12.0 * cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
         grad = np.linspace(-15.0, 15.0, h, dtype=np.float32)[:, None]
         self._wall = np.clip(tex + grad, 0, 255)[..., None] * np.array([1.0, 0.97, 0.92], np.float32)
+        self._bases: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # face scale (px) -> _face_base (a person
+        # standing still keeps her scale: only her mouth is drawn anew)
+        self._mouths: dict[str, tuple[np.ndarray, tuple | None]] = {}  # talker id -> (its signal, mouth_curve)
+
+    def _opening(self, t: Talker, t_s: float) -> float:
+        """:func:`agents.sim.binaural.mouth_opening` of ``t`` at ``t_s``, its envelope computed once per signal."""
+        cached = self._mouths.get(t.id)
+        if cached is None or cached[0] is not t.signal_pa:
+            cached = (t.signal_pa, mouth_curve(t, self.scene.fs_hz))
+            self._mouths[t.id] = cached
+        curve = cached[1]
+        return 0.0 if curve is None else float(np.interp(t_s - t.start_s, *curve, left=0.0, right=0.0))
+
+    def _patch(self, s: float, opening: float) -> tuple[np.ndarray, np.ndarray]:
+        base = self._bases.get(s)
+        if base is None:
+            if len(self._bases) >= 64:
+                self._bases.clear()
+            base = self._bases[s] = _face_base(s)
+        return _face_patch(s, opening, base)
 
     def _camera_frame(self, head: HeadPose, p) -> tuple[float, float, float]:
         a = math.radians(head.azimuth_deg)
@@ -109,7 +151,7 @@ class FaceCameraRenderer:
                                                                                               list[FaceTruth]]:
         """The frame at scene time ``t_s`` (BGR uint8) and the truth of every face drawn (or occluded)."""
         head = head or self.scene.head
-        cam, fs = self.camera, self.scene.fs_hz
+        cam = self.camera
         img = self._wall.copy()
         truths: list[FaceTruth] = []
         placed = []
@@ -124,7 +166,7 @@ class FaceCameraRenderer:
             s = FACE_HEIGHT_M / 1.04 * cam.focal_px / fwd
             placed.append((math.hypot(fwd, left), t, uv, s))
         for dist, t, (u, v), s in sorted(placed, key=lambda e: -e[0]):
-            o = float(mouth_opening(t, fs, t_s))
+            o = self._opening(t, t_s)
             box = self._draw_person(img, t, u, v, s, o)
             if box is None:
                 continue
@@ -132,12 +174,12 @@ class FaceCameraRenderer:
             truths.append(FaceTruth(t.id, box, (az + 180.0) % 360.0 - 180.0, dist, o, not t.visible))
         if self.noise_sigma > 0:
             rng = np.random.default_rng([self.seed & 0xFFFFFFFF, 231, int(frame_index)])
-            img = img + rng.normal(0.0, self.noise_sigma, img.shape[:2]).astype(np.float32)[..., None]
-        return np.clip(img, 0, 255).astype(np.uint8), truths
+            img += rng.normal(0.0, self.noise_sigma, img.shape[:2]).astype(np.float32)[..., None]
+        return np.clip(img, 0, 255, out=img).astype(np.uint8), truths
 
     def _draw_person(self, img: np.ndarray, t: Talker, u: float, v: float, s: float, opening: float):
         H, W = img.shape[:2]
-        face, alpha = _face_patch(s, opening)
+        face, alpha = self._patch(s, opening)
         ph, pw = face.shape
         x0, y0 = int(round(u - pw / 2.0)), int(round(v - 0.52 * ph))
         if x0 >= W or y0 >= H or x0 + pw <= 0 or y0 + ph <= 0:

@@ -136,15 +136,18 @@ def test_a_voice_turned_to_is_centred_on_its_face():
 
 
 # ------------------------------------------------------------------------------------------------ pipeline
-def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips():
-    """Blocks of the head_talkers scenario with the head turned to ana (52 deg left of the robot): her voice and
-    face become one associated stream that speaks, within 1.5 deg of her true bearing; nobody else speaks."""
+@pytest.mark.parametrize("hop_s", [0.1, 0.5])
+def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips(hop_s):
+    """Hops of the head_talkers scenario with the head turned to ana (52 deg left of the robot), 0.1 s (the
+    default) and 0.5 s (the earlier block setting): her voice and face become one associated stream that speaks,
+    within 1.5 deg of her true bearing; nobody else speaks."""
+    from agents.robot.main import _frame_times
     from agents.sim.head_io import open_head
     from agents.sim.world import World
 
     world = World("head_talkers", 0)
     pose = np.array([4.0, 1.5, math.pi / 2])
-    cfg = HeadConfig()
+    cfg = HeadConfig(block_s=hop_s, camera={"detect_background": False})
     hio = open_head(world, lambda: pose, cfg)
     hio.pan.command_pan(52.0)
     for _ in range(40):
@@ -152,12 +155,15 @@ def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips(
     truth = hio.senses.truth_azimuths(10.0)
     pipe = HeadPipeline(cfg)
     speaking, av = [], []
-    for k in range(6):
-        t = 8.0 + 0.5 * k
-        left, right = hio.senses.ears(t, cfg.block_s)
-        ft = t - 0.5 + (np.arange(5) + 0.5) / 10.0
+    n_hops = int(round(3.5 / hop_s))
+    for k in range(n_hops):
+        t = 7.5 + hop_s * (k + 1)
+        left, right = hio.senses.ears(t, hop_s)
+        ft = _frame_times(t - hop_s, t, cfg.camera.fps)
         frames = [hio.senses.frame(float(x)) for x in ft]
         res = pipe.process(t, left, right, frames, ft, HeadPose(*pose, hio.pan.pan_deg()))
+        if t < 8.0 - 1e-9:
+            continue  # the first 0.5 s fill the localizer's window
         assert res.level_db > 50.0 and len(res.faces) == 1  # ana's face only (bob and cem are out of view)
         for d in res.detections:
             az = math.degrees(d.z[0]) + 90.0 + hio.pan.pan_deg()
@@ -168,5 +174,6 @@ def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips(
                 speaking.append(az)
             if d.attrs["kind"] == "av":
                 av.append(az)
+    pipe.close()
     assert len(av) >= 3 and all(abs(a - truth["ana"]) <= 1.5 for a in av), (av, truth)
     assert speaking and all(abs(a - truth["ana"]) <= 10.0 for a in speaking), (speaking, truth)

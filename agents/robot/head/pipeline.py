@@ -1,18 +1,25 @@
-"""The head's processing per block (issue 23, items 5-7): ears -> localizer -> faces -> Algorithm I/II -> streams.
+"""The head's processing per hop (issue 23, items 5-7): ears -> localizer -> faces -> Algorithm I/II -> streams.
 
-One :class:`HeadPipeline` per robot, fed by the robot agent's head worker with the newest block of the two ear
-signals (``block_s``, default 0.5 s: seed 000's segment) and the head camera frames of that block, together with
-where the head was (``HeadPose``: the robot's estimated pose and the measured pan). Per block:
+One :class:`HeadPipeline` per robot, fed by the robot agent's head worker every hop (``block_s``, default 0.1 s)
+with the ear signals that arrived since the last hop and the head camera frames of it, together with where the
+head was (``HeadPose``: the robot's estimated pose and the measured pan). The hop is short so that a measurement
+goes out 0.1 s after its audio (001's 200 ms from capture to the published direction); what needs seed 000's
+0.5 s segments looks back over the past hops instead (state carried across hops):
 
-1. the binaural localizer (``binaural.method``: ``bob`` seed 000, ``sig`` seed 001) turns the ears into
-   azimuth curves (head frame, + left); a block quieter than ``min_level_db`` (ear level, dB SPL) has no sound;
-2. the Haar face detector (``faces.py``) on the first frame of the block, the mouths measured on every frame;
-   each face is a visual event (site position from its azimuth and distance) of the stream tracker, whose
-   visual stream id is the face's identity across blocks;
-3. Algorithm I (``av.speaker_activity``, 000 Eq. 7) per face over the last ``history_s``: the audio extracted
-   toward the face (000 Eq. 6, ``binaural_bob.extract_speaker``; with ``sig``: its curve at the face) against
-   its mouth's dark-pixel fraction;
-4. Algorithm II (``av.fuse``, 000 Eq. 8-10) of the block's audio curve with the faces in view: the speakers,
+1. the binaural localizer (``binaural.method``: ``bob`` seed 000, ``sig`` seed 001; its filter state runs on
+   across hops, :meth:`HeadPipeline.reset_audio` after a gap) turns the ears into azimuth curves (head frame,
+   + left); Algorithm II's audio curve (``audio_curve``) is the localizer's window curve of the last
+   ``binaural.integration_s`` (0.5 s: seed 000's segment; each frame compressed, ``frame_compress``) or the plain
+   sum of the last ``window_s`` of frame curves; the ears quieter than ``min_level_db`` over the window have no
+   sound;
+2. the Haar face detector (``faces.py``) on every ``detect_every``-th frame, by default in a thread of its own
+   (``detect_background``: its boxes serve the frames after it, the cascade is never on a hop's path), the mouths
+   measured on every frame with the newest boxes; each face is a visual event (site position from its azimuth
+   and distance) of the stream tracker, whose visual stream id is the face's identity across hops;
+3. Algorithm I (``av.speaker_activity``, 000 Eq. 7) per face over the last ``history_s``, its segments ending at
+   the newest audio frame: the audio extracted toward the face (000 Eq. 6, ``binaural_bob.extract_speaker``;
+   with ``sig``: its curve at the face) against its mouth's dark-pixel fraction;
+4. Algorithm II (``av.fuse``, 000 Eq. 8-10) of the window's audio curve with the faces in view: the speakers,
    at a face's azimuth when one is there, else at the audio peak (occluded, out of view);
 5. each speaker is an auditory event (001 Sec. 3.3), in the SITE frame (robot heading + pan + azimuth), so a
    stream keeps its direction while the head turns; ``StreamTracker.records`` are the detections to publish.
@@ -26,8 +33,11 @@ active perception needs (faces with their boxes, the speakers out of view).
 from __future__ import annotations
 
 import math
+import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -53,6 +63,9 @@ class HeadCameraConfig(BaseModel):
     fps: float = Field(10.0, ge=2.0, le=60.0, description="frames taken per second of audio")
     detect_every: int = Field(3, ge=1, le=100, description="run the face cascade on every n-th frame (the mouths "
                               "are measured in every frame; a face the cascade misses once is held)")
+    detect_background: bool = Field(True, description="the cascade runs in a thread beside the hops (its boxes "
+                                    "serve the frames that come after it); False: in the hop (deterministic, "
+                                    "offline runs)")
     detect_scale: float = Field(0.7, ge=0.25, le=1.0, description="the cascade runs on the frame scaled by this "
                                 "(0.7: half the time of full size; at 0.5 the simulator's drawn faces are missed)")
     min_skin_fraction: float = Field(0.3, ge=0.0, le=1.0, description="a face box whose centre has less skin "
@@ -95,22 +108,29 @@ class HeadConfig(BaseModel):
     attention: AttentionConfig = Field(default_factory=AttentionConfig)
     height_m: float = Field(1.55, gt=0.2, le=2.5, description="head centre above the floor (m); at 1.55 m a "
                             "standing adult's whole face stays in the camera's view from 0.8 m")
-    block_s: float = Field(0.5, ge=0.1, le=2.0, description="audio processed per block (s)")
+    block_s: float = Field(0.1, ge=0.05, le=2.0, description="the hop (s): the head worker takes the audio and "
+                           "frames that arrived in it and publishes one measurement per hop")
+    audio_curve: Literal["window", "sum"] = Field("window", description="Algorithm II's audio curve: the "
+                                                  "localizer's window curve (its integration_s, frames compressed) "
+                                                  "or the plain sum of the frame curves of the last window_s")
+    window_s: float = Field(0.5, ge=0.05, le=5.0, description="audio_curve sum: the frames of this past (s), "
+                            "seed 000's segment; also the span of the level gate min_level_db")
     history_s: float = Field(1.5, ge=0.5, le=10.0, description="Algorithm I looks at this much past (s)")
-    min_level_db: float = Field(40.0, ge=0.0, le=120.0, description="a block quieter than this at the ears "
-                                "(dB SPL) has no sound to localize")
+    min_level_db: float = Field(40.0, ge=0.0, le=120.0, description="ears quieter than this over window_s "
+                                "(dB SPL) have no sound to localize")
     extract_range_deg: float = Field(8.0, gt=0.0, le=45.0, description="000 Eq. 6 Range_A (deg)")
     fusion_sigma_deg: float = Field(5.0, gt=0.0, le=30.0, description="000 Eq. 9 sigma (deg)")
     speaker_min_rel: float = Field(0.7, gt=0.0, lt=1.0, description="Algorithm II: a speaker's peak reaches this "
-                                   "share of the block's highest (000 uses 0.3; in the simulator the floor and "
+                                   "share of the curve's highest (000 uses 0.3; in the simulator the floor and "
                                    "ceiling reflections of one talker 50 deg aside reach 0.5-0.6 of its peak at "
-                                   "lateral 15-25 deg over 0.5 s blocks)")
-    max_speakers: int = Field(2, ge=1, le=4, description="Algorithm II: speakers per block at most")
-    min_auditory_events: int = Field(2, ge=1, le=100, description="a voice without a face is published (and "
-                                     "turned to) once its stream has this many events (blocks): a talker talks "
-                                     "for more than a second, a reflection's peak comes and goes")
-    max_lag_blocks: float = Field(2.0, ge=1.0, le=20.0, description="a block older than this many block lengths "
-                                  "when the worker takes it is dropped (newest first, counted)")
+                                   "lateral 15-25 deg over 0.5 s)")
+    max_speakers: int = Field(2, ge=1, le=4, description="Algorithm II: speakers per hop at most")
+    min_auditory_s: float = Field(0.5, ge=0.0, le=10.0, description="a voice without a face is published (and "
+                                  "turned to) once its stream has had events for this long: a talker talks for "
+                                  "more than a second, a reflection's peak comes and goes")
+    max_lag_s: float = Field(1.0, ge=0.1, le=20.0, description="audio older than this when the worker gets to it "
+                             "is skipped (counted as dropped hops; the localizer starts afresh); a shorter lag is "
+                             "caught up in one longer hop")
     coverage_range_m: float = Field(4.0, gt=0.0, le=50.0, description="the head camera sees faces this far")
 
 
@@ -207,9 +227,70 @@ def ear_level_db(left: np.ndarray, right: np.ndarray) -> float:
     return 10.0 * math.log10(max(p2, 1e-30) / P_REF_PA ** 2)
 
 
+class BackgroundFaces:
+    """The Haar cascade beside the hops: :meth:`submit` hands a frame to a thread of its own (a frame submitted while
+    it works is not queued: the cascade runs on every ``detect_every``-th frame anyway), :meth:`take` returns the
+    boxes of a detection that finished since the last call (None if none). ``detect(img) -> boxes`` is run in the
+    thread; OpenCV releases the GIL while the cascade runs, so the hop's own work goes on meanwhile."""
+
+    def __init__(self, detect):
+        self._detect = detect
+        self._cv = threading.Condition()
+        self._job: np.ndarray | None = None
+        self._done: list | None = None
+        self._busy = False
+        self._closed = False
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name="head-faces", daemon=True)
+        self._thread.start()
+
+    def submit(self, img: np.ndarray) -> bool:
+        """Detect the faces of ``img`` in the thread; False (nothing done) while an earlier frame is in work."""
+        with self._cv:
+            if self._busy or self._closed:
+                return False
+            self._job, self._busy = img, True
+            self._cv.notify_all()
+            return True
+
+    def take(self) -> list | None:
+        with self._cv:
+            done, self._done = self._done, None
+            return done
+
+    def wait_idle(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the detection in work (if any) has finished (tests and offline runs)."""
+        with self._cv:
+            return self._cv.wait_for(lambda: not self._busy, timeout_s)
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._job is not None or self._closed)
+                if self._closed:
+                    return
+                img, self._job = self._job, None
+            try:
+                found = self._detect(img)
+            except Exception:  # a failed detection keeps the old boxes; counted
+                found = None
+                self.errors += 1
+            with self._cv:
+                if found is not None:
+                    self._done = found
+                self._busy = False
+                self._cv.notify_all()
+
+
 class HeadPipeline:
-    """Per-block head processing (module docstring). State: the localizer (continuous audio), the stream tracker,
-    Algorithm I's history per visual stream, the auditory streams' last strengths, the face detector."""
+    """Per-hop head processing (module docstring). State: the localizer (continuous audio), the window of frame
+    curves and ear levels, the stream tracker, Algorithm I's history per visual stream, the auditory streams' last
+    strengths, the face detector (and its thread with ``detect_background``)."""
 
     def __init__(self, cfg: HeadConfig):
         from agents.robot.head.faces import FaceDetector
@@ -225,45 +306,58 @@ class HeadPipeline:
                                            min_neighbors=cfg.camera.min_neighbors)
         self._kept: list = []  # (box, detection rounds missed)
         self._frame_no = 0
+        self.background = BackgroundFaces(self._detect_boxes) if cfg.camera.detect_background else None
         self.tracker = StreamTracker(cfg.streams)
         self.activity_cfg = ActivityConfig()
-        self._audio_t: deque = deque()  # (times (F,), {visual id: power (F,)})
-        self._video: deque = deque()  # (times (N,), {visual id: mouth (N,)})
+        self._audio_t: deque = deque()  # per hop: (times (F,), {visual id: power (F,)})
+        self._video: deque = deque()  # per hop: (times (N,), {visual id: mouth (N,)})
+        self._window: deque = deque()  # frame curves (181,) of the last window_s (audio_curve "sum")
+        self._levels: deque = deque()  # per hop: (samples, sum of squares of both ears) of the last window_s
+        self._fed_s = 0.0  # audio fed to the localizer since its (re)start, s
         self.strength: dict[int, float] = {}
         self.blocks = 0
 
+    def close(self) -> None:
+        """Stop the face thread (``detect_background``)."""
+        if self.background is not None:
+            self.background.close()
+
     def reset_audio(self) -> None:
-        """Audio continuity is broken (a dropped block): the localizer starts afresh."""
+        """Audio continuity is broken (skipped audio): the localizer and the window start afresh."""
         self.localizer.reset()
+        self._fed_s = 0.0
+        self._window.clear()
+        self._levels.clear()
 
     def process(self, t_end_s: float, left: np.ndarray, right: np.ndarray, frames: list[np.ndarray],
                 frame_times_s: np.ndarray, pose: HeadPose) -> HeadResult:
-        """One block of ``block_s`` ending at ``t_end_s`` (the clock of the published messages, s)."""
-        import time as _time
-
+        """One hop: the ears' samples (any length, following the previous hop's) ending at ``t_end_s`` (the clock
+        of the published messages, s), the frames taken in it at ``frame_times_s`` (same clock)."""
         cfg = self.cfg
-        tm0 = _time.perf_counter()
+        tm0 = time.perf_counter()
         left, right = np.asarray(left, float), np.asarray(right, float)
         if left.shape != right.shape or left.ndim != 1 or len(left) < 32 or not (
                 np.all(np.isfinite(left)) and np.all(np.isfinite(right))):
             raise ValueError(f"ears: two finite 1-D signals of the same length expected, got {left.shape}, "
                              f"{right.shape}")
         self.blocks += 1
-        level = ear_level_db(left, right)
+        fs = cfg.binaural.fs_hz
+        level = self._window_level_db(left, right)
         fr = self.localizer.process(left, right)
-        tm1 = _time.perf_counter()
+        self._fed_s += len(left) / fs
+        tm1 = time.perf_counter()
         n = fr.n_frames
-        t_audio = t_end_s - cfg.block_s + (np.arange(n) + 0.5) * (cfg.block_s / max(n, 1))
+        t_audio = t_end_s - (self._fed_s - np.asarray(fr.times_s, float))  # frame centres on the clock
         head_deg = pose.heading_deg
-        # faces: cascade on every detect_every-th frame, mouths on every frame
+        # faces: cascade on every detect_every-th frame (in its thread), mouths on every frame
         faces_per_frame = self._faces(frames)
-        tm2 = _time.perf_counter()
+        tm2 = time.perf_counter()
         faces: list[FaceSeen] = []
         mouths: dict[int, np.ndarray] = {}
         for obs in join_faces(faces_per_frame):
             seen = [(i, ob) for i, ob in enumerate(obs) if ob is not None]
             if len(seen) < max(1, len(obs) // 2):
-                continue  # a face in fewer than half of the block's frames: a flicker of the cascade
+                continue  # a face in fewer than half of the hop's frames: a flicker of the cascade
             az_head = float(np.mean([ob.azimuth_deg for _, ob in seen]))
             dist_m = float(np.median([ob.distance_m for _, ob in seen]))
             az_site = wrap_deg(az_head + head_deg)
@@ -276,20 +370,22 @@ class HeadPipeline:
             mouths[sid] = np.array([np.nan if ob is None else ob.mouth_dark_frac for ob in obs])
             faces.append(FaceSeen(sid, az_head, seen[-1][1].box, dist_m, None))
         # Algorithm I over the history: extracted audio toward each face against its mouth
-        powers = {f.stream_id: self._power_toward(fr, f.azimuth_deg) for f in faces}
-        self._audio_t.append((t_audio, powers))
-        self._video.append((np.asarray(frame_times_s, float), mouths))
-        keep = max(1, int(round(cfg.history_s / cfg.block_s)))
-        while len(self._audio_t) > keep:
-            self._audio_t.popleft()
-            self._video.popleft()
+        if n:
+            powers = {f.stream_id: self._power_toward(fr, f.azimuth_deg) for f in faces}
+            self._audio_t.append((t_audio, powers))
+        if len(frames):
+            self._video.append((np.asarray(frame_times_s, float), mouths))
+        for q in (self._audio_t, self._video):
+            while q and q[0][0][-1] < t_end_s - cfg.history_s:
+                q.popleft()
         active = self._activity(faces)
         for f in faces:
             f.active = active.get(f.stream_id)
-        # Algorithm II on the block's curve, then auditory events in the site frame
+        # Algorithm II on the window's curve, then auditory events in the site frame
         voices_out: list[tuple[int, float, float]] = []
-        if level >= cfg.min_level_db and n:
-            curve = np.clip(np.nan_to_num(fr.frame_curve.sum(axis=0)), 0.0, None)
+        curve = self._audio_curve(fr)
+        if level >= cfg.min_level_db and curve is not None:
+            curve = np.clip(np.nan_to_num(curve), 0.0, None)
             if np.any(curve > 0):
                 in_view = [FaceInView(str(f.stream_id), f.azimuth_deg, f.active) for f in faces]
                 fusion = fuse(curve, in_view, sigma_deg=cfg.fusion_sigma_deg, min_rel=cfg.speaker_min_rel,
@@ -324,34 +420,74 @@ class HeadPipeline:
             dets.append(Detection("bearing", z, np.array([[r.var_rad2]]), attrs))
             if r.speaking:
                 speaking.append((r.stream_id, r.azimuth_deg, r.visual_id))
-        tm3 = _time.perf_counter()
-        return HeadResult(t_end_s, dets, faces, voices_out, speaking, level, frames[-1] if frames else None,
+        tm3 = time.perf_counter()
+        return HeadResult(t_end_s, dets, faces, voices_out, speaking, level, frames[-1] if len(frames) else None,
                           {"localize": tm1 - tm0, "faces": tm2 - tm1, "rest": tm3 - tm2}, head_deg)
 
-    def _faces(self, frames: list[np.ndarray]) -> list[list]:
-        """Faces per frame: the Haar cascade on every ``detect_every``-th frame (across blocks) at
-        ``detect_scale`` of the size, kept only where the box's centre is skin-coloured; the mouths measured on
-        every frame at full size with the newest boxes (a face the cascade misses once is held one round)."""
+    def _window_level_db(self, left: np.ndarray, right: np.ndarray) -> float:
+        """Ear level (dB SPL, :func:`ear_level_db`) over the last ``window_s`` of hops, this one included."""
+        fs = self.cfg.binaural.fs_hz
+        self._levels.append((len(left), 0.5 * (float(np.sum(np.square(left))) + float(np.sum(np.square(right))))))
+        while len(self._levels) > 1 and sum(m for m, _ in list(self._levels)[1:]) >= self.cfg.window_s * fs:
+            self._levels.popleft()
+        p2 = sum(e for _, e in self._levels) / max(1, sum(m for m, _ in self._levels))
+        return 10.0 * math.log10(max(p2, 1e-30) / P_REF_PA ** 2)
+
+    def _audio_curve(self, fr) -> np.ndarray | None:
+        """Algorithm II's audio curve (181,) now: the localizer's window curve (``audio_curve: window``) or the
+        sum of the frame curves of the last ``window_s`` (``sum``); None before the first frame."""
+        cfg = self.cfg
+        if cfg.audio_curve == "window":
+            if fr.n_frames:
+                self._window.clear()
+                self._window.append(np.asarray(fr.curve[-1], float))
+            return self._window[-1] if self._window else None
+        for c in np.asarray(fr.frame_curve, float):
+            self._window.append(c)
+        keep = max(1, int(round(cfg.window_s / cfg.binaural.frame_s)))
+        while len(self._window) > keep:
+            self._window.popleft()
+        return np.sum(self._window, axis=0) if self._window else None
+
+    def _detect_boxes(self, img: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """The cascade at ``detect_scale`` of the size, its boxes at full size, kept only where the box's centre
+        is skin-coloured."""
         import cv2
 
+        f = self.cfg.camera.detect_scale
+        small = cv2.resize(img, (max(16, int(img.shape[1] * f)), max(16, int(img.shape[0] * f))),
+                           interpolation=cv2.INTER_AREA)
+        found = [tuple(int(round(v / f)) for v in ob.box) for ob in self.small_detector.detect(small)]
+        return [b for b in found if skin_fraction(img, b) >= self.cfg.camera.min_skin_fraction]
+
+    def _update_boxes(self, found: list) -> None:
+        """A detection round: its boxes, and a box it missed held one more round."""
+        self._kept = [(b, 0) for b in found] + [(b, m + 1) for b, m in self._kept
+                                                if m < 1 and all(_iou(b, g) < 0.3 for g in found)]
+
+    def _faces(self, frames: list[np.ndarray]) -> list[list]:
+        """Faces per frame: the Haar cascade (:meth:`_detect_boxes`) on every ``detect_every``-th frame (across
+        hops), in the face thread with ``detect_background`` (its boxes are used from the frame after the one it
+        finished on), the mouths measured on every frame at full size with the newest boxes."""
         c = self.cfg.camera
         out = []
         for img in frames:
+            if self.background is not None:
+                done = self.background.take()
+                if done is not None:
+                    self._update_boxes(done)
             if self._frame_no % c.detect_every == 0:
-                f = c.detect_scale
-                small = cv2.resize(img, (max(16, int(img.shape[1] * f)), max(16, int(img.shape[0] * f))),
-                                   interpolation=cv2.INTER_AREA)
-                found = [tuple(int(round(v / f)) for v in ob.box) for ob in self.small_detector.detect(small)]
-                found = [b for b in found if skin_fraction(img, b) >= c.min_skin_fraction]
-                self._kept = [(b, 0) for b in found] + [(b, m + 1) for b, m in self._kept
-                                                        if m < 1 and all(_iou(b, g) < 0.3 for g in found)]
+                if self.background is None:
+                    self._update_boxes(self._detect_boxes(img))
+                elif not self.background.submit(img):
+                    self._frame_no -= 1  # the thread is still at work: the next frame is the cascade's
             self._frame_no += 1
             out.append(self.detector.measure(img, sorted(b for b, _ in self._kept)))
         return out
 
     def _established(self, stream_id: int) -> bool:
         s = self.tracker.streams.get(stream_id)
-        return s is not None and s.n_events >= self.cfg.min_auditory_events
+        return s is not None and s.n_events >= 2 and s.t_last_s - s.t_start_s >= self.cfg.min_auditory_s - 1e-9
 
     def _power_toward(self, fr, azimuth_deg: float) -> np.ndarray:
         """000 Eq. 6 extracted power toward a face (seed 000's units), or the curve at the face (seed 001)."""
@@ -362,8 +498,9 @@ class HeadPipeline:
         return np.clip(np.nan_to_num(fr.frame_curve[:, i]), 0.0, None)
 
     def _activity(self, faces: list[FaceSeen]) -> dict[int, bool]:
-        """Algorithm I's decision for the newest segment of each face seen now (None: not enough history)."""
-        if not faces or len(self._audio_t) < 2:
+        """Algorithm I's decision for the newest segment of each face seen now (None: not enough history). The
+        history is cut at its start to whole segments, so that the last segment ends at the newest audio frame."""
+        if not faces or len(self._audio_t) < 2 or len(self._video) < 2:
             return {}
         ids = [f.stream_id for f in faces]
         ta = np.concatenate([t for t, _ in self._audio_t])
@@ -374,6 +511,12 @@ class HeadPipeline:
         for k in ids:
             powers[k] = np.concatenate([p.get(k, np.zeros(len(t))) for t, p in self._audio_t])
             mouths[k] = np.concatenate([m.get(k, np.full(len(t), np.nan)) for t, m in self._video])
+        per_seg = max(2, int(round(self.activity_cfg.segment_s / float(np.median(np.diff(ta))))))
+        cut = len(ta) % per_seg
+        if len(ta) - cut < per_seg:
+            return {}
+        ta = ta[cut:]
+        powers = {k: p[cut:] for k, p in powers.items()}
         try:
             act = speaker_activity(ta, powers, tv, mouths, self.activity_cfg)
         except ValueError:
