@@ -146,7 +146,7 @@ def test_algorithm_1_gates_and_xcorr():
     wobble = np.interp(t_v, t_a, env) * 0.2 + 0.08 * np.sin(2 * np.pi * 5.1 * t_v)
     power = {"a": env + 0.01, "m": 0.4 * env + 0.01}
     mouths = {"a": mouth, "m": wobble}
-    naive = speaker_activity(t_a, power, t_v, mouths, ActivityConfig(exclusive=False))
+    naive = speaker_activity(t_a, power, t_v, mouths, ActivityConfig(exclusive=False, louder_margin=None))
     assert naive["m"].active.any() and np.nanmin(naive["m"].score) > 0.7
     act = speaker_activity(t_a, power, t_v, mouths)
     assert act["a"].active.all() and not act["m"].active.any()
@@ -195,6 +195,59 @@ def test_algorithm_2_occluded_face_gives_the_audio_azimuth_in_view_the_face():
     assert [sp.face_id for sp in far.speakers] == ["l"]  # no audio at 40 deg: that face is not a speaker
     with pytest.raises(ValueError, match="audio_curve"):
         fuse(np.ones(10), [])
+
+
+def _speech_pair(seeds=(41, 42)):
+    t_s = np.arange(400) * 0.01
+    t_m = np.arange(100) * 0.04
+    sig = [speech_like_signal(4.0, FS, np.random.default_rng(s)) for s in seeds]
+    pw = [10.0 ** (np.interp(t_s, *speech_envelope_db(x, FS, 0.01)) / 10.0) for x in sig]
+    mouths = [np.interp(t_m, *speech_envelope_db(x, FS)) for x in sig]
+    mouths = [np.clip((m - m.max() + 30.0) / 30.0, 0.0, 1.0) * 0.2 for m in mouths]
+    return t_s, t_m, pw, mouths
+
+
+def test_algorithm_1_leakage_of_an_unseen_louder_source():
+    """A false lip movement beside an occluded talker: its direction carries only that talker's leakage (7 dB
+    down) and its mouth happens to move much like that talker's speech. Its own audio alone cannot tell; the
+    unseen source's audio (an audio peak with no face near it, louder) follows the mouth as well: judged silent.
+    A real talker whose louder neighbour is unseen stays active (that neighbour's audio does not follow its
+    mouth)."""
+    t_s, t_m, pw, mouths = _speech_pair()
+    rng = np.random.default_rng(3)
+    wobble = mouths[0] + 0.03 * rng.standard_normal(len(t_m))  # the mute mouth, like the unseen talker's
+    power = {"m": 0.2 * pw[0] + 1e-4, "b": pw[1] + 0.05 * pw[0]}
+    mouth = {"m": wobble, "b": mouths[1]}
+    faces = {"m": -10.0, "b": 20.0}
+    alone = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(louder_margin=None))
+    assert alone["m"].active.mean() > 0.5 and alone["b"].active.mean() >= 7 / 8  # leakage fools the correlation
+    src = {5.0: 1.2 * pw[0], 20.0: power["b"]}  # peaks of the audio curve: the occluded talker at 5 deg, b's
+    act = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(louder_margin=None), faces, src)
+    assert not act["m"].active.any(), act["m"].score
+    assert act["b"].active.mean() >= 7 / 8, act["b"].score
+    # the source must be louder than the face: the same audio at the face's own level is not judged leakage
+    quiet = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(louder_margin=None), faces,
+                             {5.0: 0.2 * pw[0] + 1e-4})
+    assert np.array_equal(quiet["m"].active, alone["m"].active)
+    # a source near a face (within source_sep_deg) is that face's own audio, never leakage
+    near = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(louder_margin=None), faces, {-4.0: 1.2 * pw[0]})
+    assert np.array_equal(near["m"].active, alone["m"].active)
+
+
+def test_algorithm_2_reports_an_active_face_under_a_louder_neighbour():
+    """Two talkers 12 deg apart, the quieter one's audio only a shoulder on the louder one's peak (no local
+    maximum, under the 0.3 floor): stage 1 says both speak, so both are reported at their faces; a silent face
+    there is not reported, nor an active face where no audio arrives at all."""
+    a = _bump(0.0, width_deg=5.0) + _bump(12.0, width_deg=5.0, height=0.06)
+    assert [s.azimuth_deg for s in audio_only(a)] == [0.0]
+    both = fuse(a, [FaceInView("loud", 0.4, True), FaceInView("quiet", 12.3, True)])
+    assert sorted((s.face_id, s.azimuth_deg) for s in both.speakers) == [("loud", 0.4), ("quiet", 12.3)]
+    mute = fuse(a, [FaceInView("loud", 0.4, True), FaceInView("quiet", 12.3, False)])
+    assert [(s.face_id, s.azimuth_deg) for s in mute.speakers] == [("loud", 0.4)]
+    none = fuse(_bump(0.0, width_deg=3.0), [FaceInView("loud", 0.4, True), FaceInView("far", 30.0, True)])
+    assert [s.face_id for s in none.speakers] == ["loud"]
+    assert fuse(a, [FaceInView("loud", 0.4, True), FaceInView("quiet", 12.3, True)],
+                face_min_rel=0.5).speakers[1:] == []  # the 1 % rule off: the quiet one is lost
 
 
 def test_algorithm_2_on_a_rendered_room():

@@ -19,6 +19,15 @@ seed 000's localizer and Eq. 6 extraction) every false-lip segment was rejected 
 the defaults were chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
 talkers' above 0.8, two close talkers' in a reverberant room down to 0.55).
 
+The same idea the other way round, for leakage from a direction whose mouth the camera cannot check (issue 23's
+benchmark, seeds 5 and 7: a false lip movement beside an occluded talker scored 0.51-0.72 on its own leaked
+audio): a face whose MOUTH follows the audio of a louder direction about as well as its own audio (``source_*``:
+an audio peak of the recording more than ``source_sep_deg`` from every face, its extracted power more than
+``source_db`` above the face's, its correlation with the face's mouth above the face's score plus
+``source_margin``; ``louder_*``: the same with another face's audio, that face still active) is judged silent:
+its direction only carries that louder direction's reverberant copy. A face judged silent by these tests leaks
+nothing, so it no longer vetoes its neighbours in the ``exclusive`` test (``exclusive_active_only``).
+
 Stage 2, integration (000 Algorithm II, Eq. 8-10): the video curve is 0.5 where nothing is known and, around each
 active face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the activity
 probability from stage 1 (``p_active`` = 0.99) and ``sigma`` half the audio's maximum error; an inactive face
@@ -27,7 +36,11 @@ audio peaks at silent faces but also lets a false face detection hide a speaker)
 are removed; the remaining peaks are the speakers. "The location of each active speaker in view can be used as the
 final localization result" (000 III-B): a peak within ``2 sigma`` of an active face is reported at that face's
 azimuth (video accuracy, < 1 degree); a peak with no face (occluded, out of view) keeps its audio azimuth, which
-with a flat ``V`` is exactly the audio-only peak.
+with a flat ``V`` is exactly the audio-only peak. An active face that no peak claimed is reported at its azimuth
+too when F there is at least ``face_min_rel`` (1 %) of F's top: with two talkers the quieter one's audio peak is
+often under the louder one's skirt or below the ``min_rel`` floor (issue 23's benchmark: this was 4-6 degrees of
+the 2-talker audio-visual error), while stage 1 has already found that face's own extracted audio following its
+mouth.
 
 Azimuths: degrees relative to the head, positive LEFT, on the 181-point grid -90..90 of the localizers.
 """
@@ -55,7 +68,9 @@ class ActivityConfig:
     face's mean power) and ``exclusive``: a face's audio that follows another face's moving mouth better than
     its own (by more than ``exclusive_margin``) is that face's leakage, not speech, and ``context_s`` of audio
     and video on each side of a segment enter its cross-correlation (both our additions, see the module
-    docstring)."""
+    docstring). The leakage tests (module docstring; None for ``louder_margin`` turns that one off):
+    ``source_sep_deg`` (deg), ``source_db``, ``louder_db`` (dB a direction must be louder than the face),
+    ``source_margin``, ``louder_margin`` (added to the face's score), ``exclusive_active_only``."""
 
     segment_s: float = 0.5
     max_lag_s: float = 0.08
@@ -67,6 +82,12 @@ class ActivityConfig:
     exclusive: bool = True
     exclusive_margin: float = 0.05
     context_s: float = 0.5
+    source_sep_deg: float = 10.0
+    source_margin: float = -0.1
+    louder_margin: float | None = -0.05
+    louder_db: float = 3.0
+    source_db: float = 3.0
+    exclusive_active_only: bool = True
 
     def __post_init__(self):
         if not 0.1 <= self.segment_s <= 5.0:
@@ -117,10 +138,13 @@ def max_xcorr(a: np.ndarray, v: np.ndarray, max_lag: int) -> float:
 
 
 def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark: dict,
-                     cfg: ActivityConfig = ActivityConfig()) -> dict:
+                     cfg: ActivityConfig = ActivityConfig(), face_azimuth_deg: dict | None = None,
+                     source_power: dict | None = None) -> dict:
     """000 Algorithm I for every face: ``audio_power[face]`` (F,) extracted power per audio frame at
     ``audio_times_s`` (F,) s (Eq. 6), ``mouth_dark[face]`` (N,) the mouth's dark-pixel fraction (or count) per
     video frame at ``video_times_s`` (N,) s, NaN where the face was not seen. Returns ``{face: Activity}``.
+    With ``face_azimuth_deg`` ``{face: deg}`` and ``source_power`` ``{azimuth_deg: (F,)}`` (Eq. 6 power toward
+    the audio curve's peaks) the unseen-source leakage test runs (module docstring).
 
     Segments follow the audio frames from the first one; a face's segment is invalid when it was seen in less
     than half of its video frames."""
@@ -179,7 +203,38 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
             active[s] = score[s] > cfg.threshold  # Eq. 7
         out[k] = Activity(starts, score, active, valid, levels[k])
         prepared[k] = (p, v_on_audio)
+    if source_power and face_azimuth_deg:
+        src = {}
+        for az, sp in source_power.items():
+            sp = np.asarray(sp, dtype=float)
+            if sp.shape != ta.shape or not np.all(np.isfinite(sp)) or np.any(sp < 0):
+                raise ValueError(f"source_power[{az}]: {ta.shape} finite powers >= 0 expected, got {sp.shape}")
+            sp = np.convolve(sp, np.ones(width) / width, mode="same")
+            src[float(az)] = (10.0 * np.log10(np.maximum(sp, ref * 10.0 ** (-cfg.range_db / 10.0))),
+                              10 * np.log10(np.asarray(source_power[az], float)[: n_seg * per_seg]
+                                            .reshape(n_seg, per_seg).mean(axis=1) + 1e-30))
+        for k, act in out.items():
+            far = [q for az, q in src.items()
+                   if all(abs(az - float(fa)) > cfg.source_sep_deg for fa in face_azimuth_deg.values())]
+            for s in np.flatnonzero(act.active):
+                cw = window(s)
+                v_k = prepared[k][1][cw]
+                if any(lev[s] > levels[k][s] + cfg.source_db and
+                       max_xcorr(q[cw], v_k, max_lag) > act.score[s] + cfg.source_margin for q, lev in far):
+                    act.active[s] = False
+    if cfg.louder_margin is not None:
+        speaking = {k: a.active.copy() for k, a in out.items()}  # a face judged silent above leaks nothing
+        for k, act in out.items():
+            for s in np.flatnonzero(act.active):
+                cw = window(s)
+                v_k = prepared[k][1][cw]
+                for j in out:
+                    if j != k and speaking[j][s] and levels[j][s] > levels[k][s] + cfg.louder_db and \
+                            max_xcorr(prepared[j][0][cw], v_k, max_lag) > act.score[s] + cfg.louder_margin:
+                        act.active[s] = False
+                        break
     if cfg.exclusive:
+        speaking = {k: a.active.copy() for k, a in out.items()}  # a face judged silent above leaks nothing
         for k, act in out.items():
             for s in np.flatnonzero(act.active):
                 cw = window(s)
@@ -187,6 +242,8 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
                 for j, other in out.items():
                     v_j = prepared[j][1][cw]
                     if j == k or not other.valid[s] or not np.all(np.isfinite(v_j)) or np.std(v_j) < cfg.mouth_min_std:
+                        continue
+                    if cfg.exclusive_active_only and not speaking[j][s]:
                         continue
                     if max_xcorr(a_seg, v_j, max_lag) > act.score[s] + cfg.exclusive_margin:
                         act.active[s] = False
@@ -257,7 +314,8 @@ def _peaks(curve: np.ndarray, floor: float, max_peaks: int) -> list[int]:
 
 def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.0, p_active: float = 0.99,
          median_width: int = 5, min_rel: float = 0.3, max_speakers: int = 4, gate_deg: float | None = None,
-         inactive_dip: bool = False, grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
+         inactive_dip: bool = False, face_min_rel: float = 0.01,
+         grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
     """000 Algorithm II on one audio azimuth curve ``A`` (181,) (Eq. 5, >= 0) and the faces in view.
 
     1) ``F = A V`` (Eq. 10) with V from :func:`video_curve`, median-filtered over ``median_width`` degrees;
@@ -266,8 +324,9 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
        ``max_speakers``), each placed at the maximum of the unfiltered F within the filter's half width;
     3) each remaining peak within ``gate_deg`` (None: 2 ``sigma_deg``) of an active face is that face (reported
        at the face's azimuth), else an audio-only speaker at the peak; an active face that no peak claimed (two
-       close speakers under one audio peak, 000 Fig. 8) is a speaker too where F at it clears the floor. With no faces (occluded, out of view)
-       this is the audio-only result of the same curve."""
+       close speakers under one audio peak, 000 Fig. 8, or a quieter talker beside a louder one) is a speaker too
+       where F at it clears the floor or is at least ``face_min_rel`` of F's highest value. With no faces (occluded, out of view) this is the audio-only result
+       of the same curve."""
     a = np.asarray(audio_curve, dtype=float)
     if a.shape != grid_deg.shape or not np.all(np.isfinite(a)) or np.any(a < 0):
         raise ValueError(f"audio_curve: {grid_deg.shape} finite values >= 0 expected, got {a.shape}")
@@ -298,14 +357,18 @@ def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.
             speakers.append(FusedSpeaker(float(fc.azimuth_deg), peak, float(f[i]), fc.id))
         else:
             speakers.append(FusedSpeaker(peak, peak, float(f[i]), None))
-    # close speakers: an active face that no peak claimed (its neighbour's peak was nearer) is a speaker too when
-    # the fused curve at it clears the floor (stage 1 says it speaks, Eq. 10 says the audio supports it)
+    # an active face that no peak claimed (a louder neighbour's peak hides it, or two close speakers under one
+    # audio peak, 000 Fig. 8) is a speaker too, at its azimuth ("the location of each active speaker in view can
+    # be used as the final localization result", 000 III-B), when some audio arrives from it: F at the face is at
+    # least ``face_min_rel`` of F's highest value. Stage 1 has already found that face's extracted audio
+    # following its mouth; here the fused curve only has to show that the face is not silent.
+    top = float(raw.max())
     for fc in faces:
         if fc.active and fc.id not in used and math.isfinite(fc.azimuth_deg) and len(speakers) < max_speakers:
             j = int(np.argmin(np.abs(grid_deg - fc.azimuth_deg)))
-            if f[j] >= floor:
+            if raw[j] > 0 and (f[j] >= floor or raw[j] >= face_min_rel * top):
                 used.add(fc.id)
-                speakers.append(FusedSpeaker(float(fc.azimuth_deg), float(grid_deg[j]), float(f[j]), fc.id))
+                speakers.append(FusedSpeaker(float(fc.azimuth_deg), float(grid_deg[j]), float(raw[j]), fc.id))
     return Fusion(v, f, speakers)
 
 
