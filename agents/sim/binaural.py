@@ -30,6 +30,7 @@ counter-clockwise from +x; a talker's azimuth relative to the head is positive t
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -99,6 +100,25 @@ class Talker:
         return self.speaking and self.signal_pa is not None
 
 
+_FINITE_READONLY: dict[int, weakref.ref] = {}  # id -> the read-only signal found finite (a weak reference)
+
+
+def _finite_signal(x) -> bool:
+    """``x`` is a finite 1-D array. A read-only numpy array (it cannot change) is checked once: a simulator that
+    builds a scene with the same whole-scenario signals for every camera frame does not scan them every time."""
+    if isinstance(x, np.ndarray) and not x.flags.writeable and x.base is None:
+        ref = _FINITE_READONLY.get(id(x))
+        if ref is not None and ref() is x:
+            return True
+        ok = x.ndim == 1 and bool(np.all(np.isfinite(x)))
+        if ok:
+            if len(_FINITE_READONLY) > 256:
+                _FINITE_READONLY.clear()
+            _FINITE_READONLY[id(x)] = weakref.ref(x)
+        return ok
+    return np.ndim(x) == 1 and bool(np.all(np.isfinite(x)))
+
+
 @dataclass(frozen=True)
 class BinauralScene:
     """Everything the renderer needs. ``radius_m`` of the sphere head (ears 2 r apart), ``noise_spl_db`` of the
@@ -120,7 +140,7 @@ class BinauralScene:
         if len(set(ids)) != len(ids):
             raise ValueError(f"talkers: ids must be unique, got {ids}")
         for t in self.talkers:
-            if t.signal_pa is not None and (np.ndim(t.signal_pa) != 1 or not np.all(np.isfinite(t.signal_pa))):
+            if t.signal_pa is not None and not _finite_signal(t.signal_pa):
                 raise ValueError(f"talkers[{t.id}].signal_pa: a finite 1-D array expected")
             if not (len(t.position_m) == 3 and all(math.isfinite(v) for v in t.position_m)):
                 raise ValueError(f"talkers[{t.id}].position_m: three finite coordinates expected")

@@ -60,6 +60,7 @@ class SimHeadSenses:
                 sig = talk_signal(world.seed, p.id, k, (i1 - i0) / self.fs_hz, span.level_db, self.fs_hz)
                 (lip if span.lips_only else snd)[i0:i0 + len(sig)] += sig
                 lip[i0:i0 + len(sig)] += 0.0 if span.lips_only else sig
+            snd.flags.writeable = lip.flags.writeable = False  # fixed for the run: checked finite once per frame
             self.sound[p.id], self.lips[p.id] = snd, lip
         self._renderer = None
         self.frames = 0

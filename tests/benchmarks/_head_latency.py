@@ -54,13 +54,13 @@ def _scenario(path: Path) -> tuple[Path, float, int]:
 
     sc = yaml.safe_load((SCENARIO_DIR / "head_talkers.yaml").read_text())
     sc["name"] = "head_latency"
-    sc["duration_s"] = 600
+    sc["duration_s"] = 180  # the robot starts in 10-30 s on a busy machine; the sound is synthesized at start
     for p in sc["intruders"]:
         p["path_m"], p["start_s"] = [p["path_m"][-1]], 0.0
         if p["id"] == "ana":
-            p["talking"] = [{"start_s": 1.0, "end_s": 600.0}]
+            p["talking"] = [{"start_s": 1.0, "end_s": 180.0}]
         elif p["id"] == "cem":
-            p["talking"] = [{"start_s": 1.0, "end_s": 600.0, "lips_only": True}]
+            p["talking"] = [{"start_s": 1.0, "end_s": 180.0, "lips_only": True}]
         else:
             p["talking"] = []
     path.write_text(yaml.safe_dump(sc))

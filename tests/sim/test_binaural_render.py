@@ -126,6 +126,19 @@ def test_seeded_noise_and_bad_input():
         BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0)), Talker("a", _at(10.0))))
     with pytest.raises(ValueError, match="signal_pa"):
         BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), np.array([np.nan, 1.0])),))
+    # the finite check of a read-only signal is done once; a writeable one is checked every time
+    ok = np.ones(8)
+    ok.flags.writeable = False
+    BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), ok),))
+    BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), ok),))
+    bad = np.array([1.0, np.inf])
+    bad.flags.writeable = False
+    w = np.ones(8)
+    BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), w),))
+    w[3] = np.nan
+    for sig in (bad, w):
+        with pytest.raises(ValueError, match="signal_pa"):
+            BinauralScene(RoomSpec(), HEAD, (Talker("a", _at(0.0), sig),))
 
 
 def test_benchmark_scene_and_activity_truth():
