@@ -1,7 +1,8 @@
 """Calibration of the small-array localization constants (localize.py REFINE_SIGMA_SCALE, LINEAR_*) on rooms and
 seeds that are NOT bench_real_localization's (issue 21, item 5).
 
-    OMP_NUM_THREADS=1 python tests/benchmarks/calibrate_localization.py [--arrays a,b] [--positions N] [--cache DIR]
+    OMP_NUM_THREADS=1 python tests/benchmarks/calibrate_localization.py [--arrays a,b] [--positions N]
+        [--linear-positions N] [--cache DIR]
 
 The benchmark's recipe (bench_real_localization.py: the real dry speech of ../shared/realdata/dry_speech/ through
 seeded pyroomacoustics shoebox rooms, talkers at 1.5 m height 1.2-2.2 m away, 25 dB sensor noise, 0.5 s blocks of
@@ -17,9 +18,12 @@ blocks ours fixed, NEES per dof) with the constants in localize.py, then the cal
   - REFINE_SIGMA_SCALE: one scale for the planar arrays (every one but the linear), the one that centres their
     NEES per dof on 1 in log terms (minimises the largest |log NEES| over the planar arrays and the four
     room x RT60 cells);
-  - the linear array's LINEAR_SCALE_BIAS, LINEAR_DISAGREEMENT, LINEAR_BEARING_FLOOR_DEG on a grid, same criterion
-    over the four cells, at the planar scale (the steered sandwich is the same estimator); the ties broken by the
-    smaller median claimed sigma (the sharper honest claim).
+  - the linear array's LINEAR_SIGMA_SCALE, LINEAR_SCALE_BIAS, LINEAR_DISAGREEMENT, LINEAR_BEARING_FLOOR_DEG on a
+    grid (32 talkers per room and RT60, --linear-positions), for what the benchmark's floor asks of one run: the
+    fraction of 800 seeded 8-talker runs drawn from these rooms (benchmark_draws: one room, 4 talkers per RT60,
+    as bench_real_localization's default run) whose NEES per dof lies in [0.5, 2], the ties broken by the
+    smaller median claimed sigma (the sharper honest claim). A worst-cell criterion over the four cells of 32
+    talkers each cannot see how one 8-talker run scatters (a talker's blocks share one error).
 The chosen values are what localize.py holds; the benchmark is then run once to check (never tuned on).
 """
 
@@ -187,25 +191,61 @@ def fit_scale(data):
     return best[1], best[0]
 
 
-def fit_linear(recs, sigma_scale, min_coh):
+def benchmark_draws(recs, n_draws=400, seed=0):
+    """Index sets of seeded 8-talker runs drawn from the records: per room, n_draws sets of 4 talkers per RT60
+    (bench_real_localization's run: one room, 2 RT60s x 4 talkers), the unit its NEES floor is scored on."""
+    rng = np.random.default_rng(seed)
+    n_pos = max(r["k"] for r in recs) + 1
+    room = np.array([r["room"] for r in recs])
+    ir, k = np.array([r["ir"] for r in recs]), np.array([r["k"] for r in recs])
+    draws = []
+    for name in ROOMS:
+        for _ in range(n_draws):
+            ks = [rng.choice(n_pos, 4, replace=False) for _ in range(len(ROOMS[name]["rt60s"]))]
+            take = np.zeros(len(recs), dtype=bool)
+            for i, kk in enumerate(ks):
+                take |= (room == name) & (ir == i) & np.isin(k, kk)
+            draws.append(np.flatnonzero(take))
+    return draws
+
+
+def _runs_now(recs):
+    """(fraction in [0.5, 2], (5, 50, 95) percentiles) of the 8-talker runs' NEES per dof with localize.py's
+    constants."""
+    fixed = [r for r in recs if "est" in r and r.get("coh", 1.0) >= L.LINEAR_MIN_COHERENCE]
+    nees = np.array([r["err"] ** 2 / claimed_var(r, {}) for r in fixed])
+    runs = np.array([nees[d].mean() for d in benchmark_draws(fixed) if len(d)])
+    return float(np.mean((runs >= 0.5) & (runs <= 2.0))), np.percentile(runs, [5, 50, 95])
+
+
+def fit_linear(recs, min_coh):
+    """The linear array's constants on a grid: the largest fraction of 8-talker runs (benchmark_draws) whose NEES per
+    dof lies in [0.5, 2] (rounded to 0.01), ties to the smaller median claimed sigma (the sharper honest claim).
+    Returns (constants, fraction, (5, 50, 95) percentiles of the runs' NEES per dof)."""
+    fixed = [r for r in recs if "est" in r and r.get("coh", 1.0) >= min_coh]
+    err2 = np.array([r["err"] ** 2 for r in fixed])
+    draws = [d for d in benchmark_draws(fixed) if len(d)]
     best = None
-    for sb, dis, fl in itertools.product((0.0, 0.05, 0.1, 0.15, 0.2, 0.3), (0.0, 0.5, 1.0, 2.0, 4.0, 8.0),
-                                         (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)):
-        c = dict(sigma_scale=sigma_scale, scale_bias=sb, disagreement=dis, floor_deg=fl)
-        ss = [score(cell, c, min_coh) for cell in cells(recs)]
-        worst = max(abs(np.log(s["nees"])) for s in ss)
-        sig = float(np.median([s["sigma"] for s in ss]))
-        key = (round(worst, 2), sig)
+    for s, sb, dis, fl in itertools.product((0.8, 1.0, 1.2, 1.45), (0.1, 0.15, 0.2, 0.25, 0.3),
+                                            (0.0, 0.1, 0.25, 0.5, 1.0), (0.0, 0.25, 0.5, 1.0, 1.5)):
+        c = dict(sigma_scale=s, scale_bias=sb, disagreement=dis, floor_deg=fl)
+        v = np.array([claimed_var(r, c) for r in fixed])
+        nees = err2 / v
+        runs = np.array([nees[d].mean() for d in draws])
+        frac = float(np.mean((runs >= 0.5) & (runs <= 2.0)))
+        key = (-round(frac, 2), float(np.median(np.sqrt(v))))
         if best is None or key < best[0]:
-            best = (key, c)
-    return best[1], best[0][0]
+            best = (key, c, frac, np.percentile(runs, [5, 50, 95]))
+    return best[1], best[2], best[3]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--arrays", default=None, help="comma-separated stems of deploy/arrays/*.yaml (ring32 is the "
                     "paper's path, not calibrated here)")
-    ap.add_argument("--positions", type=int, default=16, help="talker positions per room and RT60")
+    ap.add_argument("--positions", type=int, default=16, help="talker positions per room and RT60 (planar arrays)")
+    ap.add_argument("--linear-positions", type=int, default=32, help="talker positions per room and RT60 for a "
+                    "linear array (its fit draws 4-talker subsets: more talkers, less overlap between the draws)")
     ap.add_argument("--cache", default="/tmp/dps-calibrate-localization", help="simulated blocks and peers")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="try another value of a localize.py constant (REFINE_PAIR_CYCLES=1.5, "
@@ -228,7 +268,8 @@ def main(argv=None) -> int:
     data = {}
     for p in paths:
         _progress(f"{p.stem}")
-        name, recs = collect(p, a.positions, Path(a.cache))
+        linear = linear_axis_rad(load_array_yaml(p)) is not None
+        name, recs = collect(p, a.linear_positions if linear else a.positions, Path(a.cache))
         data[name] = recs
     if a.dump:
         with open(a.dump, "w") as fh:
@@ -237,24 +278,30 @@ def main(argv=None) -> int:
                     fh.write(json.dumps({"array": name, **r}) + "\n")
     rooms = "; ".join(f"{n}: {r['dim']} m, RT60 {'/'.join(str(x) for x in r['rt60s'])} s, seeds {r['seed0']}+"
                       for n, r in ROOMS.items())
-    print(f"\nCalibration rooms (not the benchmark's): {rooms}; {a.positions} talkers per room and RT60")
+    print(f"\nCalibration rooms (not the benchmark's): {rooms}; {a.positions} talkers per room and RT60 "
+          f"({a.linear_positions} for a linear array)")
     print(f"\nWith localize.py's constants (REFINE_BAND_HZ {L.REFINE_BAND_HZ}, REFINE_PAIR_CYCLES "
           f"{L.REFINE_PAIR_CYCLES}, REFINE_SIGMA_SCALE {L.REFINE_SIGMA_SCALE}, LINEAR_SCALE_BIAS "
           f"{L.LINEAR_SCALE_BIAS}, LINEAR_DISAGREEMENT {L.LINEAR_DISAGREEMENT}, LINEAR_BEARING_FLOOR_DEG "
           f"{L.LINEAR_BEARING_FLOOR_DEG}, LINEAR_MIN_COHERENCE {L.LINEAR_MIN_COHERENCE}):")
     table(data, min_coh=L.LINEAR_MIN_COHERENCE)
-    if a.no_fit or not any(r and r[0]["axis"] is None for r in data.values()):
+    if a.no_fit:
         return 0
-    s, w = fit_scale(data)
-    print(f"\nREFINE_SIGMA_SCALE fitted: {s:.2f} (largest |log NEES/dof| over the planar arrays, rooms and RT60s "
-          f"{w:.2f})")
+    if any(r and r[0]["axis"] is None for r in data.values()):
+        s, w = fit_scale(data)
+        print(f"\nREFINE_SIGMA_SCALE fitted: {s:.2f} (largest |log NEES/dof| over the planar arrays, rooms and "
+              f"RT60s {w:.2f})")
     lin = {n: r for n, r in data.items() if r and r[0]["axis"] is not None}
     for n, recs in lin.items():
-        c, w = fit_linear(recs, s, L.LINEAR_MIN_COHERENCE)
-        print(f"{n}: LINEAR_SCALE_BIAS {c['scale_bias']}, LINEAR_DISAGREEMENT {c['disagreement']}, "
-              f"LINEAR_BEARING_FLOOR_DEG {c['floor_deg']} (largest |log NEES/dof| over the rooms and RT60s {w:.2f})")
+        c, frac, pct = fit_linear(recs, L.LINEAR_MIN_COHERENCE)
+        frac_now, pct_now = _runs_now(recs)
+        print(f"{n}: LINEAR_SIGMA_SCALE {c['sigma_scale']}, LINEAR_SCALE_BIAS {c['scale_bias']}, LINEAR_DISAGREEMENT "
+              f"{c['disagreement']}, LINEAR_BEARING_FLOOR_DEG {c['floor_deg']}: {100 * frac:.1f} % of "
+              f"{len(benchmark_draws(recs))} 8-talker runs with NEES/dof in [0.5, 2] (5/50/95 %: "
+              f"{pct[0]:.2f}/{pct[1]:.2f}/{pct[2]:.2f}); localize.py's constants: {100 * frac_now:.1f} % "
+              f"({pct_now[0]:.2f}/{pct_now[1]:.2f}/{pct_now[2]:.2f})")
         print("\nWith the fitted constants:")
-        table({k: v for k, v in data.items()}, c, L.LINEAR_MIN_COHERENCE)
+        table({n: recs}, c, L.LINEAR_MIN_COHERENCE)
     return 0
 
 

@@ -89,15 +89,23 @@ REFINE_SIGMA_SCALE = 1.45
 # and leaves the 4-capsule square (no pair longer than c / 5 kHz) as it was.
 REFINE_PAIR_CYCLES = 1.0
 # A linear array measures cos(angle from its axis) times a delay scale that reverberation shrinks (the diffuse
-# field's GCC peaks at lag 0: broadside): bearing variance + (LINEAR_SCALE_BIAS (1 - C) / C cot(phi))^2 with C
-# the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing - steered bearing)^2 (two
-# estimators that disagree flag a pulled fix), + a floor; below LINEAR_MIN_COHERENCE no fix. The calibration's
-# grid (the four room x RT60 cells) puts the disagreement term at 0: the scale-bias term carries the pull
-# (NEES/dof 1.30 / 1.04 in rooms A / B).
+# field's GCC peaks at lag 0: broadside): LINEAR_SIGMA_SCALE^2 x the sandwich variance, + (LINEAR_SCALE_BIAS
+# (1 - C) / C cot(phi))^2 with C the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing -
+# steered bearing)^2 (two estimators that disagree flag a pulled fix), + LINEAR_BEARING_FLOOR_DEG^2; below
+# LINEAR_MIN_COHERENCE no fix. Calibrated (calibrate_localization.py fit_linear, 32 talkers per room and RT60)
+# for what the benchmark floor asks of one 8-talker run: the largest fraction of 800 seeded 8-talker draws from
+# the calibration rooms (one room, 4 talkers per RT60) whose NEES per dof lies in [0.5, 2], ties to the smaller
+# median sigma: 94.6 % (5/50/95 % of the draws' NEES/dof 0.62/1.13/1.89). The previous calibration (worst cell
+# |log NEES|, the planar 1.45 scale, a 1.5 deg floor) held the broadside fixes at sigma 1.7 deg for errors of
+# 0.2-0.8 deg (NEES ~0.05 there); the floor is now the aperture's and the sandwich's own, the 0.1 x (fit -
+# steered)^2 term widens the fixes whose two estimators disagree. Even an exact Gaussian claim passes only ~82 %
+# of 8-talker runs when a talker's blocks share one error (mean of chi-square 8 dof / 8): the remaining misses
+# are the run's sample size, not the claim.
 LINEAR_MIN_COHERENCE = 0.45
+LINEAR_SIGMA_SCALE = 1.2
 LINEAR_SCALE_BIAS = 0.2
-LINEAR_DISAGREEMENT = 0.0
-LINEAR_BEARING_FLOOR_DEG = 1.5
+LINEAR_DISAGREEMENT = 0.1
+LINEAR_BEARING_FLOOR_DEG = 0.0
 _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
@@ -490,8 +498,10 @@ def refined_bearing_var(var_steered_rad2: float, coherence: float, theta_rad: fl
     and bearing floors): sigma_scale^2 x the sandwich variance of the steered maximum (srp_refine.py), and for a
     linear array (axis_rad given) the broadside pull (scale_bias (1 - C) / C cot(phi))^2, phi = theta - axis, C
     the steered coherence, + disagreement x (theta - theta_fit)^2 + floor^2. The constants default to
-    REFINE_SIGMA_SCALE and LINEAR_* (tests/benchmarks/calibrate_localization.py passes its candidates)."""
-    sigma_scale = REFINE_SIGMA_SCALE if sigma_scale is None else sigma_scale
+    REFINE_SIGMA_SCALE (planar) or LINEAR_SIGMA_SCALE and LINEAR_* (linear);
+    tests/benchmarks/calibrate_localization.py passes its candidates."""
+    if sigma_scale is None:
+        sigma_scale = REFINE_SIGMA_SCALE if axis_rad is None else LINEAR_SIGMA_SCALE
     var = sigma_scale**2 * var_steered_rad2
     if axis_rad is None:
         return float(var)
