@@ -177,3 +177,78 @@ def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips(
     pipe.close()
     assert len(av) >= 3 and all(abs(a - truth["ana"]) <= 1.5 for a in av), (av, truth)
     assert speaking and all(abs(a - truth["ana"]) <= 10.0 for a in speaking), (speaking, truth)
+
+
+def test_frame_times_of_a_hop_follow_the_camera_grid():
+    """The head camera's frames of a hop (t0, t1] lie on its k / fps grid; a hop shorter than a frame period
+    still gets its newest frame (the hop's end)."""
+    from agents.robot.main import _frame_times
+
+    assert np.allclose(_frame_times(8.0, 8.5, 10.0), [8.1, 8.2, 8.3, 8.4, 8.5])
+    assert np.allclose(_frame_times(8.0, 8.1, 10.0), [8.1])
+    hops = np.concatenate([_frame_times(8.0 + 0.1 * k, 8.1 + 0.1 * k, 10.0) for k in range(10)])
+    assert np.allclose(hops, _frame_times(8.0, 9.0, 10.0)) and len(hops) == 10  # hops: no frame twice or lost
+    assert np.allclose(_frame_times(8.02, 8.05, 10.0), [8.05])
+
+
+def test_background_faces_runs_one_detection_at_a_time():
+    """BackgroundFaces: a frame submitted while a detection is in work is refused; the boxes come back once by
+    take(); a failing detection is counted and keeps nothing; close() ends the thread."""
+    import threading
+
+    from agents.robot.head.pipeline import BackgroundFaces
+
+    gate = threading.Event()
+
+    def detect(img):
+        gate.wait(5.0)
+        if img[0] < 0:
+            raise RuntimeError("bad frame")
+        return [(int(img[0]), 0, 10, 10)]
+
+    bg = BackgroundFaces(detect)
+    try:
+        assert bg.submit(np.array([1]))
+        assert not bg.submit(np.array([2]))  # busy: not queued
+        assert bg.take() is None
+        gate.set()
+        assert bg.wait_idle(5.0)
+        assert bg.take() == [(1, 0, 10, 10)] and bg.take() is None
+        assert bg.submit(np.array([-1])) and bg.wait_idle(5.0)
+        assert bg.errors == 1 and bg.take() is None
+    finally:
+        bg.close()
+    bg._thread.join(5.0)
+    assert not bg._thread.is_alive() and not bg.submit(np.array([3]))
+
+
+def test_pipeline_with_the_cascade_in_its_thread_finds_the_face():
+    """detect_background (the default): the cascade's boxes come from the face thread and serve later frames;
+    after a few hops ana's face is there, as with the cascade in the hop."""
+    from agents.robot.main import _frame_times
+    from agents.sim.head_io import open_head
+    from agents.sim.world import World
+
+    world = World("head_talkers", 0)
+    pose = np.array([4.0, 1.5, math.pi / 2])
+    cfg = HeadConfig()
+    assert cfg.camera.detect_background and cfg.block_s == 0.1
+    hio = open_head(world, lambda: pose, cfg)
+    hio.pan.command_pan(52.0)
+    for _ in range(40):
+        hio.pan.step(0.05)
+    pipe = HeadPipeline(cfg)
+    n_faces = []
+    try:
+        for k in range(12):
+            t = 8.0 + 0.1 * (k + 1)
+            left, right = hio.senses.ears(t, 0.1)
+            ft = _frame_times(t - 0.1, t, cfg.camera.fps)
+            res = pipe.process(t, left, right, [hio.senses.frame(float(x)) for x in ft], ft,
+                               HeadPose(*pose, hio.pan.pan_deg()))
+            pipe.background.wait_idle(5.0)  # the test waits for each detection; live, hops go on meanwhile
+            n_faces.append(len(res.faces))
+    finally:
+        pipe.close()
+    assert n_faces[0] == 0  # the first frame's detection was not back yet
+    assert all(n == 1 for n in n_faces[3:]), n_faces

@@ -80,6 +80,8 @@ def test_head_turns_to_the_speaker_and_only_she_is_speaking(tmp_path, router):
         assert h["sense_s_per_block"] > 0.0  # the simulator renders the ears and frames of each block
         if h["latency_s"] is not None:  # the same blocks, from two starting points: the block's end, data in hand
             assert 0.0 <= h["latency_after_sense_s"] <= h["latency_s"] + 1e-3, h
+            assert h["latency_p95_s"] is not None and h["latency_p95_s"] >= 0.0, h  # over the last 100 hops
+        assert h["block_s"] == 0.1  # the hop
         assert abs(h["heading_site_deg"] - ana_deg) <= 10.0
         t_turned = time.time()
         time.sleep(4.0)
