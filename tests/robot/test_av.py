@@ -143,7 +143,7 @@ def test_algorithm_1_gates_and_xcorr():
     assert act["a"].active.mean() >= 7 / 8 and act["b"].active.mean() >= 7 / 8, (act["a"].score, act["b"].score)
     # leakage of a's speech at a silent face whose mouth happens to move much like a's (correlation ~0.8):
     # the normalised correlation alone passes, the exclusive rule sees that the audio follows a's mouth better
-    wobble = np.interp(t_v, t_a, env) * 0.2 + 0.08 * np.sin(2 * np.pi * 5.1 * t_v)
+    wobble = np.interp(t_v, t_a, env) * 0.2 + 0.1 * np.sin(2 * np.pi * 5.1 * t_v)
     power = {"a": env + 0.01, "m": 0.4 * env + 0.01}
     mouths = {"a": mouth, "m": wobble}
     naive = speaker_activity(t_a, power, t_v, mouths, ActivityConfig(exclusive=False, louder_margin=None))

@@ -16,8 +16,10 @@ view (the leakage follows the speaker's mouth). And a 0.5 s segment holds only a
 unrelated syllable trains can correlate by chance: the decision stays per segment, but the cross-correlation
 spans the segment with ``context_s`` (0.5 s) on each side. With these two, on simulated rooms (RT60 0.3-0.6 s,
 seed 000's localizer and Eq. 6 extraction) every false-lip segment was rejected and every speaking one kept;
-the defaults were chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
-talkers' above 0.8, two close talkers' in a reverberant room down to 0.55).
+the defaults were first chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
+talkers' above 0.8, two close talkers' in a reverberant room down to 0.55); on issue 23's benchmark scenes
+(seeds 5 and 7, RT60 0.2-0.6 s, talkers 12-40 deg apart) false lips beside two talkers reached 0.50-0.67 and
+the exclusive test vetoed real talkers by 0.05-0.1, hence ``threshold`` 0.55 and ``exclusive_margin`` 0.1.
 
 The same idea the other way round, for leakage from a direction whose mouth the camera cannot check (issue 23's
 benchmark, seeds 5 and 7: a false lip movement beside an occluded talker scored 0.51-0.72 on its own leaked
@@ -74,19 +76,19 @@ class ActivityConfig:
 
     segment_s: float = 0.5
     max_lag_s: float = 0.08
-    threshold: float = 0.5
+    threshold: float = 0.55
     audio_floor_db: float = 10.0
     mouth_min_std: float = 0.004
     smooth_s: float = 0.04
     range_db: float = 30.0
     exclusive: bool = True
-    exclusive_margin: float = 0.05
+    exclusive_margin: float = 0.1
     context_s: float = 0.5
     source_sep_deg: float = 10.0
     source_margin: float = -0.1
-    louder_margin: float | None = -0.05
-    louder_db: float = 3.0
-    source_db: float = 3.0
+    louder_margin: float | None = 0.0
+    louder_db: float = 0.0
+    source_db: float = 0.0
     exclusive_active_only: bool = True
 
     def __post_init__(self):
