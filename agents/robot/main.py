@@ -38,7 +38,10 @@ loudest new voice out of view) and reports ``extra["head"]`` in the status. A wo
 ``head.max_lag_s`` catches up in one longer hop; older audio is skipped and counted (``head_dropped_blocks``,
 hops). The latency is given twice: ``latency_s`` (``latency_p95_s`` over the last 100 hops) from the hop's end
 (its capture time) to the publication, and ``latency_after_sense_s`` from the moment the ears and frames were in
-hand (``sense_s_per_block`` is the reading: about nothing for a device, the rendering for the simulator).
+hand (``sense_s_per_block`` is the reading: about nothing for a device, the rendering for the simulator;
+``proc_s_per_block`` the ``HeadPipeline``). ``sense_cpu_s_per_block``/``proc_cpu_s_per_block`` are the head
+worker thread's CPU seconds of the same two and ``face_thread_cpu_s`` the face thread's so far: wall time well
+above the CPU time is time spent waiting for a core (or the GIL), not work.
 
 Nothing a message contains ends the robot (issue 20): commands are validated at the door
 (``commands.CommandHandler``: types, finite numbers, points inside the site map + margin, bounded args; a refusal
@@ -236,6 +239,11 @@ def track_view(tr: Track, received_s: float) -> TrackView:
     data_s = float(t_upd) if isinstance(t_upd, (int, float)) and math.isfinite(t_upd) else float(tr.t)
     return TrackView(id=int(tr.id), t_s=float(tr.t), x=np.asarray(tr.x, dtype=float), status=tr.status,
                      received_s=received_s, entity=tr.entity, attrs=dict(tr.attrs), data_s=data_s)
+
+
+def _ema(old: float, new: float, first: bool, keep: float = 0.8) -> float:
+    """Exponential mean of the recent hops: ``keep`` of the old, the new value alone at the first."""
+    return new if first else keep * old + (1.0 - keep) * new
 
 
 def _frame_times(t0_s: float, t1_s: float, fps: float) -> np.ndarray:
@@ -565,7 +573,10 @@ class RobotAgent:
                                self.pose.pose_cov())  # (pose, pan, pose covariance) for the head worker
         self._head_look: tuple[str, float] | None = None  # (request id of the running look_at, started)
         self._head_counts = {"blocks": 0, "dropped_blocks": 0, "measurements": 0, "errors": 0, "closeups": 0}
-        self._head_proc_s = 0.0
+        self._head_proc_s = 0.0  # HeadPipeline per hop, s (wall; the data in hand -> its result)
+        self._head_cpu = {"sense": 0.0, "proc": 0.0}  # the same two, CPU s of the head worker thread per hop (the
+        # wall time over it is the waiting for a core or the GIL)
+        self._head_lock = threading.Lock()  # _head_latencies: appended by the worker, read by the status
         self._head_drops: collections.deque = collections.deque(maxlen=1000)  # (monotonic s, blocks skipped)
         self._head_latency_s: float | None = None  # hop end (capture) -> published, s (mean of the recent)
         self._head_latencies: collections.deque = collections.deque(maxlen=100)  # the last hops' of it, s
@@ -668,18 +679,20 @@ class RobotAgent:
                 k_done = k_newest
                 pose, pan_deg, pose_cov = self._head_snapshot
                 try:
-                    tp = time.perf_counter()
+                    c0 = time.thread_time()
                     left, right = senses.ears(t_s, span_s)
                     ft = _frame_times(t_s - span_s, t_s, hc.camera.fps)
                     frames = [senses.frame(float(t)) for t in ft]
                     t_in_hand = self.node.clock.now()
+                    tp, c1 = time.perf_counter(), time.thread_time()
                     t_prev_s = t_s
-                    self._head_sense_s = 0.8 * self._head_sense_s + 0.2 * (t_in_hand - now) \
-                        if self._head_counts["blocks"] else t_in_hand - now
                     hp = HeadPose(float(pose[0]), float(pose[1]), float(pose[2]), float(pan_deg))
                     res = self.head_pipe.process(now, left, right, frames, now - (t_s - ft) / scale, hp)
-                    self._head_proc_s = 0.8 * self._head_proc_s + 0.2 * (time.perf_counter() - tp) \
-                        if self._head_counts["blocks"] else time.perf_counter() - tp
+                    first = not self._head_counts["blocks"]
+                    self._head_sense_s = _ema(self._head_sense_s, t_in_hand - now, first)
+                    self._head_proc_s = _ema(self._head_proc_s, time.perf_counter() - tp, first)
+                    self._head_cpu["sense"] = _ema(self._head_cpu["sense"], c1 - c0, first)
+                    self._head_cpu["proc"] = _ema(self._head_cpu["proc"], time.thread_time() - c1, first)
                     self._head_counts["blocks"] += 1
                     self._publish_head(res, hp, pose_cov, now, t_in_hand)
                     self.results.put(("head", res, hp, now))
@@ -707,7 +720,8 @@ class RobotAgent:
         t_pub = self.node.clock.now()
         lat, la = t_pub - t_cap, t_pub - t_in_hand
         self.node.latency.observe(lat)
-        self._head_latencies.append(lat)
+        with self._head_lock:
+            self._head_latencies.append(lat)
         self._head_latency_s = lat if self._head_latency_s is None else 0.8 * self._head_latency_s + 0.2 * lat
         self._head_after_sense_s = la if self._head_after_sense_s is None else 0.8 * self._head_after_sense_s + 0.2 * la
 
@@ -759,6 +773,8 @@ class RobotAgent:
         hc = self.cfg.head
         heading = math.degrees(float(self.pose.pose()[2]))
         g = self.attention.goal
+        with self._head_lock:
+            lats = list(self._head_latencies)
         return {"pan_deg": round(pan.pan_deg(), 2), "target_deg": round(pan.target_deg(), 2),
                 "heading_site_deg": round(heading + pan.pan_deg(), 2), "hfov_deg": hc.camera.hfov_deg,
                 "range_deg": [pan.cfg.pan_min_deg, pan.cfg.pan_max_deg], "method": hc.binaural.method,
@@ -768,9 +784,12 @@ class RobotAgent:
                 "proc_s_per_block": round(self._head_proc_s, 4),
                 "dropped_last_10s": sum(n for t, n in list(self._head_drops) if t >= time.monotonic() - 10.0),
                 "latency_s": None if self._head_latency_s is None else round(self._head_latency_s, 3),
-                "latency_p95_s": round(float(np.percentile(list(self._head_latencies), 95)), 3)
-                if self._head_latencies else None,
+                "latency_p95_s": None if not lats else round(float(np.percentile(lats, 95)), 3),
                 "sense_s_per_block": round(self._head_sense_s, 4),
+                "sense_cpu_s_per_block": round(self._head_cpu["sense"], 4),
+                "proc_cpu_s_per_block": round(self._head_cpu["proc"], 4),
+                "face_thread_cpu_s": None if self.head_pipe.background is None
+                else round(self.head_pipe.background.cpu_s, 3),
                 "latency_after_sense_s": None if self._head_after_sense_s is None else round(self._head_after_sense_s, 3),
                 **self._head_counts}
 

@@ -14,7 +14,8 @@ measured span:
   of capture -> published; floor p95 <= 0.200 s for ours;
 - the robot's own ``latency_p95_s`` (capture -> published, last 100 hops) and ``latency_after_sense_s`` (data in
   hand -> published), ``sense_s_per_block`` (the simulator rendering the ears and frames) and
-  ``proc_s_per_block`` (``HeadPipeline``), from its last status;
+  ``proc_s_per_block`` (``HeadPipeline``), wall and the head worker's CPU (``*_cpu_s_per_block``), from its last
+  status, and the face thread's CPU (core s per s);
 - the robot process's CPU (core s per s of the span) and the machine's load average: on a machine whose other
   load leaves the robot less CPU than the head needs (about 0.6-0.7 core s per s with bob), no hop setting
   keeps up;
@@ -115,7 +116,9 @@ def _run_one(workdir: Path, scenario: Path, head: dict, seed: int, span_s: float
         return {"lat": lat, "status": st_b, "dropped_per_min": dropped / minutes,
                 "dropped_audio_s_per_min": dropped * block_s / minutes,
                 "hops_per_min": float(st_b["blocks"] - st_a["blocks"]) / minutes, "alive": robot.poll() is None,
-                "cpu": (cpu_b - cpu_a) / (t_b - t_a), "load": _loadavg()}
+                "cpu": (cpu_b - cpu_a) / (t_b - t_a), "load": _loadavg(),
+                "face_cpu": math.nan if st_b.get("face_thread_cpu_s") is None or st_a.get("face_thread_cpu_s") is None
+                else (st_b["face_thread_cpu_s"] - st_a["face_thread_cpu_s"]) / (t_b - t_a)}
     finally:
         if robot is not None:
             stop(robot)
@@ -176,9 +179,12 @@ def latency_rows(args) -> list[tuple]:
             for key, metric in (("latency_p95_s", "robot's capture->published p95 (s)"),
                                 ("latency_after_sense_s", "robot's after-sense latency (s)"),
                                 ("sense_s_per_block", "sense s per hop (simulator rendering)"),
-                                ("proc_s_per_block", "processing s per hop (HeadPipeline)")):
+                                ("proc_s_per_block", "processing s per hop (HeadPipeline)"),
+                                ("sense_cpu_s_per_block", "sense CPU s per hop"),
+                                ("proc_cpu_s_per_block", "processing CPU s per hop")):
                 v = st.get(key)
                 rows.append((label, rt60, n_talk, metric, math.nan if v is None else float(v), "", None))
+            rows.append((label, rt60, n_talk, "face thread CPU (core s per s)", r["face_cpu"], "", None))
             rows.append((label, rt60, n_talk, "robot process CPU (core s per s)", r["cpu"], "", None))
             rows.append((label, rt60, n_talk, f"machine load average ({os.cpu_count()} cores)", r["load"], "",
                          None))

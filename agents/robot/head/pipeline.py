@@ -241,6 +241,7 @@ class BackgroundFaces:
         self._busy = False
         self._closed = False
         self.errors = 0
+        self.cpu_s = 0.0  # CPU s of the detections so far (this thread's)
         self._thread = threading.Thread(target=self._run, name="head-faces", daemon=True)
         self._thread.start()
 
@@ -275,12 +276,14 @@ class BackgroundFaces:
                 if self._closed:
                     return
                 img, self._job = self._job, None
+            c0 = time.thread_time()
             try:
                 found = self._detect(img)
             except Exception:  # a failed detection keeps the old boxes; counted
                 found = None
                 self.errors += 1
             with self._cv:
+                self.cpu_s += time.thread_time() - c0
                 if found is not None:
                     self._done = found
                 self._busy = False
