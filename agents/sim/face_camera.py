@@ -88,20 +88,50 @@ def _ellipse(img: np.ndarray, x: float, y: float, rx: float, ry: float, value: f
 
 
 def _face_patch(scale_px: float, opening: float,
-                base: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                base: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Grey face (H, W) float32 and its alpha mask (H, W) in a patch 1.4 s tall, s wide (s = ``scale_px``); the
-    lips and the dark mouth cavity opened by ``opening`` (0..1) on :func:`_face_base` (``base``: its result for
-    this scale, reused between frames)."""
+    lips and the dark mouth cavity opened by ``opening`` (0..1) on :func:`_face_base`, blurred. ``base``: the
+    :func:`_blurred_base` of this scale, reused between frames: then only the mouth's neighbourhood is blurred
+    anew (the blur is local: the same pixels as blurring the whole patch)."""
     s = float(scale_px)
-    img, alpha = base if base is not None else _face_base(s)
+    img, alpha, b_img, b_alpha = base if base is not None else (*_face_base(s), None, None)
     img = img.copy()
     H, W = img.shape
     cx, my = W / 2.0, H * 0.52 + 0.28 * s
     o = float(np.clip(opening, 0.0, 1.0))
-    _ellipse(img, cx, my, 0.14 * s, 0.02 * s + 0.045 * s * o, 120.0)  # lips
+    rx, ry = 0.14 * s, 0.02 * s + 0.045 * s * o
+    _ellipse(img, cx, my, rx, ry, 120.0)  # lips
     _ellipse(img, cx, my, 0.12 * s, 0.004 * s + 0.038 * s * o, 25.0)  # the dark mouth cavity
-    sigma = max(0.6, s / 120.0)
-    return cv2.GaussianBlur(img, (0, 0), sigma), cv2.GaussianBlur(alpha, (0, 0), sigma)
+    sigma = _blur_sigma(s)
+    if b_img is None:
+        return cv2.GaussianBlur(img, (0, 0), sigma), cv2.GaussianBlur(alpha, (0, 0), sigma)
+    r = _blur_radius(sigma)
+    rx, ry = max(rx, 0.5), max(ry, 0.5)  # the painted rows and columns (as _ellipse), grown by the kernel
+    i0, i1 = max(0, int(math.floor(my - ry)) - r), min(H, int(math.ceil(my + ry)) + 1 + r)
+    j0, j1 = max(0, int(math.floor(cx - rx)) - r), min(W, int(math.ceil(cx + rx)) + 1 + r)
+    s0, s1 = max(0, i0 - r), min(H, i1 + r)  # the window blurred: their kernels' whole support
+    t0, t1 = max(0, j0 - r), min(W, j1 + r)
+    out = b_img.copy()
+    if i1 > i0 and j1 > j0:
+        part = cv2.GaussianBlur(np.ascontiguousarray(img[s0:s1, t0:t1]), (0, 0), sigma)
+        out[i0:i1, j0:j1] = part[i0 - s0:i1 - s0, j0 - t0:j1 - t0]
+    return out, b_alpha
+
+
+def _blur_sigma(scale_px: float) -> float:
+    return max(0.6, float(scale_px) / 120.0)
+
+
+def _blur_radius(sigma: float) -> int:
+    """Half the kernel OpenCV's GaussianBlur uses for a float image at ``sigma`` (ksize (0, 0))."""
+    return (int(round(sigma * 4 * 2 + 1)) | 1) // 2
+
+
+def _blurred_base(scale_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_face_base` and its blur (grey without a mouth, alpha) for :func:`_face_patch`'s ``base``."""
+    img, alpha = _face_base(scale_px)
+    sigma = _blur_sigma(scale_px)
+    return img, alpha, cv2.GaussianBlur(img, (0, 0), sigma), cv2.GaussianBlur(alpha, (0, 0), sigma)
 
 
 class FaceCameraRenderer:
@@ -120,7 +150,7 @@ class FaceCameraRenderer:
         tex = 150.0 + 12.0 * cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
         grad = np.linspace(-15.0, 15.0, h, dtype=np.float32)[:, None]
         self._wall = np.clip(tex + grad, 0, 255)[..., None] * np.array([1.0, 0.97, 0.92], np.float32)
-        self._bases: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # face scale (px) -> _face_base (a person
+        self._bases: dict[float, tuple[np.ndarray, ...]] = {}  # face scale (px) -> _face_base (a person
         # standing still keeps her scale: only her mouth is drawn anew)
         self._mouths: dict[str, tuple[np.ndarray, tuple | None]] = {}  # talker id -> (its signal, mouth_curve)
 
@@ -138,7 +168,7 @@ class FaceCameraRenderer:
         if base is None:
             if len(self._bases) >= 64:
                 self._bases.clear()
-            base = self._bases[s] = _face_base(s)
+            base = self._bases[s] = _blurred_base(s)
         return _face_patch(s, opening, base)
 
     def _camera_frame(self, head: HeadPose, p) -> tuple[float, float, float]:
