@@ -35,8 +35,10 @@ class BinauralConfig(BaseModel):
     integration_s: float = Field(0.5, ge=0.0, le=10.0,
                                  description="the curve of a frame sums the last integration_s of frames (s)")
     max_peaks: int = Field(3, ge=1, le=10, description="peaks reported per frame")
-    peak_min_rel: float = Field(0.25, gt=0.0, lt=1.0,
-                                description="a peak must reach this fraction of the frame's highest peak")
+    peak_min_rel: float = Field(0.1, gt=0.0, lt=1.0,
+                                description="a peak must reach this fraction of the frame's highest peak (0.1: a "
+                                            "quieter talker of two still gives a peak; 0.25 left it out in a third "
+                                            "of the missed two-talker windows of bench_binaural's tuning seeds)")
     peak_min_separation_deg: float = Field(10.0, ge=0.0, le=60.0,
                                            description="peaks closer than this to a stronger one are left out "
                                                        "(001: events within 10 deg are one stream)")
@@ -66,6 +68,10 @@ class BinauralConfig(BaseModel):
                                   description="several talkers: each frame's curve A_j is scaled so that its maximum "
                                               "becomes max^frame_compress before the window sums them (1: 000's "
                                               "plain sum, where the loudest talker's frames hide a quieter one)")
+    locate_min_hz: float = Field(600.0, ge=0.0, description="000 Eq. 5: only channels at or above this vote in A_j "
+                                                            "(Hz); below, a lobe of C spans more than the "
+                                                            "talkers' separation and two talkers merge into one "
+                                                            "lobe between them. The units stay for Eq. 6")
     sigma_low: float = Field(4.5, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, lowest channel (deg)")
     sigma_high: float = Field(0.75, gt=0.0, description="000 Eq. 4: skeleton Gaussian sigma, highest channel")
     # seed 001

@@ -31,6 +31,11 @@ Per block of the two ear signals (``process(left, right)``, any block length, st
 6. per-speaker audio (000 Eq. 6): :func:`extract_speaker` sums, per frame, the units kept by the precedence filter
    whose location cue (the azimuth of their strongest spine) is within ``Range_A`` of the speaker.
 
+Only the channels at or above ``locate_min_hz`` (600 Hz) vote in ``A_j`` (our choice, for several talkers): below,
+the lobe of a unit's cross-correlation is wider than the talkers' separation (at 300 Hz its half-period, 1.7 ms,
+exceeds the head's whole ITD range), so a unit that two talkers share has one lobe between them and the quieter
+talker's peak is pulled 5-10 degrees toward the louder one; those units still carry a location cue for Eq. 6.
+
 The frame's curve is ``A_j`` (``frame_curve``); ``curve`` integrates the frames over ``integration_s``, each scaled
 so that its maximum becomes ``max^frame_compress`` (0.3; 1 is 000's plain sum, in which a talker 5 dB louder hides
 the other one); peaks are picked on ``curve``.
@@ -140,6 +145,8 @@ class BobLocalizer:
         sig = np.linspace(cfg.sigma_low, cfg.sigma_high, cfg.n_channels)
         self._gauss = gaussian_matrices(sig, len(AZIMUTH_GRID_DEG))
         self.spine = self.fb.centre_hz >= cfg.spine_min_hz
+        #: first channel that votes in A_j (centre frequencies increase)
+        self._locate_from = int(np.searchsorted(self.fb.centre_hz, cfg.locate_min_hz))
         self._integrate = RunningSum(int(round(cfg.integration_s / cfg.frame_s)), len(AZIMUTH_GRID_DEG))
         self.reset()
 
@@ -266,8 +273,10 @@ class BobLocalizer:
             j = end
         kept = (w > thr[None, :]) & has_peak
         weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
-        # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i
-        frame_curve = np.einsum("cfk,ckm->fm", Q * weight[..., None], self._gauss, optimize=True).astype(float)
+        # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i, over the channels at or above locate_min_hz
+        lo = self._locate_from
+        qw = Q[lo:] * weight[lo:, :, None]
+        frame_curve = np.einsum("cfk,ckm->fm", qw, self._gauss[lo:], optimize=True).astype(float)
         # several talkers: each frame's A_j enters the window's sum with its maximum compressed to
         # max^frame_compress, so that the frames of a quieter talker are not drowned by the louder one's
         pooled = frame_curve
