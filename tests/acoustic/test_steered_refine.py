@@ -114,3 +114,14 @@ def test_linear_variance_terms_match_their_formula():
             + np.deg2rad(2.5) ** 2)
     assert abs(v - want) < 1e-15
     assert L.refined_bearing_var(1e-4, C, theta, fit, None, sigma_scale=1.3) == 1.3**2 * 1e-4  # planar: scale only
+
+
+def test_linear_variance_grows_with_the_fit_range_beyond_1_m_only():
+    axis, theta, fit, C = 0.0, np.deg2rad(40.0), np.deg2rad(43.0), 0.6
+    kw = dict(sigma_scale=1.3, scale_bias=0.2, disagreement=0.5, floor_deg=2.5, range_inflation=3.0)
+    base = L.refined_bearing_var(1e-4, C, theta, fit, axis, **kw)
+    assert L.refined_bearing_var(1e-4, C, theta, fit, axis, range_m=0.7, **kw) == base  # curved wavefront: none
+    far = L.refined_bearing_var(1e-4, C, theta, fit, axis, range_m=15.0, **kw)
+    assert abs(far - base * (1.0 + 3.0 * np.log(15.0))) < 1e-15  # a flat wavefront (range bound): x 9.1
+    # a planar array's refined variance does not read the range
+    assert L.refined_bearing_var(1e-4, C, theta, fit, None, sigma_scale=1.3, range_m=15.0) == 1.3**2 * 1e-4

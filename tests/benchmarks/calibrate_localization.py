@@ -18,8 +18,8 @@ blocks ours fixed, NEES per dof) with the constants in localize.py, then the cal
   - REFINE_SIGMA_SCALE: one scale for the planar arrays (every one but the linear), the one that centres their
     NEES per dof on 1 in log terms (minimises the largest |log NEES| over the planar arrays and the four
     room x RT60 cells);
-  - the linear array's LINEAR_SIGMA_SCALE, LINEAR_SCALE_BIAS, LINEAR_DISAGREEMENT, LINEAR_BEARING_FLOOR_DEG on a
-    grid (32 talkers per room and RT60, --linear-positions), for what the benchmark's floor asks of one run: the
+  - the linear array's LINEAR_SIGMA_SCALE, LINEAR_SCALE_BIAS, LINEAR_DISAGREEMENT, LINEAR_BEARING_FLOOR_DEG,
+    LINEAR_RANGE_INFLATION on a grid (32 talkers per room and RT60, --linear-positions), for what the benchmark's floor asks of one run: the
     fraction of 800 seeded 8-talker runs drawn from these rooms (benchmark_draws: one room, 4 talkers per RT60,
     as bench_real_localization's default run) whose NEES per dof lies in [0.5, 2], the ties broken by the
     smaller median claimed sigma (the sharper honest claim). A worst-cell criterion over the four cells of 32
@@ -119,10 +119,12 @@ def collect(path, n_pos, cache):
                         rec.update(est=est, err=B._err(est, az, axis), var=float(a["bearing_std_rad"]) ** 2)
                         if "steered_var_rad2" in a:
                             th_fit = a["fit_bearing_rad"]
+                            rng_m = a["range_m"] if axis is not None else None
                             rec.update(v_st=a["steered_var_rad2"], coh=a["steered_coherence"], th_fit=th_fit,
+                                       range_m=rng_m,
                                        extra=rec["var"] - L.refined_bearing_var(a["steered_var_rad2"],
                                                                                 a["steered_coherence"], est,
-                                                                                th_fit, axis))
+                                                                                th_fit, axis, range_m=rng_m))
                     recs.append(rec)
         _progress(f"  {arr0.array_id}: {len(recs)} blocks")
     return arr0.array_id, recs
@@ -136,7 +138,8 @@ def claimed_var(rec, consts):
     """The published bearing variance of a record under candidate constants (localize.refined_bearing_var)."""
     if "v_st" not in rec:
         return rec["var"]
-    v = L.refined_bearing_var(rec["v_st"], rec["coh"], rec["est"], rec["th_fit"], rec["axis"], **consts)
+    v = L.refined_bearing_var(rec["v_st"], rec["coh"], rec["est"], rec["th_fit"], rec["axis"],
+                              range_m=rec.get("range_m"), **consts)
     return v + rec["extra"]
 
 
@@ -226,9 +229,9 @@ def fit_linear(recs, min_coh):
     err2 = np.array([r["err"] ** 2 for r in fixed])
     draws = [d for d in benchmark_draws(fixed) if len(d)]
     best = None
-    for s, sb, dis, fl in itertools.product((0.8, 1.0, 1.2, 1.45), (0.1, 0.15, 0.2, 0.25, 0.3),
-                                            (0.0, 0.1, 0.25, 0.5, 1.0), (0.0, 0.25, 0.5, 1.0, 1.5)):
-        c = dict(sigma_scale=s, scale_bias=sb, disagreement=dis, floor_deg=fl)
+    for s, sb, dis, fl, ri in itertools.product((0.6, 0.8, 1.0, 1.2, 1.45), (0.05, 0.1, 0.15, 0.2, 0.25),
+                                                (0.0, 0.1, 0.25), (0.0, 0.5, 1.0), (0.0, 1.0, 2.0, 3.0, 4.0, 6.0)):
+        c = dict(sigma_scale=s, scale_bias=sb, disagreement=dis, floor_deg=fl, range_inflation=ri)
         v = np.array([claimed_var(r, c) for r in fixed])
         nees = err2 / v
         runs = np.array([nees[d].mean() for d in draws])
@@ -283,7 +286,7 @@ def main(argv=None) -> int:
     print(f"\nWith localize.py's constants (REFINE_BAND_HZ {L.REFINE_BAND_HZ}, REFINE_PAIR_CYCLES "
           f"{L.REFINE_PAIR_CYCLES}, REFINE_SIGMA_SCALE {L.REFINE_SIGMA_SCALE}, LINEAR_SCALE_BIAS "
           f"{L.LINEAR_SCALE_BIAS}, LINEAR_DISAGREEMENT {L.LINEAR_DISAGREEMENT}, LINEAR_BEARING_FLOOR_DEG "
-          f"{L.LINEAR_BEARING_FLOOR_DEG}, LINEAR_MIN_COHERENCE {L.LINEAR_MIN_COHERENCE}):")
+          f"{L.LINEAR_BEARING_FLOOR_DEG}, LINEAR_RANGE_INFLATION {L.LINEAR_RANGE_INFLATION}, LINEAR_MIN_COHERENCE {L.LINEAR_MIN_COHERENCE}):")
     table(data, min_coh=L.LINEAR_MIN_COHERENCE)
     if a.no_fit:
         return 0
@@ -296,7 +299,8 @@ def main(argv=None) -> int:
         c, frac, pct = fit_linear(recs, L.LINEAR_MIN_COHERENCE)
         frac_now, pct_now = _runs_now(recs)
         print(f"{n}: LINEAR_SIGMA_SCALE {c['sigma_scale']}, LINEAR_SCALE_BIAS {c['scale_bias']}, LINEAR_DISAGREEMENT "
-              f"{c['disagreement']}, LINEAR_BEARING_FLOOR_DEG {c['floor_deg']}: {100 * frac:.1f} % of "
+              f"{c['disagreement']}, LINEAR_BEARING_FLOOR_DEG {c['floor_deg']}, LINEAR_RANGE_INFLATION "
+              f"{c['range_inflation']}: {100 * frac:.1f} % of "
               f"{len(benchmark_draws(recs))} 8-talker runs with NEES/dof in [0.5, 2] (5/50/95 %: "
               f"{pct[0]:.2f}/{pct[1]:.2f}/{pct[2]:.2f}); localize.py's constants: {100 * frac_now:.1f} % "
               f"({pct_now[0]:.2f}/{pct_now[1]:.2f}/{pct_now[2]:.2f})")

@@ -91,21 +91,24 @@ REFINE_PAIR_CYCLES = 1.0
 # A linear array measures cos(angle from its axis) times a delay scale that reverberation shrinks (the diffuse
 # field's GCC peaks at lag 0: broadside): LINEAR_SIGMA_SCALE^2 x the sandwich variance, + (LINEAR_SCALE_BIAS
 # (1 - C) / C cot(phi))^2 with C the steered response's mean coherence, + LINEAR_DISAGREEMENT x (fit bearing -
-# steered bearing)^2 (two estimators that disagree flag a pulled fix), + LINEAR_BEARING_FLOOR_DEG^2; below
-# LINEAR_MIN_COHERENCE no fix. Calibrated (calibrate_localization.py fit_linear, 32 talkers per room and RT60)
-# for what the benchmark floor asks of one 8-talker run: the largest fraction of 800 seeded 8-talker draws from
-# the calibration rooms (one room, 4 talkers per RT60) whose NEES per dof lies in [0.5, 2], ties to the smaller
-# median sigma: 94.6 % (5/50/95 % of the draws' NEES/dof 0.62/1.13/1.89). The previous calibration (worst cell
-# |log NEES|, the planar 1.45 scale, a 1.5 deg floor) held the broadside fixes at sigma 1.7 deg for errors of
-# 0.2-0.8 deg (NEES ~0.05 there); the floor is now the aperture's and the sandwich's own, the 0.1 x (fit -
-# steered)^2 term widens the fixes whose two estimators disagree. Even an exact Gaussian claim passes only ~82 %
-# of 8-talker runs when a talker's blocks share one error (mean of chi-square 8 dof / 8): the remaining misses
-# are the run's sample size, not the claim.
+# steered bearing)^2, + LINEAR_BEARING_FLOOR_DEG^2, all x (1 + LINEAR_RANGE_INFLATION ln(r_fit / 1 m)) for a fit
+# range r_fit beyond 1 m (refined_bearing_var); below LINEAR_MIN_COHERENCE no fix. The fit's range reads the
+# wavefront's curvature: a flat one (r_fit at the 15 m bound for talkers 1.2-2.2 m away) is a field where the
+# reverberant part outweighs the direct sound, and there the calibration rooms' errors were twice the claims
+# without the term (NEES/dof 2.0 for r_fit > 5 m, 0.15-0.4 below 1 m). Calibrated (calibrate_localization.py
+# fit_linear, 32 talkers per room and RT60) for what the benchmark floor asks of one 8-talker run: the largest
+# fraction of 800 seeded 8-talker draws from the calibration rooms (one room, 4 talkers per RT60) whose NEES per
+# dof lies in [0.5, 2], ties to the smaller median sigma: 97.8 % (5/50/95 % of the draws' NEES/dof
+# 0.62/1.07/1.64), against 94.6 % without the range term and 91.5 % for the previous calibration (worst cell
+# |log NEES|, the planar 1.45 scale, a 1.5 deg floor that held broadside fixes at sigma 1.7 deg for errors of
+# 0.2-0.8 deg). Even an exact Gaussian claim passes only ~82 % of 8-talker runs when a talker's blocks share one
+# error (the mean of chi-square 8 dof / 8): the run's sample size, not the claim.
 LINEAR_MIN_COHERENCE = 0.45
-LINEAR_SIGMA_SCALE = 1.2
-LINEAR_SCALE_BIAS = 0.2
-LINEAR_DISAGREEMENT = 0.1
-LINEAR_BEARING_FLOOR_DEG = 0.0
+LINEAR_SIGMA_SCALE = 0.8
+LINEAR_SCALE_BIAS = 0.1
+LINEAR_DISAGREEMENT = 0.0
+LINEAR_BEARING_FLOOR_DEG = 0.5
+LINEAR_RANGE_INFLATION = 3.0
 _THETA_GRID = np.deg2rad(np.arange(-180.0, 180.0, 1.0))
 _RHO_GRID = np.array([0.0, 0.25, 0.5, 1.0])
 
@@ -423,7 +426,7 @@ def localize_frames(
         if no_steered_max:
             return no_fix("inconsistent delays: the steered response has no maximum near the fit")
         if refined is not None:
-            var_b = refined_bearing_var(refined[2], refined[3], theta, refined[0], axis)
+            var_b = refined_bearing_var(refined[2], refined[3], theta, refined[0], axis, range_m=1.0 / rho)
             P_polar = np.array([[var_b, 0.0], [0.0, P_polar[1, 1]]])
         # aperture floor: capsule placement tolerance over the aperture (rad)
         P_polar = P_polar + np.diag([(array.position_tolerance_m / aperture_m(array)) ** 2, 0.0])
@@ -493,13 +496,16 @@ def localize_frames(
 
 def refined_bearing_var(var_steered_rad2: float, coherence: float, theta_rad: float, theta_fit_rad: float,
                         axis_rad: float | None, sigma_scale: float | None = None, scale_bias: float | None = None,
-                        disagreement: float | None = None, floor_deg: float | None = None) -> float:
+                        disagreement: float | None = None, floor_deg: float | None = None,
+                        range_m: float | None = None, range_inflation: float | None = None) -> float:
     """Bearing variance (rad^2) of a steered-refined fix of an array other than the 32-ring (before the aperture
     and bearing floors): sigma_scale^2 x the sandwich variance of the steered maximum (srp_refine.py), and for a
     linear array (axis_rad given) the broadside pull (scale_bias (1 - C) / C cot(phi))^2, phi = theta - axis, C
-    the steered coherence, + disagreement x (theta - theta_fit)^2 + floor^2. The constants default to
-    REFINE_SIGMA_SCALE (planar) or LINEAR_SIGMA_SCALE and LINEAR_* (linear);
-    tests/benchmarks/calibrate_localization.py passes its candidates."""
+    the steered coherence, + disagreement x (theta - theta_fit)^2 + floor^2, all x (1 + range_inflation
+    max(0, ln(range_m / 1 m))) with range_m the hyperbolic fit's range (a flat wavefront: the reverberant field
+    outweighs the direct sound; no inflation when range_m is None). The constants default to REFINE_SIGMA_SCALE
+    (planar) or LINEAR_SIGMA_SCALE and LINEAR_* (linear); tests/benchmarks/calibrate_localization.py passes its
+    candidates."""
     if sigma_scale is None:
         sigma_scale = REFINE_SIGMA_SCALE if axis_rad is None else LINEAR_SIGMA_SCALE
     var = sigma_scale**2 * var_steered_rad2
@@ -508,12 +514,15 @@ def refined_bearing_var(var_steered_rad2: float, coherence: float, theta_rad: fl
     scale_bias = LINEAR_SCALE_BIAS if scale_bias is None else scale_bias
     disagreement = LINEAR_DISAGREEMENT if disagreement is None else disagreement
     floor_deg = LINEAR_BEARING_FLOOR_DEG if floor_deg is None else floor_deg
+    range_inflation = LINEAR_RANGE_INFLATION if range_inflation is None else range_inflation
     phi = theta_rad - axis_rad
     coh = max(coherence, 1e-3)
     cot = abs(np.cos(phi)) / max(abs(np.sin(phi)), 1e-3)
     var += ((scale_bias * (1.0 - coh) / coh) * cot) ** 2
     var += disagreement * _wrap(theta_rad - theta_fit_rad) ** 2
     var += np.deg2rad(floor_deg) ** 2
+    if range_m is not None and range_m > 1.0:
+        var *= 1.0 + range_inflation * float(np.log(range_m))
     return float(var)
 
 
