@@ -15,9 +15,9 @@ Same blocks for everyone: 0.5 s blocks of active speech (block energy above 10 %
     talkers is not added: these talkers stand still). For the arrays other than the 32-ring that is the
     all-pair steered response's maximum near the hyperbolic fit and the sandwich variance of its curvature
     (srp_refine.py), plus for the linear array the broadside-pull terms and the fit-range inflation; their
-    constants (localize.py REFINE_*, LINEAR_*) were calibrated on other rooms and seeds (7 x 4.5 x 2.8 m, RT60 0.4 / 0.7 s, seeds
-    5000+; 5.5 x 6 x 3.2 m, RT60 0.35 / 0.55 s, seeds 7000+: tests/benchmarks/calibrate_localization.py),
-    never on this benchmark's;
+    constants (localize.py REFINE_*, LINEAR_*) were calibrated on other rooms and seeds (7 x 4.5 x 2.8 m,
+    RT60 0.4 / 0.7 s, seeds 5000+; 5.5 x 6 x 3.2 m, RT60 0.35 / 0.55 s, seeds 7000+:
+    tests/benchmarks/calibrate_localization.py), never on this benchmark's;
   - pyroomacoustics.doa SRP-PHAT, NormMUSIC and MUSIC on the STFT of the same block (nfft 1024, hop 512,
     300-3500 Hz, 1-degree azimuth grid, the array's planar positions).
 A linear array cannot tell front from back: everyone is scored against the nearer of the truth and its

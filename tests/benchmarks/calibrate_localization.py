@@ -19,11 +19,12 @@ blocks ours fixed, NEES per dof) with the constants in localize.py, then the cal
     NEES per dof on 1 in log terms (minimises the largest |log NEES| over the planar arrays and the four
     room x RT60 cells);
   - the linear array's LINEAR_SIGMA_SCALE, LINEAR_SCALE_BIAS, LINEAR_DISAGREEMENT, LINEAR_BEARING_FLOOR_DEG,
-    LINEAR_RANGE_INFLATION on a grid (32 talkers per room and RT60, --linear-positions), for what the benchmark's floor asks of one run: the
-    fraction of 800 seeded 8-talker runs drawn from these rooms (benchmark_draws: one room, 4 talkers per RT60,
-    as bench_real_localization's default run) whose NEES per dof lies in [0.5, 2], the ties broken by the
-    smaller median claimed sigma (the sharper honest claim). A worst-cell criterion over the four cells of 32
-    talkers each cannot see how one 8-talker run scatters (a talker's blocks share one error).
+    LINEAR_RANGE_INFLATION on a grid (32 talkers per room and RT60, --linear-positions), for what the
+    benchmark's floor asks of one run: the fraction of 800 seeded 8-talker runs drawn from these rooms
+    (benchmark_draws: one room, 4 talkers per RT60, as bench_real_localization's default run) whose NEES per
+    dof lies in [0.5, 2], the ties broken by the smaller median claimed sigma (the sharper honest claim). A
+    worst-cell criterion over the four cells of 32 talkers each cannot see how one 8-talker run scatters (a
+    talker's blocks share one error).
 The chosen values are what localize.py holds; the benchmark is then run once to check (never tuned on).
 """
 
@@ -286,7 +287,8 @@ def main(argv=None) -> int:
     print(f"\nWith localize.py's constants (REFINE_BAND_HZ {L.REFINE_BAND_HZ}, REFINE_PAIR_CYCLES "
           f"{L.REFINE_PAIR_CYCLES}, REFINE_SIGMA_SCALE {L.REFINE_SIGMA_SCALE}, LINEAR_SCALE_BIAS "
           f"{L.LINEAR_SCALE_BIAS}, LINEAR_DISAGREEMENT {L.LINEAR_DISAGREEMENT}, LINEAR_BEARING_FLOOR_DEG "
-          f"{L.LINEAR_BEARING_FLOOR_DEG}, LINEAR_RANGE_INFLATION {L.LINEAR_RANGE_INFLATION}, LINEAR_MIN_COHERENCE {L.LINEAR_MIN_COHERENCE}):")
+          f"{L.LINEAR_BEARING_FLOOR_DEG}, LINEAR_RANGE_INFLATION {L.LINEAR_RANGE_INFLATION}, LINEAR_MIN_COHERENCE "
+          f"{L.LINEAR_MIN_COHERENCE}):")
     table(data, min_coh=L.LINEAR_MIN_COHERENCE)
     if a.no_fit:
         return 0
