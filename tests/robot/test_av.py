@@ -247,7 +247,7 @@ def test_algorithm_2_reports_an_active_face_under_a_louder_neighbour():
     none = fuse(_bump(0.0, width_deg=3.0), [FaceInView("loud", 0.4, True), FaceInView("far", 30.0, True)])
     assert [s.face_id for s in none.speakers] == ["loud"]
     assert fuse(a, [FaceInView("loud", 0.4, True), FaceInView("quiet", 12.3, True)],
-                face_min_rel=0.5).speakers[1:] == []  # the 1 % rule off: the quiet one is lost
+                face_min_rel=0.5).speakers[1:] == []  # with a 50 % floor instead the quiet one is lost
 
 
 def test_algorithm_2_on_a_rendered_room():

@@ -39,10 +39,11 @@ are removed; the remaining peaks are the speakers. "The location of each active 
 final localization result" (000 III-B): a peak within ``2 sigma`` of an active face is reported at that face's
 azimuth (video accuracy, < 1 degree); a peak with no face (occluded, out of view) keeps its audio azimuth, which
 with a flat ``V`` is exactly the audio-only peak. An active face that no peak claimed is reported at its azimuth
-too when F there is at least ``face_min_rel`` (1 %) of F's top: with two talkers the quieter one's audio peak is
-often under the louder one's skirt or below the ``min_rel`` floor (issue 23's benchmark: this was 4-6 degrees of
-the 2-talker audio-visual error), while stage 1 has already found that face's own extracted audio following its
-mouth.
+too, as the paper says, unless F there is under ``face_min_rel`` (0.1 %, 30 dB) of F's top, i.e. no audio
+arrives from it at all: with two talkers the quieter one's audio peak is often under the louder one's skirt or
+below the ``min_rel`` floor (issue 23's benchmark: this was 4-6 degrees of the 2-talker audio-visual error; a
+1 % floor still lost talkers whose segment curve is dominated by the other's louder frames), while stage 1 has
+already found that face's own extracted audio following its mouth and above its audio gate.
 
 Azimuths: degrees relative to the head, positive LEFT, on the 181-point grid -90..90 of the localizers.
 """
@@ -224,17 +225,6 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
                 if any(lev[s] > levels[k][s] + cfg.source_db and
                        max_xcorr(q[cw], v_k, max_lag) > act.score[s] + cfg.source_margin for q, lev in far):
                     act.active[s] = False
-    if cfg.louder_margin is not None:
-        speaking = {k: a.active.copy() for k, a in out.items()}  # a face judged silent above leaks nothing
-        for k, act in out.items():
-            for s in np.flatnonzero(act.active):
-                cw = window(s)
-                v_k = prepared[k][1][cw]
-                for j in out:
-                    if j != k and speaking[j][s] and levels[j][s] > levels[k][s] + cfg.louder_db and \
-                            max_xcorr(prepared[j][0][cw], v_k, max_lag) > act.score[s] + cfg.louder_margin:
-                        act.active[s] = False
-                        break
     if cfg.exclusive:
         speaking = {k: a.active.copy() for k, a in out.items()}  # a face judged silent above leaks nothing
         for k, act in out.items():
@@ -248,6 +238,17 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
                     if cfg.exclusive_active_only and not speaking[j][s]:
                         continue
                     if max_xcorr(a_seg, v_j, max_lag) > act.score[s] + cfg.exclusive_margin:
+                        act.active[s] = False
+                        break
+    if cfg.louder_margin is not None:
+        speaking = {k: a.active.copy() for k, a in out.items()}  # a face judged silent above leaks nothing
+        for k, act in out.items():
+            for s in np.flatnonzero(act.active):
+                cw = window(s)
+                v_k = prepared[k][1][cw]
+                for j in out:
+                    if j != k and speaking[j][s] and levels[j][s] > levels[k][s] + cfg.louder_db and \
+                            max_xcorr(prepared[j][0][cw], v_k, max_lag) > act.score[s] + cfg.louder_margin:
                         act.active[s] = False
                         break
     return out
@@ -316,7 +317,7 @@ def _peaks(curve: np.ndarray, floor: float, max_peaks: int) -> list[int]:
 
 def fuse(audio_curve: np.ndarray, faces: list[FaceInView], sigma_deg: float = 5.0, p_active: float = 0.99,
          median_width: int = 5, min_rel: float = 0.3, max_speakers: int = 4, gate_deg: float | None = None,
-         inactive_dip: bool = False, face_min_rel: float = 0.01,
+         inactive_dip: bool = False, face_min_rel: float = 0.001,
          grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> Fusion:
     """000 Algorithm II on one audio azimuth curve ``A`` (181,) (Eq. 5, >= 0) and the faces in view.
 
