@@ -23,7 +23,9 @@ def av_rows(args) -> list[tuple]:
     whole scene, faces by the Haar detector on every 5th frame, Algorithm I (activity per 0.5 s segment from the
     Eq. 6 extraction toward each face) and Algorithm II (fusion per segment). Per RT60 and case: audio-only error,
     audio-visual error of talkers in view (floor <= 1 deg), of talkers not in view, and activity accuracy
-    (floor >= 97 %, judged where the false lip movement is present). Speech-like signals (the scene's)."""
+    (floor >= 97 %, judged where the false lip movement is present; not judged when no face was matched), and
+    the spurious speakers per segment (reported > 5 deg from every speaking talker), audio-only and
+    audio-visual. Speech-like signals (the scene's)."""
     from agents.robot.head.av import ActivityConfig
     from agents.robot.head.av_eval import TalkerTruth, av_benchmark_rows, av_case
     from agents.robot.head.binaural_bob import extract_speaker
@@ -66,7 +68,12 @@ def av_rows(args) -> list[tuple]:
                          (in_view <= AV_FLOOR_DEG) if math.isfinite(in_view) else None))
             rows.append(("bob", rt60, n, f"{case}: AV error, not in view (deg)", r["av_err_not_in_view_deg"], "",
                          None))
-            rows.append(("bob", rt60, n, f"{case}: activity accuracy ({r['segments']} segs)", r["activity_acc"],
-                         f">= {ACTIVITY_FLOOR}", r["activity_acc"] >= ACTIVITY_FLOOR))
+            acc = r["activity_acc"]  # nan: no face matched in any scene of the row, nothing to judge
+            rows.append(("bob", rt60, n, f"{case}: activity accuracy ({r['segments']} segs)", acc,
+                         f">= {ACTIVITY_FLOOR}" if math.isfinite(acc) else "",
+                         (acc >= ACTIVITY_FLOOR) if math.isfinite(acc) else None))
             rows.append(("bob", rt60, n, f"{case}: false lip judged silent", r["false_lip_acc"], "", None))
+            rows.append(("bob", rt60, n, f"{case}: spurious speakers/seg, audio", r["audio_spurious_per_seg"], "",
+                         None))
+            rows.append(("bob", rt60, n, f"{case}: spurious speakers/seg, AV", r["av_spurious_per_seg"], "", None))
     return rows

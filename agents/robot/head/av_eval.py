@@ -53,11 +53,15 @@ class AvCaseResult:
     false_lip_total: int = 0
     faces_matched: int = 0
     faces_unmatched: int = 0
+    fused_segments: int = 0
+    audio_spurious: int = 0
+    av_spurious: int = 0
 
 
 def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[float], np.ndarray], video_times_s,
             faces: list[FaceSeries], truth: list[TalkerTruth], cfg: ActivityConfig = ActivityConfig(),
-            sigma_deg: float = 5.0, match_deg: float = 4.0, power_times_s=None) -> AvCaseResult:
+            sigma_deg: float = 5.0, match_deg: float = 4.0, power_times_s=None,
+            spurious_deg: float = 5.0) -> AvCaseResult:
     """Score one rendered case.
 
     ``audio_times_s`` (F,) frame times and ``audio_curve`` (F, 181) the localizer's per-frame azimuth curve (000
@@ -66,7 +70,9 @@ def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[flo
     ``faces`` from :func:`agents.robot.head.faces.track_faces`, ``truth`` the talkers. Faces are matched to the
     nearest talker within ``match_deg`` (unmatched ones are counted, not scored). ``power_times_s``: the frame
     times of the extracted power when another localizer made it (e.g. seed 001's curve scored with seed 000's
-    Eq. 6 extraction); it is interpolated onto ``audio_times_s``."""
+    Eq. 6 extraction); it is interpolated onto ``audio_times_s``. A reported speaker farther than
+    ``spurious_deg`` from every talker speaking in its segment is counted as spurious (the errors above only
+    measure the talkers' distance to the nearest reported speaker, so an extra one would go unseen there)."""
     ta = np.asarray(audio_times_s, dtype=float)
     curve = np.asarray(audio_curve, dtype=float)
     if curve.ndim != 2 or curve.shape != (len(ta), 181):
@@ -115,6 +121,12 @@ def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[flo
                    for k, (s, _) in matched.items() if j < len(act[k].valid) and act[k].valid[j]]
         fused = [sp.azimuth_deg for sp in fuse(a_seg, in_view, sigma_deg).speakers]
         alone = [sp.azimuth_deg for sp in audio_only(a_seg)]
+        # a reported speaker farther than spurious_deg from every talker speaking in this segment is spurious
+        speaking = [t.azimuth_deg for t in truth if (t.active_segments[j] if t.active_segments is not None
+                                                     and j < len(t.active_segments) else t.audible)]
+        res.fused_segments += 1
+        res.audio_spurious += sum(all(abs(x - az) > spurious_deg for az in speaking) for x in alone)
+        res.av_spurious += sum(all(abs(x - az) > spurious_deg for az in speaking) for x in fused)
         for t in truth:
             audible = t.active_segments[j] if t.active_segments is not None and j < len(t.active_segments) \
                 else t.audible
@@ -135,7 +147,8 @@ def av_benchmark_rows(method: str, results: list[AvCaseResult], av_floor_deg: fl
     """Table rows, one per case label (cases with the same label pooled): ``method``, ``case``, ``audio_err_deg``
     (mean), ``av_err_in_view_deg`` (mean, floor ``av_floor_deg``), ``av_err_not_in_view_deg``, ``activity_acc``
     (floor ``activity_floor``, judged only where a false-lip-movement talker is present, as in the issue),
-    ``false_lip_acc``, ``segments``, ``ok``."""
+    ``false_lip_acc``, ``segments``, ``audio_spurious_per_seg`` and ``av_spurious_per_seg`` (reported speakers
+    more than 5 deg from every speaking talker, per segment), ``ok``."""
     by_label: dict[str, list[AvCaseResult]] = {}
     for r in results:
         by_label.setdefault(r.label, []).append(r)
@@ -153,6 +166,8 @@ def av_benchmark_rows(method: str, results: list[AvCaseResult], av_floor_deg: fl
             "activity_acc": acc,
             "false_lip_acc": sum(r.false_lip_correct for r in rs) / fl_total if fl_total else math.nan,
             "segments": total,
+            "audio_spurious_per_seg": sum(r.audio_spurious for r in rs) / max(1, sum(r.fused_segments for r in rs)),
+            "av_spurious_per_seg": sum(r.av_spurious for r in rs) / max(1, sum(r.fused_segments for r in rs)),
         }
         ok = not av_in or row["av_err_in_view_deg"] <= av_floor_deg
         if fl_total:
