@@ -82,6 +82,10 @@ class BinauralConfig(BaseModel):
     band_high_hz: float = Field(3000.0, gt=500.0, description="001: harmonics band, high edge (Hz)")
     peak_floor_db: float = Field(40.0, gt=0.0, description="001: spectral peaks within this of the frame's max")
     max_sources: int = Field(2, ge=1, le=4, description="001: harmonic sounds (pitches) per frame")
+    onset_ratio: float = Field(2.0, ge=0.0, description="001 events, precedence of 000 Eq. 5: a sound counts only "
+                                                        "when its harmonics' power exceeds this times their power "
+                                                        "onset_lag_s before (0: every event, 001 as printed)")
+    onset_lag_s: float = Field(0.03, gt=0.0, le=0.5, description="lag of the onset_ratio comparison (s)")
     ipd_model: Literal["sphere", "epipolar"] = Field(
         "sphere", description="001 Eq. 1 hypotheses: the head model's IPD (sphere) or the geometric Eq. 2")
 

@@ -26,6 +26,13 @@ Per 10 ms frame (an STFT of ``nfft`` samples, Hann window, hop ``frame_s``):
 6. Dempster-Shafer (001 Eq. 5): ``P = P_IPD P_IID + (1 - P_IPD) P_IID + P_IPD (1 - P_IID)``
    ``= 1 - (1 - P_IPD)(1 - P_IID)``.
 
+Precedence (our addition, 000 Eq. 5 applied to 001's events): a sound votes only in a frame where the power of its
+harmonics is at least ``onset_ratio`` (2) times their power ``onset_lag_s`` (30 ms) before. With a 64 ms window the
+later frames of a syllable hold its reverberation, whose low-frequency IPD (the diffuse field is coherent at the
+ears below ~1 kHz, with a zero phase) pulls the directions toward the front; the rising frames are led by the
+direct sound. On bench_binaural's tuning seeds: one talker's mean error 2.9/2.6/5.2 -> 1.9/1.9/3.8 deg at RT60
+0.2/0.4/0.6 s.
+
 Each sound (a pitch of a frame) is an auditory event with its 20 best directions (001: "20-best thetas are sent
 per a sound according to P_IPD+IID"); ``P`` saturates at 1 near the best directions, so they are ranked on
 ``-log(1 - P)`` (computed as ``-log Phi(z) - log(1 - P_IID)``, exact in the tails). ``frame_curve`` is the frame's
@@ -123,12 +130,14 @@ class SigLocalizer:
         self._h_valid = hf <= cfg.band_high_hz
         self._h_bin = np.clip(np.rint(hf / self.df).astype(int), 0, len(self.freqs) - 1)
         self._h_w = np.where(self._h_valid, HARMONIC_DECAY ** (k[None, :] - 1), 0.0)
+        self.onset_lag = max(1, int(round(cfg.onset_lag_s / cfg.frame_s)))
         n_int = int(round(cfg.integration_s / cfg.frame_s))
         self._int = RunningSum(n_int, len(AZIMUTH_GRID_DEG))
         self.reset()
 
     def reset(self) -> None:
         self._buf = np.zeros((2, self.nfft - self.hop))
+        self._pow_hist = np.zeros((self.onset_lag, len(self.freqs)))
         self._frames_done = 0
         self._int.reset()
 
@@ -184,6 +193,10 @@ class SigLocalizer:
         pr = np.abs(X[1]) ** 2
         power_db = 10 * np.log10(pl + pr + 1e-20)
         labels, f0 = self._pitches(power_db)
+        power = pl + pr
+        hist = np.concatenate([self._pow_hist, power], axis=0)
+        prev_power = hist[:n_frames]                                             # the frame onset_lag before
+        self._pow_hist = hist[-self.onset_lag:]
         ps = np.angle(X[0][:, self.low_idx] * np.conj(X[1][:, self.low_idx]))       # (F, nl) measured IPD
         err2 = np.angle(np.exp(1j * (self.ph[None, :, :] - ps[:, :, None]))) ** 2  # (F, nl, 181)
         iid = 10 * np.log10((pl + 1e-20) / (pr + 1e-20))
@@ -204,6 +217,12 @@ class SigLocalizer:
             P, score = combine_beliefs(d, iid_belief(iid_sum))                      # Eq. 4-5
             ev = n_low > 0
             P_frame = np.where(ev[:, None], np.maximum(P_frame, P), P_frame)
+            if cfg.onset_ratio > 0:
+                # precedence (000 Eq. 5 on 001's events): a sound whose harmonics rise by onset_ratio within
+                # onset_lag_s is led by its direct sound; later frames hold its reverberation and do not vote
+                e_now = np.sum(np.where(mine, power, 0.0), axis=1)
+                e_prev = np.sum(np.where(mine, prev_power, 0.0), axis=1)
+                ev &= e_now > cfg.onset_ratio * e_prev
             # 001: the N-best directions of the sound by P_IPD+IID, weighted by their rank
             top = np.argsort(-score, axis=1, kind="stable")[:, :N_BEST]
             w = (N_BEST - ranks) / N_BEST
