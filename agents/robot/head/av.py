@@ -19,7 +19,9 @@ seed 000's localizer and Eq. 6 extraction) every false-lip segment was rejected 
 the defaults were first chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
 talkers' above 0.8, two close talkers' in a reverberant room down to 0.55); on issue 23's benchmark scenes
 (seeds 5 and 7, RT60 0.2-0.6 s, talkers 12-40 deg apart) false lips beside two talkers reached 0.50-0.67 and
-the exclusive test vetoed real talkers by 0.05-0.1, hence ``threshold`` 0.55 and ``exclusive_margin`` 0.1.
+the exclusive test vetoed real talkers by 0.05-0.1, hence ``threshold`` 0.55 and ``exclusive_margin`` 0.1; the
+quieter of two talkers was often still speaking 10-13 dB below the louder one's extraction, hence
+``audio_floor_db`` 13 (seeds 5, 7 and 9).
 
 The same idea the other way round, for leakage from a direction whose mouth the camera cannot check (issue 23's
 benchmark, seeds 5 and 7: a false lip movement beside an occluded talker scored 0.51-0.72 on its own leaked
@@ -78,7 +80,7 @@ class ActivityConfig:
     segment_s: float = 0.5
     max_lag_s: float = 0.08
     threshold: float = 0.55
-    audio_floor_db: float = 10.0
+    audio_floor_db: float = 13.0
     mouth_min_std: float = 0.004
     smooth_s: float = 0.04
     range_db: float = 30.0
