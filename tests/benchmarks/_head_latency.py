@@ -16,9 +16,9 @@ measured span:
   hand -> published), ``sense_s_per_block`` (the simulator rendering the ears and frames) and
   ``proc_s_per_block`` (``HeadPipeline``), wall and the head worker's CPU (``*_cpu_s_per_block``), from its last
   status, and the face thread's CPU (core s per s);
-- the robot process's CPU (core s per s of the span) and the machine's load average: on a machine whose other
-  load leaves the robot less CPU than the head needs (about 0.6-0.7 core s per s with bob), no hop setting
-  keeps up;
+- the robot process's CPU (core s per s of the span), the same per second of audio it processed (what the head
+  needs: a machine whose other load leaves the robot less falls behind, whatever the hop) and the machine's
+  load average;
 - dropped hops per minute (``dropped_blocks`` of the status, difference over the span) and the audio they held
   (s per minute).
 
@@ -186,6 +186,9 @@ def latency_rows(args) -> list[tuple]:
                 rows.append((label, rt60, n_talk, metric, math.nan if v is None else float(v), "", None))
             rows.append((label, rt60, n_talk, "face thread CPU (core s per s)", r["face_cpu"], "", None))
             rows.append((label, rt60, n_talk, "robot process CPU (core s per s)", r["cpu"], "", None))
+            kept = 1.0 - r["dropped_audio_s_per_min"] / 60.0  # share of the audio the head processed
+            rows.append((label, rt60, n_talk, "robot CPU per s of audio processed (core s)",
+                         r["cpu"] / kept if kept > 0.05 else math.nan, "", None))
             rows.append((label, rt60, n_talk, f"machine load average ({os.cpu_count()} cores)", r["load"], "",
                          None))
             rows.append((label, rt60, n_talk, "hops per minute", r["hops_per_min"], "", None))
