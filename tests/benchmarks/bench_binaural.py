@@ -26,10 +26,12 @@ Floors (issue 23): audio-only mean error <= 5 deg within +-60 deg with one talke
 two-talker scene found in >= 90 % of the 1 s windows; real-time factor < 0.5. The audio-visual rows are a section
 of their own (``_binaural_av.py``, ``--sections av``): the seed 000 localizer with the head camera's faces,
 Algorithm I activity (floor >= 97 % with a false lip movement present) and the audio-visual error of talkers in
-view (floor <= 1 deg).
+view (floor <= 1 deg). ``--sections latency`` (``_head_latency.py``) measures capture -> published live: a
+router, the robot agent's process on a head scenario beside one CPU burner (floor: p95 <= 200 ms, seed 001's
+figure).
 
     OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_binaural.py [--quick] [--scenes N] [--seed S]
-        [--synthetic] [--methods bob,sig,srp,music] [--sections audio,av]
+        [--synthetic] [--methods bob,sig,srp,music] [--sections audio,av,latency]
 """
 
 from __future__ import annotations
@@ -238,8 +240,16 @@ def av_section(args) -> list[tuple]:
 
 #: the table's sections, in order: each takes the parsed arguments and returns rows
 #: (method, RT60 s, talkers, metric, value, floor, ok: True/False or None when the row has no floor)
+def latency_section(args) -> list[tuple]:
+    """The live latency rows: ``_head_latency.latency_rows`` (a router, the robot agent's process on a head
+    scenario, a CPU burner; about 2 minutes, so not in the default sections)."""
+    from tests.benchmarks._head_latency import latency_rows
+    return latency_rows(args)
+
+
 SECTIONS = {"audio": ("audio only", audio_only_section),
-            "av": ("audio-visual (seed 000 Algorithms I and II)", av_section)}
+            "av": ("audio-visual (seed 000 Algorithms I and II)", av_section),
+            "latency": ("capture -> published measurement, live (seed 001's 200 ms)", latency_section)}
 
 
 def main(argv=None) -> int:
@@ -252,7 +262,8 @@ def main(argv=None) -> int:
                     "1.5-1.7 m: a lower head hears them from above, on a cone of smaller lateral angle")
     ap.add_argument("--synthetic", action="store_true", help="speech-like signals instead of the real voices")
     ap.add_argument("--methods", default="bob,sig,srp,music")
-    ap.add_argument("--sections", default="audio,av", help="audio (audio-only rows), av (audio-visual rows)")
+    ap.add_argument("--sections", default="audio,av", help="audio (audio-only rows), av (audio-visual "
+                    "rows), latency (live capture -> published, a robot process; not in the default)")
     args = ap.parse_args(argv)
     if args.scenes is None:
         args.scenes = 2 if args.quick else 6
