@@ -21,7 +21,8 @@ talkers' above 0.8, two close talkers' in a reverberant room down to 0.55); on i
 (seeds 5 and 7, RT60 0.2-0.6 s, talkers 12-40 deg apart) false lips beside two talkers reached 0.50-0.67 and
 the exclusive test vetoed real talkers by 0.05-0.1, hence ``threshold`` 0.55 and ``exclusive_margin`` 0.1; the
 quieter of two talkers was often still speaking 10-13 dB below the louder one's extraction, hence
-``audio_floor_db`` 13 (seeds 5, 7 and 9).
+``audio_floor_db`` 13, and the extracted power enters the correlation in dB floored ``range_db`` 20 dB below its
+mean (30 let low-level leakage shape the correlation; seeds 5, 7 and 9).
 
 The same idea the other way round, for leakage from a direction whose mouth the camera cannot check (issue 23's
 benchmark, seeds 5 and 7: a false lip movement beside an occluded talker scored 0.51-0.72 on its own leaked
@@ -83,7 +84,7 @@ class ActivityConfig:
     audio_floor_db: float = 13.0
     mouth_min_std: float = 0.004
     smooth_s: float = 0.04
-    range_db: float = 30.0
+    range_db: float = 20.0
     exclusive: bool = True
     exclusive_margin: float = 0.1
     context_s: float = 0.5
