@@ -293,3 +293,24 @@ def test_av_case_scores_a_rendered_room():
     assert rows[0]["av_err_in_view_deg"] == pytest.approx(np.mean(res.av_err_in_view_deg))
     with pytest.raises(ValueError, match="audio_curve"):
         av_case("bad", t_a, frame_curves[:, :10], lambda az: np.zeros(len(t_a)), times, series, truth)
+
+
+def test_av_case_counts_spurious_speakers():
+    """A reported speaker more than 5 deg from every talker speaking in its segment is counted as spurious (the
+    errors only measure each talker's distance to the nearest reported speaker): one talker at 10 deg, the audio
+    curve with a second peak at -40 deg (a reflection, say), no faces: one spurious speaker per segment, audio-only
+    and audio-visual alike; the same curve without the second peak has none."""
+    from agents.robot.head.av_eval import TalkerTruth, av_benchmark_rows, av_case
+
+    t_a = np.arange(200) * 0.01 + 0.005  # 2 s of 10 ms frames: 4 segments
+    t_v = np.arange(50) * 0.04
+    truth = [TalkerTruth("t", 10.0, True, True, False)]
+    power = lambda az: np.ones(len(t_a))  # noqa: E731 (no face is matched, the power is never used)
+    two = np.tile(_bump(10.0) + _bump(-40.0, height=0.6), (len(t_a), 1))
+    res = av_case("c", t_a, two, power, t_v, [], truth)
+    assert res.fused_segments == 4 and res.audio_spurious == 4 and res.av_spurious == 4
+    assert res.av_err_not_in_view_deg == [0.0] * 4
+    row = av_benchmark_rows("m", [res])[0]
+    assert row["audio_spurious_per_seg"] == pytest.approx(1.0) and row["av_spurious_per_seg"] == pytest.approx(1.0)
+    one = av_case("c", t_a, np.tile(_bump(10.0), (len(t_a), 1)), power, t_v, [], truth)
+    assert one.audio_spurious == 0 and one.av_spurious == 0
