@@ -35,8 +35,8 @@ class BinauralConfig(BaseModel):
     integration_s: float = Field(0.5, ge=0.0, le=10.0,
                                  description="the curve of a frame sums the last integration_s of frames (s)")
     max_peaks: int = Field(3, ge=1, le=10, description="peaks reported per frame")
-    peak_min_rel: float = Field(0.1, gt=0.0, lt=1.0,
-                                description="a peak must reach this fraction of the frame's highest peak (0.1: a "
+    peak_min_rel: float = Field(0.05, gt=0.0, lt=1.0,
+                                description="a peak must reach this fraction of the frame's highest peak (0.05: a "
                                             "quieter talker of two still gives a peak; 0.25 left it out in a third "
                                             "of the missed two-talker windows of bench_binaural's tuning seeds)")
     peak_min_separation_deg: float = Field(10.0, ge=0.0, le=60.0,
@@ -59,8 +59,11 @@ class BinauralConfig(BaseModel):
                                    description="000 Eq. 1: l_i, r_i are the *precedence-processed* rates: each ear's "
                                                "rate minus this gain times its low-passed rate, half-wave "
                                                "rectified (0: no inhibition, the plain rates)")
-    pe_inhibit_tau_s: float = Field(0.005, gt=0.0005, le=0.2,
-                                    description="time constant of the inhibitory low-pass (s)")
+    pe_inhibit_tau_s: float = Field(0.01, gt=0.0005, le=0.2,
+                                    description="time constant of the inhibitory low-pass (s); 10 ms holds down the "
+                                                "walls' first reflections, 5-20 ms after the direct sound in a room "
+                                                "of a few metres (the precedence effect's echo threshold for speech "
+                                                "is tens of ms)")
     skeleton_energy: Literal["raw", "precedence"] = Field(
         "precedence", description="000 Eq. 4: Q is weighted by the frame energy of the raw filter outputs or of "
                                   "the precedence-processed rates that Eq. 1 correlates")
