@@ -198,3 +198,22 @@ def test_precedence_processing_localizes_the_lead_of_a_lead_lag_pair():
         assert lead[0][0] == pytest.approx(30.0, abs=2.0), (delay_ms, lead)
         old = make_localizer(BinauralConfig(method="bob", integration_s=1.0, **plain)).process(lr[0], lr[1])
         assert abs(old.peaks[-1][0][0] - 30.0) > 5.0, (delay_ms, old.peaks[-1])
+
+
+@pytest.mark.parametrize("method", ["bob", "sig"])
+@pytest.mark.parametrize("azimuths", [(-35.0, 20.0), (10.0, 50.0)])
+def test_two_anechoic_talkers_both_found_within_5_deg(method, azimuths):
+    """Issue 23's two-talker floor in the anechoic case: two voices (120 and 210 Hz, syllables out of phase, the
+    second 3 dB quieter) at once; over a 1 s window the two strongest peaks are within 5 deg of the two talkers."""
+    from agents.robot.head.binaural import BinauralConfig
+    from agents.robot.head.localize import make_localizer
+    a = voiced(2.0, 120.0, seed=11)
+    b = voiced(2.0, 210.0, seed=12, syllable_hz=2.3, phase=1.3) * 10 ** (-3 / 20)
+    lr = render(a, azimuths[0]) + render(b, azimuths[1])
+    loc = make_localizer(BinauralConfig(method=method, integration_s=1.0))
+    for i in range(0, lr.shape[1], 1600):                   # 0.1 s blocks, as the head's agent feeds it
+        out = loc.process(lr[0, i:i + 1600], lr[1, i:i + 1600])
+    top = [p[0] for p in out.peaks[-1][:2]]
+    assert len(top) == 2, out.peaks[-1]
+    for az in azimuths:
+        assert min(abs(t - az) for t in top) <= 5.0, (az, out.peaks[-1])
