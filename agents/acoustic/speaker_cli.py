@@ -161,12 +161,15 @@ def cmd_list(args) -> int:
     cal = db.meta.get("calibration", {})
     if db.meta.get("method") == "gmm-ubm":
         print(f"{db.root}: GMM-UBM speaker models (cohort of {db.meta['cohort']['voices']} voices), "
-              f"threshold {db.threshold:.3f} (S-norm)")
+              f"threshold {db.threshold:.3f} ({db.cfg.score_norm.upper()}-norm)")
         if cal.get("eer") is not None:
             fr = cal.get("false_reject")
             print(f"  calibration on room copies: equal error rate {100 * cal['eer']:.1f} % over "
                   f"{len(cal['genuine'])} genuine and {len(cal['impostor'])} impostor trials; threshold at "
-                  f"{100 * cal['false_accept_target']:g} % of the cohort's impostor trials accepted"
+                  + (f"the balance of {100 * cal['false_reject_target']:g} % genuine rejected and "
+                     f"{100 * cal['false_accept_target']:g} % impostors accepted"
+                     if cal.get("false_reject_target") else
+                     f"{100 * cal['false_accept_target']:g} % of the cohort's impostor trials accepted")
                   + (f", {100 * fr:.1f} % of the genuine trials rejected" if fr is not None else ""))
         for n in db.names():
             m = db.meta["speakers"][n]

@@ -26,8 +26,9 @@ Prints per condition and system: closed-set accuracy, enrolled rejected, strange
 with ok/FAIL for dps-ubm; and the enrollment time of 5 speakers on one core (floor 3 min) beside the HMMs'.
 
 The room draws are seeded by ``--seed`` (default 21, the reported run) and the condition. The settings of the
-GMM-UBM method (Z-norm, 8 enrollment copies, ``false_accept_target`` 0.05) were chosen on the draws of seeds 1
-and 2 (agents/acoustic/speaker/room_db.py), not on 21.
+GMM-UBM method (Z-norm, 8 enrollment copies, the threshold at the balance of ``false_reject_target`` 0.10 and
+``false_accept_target`` 0.05 on the calibration trials) were chosen on the draws of seeds 1 and 2
+(agents/acoustic/speaker/room_db.py), not on 21.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_real_speech.py [--quick] [--seed N]``
 """

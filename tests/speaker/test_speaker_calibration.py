@@ -212,6 +212,12 @@ def test_gmm_ubm_threshold_holds_its_false_accept_target_on_strangers(norm):
     cal = calibrate(c, st, hst, 0.05, norm)
     assert cal["impostor"].size == 2 * 20 * 3 and cal["genuine"].size == 3 * 4 * 3
     assert cal["threshold"] == pytest.approx(np.quantile(cal["impostor"], 0.95))
+    # with a false-reject target too (the default of RoomSpeakerDB): the balance of both on the same trials
+    from agents.acoustic.speaker.decision import balanced_threshold
+    cal2 = calibrate(c, st, hst, 0.10, norm, false_reject_target=0.05)
+    assert np.array_equal(cal2["genuine"], cal["genuine"]) and np.array_equal(cal2["impostor"], cal["impostor"])
+    assert cal2["threshold"] == pytest.approx(balanced_threshold(cal["genuine"], cal["impostor"], 0.05, 0.10))
+    assert cal2["false_reject"] == pytest.approx(float(np.mean(cal["genuine"] < cal2["threshold"])))
     # the full system, as RoomSpeakerDB.identify scores (score_norm z or s)
     names = sorted(st)
     off = np.stack([U.map_offsets(st[n][0].sum(axis=(0, 1)), st[n][1].sum(axis=(0, 1)), c.relevance) for n in names])
@@ -230,3 +236,26 @@ def test_gmm_ubm_threshold_holds_its_false_accept_target_on_strangers(norm):
     assert np.mean(genuine.argmax(axis=0) == true) > 0.95
     rejected = float(np.mean(genuine[true, np.arange(true.size)] < cal["threshold"]))
     assert abs(rejected - cal["false_reject"]) < 0.1, (rejected, cal["false_reject"])
+
+
+def test_balanced_threshold_is_the_minimax_of_the_two_error_rates_in_units_of_their_targets():
+    """decision.balanced_threshold: genuine N(4, 1.5^2), impostor N(2, 0.7^2) (seeded). The returned threshold
+    has the least cost max(FR / fr_target, FA / fa_target) of every threshold on a fine grid (to one trial's
+    step); a looser false-accept target moves it down (fewer genuine rejected), equal targets give the
+    equal-error point."""
+    from agents.acoustic.speaker.decision import balanced_threshold, eer
+    rng = np.random.default_rng(5)
+    g, i = rng.normal(4.0, 1.5, 400), rng.normal(2.0, 0.7, 300)
+
+    def cost(t, fr, fa):
+        return max(np.mean(g < t) / fr, np.mean(i >= t) / fa)
+    for fr, fa in ((0.05, 0.05), (0.05, 0.1), (0.1, 0.05)):
+        t = balanced_threshold(g, i, fr, fa)
+        best = min(cost(u, fr, fa) for u in np.linspace(0.0, 6.0, 6001))
+        assert cost(t, fr, fa) <= best + 1e-12, (fr, fa, cost(t, fr, fa), best)
+    assert balanced_threshold(g, i, 0.05, 0.2) < balanced_threshold(g, i, 0.05, 0.05) < balanced_threshold(g, i, 0.05, 0.01)
+    e, te = eer(g, i)
+    t = balanced_threshold(g, i, 0.05, 0.05)
+    assert abs(np.mean(g < t) - np.mean(i >= t)) < 0.01 and abs(t - te) < 0.1, (t, te)
+    with pytest.raises(ValueError):
+        balanced_threshold(g, np.zeros(0), 0.05, 0.05)

@@ -148,6 +148,26 @@ def choose_threshold(genuine: np.ndarray, impostor: np.ndarray, gap_fraction: fl
     return float(i[-1] + gap_fraction * (g[0] - i[-1])) if g[0] > i[-1] else eer(g, i)[1]
 
 
+def balanced_threshold(genuine: np.ndarray, impostor: np.ndarray, false_reject_target: float,
+                       false_accept_target: float) -> float:
+    """The threshold of the operating point asked for by two targets: ``t`` minimising
+    ``max(FR(t) / false_reject_target, FA(t) / false_accept_target)`` over the calibration trials, with
+    ``FR(t) = P(genuine < t)`` and ``FA(t) = P(impostor >= t)`` (the minimax, Neyman-Pearson-like compromise
+    between the two error rates, each in units of its target; at equal targets the equal-error point of
+    :func:`eer`). Among the thresholds of minimal cost, the middle of the first and last. ValueError when
+    either set of trials is empty."""
+    g = np.sort(np.asarray(genuine, dtype=float))
+    i = np.sort(np.asarray(impostor, dtype=float))
+    if g.size == 0 or i.size == 0:
+        raise ValueError("balanced_threshold needs genuine and impostor trials")
+    cand = np.unique(np.concatenate([g, i, [i[-1] + 1e-9]]))
+    fr = np.searchsorted(g, cand, side="left") / g.size              # P(g < t)
+    fa = 1.0 - np.searchsorted(i, cand, side="left") / i.size        # P(i >= t)
+    cost = np.maximum(fr / false_reject_target, fa / false_accept_target)
+    k = np.flatnonzero(cost <= cost.min() + 1e-12)
+    return float(0.5 * (cand[k[0]] + cand[k[-1]]))
+
+
 def eer(genuine: np.ndarray, impostor: np.ndarray) -> tuple[float, float]:
     """Equal error rate and its threshold: ``FR(t) = P(g < t)`` meets ``FA(t) = P(i >= t)``."""
     g = np.asarray(genuine, dtype=float)

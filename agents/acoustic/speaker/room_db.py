@@ -25,8 +25,10 @@ Calibration (once per enrollment batch, :func:`calibrate`), on reverberant trial
   statistics against it are computed at enrollment and stored), the Z-norm on the room copies of half ``k``
   and the T-norm on its voices' models. The room copies of the OTHER half's voices, which that system has
   never seen, are its impostor trials; the open-set score of a trial is the best enrolled model's;
-* threshold: the ``1 - false_accept_target`` quantile of the impostor trials of both halves. The genuine
-  trials give the expected fraction of enrolled voices rejected, stored and printed by ``dps speaker list``.
+* threshold: the operating point of the two targets, :func:`agents.acoustic.speaker.decision.balanced_threshold`:
+  ``t`` minimising ``max(FR(t) / false_reject_target, FA(t) / false_accept_target)`` over the genuine trials and
+  the impostor trials of both halves (``UBMSpeakerConfig``: 0.10 and 0.05). The genuine trials' fraction
+  rejected at ``t`` is stored and printed by ``dps speaker list``.
 
 Why halves: scored against the full system, a cohort voice is in the UBM even when it is left out of the
 normalisation, and its impostor scores ran lower than a real stranger's (cohort of 30 LibriSpeech voices, rooms
@@ -34,13 +36,19 @@ at 5-30 dB: impostor median 0.55-1.15, 90th percentile 1.3-1.9; 30 strangers nev
 median 1.44, 90th percentile 2.7-3.0, tests/benchmarks/bench_real_speech.py): that threshold let 13 % of the
 strangers in at RT60 0.6 s, 10 dB, against a target of 2 % (issue 21).
 
-Known bias (open, issue 21): the other way now. A half system has half the cohort's voices in its UBM and
-normalisation, and it scores its strangers higher than the full system scores a stranger, so the threshold is
-conservative: tests/benchmarks/bench_real_speech.py (seed 21, half cohorts of 30 voices, RT60 0.3-0.6 s, 10-20 dB)
-accepts 0-1.7 % of the strangers (floor 5 %) but rejects 16-36 % of the enrolled voices (floor 10 %); closed set
-95-98 %, EER 1.8-10 %. Even the threshold at 5 % of the strangers accepted rejects 10-16 % of the enrolled
-at 10 dB (seed 1), so the enrolled-rejected floor needs better separation as well as a closer calibration (more
-folds: systems on (n - 1) / n of the voices).
+Why both targets (issue 21): a half system has half the cohort's voices in its UBM and normalisation and scores
+its strangers higher than the full system scores a stranger (bench_real_speech.py, half cohorts of 30 voices, room
+draws of seeds 1 and 2, RT60 0.3-0.6 s, 10-20 dB: calibration impostors' 95 % point 3.26-3.30, the strangers'
+2.27-2.93), so the impostor quantile alone ran conservative: 0-1.7 % of the strangers accepted, 13-44 % of the
+enrolled rejected. The genuine trials, the enrollment's own room copies, describe the enrolled voices in rooms
+about as the test does (10 % point 2.9 against 2.5-3.1), so they pull the threshold down where the impostor
+trials allow: with (0.10, 0.05) enrolled rejected 18.8 % mean (worst 31 %), strangers accepted 1.2 % (3.3 %) on
+those draws (UBMSpeakerConfig.false_reject_target gives the other pairs tried).
+Open: at 10 dB the enrolled and stranger scores overlap (EER 6-12 %): even the threshold of each condition chosen
+on its own test trials misses one of the floors (enrolled rejected <= 10 %, strangers accepted <= 5 %) at RT60
+0.6 s, 10 dB on seed 2, and the best pair tried, (0.05, 0.10), passed 5 of the 10 conditions. Tried on seeds 1
+and 2 without gain in separation: NAP on the mean supervectors (10 and 30 room directions), feature
+warping (3 s), spectral subtraction (mel domain, over-subtraction 2), relevance 4-8, adaptive T-norm (top 5-20).
 
 Layout of ``DIR``::
 
@@ -84,13 +92,21 @@ class UBMSpeakerConfig(BaseModel):
     vad_mode: int = Field(2, ge=0, le=3, description="WebRTC VAD aggressiveness (0-3)")
     min_speech_s: float = Field(1.0, gt=0, description="less speech than this is 'too little speech'")
     false_accept_target: float = Field(
-        0.05, gt=0, lt=0.5, description="threshold: the fraction of the calibration's impostor trials accepted "
-        "(cohort voices in rooms, scored by the calibration half that has not seen them). Those score higher than "
-        "a stranger to the full system (whose UBM and normalisation have twice the voices), so fewer strangers "
-        "are accepted than this says: room draws of seed 1 and 2 of bench_real_speech.py (RT60 0.3-0.6 s, 10-20 dB, "
-        "Z-norm, 8 copies, half cohorts of 30 voices): 0-1.7 % of the strangers accepted at 0.05 (13-44 % of the "
-        "enrolled rejected), 0-5 % at 0.1 (8-22 %); with the shipped cohort of 57 voices 0.1 let a stranger of "
-        "tests/speaker/test_real_speech.py in at 10 dB")
+        0.05, gt=0, lt=0.5, description="threshold: the fraction of the calibration's impostor trials accepted (cohort "
+        "voices in rooms, scored by the calibration half that has not seen them) that counts as one unit of cost in "
+        "decision.balanced_threshold (with false_reject_target). Those impostors score higher than a stranger to the "
+        "full system (whose UBM and normalisation have twice the voices): on the room draws of seeds 1 and 2 of "
+        "bench_real_speech.py their 95 % point was 3.3 against 2.3-2.9 for the strangers")
+    false_reject_target: float | None = Field(
+        0.10, gt=0, lt=0.5, description="threshold: the fraction of the calibration's genuine trials (room copies of "
+        "each enrolled acquisition against its speaker's model without it) rejected that counts as one unit of cost; "
+        "the threshold minimises max(FR / false_reject_target, FA / false_accept_target) over the calibration trials "
+        "(decision.balanced_threshold); None: the impostor quantile 1 - false_accept_target alone. Seeds 1 and 2 of "
+        "bench_real_speech.py (RT60 0.3-0.6 s, 10-20 dB, 10 condition draws), enrolled rejected / strangers accepted, "
+        "mean (worst): (0.10, 0.05) 18.8 (31) / 1.2 (3.3) %; the impostor quantile at 0.05: 23.9 (44) / 0.8 (1.7) %; "
+        "(0.05, 0.10) 9.2 (13) / 3.5 (6.7) % but it let the stranger 7190-90542-0000 of "
+        "tests/speaker/test_real_speech.py in at 10 dB through a 0.4 s room (score 2.15, threshold 1.75 with the "
+        "shipped cohort and two enrolled speakers; 2.27 with (0.10, 0.05))")
     min_utterances: int = Field(3, ge=2, description="enrollment needs at least this many acquisitions")
     score_norm: Literal["z", "s"] = Field(
         "z", description="score normalisation against the cohort: 'z' (each model against the cohort's room "
@@ -107,7 +123,7 @@ def _sha256(path: Path) -> str:
 
 def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndarray]],
               half_stats: dict[str, list[tuple[np.ndarray, np.ndarray]]], false_accept_target: float,
-              norm: str = "z") -> dict:
+              norm: str = "z", false_reject_target: float | None = None) -> dict:
     """Genuine and impostor trials on room copies and the threshold (module docstring).
 
     stats: ``{name: (N (U, K, C), F (U, K, C, D))}`` against the full UBM, copy 0 of each acquisition the clean
@@ -145,12 +161,15 @@ def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndar
                         U.linear_scores(h.ubm, t_models, h.N[test], h.F[test]).T)
         impostor.append(s.max(axis=0))
     impostor = np.concatenate(impostor) if impostor else np.zeros(0)
-    thr = float(np.quantile(impostor, 1.0 - false_accept_target)) if impostor.size else 0.0
-    from agents.acoustic.speaker.decision import eer
+    from agents.acoustic.speaker.decision import balanced_threshold, eer
+    if false_reject_target is not None and genuine.size and impostor.size:
+        thr = balanced_threshold(genuine, impostor, false_reject_target, false_accept_target)
+    else:
+        thr = float(np.quantile(impostor, 1.0 - false_accept_target)) if impostor.size else 0.0
     return {"threshold": thr, "genuine": genuine, "impostor": impostor,
             "eer": eer(genuine, impostor)[0] if genuine.size and impostor.size else None,
             "false_reject": float(np.mean(genuine < thr)) if genuine.size else None,
-            "false_accept_target": false_accept_target}
+            "false_accept_target": false_accept_target, "false_reject_target": false_reject_target}
 
 
 class RoomSpeakerDB:
@@ -341,17 +360,19 @@ class RoomSpeakerDB:
         if self.names():
             c = calibrate(self.cohort, {n: self.stats[n] for n in self.names()},
                           {n: self.half_stats[n] for n in self.names()}, self.cfg.false_accept_target,
-                          self.cfg.score_norm)
+                          self.cfg.score_norm, self.cfg.false_reject_target)
             self.meta["threshold"] = c["threshold"]
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 3) for v in c["genuine"]],
                 "impostor": [round(float(v), 3) for v in c["impostor"]],
                 "eer": c["eer"], "false_reject": c["false_reject"],
-                "false_accept_target": c["false_accept_target"],
-                "method": "S-normalised linear-scoring llr; genuine: room copies of each acquisition against its "
+                "false_accept_target": c["false_accept_target"], "false_reject_target": c["false_reject_target"],
+                "method": f"{self.cfg.score_norm.upper()}-normalised linear-scoring llr; genuine: room copies of each acquisition against its "
                           "speaker's model without it; impostor: in each calibration half of the cohort (its own "
                           "UBM and normalisation), the room copies of the other half's voices against every "
-                          "enrolled model; threshold at the impostor quantile 1 - false_accept_target"}
+                          "enrolled model; threshold: decision.balanced_threshold of false_reject_target and "
+                          "false_accept_target (the impostor quantile 1 - false_accept_target without a "
+                          "false_reject_target)"}
         else:
             self.meta["threshold"], self.meta["calibration"] = float("inf"), {}
         if self.progress:
