@@ -39,9 +39,12 @@ class BinauralConfig(BaseModel):
                                 description="a peak must reach this fraction of the frame's highest peak (0.05: a "
                                             "quieter talker of two still gives a peak; 0.25 left it out in a third "
                                             "of the missed two-talker windows of bench_binaural's tuning seeds)")
-    peak_min_separation_deg: float = Field(10.0, ge=0.0, le=60.0,
-                                           description="peaks closer than this to a stronger one are left out "
-                                                       "(001: events within 10 deg are one stream)")
+    peak_min_separation_deg: float = Field(15.0, ge=0.0, le=60.0,
+                                           description="peaks closer than this to a stronger one are left out: "
+                                                       "one source whose peak reverberation splits or widens "
+                                                       "(001 joins events within 10 deg into one stream; at RT60 "
+                                                       "0.6 s shoulders 10-15 deg from a talker's peak took the "
+                                                       "second talker's place)")
     # seed 000
     n_channels: int = Field(128, ge=8, le=256, description="gammatone channels (000: 128)")
     f_low_hz: float = Field(80.0, gt=20.0, description="lowest gammatone centre frequency (Hz)")
