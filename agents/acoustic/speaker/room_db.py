@@ -43,7 +43,9 @@ draws of seeds 1 and 2, RT60 0.3-0.6 s, 10-20 dB: calibration impostors' 95 % po
 enrolled rejected. The genuine trials, the enrollment's own room copies, describe the enrolled voices in rooms
 about as the test does (10 % point 2.9 against 2.5-3.1), so they pull the threshold down where the impostor
 trials allow: with (0.10, 0.05) enrolled rejected 18.8 % mean (worst 31 %), strangers accepted 1.2 % (3.3 %) on
-those draws (UBMSpeakerConfig.false_reject_target gives the other pairs tried).
+those draws (UBMSpeakerConfig.false_reject_target gives the other pairs tried); on seed 21, not tuned on
+(``bench_real_speech.py --systems dps-ubm``, RT60 0.3-0.6 s, 10-20 dB): enrolled rejected 13-31 % (16-36 % with
+the impostor quantile alone), strangers accepted 0-3.3 %, closed set 95-98 %, EER 1.8-10 %.
 Open: at 10 dB the enrolled and stranger scores overlap (EER 6-12 %): even the threshold of each condition chosen
 on its own test trials misses one of the floors (enrolled rejected <= 10 %, strangers accepted <= 5 %) at RT60
 0.6 s, 10 dB on seed 2, and the best pair tried, (0.05, 0.10), passed 5 of the 10 conditions. Tried on seeds 1
