@@ -57,7 +57,10 @@ class BinauralConfig(BaseModel):
                                  description="000: the kept units hold at least this share of the energy")
     pe_horizon_s: float = Field(1.0, gt=0.0, le=30.0,
                                 description="000 Eq. 5: the 25 %-energy control counts the units of this past (s)")
-    pe_max_weight: float = Field(10.0, ge=1.0, description="cap of the precedence weight w (our choice)")
+    pe_max_weight: float = Field(30.0, ge=1.0, description="cap of the precedence weight w (our choice: an onset "
+                                                           "after silence would weigh without bound; 10 let the "
+                                                           "frames after onsets, with their reflections, weigh "
+                                                           "almost as much as the onsets)")
     pe_inhibit_gain: float = Field(3.0, ge=0.0, le=10.0,
                                    description="000 Eq. 1: l_i, r_i are the *precedence-processed* rates: each ear's "
                                                "rate minus this gain times its low-passed rate, half-wave "
