@@ -190,7 +190,10 @@ def test_precedence_processing_localizes_the_lead_of_a_lead_lag_pair():
     from agents.robot.head.binaural import BinauralConfig
     from agents.robot.head.localize import make_localizer
     x = voiced(1.0, 140.0, seed=3)
-    plain = {"pe_inhibit_gain": 0.0, "skeleton_energy": "raw", "frame_compress": 1.0, "locate_min_hz": 0.0}
+    # the plain rates: no inhibition, raw energies, plain window sum, every channel, the weight cap of 10 (with a
+    # cap of 30 the plain lead wins narrowly at 8 ms: 29.7 deg against a phantom at -0.8 of 0.66 its strength)
+    plain = {"pe_inhibit_gain": 0.0, "skeleton_energy": "raw", "frame_compress": 1.0, "locate_min_hz": 0.0,
+             "pe_max_weight": 10.0}
     for delay_ms, gain in ((4.0, 0.9), (6.0, 1.0), (8.0, 1.0)):
         d = int(delay_ms * FS / 1000)
         lr = render(x, 30.0) + render(np.concatenate([np.zeros(d), x[:-d]]) * gain, -40.0)
