@@ -174,6 +174,12 @@ def test_pipeline_on_the_simulated_head_finds_the_talker_and_not_the_false_lips(
                 speaking.append(az)
             if d.attrs["kind"] == "av":
                 av.append(az)
+    # Algorithm I's unseen-source test hears ana's direction (head frame) with the Eq. 6 power of the history
+    sources = pipe._sources(0)
+    ana_head_deg = truth["ana"] - 90.0 - hio.pan.pan_deg()
+    n_audio = sum(len(t) for t, _ in pipe._audio_t)
+    assert any(abs(az - ana_head_deg) <= 3.0 for az in sources), (sorted(sources), ana_head_deg)
+    assert all(p.shape == (n_audio,) and np.all(p >= 0) for p in sources.values())
     pipe.close()
     assert len(av) >= 3 and all(abs(a - truth["ana"]) <= 1.5 for a in av), (av, truth)
     assert speaking and all(abs(a - truth["ana"]) <= 10.0 for a in speaking), (speaking, truth)

@@ -18,7 +18,8 @@ goes out 0.1 s after its audio (001's 200 ms from capture to the published direc
    and distance) of the stream tracker, whose visual stream id is the face's identity across hops;
 3. Algorithm I (``av.speaker_activity``, 000 Eq. 7) per face over the last ``history_s``, its segments ending at
    the newest audio frame: the audio extracted toward the face (000 Eq. 6, ``binaural_bob.extract_speaker``;
-   with ``sig``: its curve at the face) against its mouth's dark-pixel fraction;
+   with ``sig``: its curve at the face) against its mouth's dark-pixel fraction, with the faces' azimuths and the
+   audio of the directions the ears hear (the history's audio-only peaks) for its unseen-source leakage test;
 4. Algorithm II (``av.fuse``, 000 Eq. 8-10) of the window's audio curve with the faces in view: the speakers,
    at a face's azimuth when one is there, else at the audio peak (occluded, out of view);
 5. each speaker is an auditory event (001 Sec. 3.3), in the SITE frame (robot heading + pan + azimuth), so a
@@ -42,7 +43,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from agents.robot.head.av import ActivityConfig, FaceInView, fuse, speaker_activity
+from agents.robot.head.av import ActivityConfig, FaceInView, audio_only, fuse, speaker_activity
 from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig
 from agents.robot.head.camera import HeadCameraModel
 from agents.robot.head.drive import PanConfig
@@ -313,6 +314,7 @@ class HeadPipeline:
         self.tracker = StreamTracker(cfg.streams)
         self.activity_cfg = ActivityConfig()
         self._audio_t: deque = deque()  # per hop: (times (F,), {visual id: power (F,)})
+        self._extract: deque = deque()  # per hop, beside _audio_t: (times (F,), its Eq. 6 source, see _hop_source)
         self._video: deque = deque()  # per hop: (times (N,), {visual id: mouth (N,)})
         self._window: deque = deque()  # frame curves (181,) of the last window_s (audio_curve "sum")
         self._levels: deque = deque()  # per hop: (samples, sum of squares of both ears) of the last window_s
@@ -376,9 +378,10 @@ class HeadPipeline:
         if n:
             powers = {f.stream_id: self._power_toward(fr, f.azimuth_deg) for f in faces}
             self._audio_t.append((t_audio, powers))
+            self._extract.append((t_audio, self._hop_source(fr)))
         if len(frames):
             self._video.append((np.asarray(frame_times_s, float), mouths))
-        for q in (self._audio_t, self._video):
+        for q in (self._audio_t, self._video, self._extract):
             while q and q[0][0][-1] < t_end_s - cfg.history_s:
                 q.popleft()
         active = self._activity(faces)
@@ -500,6 +503,41 @@ class HeadPipeline:
         i = int(np.argmin(np.abs(AZIMUTH_GRID_DEG - azimuth_deg)))
         return np.clip(np.nan_to_num(fr.frame_curve[:, i]), 0.0, None)
 
+    def _hop_source(self, fr) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """What Eq. 6 needs of a hop to extract any direction later: the units' location cues and their energies
+        where the precedence filter kept them (seed 000; (channels, F) each), or None and the frame curve (F, 181)
+        for seed 001 (whose "extraction" is its curve at the direction); with the frame curve (F, 181) last."""
+        curve = np.clip(np.nan_to_num(np.asarray(fr.frame_curve, float)), 0.0, None)
+        ex = fr.extra
+        if "unit_loc_deg" in ex:
+            return (np.asarray(ex["unit_loc_deg"], float), np.where(ex["unit_kept"], ex["unit_energy"], 0.0),
+                    curve)
+        return None, curve, curve
+
+    def _sources(self, cut: int) -> dict[float, np.ndarray]:
+        """Algorithm I's unseen-source leakage test needs the audio of the directions the ears hear
+        (``av.speaker_activity``'s ``source_power``): the audio-only peaks of the history's summed frame curves
+        (``av.audio_only``), each with its Eq. 6 power over the history (the first ``cut`` frames left out, as
+        :meth:`_activity` cuts them)."""
+        if not self._extract:
+            return {}
+        curve = np.sum([c.sum(axis=0) for _, (_, _, c) in self._extract], axis=0)
+        if not np.any(curve > 0):
+            return {}
+        out = {}
+        r = self.cfg.extract_range_deg
+        for sp in audio_only(curve):
+            az = float(sp.azimuth_deg)
+            parts = []
+            for _, (loc, energy, c) in self._extract:
+                if loc is None:
+                    parts.append(c[:, int(np.argmin(np.abs(AZIMUTH_GRID_DEG - az)))])
+                else:
+                    with np.errstate(invalid="ignore"):
+                        parts.append(np.sum(np.where(np.abs(loc - az) < r, energy, 0.0), axis=0))
+            out[az] = np.concatenate(parts)[cut:]
+        return out
+
     def _activity(self, faces: list[FaceSeen]) -> dict[int, bool]:
         """Algorithm I's decision for the newest segment of each face seen now (None: not enough history). The
         history is cut at its start to whole segments, so that the last segment ends at the newest audio frame."""
@@ -520,8 +558,10 @@ class HeadPipeline:
             return {}
         ta = ta[cut:]
         powers = {k: p[cut:] for k, p in powers.items()}
+        sources = self._sources(cut)
         try:
-            act = speaker_activity(ta, powers, tv, mouths, self.activity_cfg)
+            act = speaker_activity(ta, powers, tv, mouths, self.activity_cfg,
+                                   {f.stream_id: f.azimuth_deg for f in faces}, sources)
         except ValueError:
             return {}
         out = {}
