@@ -19,8 +19,10 @@ ACTIVITY_FLOOR = 0.97
 def av_rows(args) -> list[tuple]:
     """The audio-visual rows (issue 23 item 8; agents/robot/head/av_eval.py): seeded scenes of
     ``agents.sim.binaural.benchmark_scene`` (1 or 2 talkers and a silent talker moving its lips, within +-20 deg
-    and 12 deg apart so that the faces are in the camera's view, or the first talker occluded) with their head camera (``agents.sim.face_camera``, 25 fps, 50 deg), the seed 000 localizer on the
-    whole scene, faces by the Haar detector on every 5th frame, Algorithm I (activity per 0.5 s segment from the
+    and 12 deg apart so that the faces are in the camera's view, or the first talker occluded; the head at
+    ``--head-z``, 1.6 m, as in the audio rows: a camera at the old 1.2 m cut the top of near faces off, and the
+    detector missed them) with their head camera (``agents.sim.face_camera``, 25 fps, 50 deg), the seed 000
+    localizer on the whole scene, faces by the Haar detector on every 5th frame, Algorithm I (activity per 0.5 s segment from the
     Eq. 6 extraction toward each face) and Algorithm II (fusion per segment). Per RT60 and case: audio-only error,
     audio-visual error of talkers in view (floor <= 1 deg), of talkers not in view, and activity accuracy
     (floor >= 97 %, judged where the false lip movement is present; not judged when no face was matched), and
@@ -45,7 +47,8 @@ def av_rows(args) -> list[tuple]:
             for s in range(args.scenes):
                 seed = args.seed * 1000 + int(rt60 * 10) * 100 + n * 10 + occ * 5 + s
                 scene = benchmark_scene(seed, rt60, n, false_lip=True, duration_s=args.duration, occluded=occ,
-                                        azimuth_range_deg=20.0, min_separation_deg=12.0)  # in the 50 deg view
+                                        azimuth_range_deg=20.0, min_separation_deg=12.0,  # in the 50 deg view
+                                        head_z_m=args.head_z)  # the audio rows' head height (the robot's: 1.55 m)
                 ren = render_binaural(scene, duration_s=args.duration, seed=seed)
                 fr = make_localizer(BinauralConfig(method="bob")).process(ren.left, ren.right)
                 times, frames, _ = render_frames(scene, args.duration, fps=25.0, camera=cam, seed=seed)
