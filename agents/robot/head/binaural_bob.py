@@ -144,6 +144,7 @@ class BobLocalizer:
         self._frac = (idx - self._i0).astype(np.float32)
         sig = np.linspace(cfg.sigma_low, cfg.sigma_high, cfg.n_channels)
         self._gauss = gaussian_matrices(sig, len(AZIMUTH_GRID_DEG))
+        self._gather_cache: dict[tuple[int, int], np.ndarray] = {}
         self.spine = self.fb.centre_hz >= cfg.spine_min_hz
         #: first channel that votes in A_j (centre frequencies increase)
         self._locate_from = int(np.searchsorted(self.fb.centre_hz, cfg.locate_min_hz))
@@ -194,16 +195,31 @@ class BobLocalizer:
         lseg = lraw * self.win
         spec = np.conj(sfft.rfft(lseg, self.nfft, axis=-1)) * sfft.rfft(rseg, self.nfft, axis=-1)
         n_up = self.nfft * UPSAMPLE
-        cc = sfft.irfft(spec, n_up, axis=-1)[..., : 2 * L * UPSAMPLE + 1] * UPSAMPLE   # lag 0..2L (tau -L..L)
+        cc = sfft.irfft(spec, n_up, axis=-1)                  # (C, F, n_up); lag 0..2L (tau -L..L) first
         # normalisation (Cauchy-Schwarz): sqrt(sum l^2 win * sum r^2 win) over the frame
         el = np.sum(lseg * lraw, axis=-1)
         rc = rseg[..., L:L + M]
         er = np.sum(rc * rc * self.win, axis=-1)
         norm = np.sqrt(el * er) + 1e-12
-        a = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :], cc.shape[:2] + self._i0.shape[1:]), -1)
-        b = np.take_along_axis(cc, np.broadcast_to(self._i0[:, None, :] + 1, cc.shape[:2] + self._i0.shape[1:]), -1)
+        # linear interpolation at each (channel, azimuth)'s lag, gathered from the flat irfft output; the
+        # irfft's 1 / n_up scale is undone by UPSAMPLE (a power of two: exact, so it is folded into the norm)
+        idx = self._gather_index(n_frames, n_up)
+        flat = cc.reshape(-1)
+        a = np.take(flat, idx)
+        b = np.take(flat, idx + 1)
         f = self._frac[:, None, :]
-        return (a * (1 - f) + b * f) / norm[..., None], el + er
+        return (a * (1 - f) + b * f) / (norm[..., None] / np.float32(UPSAMPLE)), el + er
+
+    def _gather_index(self, n_frames: int, n_up: int) -> np.ndarray:
+        """Flat indices (C, F, 181) of lag ``_i0`` of each unit in an irfft output (C, F, n_up), cached per F."""
+        key = (n_frames, n_up)
+        idx = self._gather_cache.get(key)
+        if idx is None:
+            c = self.cfg.n_channels
+            rows = (np.arange(c)[:, None] * n_frames + np.arange(n_frames)[None, :]) * n_up     # (C, F)
+            idx = rows[..., None] + self._i0[:, None, :]
+            self._gather_cache = {key: idx}   # one block size at a time is the normal use
+        return idx
 
     def process(self, left: np.ndarray, right: np.ndarray) -> AzimuthFrames:
         """Localize one block (``left``, ``right``: (n,) at ``fs_hz``); frames complete 1 ms after their end."""
