@@ -175,7 +175,9 @@ class BobLocalizer:
             return rates
         a = math.exp(-1.0 / (cfg.pe_inhibit_tau_s * cfg.fs_hz))
         inh, self._inh_zi = lfilter([1.0 - a], [1.0, -a], rates, axis=-1, zi=self._inh_zi)
-        out = rates - np.float32(cfg.pe_inhibit_gain) * inh.astype(np.float32)
+        out = inh.astype(np.float32)
+        np.multiply(out, np.float32(cfg.pe_inhibit_gain), out=out)
+        np.subtract(rates, out, out=out)
         return np.maximum(out, 0.0, out=out)
 
     # --------------------------------------------------------------------------------------------- the steps
@@ -195,7 +197,10 @@ class BobLocalizer:
         lseg = lraw * self.win
         spec = np.conj(sfft.rfft(lseg, self.nfft, axis=-1)) * sfft.rfft(rseg, self.nfft, axis=-1)
         n_up = self.nfft * UPSAMPLE
-        cc = sfft.irfft(spec, n_up, axis=-1)                  # (C, F, n_up); lag 0..2L (tau -L..L) first
+        # zero-padded to the upsampled length here, so that the irfft may work in place in the padded copy
+        padded = np.zeros(spec.shape[:-1] + (n_up // 2 + 1,), dtype=spec.dtype)
+        padded[..., : spec.shape[-1]] = spec
+        cc = sfft.irfft(padded, n_up, axis=-1, overwrite_x=True)   # (C, F, n_up); lag 0..2L (tau -L..L) first
         # normalisation (Cauchy-Schwarz): sqrt(sum l^2 win * sum r^2 win) over the frame
         el = np.sum(lseg * lraw, axis=-1)
         rc = rseg[..., L:L + M]

@@ -144,7 +144,7 @@ class GammatoneFilterbank:
         full = n + self.n_taps - 1
         nfft = sfft.next_fast_len(full, real=True)
         xs = sfft.rfft(x.astype(self.dtype, copy=False), nfft, axis=-1)
-        y = sfft.irfft(xs[..., None, :] * self._kernel_spectrum(nfft), nfft, axis=-1)
+        y = sfft.irfft(xs[..., None, :] * self._kernel_spectrum(nfft), nfft, axis=-1, overwrite_x=True)  # a temporary
         return y[..., :full]
 
     def filter(self, x: np.ndarray) -> np.ndarray:
