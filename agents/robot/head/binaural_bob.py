@@ -146,6 +146,8 @@ class BobLocalizer:
         self._gauss = gaussian_matrices(sig, len(AZIMUTH_GRID_DEG))
         self._gather_cache: dict[tuple[int, int], np.ndarray] = {}
         self.spine = self.fb.centre_hz >= cfg.spine_min_hz
+        #: first channel of the spine selection (centre frequencies increase, so ``spine`` is its tail)
+        self._spine_from = int(np.searchsorted(self.fb.centre_hz, cfg.spine_min_hz))
         #: first channel that votes in A_j (centre frequencies increase)
         self._locate_from = int(np.searchsorted(self.fb.centre_hz, cfg.locate_min_hz))
         self._integrate = RunningSum(int(round(cfg.integration_s / cfg.frame_s)), len(AZIMUTH_GRID_DEG))
@@ -252,16 +254,17 @@ class BobLocalizer:
         unit_signal = seg.sum(axis=0) * 0.5                            # (Ch, F, T) mid signal of the unit
         # Eq. 3: ILD per unit and the azimuth it points to, per channel table
         ild = 10 * np.log10((e_lr[0] + 1e-20) / (e_lr[1] + 1e-20))     # (Ch, F)
-        ild_az_idx = np.argmin(np.abs(self.ild_db[:, None, :] - ild[..., None]), axis=-1)   # (Ch, F)
         peaks = local_maxima(C) & (C > 0)
-        # spine selection: above spine_min_hz keep only the maximum nearest the ILD's azimuth
-        k = np.arange(len(grid))
-        dist = np.where(peaks, np.abs(k[None, None, :] - ild_az_idx[..., None]), 10 ** 6)
+        # spine selection: above spine_min_hz (channels sp.. on) keep only the maximum nearest the ILD's azimuth
+        sp = self._spine_from
+        ild_az_idx = np.argmin(np.abs(self.ild_db[sp:, None, :] - ild[sp:, :, None]), axis=-1)   # (Ch - sp, F)
+        k = np.arange(len(grid), dtype=np.int32)
+        dist = np.where(peaks[sp:], np.abs(k[None, None, :] - ild_az_idx[..., None].astype(np.int32)),
+                        np.int32(10 ** 6))
         nearest = np.argmin(dist, axis=-1)
-        spine_mask = np.zeros_like(peaks)
+        spine_mask = np.zeros_like(peaks[sp:])
         np.put_along_axis(spine_mask, nearest[..., None], True, axis=-1)
-        spine_mask &= peaks
-        peaks = np.where(self.spine[:, None, None], spine_mask, peaks)
+        peaks[sp:] &= spine_mask
         # location cue of each unit (Eq. 6): its strongest kept spine
         cq = np.where(peaks, C, -np.inf)
         loc_idx = np.argmax(cq, axis=-1)
