@@ -272,7 +272,8 @@ class BobLocalizer:
         unit_loc = np.where(has_peak, grid[loc_idx], np.nan)
         # Eq. 4: Q keeps the maxima weighted by the unit's energy; S = Q * Gaussian(sigma_i)
         q_energy = e_rates if cfg.skeleton_energy == "precedence" else energy
-        Q = np.where(peaks, C, 0.0).astype(np.float32) * q_energy[..., None]
+        lo = self._locate_from                     # only the channels that vote in A_j need Q
+        Q = np.where(peaks[lo:], C[lo:], 0.0).astype(np.float32) * q_energy[lo:, :, None]
         # Eq. 5: precedence weights and the automatic threshold
         prev = self._prev_energy
         e_prev = np.concatenate([(prev if prev is not None else energy[:, :1]), energy[:, :-1]], axis=1) \
@@ -298,8 +299,7 @@ class BobLocalizer:
         kept = (w > thr[None, :]) & has_peak
         weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
         # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i, over the channels at or above locate_min_hz
-        lo = self._locate_from
-        qw = Q[lo:] * weight[lo:, :, None]
+        qw = Q * weight[lo:, :, None]
         frame_curve = np.einsum("cfk,ckm->fm", qw, self._gauss[lo:], optimize=True).astype(float)
         # several talkers: each frame's A_j enters the window's sum with its maximum compressed to
         # max^frame_compress, so that the frames of a quieter talker are not drowned by the louder one's
