@@ -144,7 +144,7 @@ class BobLocalizer:
         self._frac = (idx - self._i0).astype(np.float32)
         sig = np.linspace(cfg.sigma_low, cfg.sigma_high, cfg.n_channels)
         self._gauss = gaussian_matrices(sig, len(AZIMUTH_GRID_DEG))
-        self._gather_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._gather_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.spine = self.fb.centre_hz >= cfg.spine_min_hz
         #: first channel of the spine selection (centre frequencies increase, so ``spine`` is its tail)
         self._spine_from = int(np.searchsorted(self.fb.centre_hz, cfg.spine_min_hz))
@@ -210,21 +210,23 @@ class BobLocalizer:
         norm = np.sqrt(el * er) + 1e-12
         # linear interpolation at each (channel, azimuth)'s lag, gathered from the flat irfft output; the
         # irfft's 1 / n_up scale is undone by UPSAMPLE (a power of two: exact, so it is folded into the norm)
-        idx = self._gather_index(n_frames, n_up)
+        idx, idx1 = self._gather_index(n_frames, n_up)
         flat = cc.reshape(-1)
-        a = np.take(flat, idx)
-        b = np.take(flat, idx + 1)
+        a = np.take(flat, idx, mode="clip")        # the indices are in range by construction: no bounds checks
+        b = np.take(flat, idx1, mode="clip")
         f = self._frac[:, None, :]
         return (a * (1 - f) + b * f) / (norm[..., None] / np.float32(UPSAMPLE)), el + er
 
-    def _gather_index(self, n_frames: int, n_up: int) -> np.ndarray:
-        """Flat indices (C, F, 181) of lag ``_i0`` of each unit in an irfft output (C, F, n_up), cached per F."""
+    def _gather_index(self, n_frames: int, n_up: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices (C, F, 181) of lags ``_i0`` and ``_i0 + 1`` of each unit in an irfft output (C, F, n_up),
+        cached per F."""
         key = (n_frames, n_up)
         idx = self._gather_cache.get(key)
         if idx is None:
             c = self.cfg.n_channels
             rows = (np.arange(c)[:, None] * n_frames + np.arange(n_frames)[None, :]) * n_up     # (C, F)
-            idx = rows[..., None] + self._i0[:, None, :]
+            i0 = rows[..., None] + self._i0[:, None, :]
+            idx = (i0, i0 + 1)
             self._gather_cache = {key: idx}   # one block size at a time is the normal use
         return idx
 
