@@ -21,8 +21,8 @@ kind ``closeup`` + ``recognition`` event) and runs voice verifications (``voice_
 track). Results come back through a queue.
 
 States (``AgentStatus.state``): ``starting`` -> ``ready`` (with ``source.await_start``: "waiting for the scenario
-to start" until the simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate ->
-``ready``; ``failed`` with the reason when the source (the simulator's world) cannot be opened. The status lists
+to start" until the simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate,
+or while the head skips more than a quarter of its hops (``HeadLoad``; the reason in words) -> ``ready``; ``failed`` with the reason when the source (the simulator's world) cannot be opened. The status lists
 the tracks the robot knows (``extra["tracks"]``), the coverage of its pose measurement (its body) and of its camera
 (``extra["camera"]``).
 A camera job waiting longer than ``camera_period_s`` is dropped (``dropped_frames``), never rendered late.
@@ -233,6 +233,42 @@ class ControlRate:
         return self.degraded, why
 
 
+class HeadLoad:
+    """The head's verdict, told to the guard in words like the control loop's: degraded while more than
+    ``enter_share`` of the hops of the last ``window_s`` were skipped (their audio never localized: the worker fell
+    more than ``max_lag_s`` behind), ready again once the share is below ``exit_share``. ``hop`` is called by the
+    head worker, ``assess`` by the control loop."""
+
+    def __init__(self, window_s: float = 5.0, enter_share: float = 0.25, exit_share: float = 0.1):
+        self.window_s, self.enter_share, self.exit_share = window_s, enter_share, exit_share
+        self._hops: collections.deque = collections.deque()  # (monotonic s, hops skipped before this one)
+        self._lock = threading.Lock()
+        self.degraded = False
+
+    def hop(self, t_mono: float, skipped: int = 0) -> None:
+        with self._lock:
+            self._hops.append((t_mono, int(skipped)))
+            while self._hops and self._hops[0][0] < t_mono - self.window_s:
+                self._hops.popleft()
+
+    def skipped_share(self, t_mono: float) -> float:
+        """Skipped / (skipped + taken) hops of the last ``window_s`` (0 without hops)."""
+        with self._lock:
+            recent = [n for t, n in self._hops if t >= t_mono - self.window_s]
+        skipped = sum(recent)
+        return skipped / (skipped + len(recent)) if recent else 0.0
+
+    def assess(self, t_mono: float) -> tuple[bool, str]:
+        share = self.skipped_share(t_mono)
+        if not self.degraded and share > self.enter_share:
+            self.degraded = True
+        elif self.degraded and share < self.exit_share:
+            self.degraded = False
+        why = (f"the head cannot keep up with real time: {100 * share:.0f} % of its audio skipped in the last "
+               f"{self.window_s:.0f} s (who speaks is reported late or not at all)" if self.degraded else "")
+        return self.degraded, why
+
+
 def track_view(tr: Track, received_s: float) -> TrackView:
     """The behaviour's view of a fused track; its data time is the last measurement update when given."""
     t_upd = tr.attrs.get("t_last_update") if isinstance(tr.attrs, dict) else None
@@ -269,6 +305,7 @@ class RobotAgent:
                               home_xy=(float(start[0]), float(start[1])))
         self.voice = VoiceVerifier(cfg.voice)
         self.head = io.head if cfg.head is not None else None
+        self.head_load = HeadLoad() if self.head is not None else None
         self.executor = BehaviourExecutor(self.beh, lambda: tuple(self.pose.pose()[:2]), self._start_voice,
                                           self._start_look if self.head is not None else None)
         self.handler = CommandHandler(self.executor, cfg.commands)
@@ -676,6 +713,9 @@ class RobotAgent:
                         self.node.count("head_dropped_blocks", skipped)
                     self.head_pipe.reset_audio()
                     span_s = hc.block_s
+                    self.head_load.hop(time.monotonic(), skipped)
+                else:
+                    self.head_load.hop(time.monotonic())
                 k_done = k_newest
                 pose, pan_deg, pose_cov = self._head_snapshot
                 try:
@@ -819,8 +859,8 @@ def main(argv: list[str] | None = None) -> int:
 def run(cfg: RobotConfig) -> int:
     """The agent process: states ``starting`` (opening the source - the simulator's world -, building the planner
     and the camera) -> ``ready`` (``waiting for the scenario to start`` with ``source.await_start``, until the
-    simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate -> ``ready``;
-    ``failed`` with the reason when the source cannot be opened (exit 2)."""
+    simulator's ScenarioStart) -> ``degraded`` while the control loop runs below half its rate or the head skips
+    more than a quarter of its hops -> ``ready``; ``failed`` with the reason when the source cannot be opened (exit 2)."""
     try:
         plugin, source_cfg = resolve("robot", cfg.source)
     except PluginError as e:
@@ -880,6 +920,9 @@ def run(cfg: RobotConfig) -> int:
             if t_mono >= next_assess:
                 next_assess = t_mono + 0.5
                 degraded, why = agent.control.assess(t_mono)
+                if agent.head_load is not None:
+                    head_degraded, head_why = agent.head_load.assess(t_mono)
+                    degraded, why = degraded or head_degraded, "; ".join(w for w in (why, head_why) if w)
                 node.set_state("degraded" if degraded else "ready", why)
             node.wait(max(0.0, period - (time.monotonic() - t_mono)))
         worker.join(timeout=5)

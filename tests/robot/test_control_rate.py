@@ -31,3 +31,31 @@ def test_a_short_stall_does_not_degrade():
     stall = _run(c, 5.0, 7.0, 2.0)  # 2 s at 2 Hz: the windowed rate is below 10 Hz for less than enter_s
     assert c.rate_hz(7.0) < 0.5 * c.target_hz
     assert not any(d for _, d, _ in stall + _run(c, 7.0, 12.0, 20.0))
+
+
+def test_head_that_skips_its_audio_degrades_in_words_then_recovers():
+    """The head's verdict (HeadLoad): degraded while more than a quarter of the last 5 s of hops were skipped,
+    the share said in words; ready again below a tenth; a few skipped hops do not degrade."""
+    from agents.robot.main import HeadLoad
+
+    h = HeadLoad()
+    t = 0.0
+    for _ in range(50):  # 5 s of 0.1 s hops, none skipped
+        h.hop(t)
+        t += 0.1
+    assert h.assess(t) == (False, "")
+    h.hop(t, 2)  # one catch-up that skipped 2 hops: 2 of about 53 (4 %)
+    assert 0.03 < h.skipped_share(t) < 0.05 and not h.assess(t)[0]
+    for _ in range(20):  # 10 s of a worker that takes one hop in five
+        t += 0.5
+        h.hop(t, 4)
+    degraded, why = h.assess(t)
+    assert degraded and why.startswith("the head cannot keep up with real time: 80 % of its audio skipped")
+    for _ in range(40):  # 4 s of every hop taken: the share falls under 10 % once the skips leave the window
+        t += 0.1
+        h.hop(t)
+    assert h.skipped_share(t) > 0.1 and h.assess(t)[0]  # still inside the window: hysteresis
+    for _ in range(20):
+        t += 0.1
+        h.hop(t)
+    assert h.skipped_share(t) < 0.1 and h.assess(t) == (False, "")
