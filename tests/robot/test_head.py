@@ -258,3 +258,21 @@ def test_pipeline_with_the_cascade_in_its_thread_finds_the_face():
         pipe.close()
     assert n_faces[0] == 0  # the first frame's detection was not back yet
     assert all(n == 1 for n in n_faces[3:]), n_faces
+
+
+def test_held_face_boxes_follow_the_head_turn():
+    """A face box held from a frame taken before the head turned is moved to where that face is now (the camera's
+    pinhole model): 10 deg to the left moves a face at the centre to azimuth -10 deg (right); a turn that takes
+    it out of view drops it."""
+    pipe = HeadPipeline(HeadConfig(camera={"detect_background": False}))
+    cam = pipe.camera
+    w = 60
+    box = (int(round(cam.cx - w / 2)), 100, w, w)
+    pipe._kept, pipe._kept_heading_deg = [(box, 0)], 30.0
+    pipe._turn_boxes(40.0)
+    (x, y, bw, bh), missed = pipe._kept[0]
+    assert (y, bw, bh, missed) == (100, w, w, 0)
+    assert cam.azimuth_deg(x + w / 2) == pytest.approx(-10.0, abs=0.2)
+    pipe._turn_boxes(40.0 + 60.0)  # the face is 70 deg to the right now: out of the 50 deg view
+    assert pipe._kept == [] and pipe._kept_heading_deg == 100.0
+    pipe.close()

@@ -241,23 +241,29 @@ class BackgroundFaces:
         self._done: list | None = None
         self._busy = False
         self._closed = False
+        self._job_tag = self._done_tag = self.taken_tag = None
         self.errors = 0
         self.cpu_s = 0.0  # CPU s of the detections so far (this thread's)
         self._thread = threading.Thread(target=self._run, name="head-faces", daemon=True)
         self._thread.start()
 
-    def submit(self, img: np.ndarray) -> bool:
-        """Detect the faces of ``img`` in the thread; False (nothing done) while an earlier frame is in work."""
+    def submit(self, img: np.ndarray, tag=None) -> bool:
+        """Detect the faces of ``img`` in the thread; False (nothing done) while an earlier frame is in work.
+        ``tag`` (e.g. where the head looked when the frame was taken) comes back as :attr:`taken_tag`."""
         with self._cv:
             if self._busy or self._closed:
                 return False
-            self._job, self._busy = img, True
+            self._job, self._busy, self._job_tag = img, True, tag
             self._cv.notify_all()
             return True
 
     def take(self) -> list | None:
+        """The boxes of the detection finished since the last call, or None; :attr:`taken_tag` is its frame's
+        ``tag``."""
         with self._cv:
             done, self._done = self._done, None
+            if done is not None:
+                self.taken_tag = self._done_tag
             return done
 
     def wait_idle(self, timeout_s: float = 5.0) -> bool:
@@ -276,7 +282,7 @@ class BackgroundFaces:
                 self._cv.wait_for(lambda: self._job is not None or self._closed)
                 if self._closed:
                     return
-                img, self._job = self._job, None
+                img, self._job, tag = self._job, None, self._job_tag
             c0 = time.thread_time()
             try:
                 found = self._detect(img)
@@ -286,7 +292,7 @@ class BackgroundFaces:
             with self._cv:
                 self.cpu_s += time.thread_time() - c0
                 if found is not None:
-                    self._done = found
+                    self._done, self._done_tag = found, tag
                 self._busy = False
                 self._cv.notify_all()
 
@@ -308,7 +314,8 @@ class HeadPipeline:
         self.small_detector = FaceDetector(self.camera, min_face_px=max(16, int(cfg.camera.min_face_px
                                                                                  * cfg.camera.detect_scale)),
                                            min_neighbors=cfg.camera.min_neighbors)
-        self._kept: list = []  # (box, detection rounds missed)
+        self._kept: list = []  # (box, detection rounds missed), as seen from _kept_heading_deg
+        self._kept_heading_deg: float | None = None  # site heading of the head camera the kept boxes are for
         self._frame_no = 0
         self.background = BackgroundFaces(self._detect_boxes) if cfg.camera.detect_background else None
         self.tracker = StreamTracker(cfg.streams)
@@ -355,7 +362,7 @@ class HeadPipeline:
         t_audio = t_end_s - (self._fed_s - np.asarray(fr.times_s, float))  # frame centres on the clock
         head_deg = pose.heading_deg
         # faces: cascade on every detect_every-th frame (in its thread), mouths on every frame
-        faces_per_frame = self._faces(frames)
+        faces_per_frame = self._faces(frames, head_deg)
         tm2 = time.perf_counter()
         faces: list[FaceSeen] = []
         mouths: dict[int, np.ndarray] = {}
@@ -471,21 +478,52 @@ class HeadPipeline:
         self._kept = [(b, 0) for b in found] + [(b, m + 1) for b, m in self._kept
                                                 if m < 1 and all(_iou(b, g) < 0.3 for g in found)]
 
-    def _faces(self, frames: list[np.ndarray]) -> list[list]:
+    def _turn_boxes(self, to_heading_deg: float) -> None:
+        """Move the kept boxes to where their faces are seen from the head camera's site heading
+        ``to_heading_deg``: a face at azimuth a from the heading the boxes were found at is at a - (turn) now
+        (the pinhole model's column of that azimuth); a face turned out of view is dropped. Boxes held across a
+        turn (the cascade runs on every few frames, in its thread a little later) would otherwise put the face -
+        and the head re-centring on it - where it was before the turn (at 90 deg/s, 0.3 s held is 27 deg)."""
+        if self._kept_heading_deg is None:
+            self._kept_heading_deg = to_heading_deg
+            return
+        turn = wrap_deg(to_heading_deg - self._kept_heading_deg)
+        self._kept_heading_deg = to_heading_deg
+        if abs(turn) < 0.1 or not self._kept:
+            return
+        cam = self.camera
+        moved = []
+        for (x, y, w, h), missed in self._kept:
+            a = cam.azimuth_deg(x + w / 2.0) - turn
+            if abs(a) >= 80.0:
+                continue
+            u = cam.cx - cam.focal_px * math.tan(math.radians(a))
+            nx = int(round(u - w / 2.0))
+            if nx + w <= 0 or nx >= cam.width_px:
+                continue
+            moved.append(((nx, y, w, h), missed))
+        self._kept = moved
+
+    def _faces(self, frames: list[np.ndarray], heading_deg: float = 0.0) -> list[list]:
         """Faces per frame: the Haar cascade (:meth:`_detect_boxes`) on every ``detect_every``-th frame (across
         hops), in the face thread with ``detect_background`` (its boxes are used from the frame after the one it
-        finished on), the mouths measured on every frame at full size with the newest boxes."""
+        finished on), the mouths measured on every frame at full size with the newest boxes, every box moved by
+        the head's turn since its frame (:meth:`_turn_boxes`; ``heading_deg``: the head camera's site heading of
+        this hop's frames)."""
         c = self.cfg.camera
         out = []
         for img in frames:
             if self.background is not None:
                 done = self.background.take()
                 if done is not None:
+                    tag = self.background.taken_tag
+                    self._turn_boxes(heading_deg if tag is None else float(tag))
                     self._update_boxes(done)
+            self._turn_boxes(heading_deg)
             if self._frame_no % c.detect_every == 0:
                 if self.background is None:
                     self._update_boxes(self._detect_boxes(img))
-                elif not self.background.submit(img):
+                elif not self.background.submit(img, heading_deg):
                     self._frame_no -= 1  # the thread is still at work: the next frame is the cascade's
             self._frame_no += 1
             out.append(self.detector.measure(img, sorted(b for b, _ in self._kept)))
