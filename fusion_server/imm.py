@@ -21,9 +21,24 @@ from fusion_server.motion import cv_F, cv_Q, ncp_F, ncp_Q
 
 def transition_matrix(mean_sojourn_s: np.ndarray, dt_s: float) -> np.ndarray:
     """Markov mode transition matrix over ``dt_s`` for r modes with mean sojourn times (r,) s, leaving a mode
-    to the others uniformly. Returns (r, r), rows sum to 1: ``Pi[i, j] = P(mode j at t+dt | mode i at t)``."""
+    to the others uniformly. Returns (r, r), rows sum to 1: ``Pi[i, j] = P(mode j at t+dt | mode i at t)``.
+
+    ``Pi(dt) = expm(Lambda dt)`` with the generator ``Lambda[i, i] = -1/tau_i``, ``Lambda[i, j] = 1/tau_i/(r-1)``.
+    For the two modes the tracker runs (CV and NCP) this is the closed form of the two-state chain
+    (a = 1/tau_0, b = 1/tau_1, s = a + b, e = exp(-s dt))::
+
+        Pi = 1/s [[b + a e, a (1 - e)], [b (1 - e), a + b e]]
+
+    which costs a few flops instead of a Pade ``expm`` (that took 57 % of the fusion server's CPU in the
+    live demo: every predict of every re-run meets it); r > 2 takes ``expm``.
+    """
     tau = np.asarray(mean_sojourn_s, dtype=float)
     r = len(tau)
+    if r == 2:
+        a, b = 1.0 / tau[0], 1.0 / tau[1]
+        s = a + b
+        e = math.exp(-s * dt_s)
+        return np.array([[b + a * e, a * (1.0 - e)], [b * (1.0 - e), a + b * e]]) / s
     L = np.zeros((r, r))
     for i in range(r):
         L[i, :] = 1.0 / tau[i] / (r - 1)

@@ -68,6 +68,7 @@ class TrackerCore:
         self.gamma_init = {k: float(chi2.ppf(cfg.init_exclusion_probability, m.dim)) for k, m in mm.MODELS.items()}
         self.gamma_entity = {k: float(chi2.ppf(0.9999, m.dim)) for k, m in mm.MODELS.items()}  # others' entity labels
         self._cv: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # dt -> (F', kron(F, F)', Q)
+        self._imm: dict[float, tuple] = {}  # dt -> (Pi, IMM model matrices)
 
     def _cv_matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(F', (F kron F)', Q) of CV over ``dt`` s, cached: a re-run meets the same intervals again.
@@ -81,11 +82,22 @@ class TrackerCore:
         return v
 
     # ------------------------------------------------------------------------------------------ IMM
+    def _imm_matrices(self, dt: float):
+        """(Pi, ((F_cv, Q_cv), (F_ncp, Q_ncp))) of the IMM over ``dt`` s, cached like ``_cv_matrices``: the
+        re-runs of late measurements (oosm.py) meet the same intervals again."""
+        v = self._imm.get(dt)
+        if v is None:
+            if len(self._imm) >= 4096:
+                self._imm.clear()
+            cfg = self.cfg
+            Pi = transition_matrix(np.array([cfg.imm_cv_sojourn_s, cfg.imm_stop_sojourn_s]), dt)
+            models = ((cv_F(dt), cv_Q(dt, cfg.q_m2ps3)),
+                      (ncp_F(dt, cfg.imm_tau_s), ncp_Q(dt, cfg.imm_q_pos_m2ps, tau_s=cfg.imm_tau_s)))
+            v = self._imm[dt] = (Pi, models)
+        return v
+
     def _imm_predict(self, st: TrackerState, dt: float) -> None:
-        cfg = self.cfg
-        Pi = transition_matrix(np.array([cfg.imm_cv_sojourn_s, cfg.imm_stop_sojourn_s]), dt)
-        models = ((cv_F(dt), cv_Q(dt, cfg.q_m2ps3)),
-                  (ncp_F(dt, cfg.imm_tau_s), ncp_Q(dt, cfg.imm_q_pos_m2ps, tau_s=cfg.imm_tau_s)))
+        Pi, models = self._imm_matrices(dt)
         st.mu, st.Xm, st.Pm = imm_predict_batch(st.mu, st.Xm, st.Pm, Pi, models)
         st.X, st.P = combine_batch(st.mu, st.Xm, st.Pm)
 

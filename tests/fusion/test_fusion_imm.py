@@ -39,6 +39,20 @@ def test_transition_matrix_is_a_semigroup():
     np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-12)
 
 
+def test_two_mode_closed_form_equals_the_matrix_exponential():
+    """The two-state chain's closed form (imm.transition_matrix, r = 2) is expm(Lambda dt) of its generator."""
+    from scipy.linalg import expm
+
+    for tau in ([10.0, 5.0], [0.3, 40.0], [2.0, 2.0]):
+        a, b = 1.0 / tau[0], 1.0 / tau[1]
+        L = np.array([[-a, a], [b, -b]])
+        for dt in (0.0, 1e-4, 0.01, 0.37, 3.0, 250.0):
+            np.testing.assert_allclose(transition_matrix(tau, dt), expm(L * dt), rtol=1e-10, atol=1e-13)
+    # r > 2 still the exponential of the uniform-exit generator
+    L3 = np.array([[-0.25, 0.125, 0.125], [0.25, -0.5, 0.25], [0.5, 0.5, -1.0]])  # tau 4, 2, 1 s
+    np.testing.assert_allclose(transition_matrix([4.0, 2.0, 1.0], 0.5), expm(L3 * 0.5), rtol=1e-12)
+
+
 def test_imm_prefers_ncp_when_stopped_and_cv_when_walking():
     rng = np.random.default_rng(4)
     H = np.eye(4)[:2]
