@@ -26,12 +26,14 @@ bearing error (deg) of each method on the blocks ours fixed (the same blocks for
 declines - incoherent, ambiguous, unobservable - is scored for nobody, so the fix rate is part of the
 result; the peers' errors on all blocks follow in brackets), our median claimed sigma and NEES per
 degree of freedom (bearing, 1 dof). Floors per array: ours' median and mean error no worse than the
-best peer's; NEES/dof in [0.5, 2].
+best peer's; NEES/dof in [0.5, 2]. --dump FILE writes one JSON line per block (talker, truth, ours' error,
+claimed sigma and fit range, the peers' errors): which talkers make a mean.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -95,11 +97,15 @@ def blocks(x):
     return [x[:, k * BLOCK:(k + 1) * BLOCK] for k in range(n) if e[k] > 0.1 * e.max()]
 
 
-def ours(block, arr, cfg):
+def ours(block, arr, cfg, out=None):
+    """(bearing rad, claimed std rad) of ours on one block, (None, None) without a fix; out: a dict that receives
+    the fix's attrs (--dump)."""
     frames = block.reshape(arr.n_mics, 8, 1024).transpose(1, 0, 2)
     f = localize_frames(frames, arr, cfg, 0.0, source_height_m=SRC_Z)
     if f is None:
         return None, None
+    if out is not None:
+        out.update(f.attrs)
     if f.kind == "bearing":
         return float(f.z[0]), float(f.attrs["bearing_std_rad"])
     d = f.z - np.array([arr.x_m, arr.y_m])
@@ -118,7 +124,7 @@ def peers(block, arr):
     return out
 
 
-def run_array(path, rt60s, n_pos, seed0):
+def run_array(path, rt60s, n_pos, seed0, dump=None):
     arr = load_array_yaml(path).model_copy(update=dict(channel_map=None, n_channels=None, x_m=ARRAY_XY[0],
                                                        y_m=ARRAY_XY[1], heading_rad=0.0))
     axis = linear_axis_rad(arr)
@@ -136,10 +142,11 @@ def run_array(path, rt60s, n_pos, seed0):
             speech, fs = sf.read(SPEECH[(k + ir) % len(SPEECH)], dtype="float32")
             assert fs == FS
             x = simulate(arr, rt60, src, speech, seed)
-            for b in blocks(x):
+            for j, b in enumerate(blocks(x)):
                 n_blocks += 1
+                attrs: dict = {}
                 t = time.process_time()
-                est, sig = ours(b, arr, cfg)
+                est, sig = ours(b, arr, cfg, attrs)
                 t_ours += time.process_time() - t
                 if est is None:
                     res["nofix"] += 1
@@ -149,11 +156,20 @@ def run_array(path, rt60s, n_pos, seed0):
                     res["sigma"].append(sig)
                     res["nees"].append((e / sig) ** 2)
                 t = time.process_time()
-                for name, v in peers(b, arr).items():
+                pv = peers(b, arr)
+                for name, v in pv.items():
                     res[name + "_all"].append(_err(v, az, axis))
                     if est is not None:
                         res[name].append(_err(v, az, axis))
                 t_peer += time.process_time() - t
+                if dump is not None:
+                    dump.write(json.dumps(dict(
+                        array=arr.array_id, seed=seed0, rt60_s=rt60, talker=k, talker_seed=seed, range_m=round(r, 3),
+                        azimuth_deg=round(float(np.rad2deg(az)), 2), block=j,
+                        ours_err_deg=None if est is None else round(float(np.rad2deg(_err(est, az, axis))), 3),
+                        ours_sigma_deg=None if est is None else round(float(np.rad2deg(sig)), 3),
+                        fit_range_m=attrs.get("range_m"),
+                        **{f"{p}_err_deg": round(float(np.rad2deg(_err(v, az, axis))), 3) for p, v in pv.items()})) + "\n")
             _progress(f"  {arr.array_id}: RT60 {rt60:.1f} s, talker {k + 1}/{n_pos} at {r:.1f} m, "
                       f"{np.rad2deg(az):.0f} deg: {n_blocks} blocks so far")
     res["blocks"] = n_blocks
@@ -167,6 +183,8 @@ def main(argv=None) -> int:
     ap.add_argument("--arrays", default=None, help="comma-separated stems of deploy/arrays/*.yaml")
     ap.add_argument("--positions", type=int, default=4, help="talker positions per room")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dump", default=None, help="write one JSON line per block here (talker, truth, ours' error, "
+                    "claimed sigma and fit range, the peers' errors): which talkers make a mean")
     a = ap.parse_args(argv)
     paths = sorted((ROOT / "deploy" / "arrays").glob("*.yaml"))
     if a.arrays:
@@ -174,9 +192,14 @@ def main(argv=None) -> int:
     rt60s = (0.4,) if a.quick else (0.3, 0.6)
     n_pos = 2 if a.quick else a.positions
     rows = []
-    for i, p in enumerate(paths):
-        _progress(f"[{i + 1}/{len(paths)}] {p.stem}")
-        rows.append(run_array(p, rt60s, n_pos, a.seed))
+    dump = open(a.dump, "w") if a.dump else None
+    try:
+        for i, p in enumerate(paths):
+            _progress(f"[{i + 1}/{len(paths)}] {p.stem}")
+            rows.append(run_array(p, rt60s, n_pos, a.seed, dump))
+    finally:
+        if dump is not None:
+            dump.close()
     print()
     print(f"Real dry speech (../shared/realdata/dry_speech) through pyroomacoustics rooms {ROOM} m, RT60 "
           f"{', '.join(f'{r:.1f}' for r in rt60s)} s, {n_pos} talkers per room, 25 dB SNR; 0.5 s blocks")
