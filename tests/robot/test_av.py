@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy.signal import stft
 
-from agents.robot.head.av import (AZIMUTH_GRID_DEG, ActivityConfig, FaceInView, audio_only, fuse, max_xcorr,
-                                  speaker_activity, video_curve)
+from agents.robot.head.av import (AZIMUTH_GRID_DEG, ActivityConfig, FaceInView, audio_only, curve_levels_db, fuse,
+                                  max_xcorr, speaker_activity, video_curve)
 from agents.robot.head.camera import HeadCameraModel
 from agents.robot.head.faces import FaceDetector, track_faces
 from agents.robot.head.sphere import ear_transfer
@@ -314,3 +314,33 @@ def test_av_case_counts_spurious_speakers():
     assert row["audio_spurious_per_seg"] == pytest.approx(1.0) and row["av_spurious_per_seg"] == pytest.approx(1.0)
     one = av_case("c", t_a, np.tile(_bump(10.0), (len(t_a), 1)), power, t_v, [], truth)
     assert one.audio_spurious == 0 and one.av_spurious == 0
+
+
+def test_algorithm_1_louder_judged_on_the_audio_curve():
+    """A false lip movement between two talkers 12 deg away on each side: its Eq. 6 power gathers both talkers'
+    reverberant units and is the loudest face's in every segment, and its mouth moves much like talker a's speech.
+    Ordered by that power, no face is louder than the false lip, so no leakage test looks at it and it passes as
+    speech; ordered by the Eq. 5 curve (peaks at the two talkers, only their skirts at the false lip) both talkers
+    are louder, a's audio follows its mouth better than its own audio does: judged silent. The talkers stay active
+    either way."""
+    t_s, t_m, pw, mouths = _speech_pair()
+    rng = np.random.default_rng(3)
+    wobble = mouths[0] + 0.03 * rng.standard_normal(len(t_m))  # the mute mouth, like a's
+    power = {"a": pw[0] + 0.1 * pw[1], "m": pw[0] + pw[1] + 1e-4, "b": pw[1] + 0.1 * pw[0]}
+    mouth = {"a": mouths[0], "m": wobble, "b": mouths[1]}
+    faces = {"a": -12.0, "m": 0.0, "b": 12.0}
+    curve = pw[0][:, None] * _bump(-12.0, 3.0) + pw[1][:, None] * _bump(12.0, 3.0)  # (frames, 181)
+    by_power = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(), faces)
+    assert np.all(by_power["m"].audio_db > np.maximum(by_power["a"].audio_db, by_power["b"].audio_db))
+    assert by_power["m"].active.mean() >= 0.5, by_power["m"].score  # fooled
+    by_curve = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(), faces, audio_curve=curve)
+    assert not by_curve["m"].active.any(), by_curve["m"].score
+    for k in ("a", "b"):
+        assert by_power[k].active.all() and by_curve[k].active.all(), (k, by_curve[k].score)
+    # the curve's level of a direction: its maximum within curve_half_deg, summed over the segment's frames
+    lv = curve_levels_db(curve, -10.0, 50, 8, 2)
+    assert lv.shape == (8,)
+    assert lv[0] == pytest.approx(10 * np.log10(curve[:50, 90 - 12].sum()), abs=1e-9)
+    assert curve_levels_db(curve, -10.0, 50, 8, 1)[0] < lv[0]  # -12 deg out of reach: a skirt value
+    with pytest.raises(ValueError, match="audio_curve"):
+        speaker_activity(t_s, power, t_m, mouth, ActivityConfig(), faces, audio_curve=curve[:10])

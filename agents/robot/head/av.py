@@ -14,7 +14,7 @@ reverberant leakage that can correlate with the silent mouth by chance; our addi
 is active only when the face's audio correlates better with its own mouth than with any other moving mouth in
 view (the leakage follows the speaker's mouth). And a 0.5 s segment holds only a syllable or two, so two
 unrelated syllable trains can correlate by chance: the decision stays per segment, but the cross-correlation
-spans the segment with ``context_s`` (0.5 s) on each side. With these two, on simulated rooms (RT60 0.3-0.6 s,
+spans the segment with ``context_s`` on each side (first 0.5 s, now 1.5 s: see below). With these two, on simulated rooms (RT60 0.3-0.6 s,
 seed 000's localizer and Eq. 6 extraction) every false-lip segment was rejected and every speaking one kept;
 the defaults were first chosen on those runs (``threshold`` 0.5: the false lips' scores stayed below it, single
 talkers' above 0.8, two close talkers' in a reverberant room down to 0.55); on issue 23's benchmark scenes
@@ -32,6 +32,27 @@ an audio peak of the recording more than ``source_sep_deg`` from every face, its
 ``source_margin``; ``louder_*``: the same with another face's audio, that face still active) is judged silent:
 its direction only carries that louder direction's reverberant copy. A face judged silent by these tests leaks
 nothing, so it no longer vetoes its neighbours in the ``exclusive`` test (``exclusive_active_only``).
+
+Which direction is "louder" (the ``source_*`` and ``louder_*`` tests): with the localizer's curve given
+(``audio_curve``, 000 Eq. 5 per frame), the curve summed over the segment at the direction (its maximum within
+``curve_half_deg``), not the Eq. 6 power. Eq. 6 sums the kept units within Range_A (8 deg) of a face; in a
+reverberant room many kept units are diffuse and spread over all directions, so a false lip movement between
+two talkers 12-18 deg away gathers both talkers' reverberant units: on issue 23's benchmark (seed 11, RT60
+0.6 s) its Eq. 6 power was 1.5-2.9 dB above both talkers' in two segments while the Eq. 5 curve there was
+9-10 dB below the louder talker's; the power-ordered ``louder`` test then took the false lip as the louder face
+and judged the real talkers beside it to be its leakage. The curve's precedence-weighted skeleton peaks at
+the sources, which is what "louder direction" means for leakage.
+
+The context (``context_s``, 1.5 s on each side, so 3.5 s of audio and video for a 0.5 s decision): a window of
+1.5 s holds only 5-8 syllables, and two unrelated mouths (a false lip movement and a talker's) then correlated
+by chance up to 0.9 on issue 23's benchmark (seed 11, RT60 0.6 s), and a real quiet talker's own audio followed
+a louder talker's mouth 0.1-0.2 better than its own (the ``exclusive`` veto). The benchmark's 2-talker + false
+lip activity with context 0.5 / 1.0 / 1.5 s (RT60 0.2 / 0.4 / 0.6 s, 6 scenes each, curve levels on): seed 5
+0.992 0.984 0.952 / 0.992 0.992 0.984 / 0.992 0.992 0.992; seed 7 0.992 0.968 0.960 / 0.992 1.000 0.984 /
+0.992 1.000 0.992; seed 11 0.992 0.960 0.944 / 0.992 0.992 0.952 / 0.992 0.992 0.976 (tuned on seeds 5, 7,
+11, 13, never on the evaluation seed 23). The decision stays per segment (its own audio gate, mouth gate and
+the live head decides its newest segment with the past context only); what the longer context can cost is a
+segment beside a change (a talker who starts or stops) judged partly on audio and video of the other state.
 
 Stage 2, integration (000 Algorithm II, Eq. 8-10): the video curve is 0.5 where nothing is known and, around each
 active face seen in view, ``V(phi) = 0.5 + (p - 0.5) Gau(phi; phi_0, sigma)`` (Eq. 9) with ``p`` the activity
@@ -76,7 +97,8 @@ class ActivityConfig:
     and video on each side of a segment enter its cross-correlation (both our additions, see the module
     docstring). The leakage tests (module docstring; None for ``louder_margin`` turns that one off):
     ``source_sep_deg`` (deg), ``source_db``, ``louder_db`` (dB a direction must be louder than the face),
-    ``source_margin``, ``louder_margin`` (added to the face's score), ``exclusive_active_only``."""
+    ``source_margin``, ``louder_margin`` (added to the face's score), ``exclusive_active_only``; with an audio curve
+    given, ``curve_half_deg`` (deg): a direction's level is the curve's maximum within that many degrees of it."""
 
     segment_s: float = 0.5
     max_lag_s: float = 0.08
@@ -87,13 +109,14 @@ class ActivityConfig:
     range_db: float = 20.0
     exclusive: bool = True
     exclusive_margin: float = 0.1
-    context_s: float = 0.5
+    context_s: float = 1.5
     source_sep_deg: float = 10.0
     source_margin: float = -0.1
     louder_margin: float | None = 0.0
     louder_db: float = 0.0
     source_db: float = 0.0
     exclusive_active_only: bool = True
+    curve_half_deg: int = 2
 
     def __post_init__(self):
         if not 0.1 <= self.segment_s <= 5.0:
@@ -143,14 +166,28 @@ def max_xcorr(a: np.ndarray, v: np.ndarray, max_lag: int) -> float:
     return best
 
 
+def curve_levels_db(audio_curve: np.ndarray, azimuth_deg: float, per_seg: int, n_seg: int, half_deg: int,
+                    grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> np.ndarray:
+    """The level (dB, arbitrary reference) of the direction ``azimuth_deg`` per segment of ``per_seg`` frames: the
+    maximum within ``half_deg`` of it of the audio curve ``audio_curve`` (F, 181) (000 Eq. 5 per frame) summed over
+    the segment's frames (000 Algorithm II step 1 sums the curve the same way)."""
+    c = np.asarray(audio_curve, dtype=float)[: n_seg * per_seg].reshape(n_seg, per_seg, -1).sum(axis=1)
+    near = np.abs(grid_deg - float(azimuth_deg)) <= half_deg + 1e-9
+    if not np.any(near):
+        near = np.abs(grid_deg - float(azimuth_deg)) == np.min(np.abs(grid_deg - float(azimuth_deg)))
+    return 10.0 * np.log10(c[:, near].max(axis=1) + 1e-30)
+
+
 def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark: dict,
                      cfg: ActivityConfig = ActivityConfig(), face_azimuth_deg: dict | None = None,
-                     source_power: dict | None = None) -> dict:
+                     source_power: dict | None = None, audio_curve: np.ndarray | None = None) -> dict:
     """000 Algorithm I for every face: ``audio_power[face]`` (F,) extracted power per audio frame at
     ``audio_times_s`` (F,) s (Eq. 6), ``mouth_dark[face]`` (N,) the mouth's dark-pixel fraction (or count) per
     video frame at ``video_times_s`` (N,) s, NaN where the face was not seen. Returns ``{face: Activity}``.
     With ``face_azimuth_deg`` ``{face: deg}`` and ``source_power`` ``{azimuth_deg: (F,)}`` (Eq. 6 power toward
-    the audio curve's peaks) the unseen-source leakage test runs (module docstring).
+    the audio curve's peaks) the unseen-source leakage test runs (module docstring). With ``audio_curve`` (F, 181)
+    (000 Eq. 5 per audio frame, on :data:`AZIMUTH_GRID_DEG`) and ``face_azimuth_deg``, the leakage tests judge
+    which direction is louder on that curve (:func:`curve_levels_db`, module docstring), not on the Eq. 6 power.
 
     Segments follow the audio frames from the first one; a face's segment is invalid when it was seen in less
     than half of its video frames."""
@@ -176,6 +213,17 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
             raise ValueError(f"audio_power[{k}]: {ta.shape} finite powers >= 0 expected, got {p.shape}")
         levels[k] = 10 * np.log10(p[: n_seg * per_seg].reshape(n_seg, per_seg).mean(axis=1) + 1e-30)
     loudest = np.max(np.stack(list(levels.values())), axis=0) if levels else np.zeros(n_seg)
+    # the levels the leakage tests compare: the Eq. 5 curve at each direction when given (module docstring)
+    louder_lv = levels
+    if audio_curve is not None and face_azimuth_deg:
+        audio_curve = np.asarray(audio_curve, dtype=float)
+        if audio_curve.shape != (len(ta), len(AZIMUTH_GRID_DEG)) or not np.all(np.isfinite(audio_curve)):
+            raise ValueError(f"audio_curve: ({len(ta)}, {len(AZIMUTH_GRID_DEG)}) finite values expected, got "
+                             f"{audio_curve.shape}")
+        if set(face_azimuth_deg) != set(audio_power):
+            raise ValueError("face_azimuth_deg: the faces of audio_power expected")
+        louder_lv = {k: curve_levels_db(audio_curve, face_azimuth_deg[k], per_seg, n_seg, cfg.curve_half_deg)
+                     for k in audio_power}
     ref = max((float(np.mean(p)) for p in audio_power.values()), default=1.0) + 1e-30
     width = max(1, int(round(cfg.smooth_s / dt)))
     ctx = int(round(cfg.context_s / dt))
@@ -216,16 +264,18 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
             if sp.shape != ta.shape or not np.all(np.isfinite(sp)) or np.any(sp < 0):
                 raise ValueError(f"source_power[{az}]: {ta.shape} finite powers >= 0 expected, got {sp.shape}")
             sp = np.convolve(sp, np.ones(width) / width, mode="same")
-            src[float(az)] = (10.0 * np.log10(np.maximum(sp, ref * 10.0 ** (-cfg.range_db / 10.0))),
-                              10 * np.log10(np.asarray(source_power[az], float)[: n_seg * per_seg]
-                                            .reshape(n_seg, per_seg).mean(axis=1) + 1e-30))
+            lev = (curve_levels_db(audio_curve, float(az), per_seg, n_seg, cfg.curve_half_deg)
+                   if louder_lv is not levels else
+                   10 * np.log10(np.asarray(source_power[az], float)[: n_seg * per_seg]
+                                 .reshape(n_seg, per_seg).mean(axis=1) + 1e-30))
+            src[float(az)] = (10.0 * np.log10(np.maximum(sp, ref * 10.0 ** (-cfg.range_db / 10.0))), lev)
         for k, act in out.items():
             far = [q for az, q in src.items()
                    if all(abs(az - float(fa)) > cfg.source_sep_deg for fa in face_azimuth_deg.values())]
             for s in np.flatnonzero(act.active):
                 cw = window(s)
                 v_k = prepared[k][1][cw]
-                if any(lev[s] > levels[k][s] + cfg.source_db and
+                if any(lev[s] > louder_lv[k][s] + cfg.source_db and
                        max_xcorr(q[cw], v_k, max_lag) > act.score[s] + cfg.source_margin for q, lev in far):
                     act.active[s] = False
     if cfg.exclusive:
@@ -250,7 +300,7 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
                 cw = window(s)
                 v_k = prepared[k][1][cw]
                 for j in out:
-                    if j != k and speaking[j][s] and levels[j][s] > levels[k][s] + cfg.louder_db and \
+                    if j != k and speaking[j][s] and louder_lv[j][s] > louder_lv[k][s] + cfg.louder_db and \
                             max_xcorr(prepared[j][0][cw], v_k, max_lag) > act.score[s] + cfg.louder_margin:
                         act.active[s] = False
                         break

@@ -7,7 +7,8 @@ simulator (an agent never imports it): the truth comes in as :class:`TalkerTruth
 
 Per case and per Algorithm I segment (0.5 s): the audio curve summed over the segment's frames is fused with the
 faces (active or not in that segment) by Algorithm II (Algorithm I gets the Eq. 6 power toward the audio-only
-peaks of the whole case's curve too, for its unseen-source leakage test); each audible talker's error is the distance from its true
+peaks of the whole case's curve too, for its unseen-source leakage test, and the per-frame curve, on which its
+leakage tests judge which direction is louder); each audible talker's error is the distance from its true
 azimuth to the nearest reported speaker, audio-only and audio-visual. Activity accuracy: every (face matched to a
 talker, valid segment) scored against the talker's truth (audible and speaking in that segment).
 """
@@ -97,7 +98,7 @@ def av_case(label: str, audio_times_s, audio_curve, extract_power: Callable[[flo
         srcs = {sp.azimuth_deg: power(sp.azimuth_deg) for sp in audio_only(curve.sum(axis=0))}
         act = speaker_activity(ta, {k: power(s.mean_azimuth_deg()) for k, (s, _) in matched.items()},
                                video_times_s, {k: s.mouth_dark_px for k, (s, _) in matched.items()}, cfg,
-                               {k: s.mean_azimuth_deg() for k, (s, _) in matched.items()}, srcs)
+                               {k: s.mean_azimuth_deg() for k, (s, _) in matched.items()}, srcs, curve)
     dt = float(np.median(np.diff(ta)))
     per_seg = max(2, int(round(cfg.segment_s / dt)))
     n_seg = len(ta) // per_seg
