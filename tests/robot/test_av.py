@@ -344,3 +344,21 @@ def test_algorithm_1_louder_judged_on_the_audio_curve():
     assert curve_levels_db(curve, -10.0, 50, 8, 1)[0] < lv[0]  # -12 deg out of reach: a skirt value
     with pytest.raises(ValueError, match="audio_curve"):
         speaker_activity(t_s, power, t_m, mouth, ActivityConfig(), faces, audio_curve=curve[:10])
+
+
+@pytest.mark.parametrize("seeds", [(41, 42), (43, 44), (47, 48)])
+def test_algorithm_1_the_long_context_does_not_hold_a_talker_who_stopped(seeds):
+    """Talker a speaks for 2 s, then keeps moving its lips without a sound (a false lip movement after speech);
+    b speaks all along, each direction with 10 % of the other's power. The cross-correlation spans 1.5 s of
+    context on each side of a 0.5 s segment, but the decision is per segment: a is silent in every segment after
+    it stopped, active at the start; b is active throughout."""
+    t_s, t_m, pw, mouths = _speech_pair(seeds)
+    speaking = t_s < 2.0
+    pa = np.where(speaking, pw[0], 0.0) + 0.1 * pw[1] + 1e-6
+    pb = pw[1] + 0.1 * np.where(speaking, pw[0], 0.0)
+    ma = np.where(t_m < 2.0, mouths[0], np.roll(mouths[0], 37))  # the lips go on like speech
+    act = speaker_activity(t_s, {"a": pa, "b": pb}, t_m, {"a": ma, "b": mouths[1]}, ActivityConfig())
+    assert ActivityConfig().context_s == 1.5 and len(act["a"].active) == 8
+    assert not act["a"].active[4:].any(), act["a"].score
+    assert act["a"].active[:2].all(), act["a"].score
+    assert act["b"].active.all(), act["b"].score
