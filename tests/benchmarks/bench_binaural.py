@@ -49,7 +49,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig, find_peaks  # noqa: E402
+from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig  # noqa: E402
 from agents.robot.head.localize import make_localizer  # noqa: E402
 from agents.sim.binaural import (BinauralScene, HeadPose, RoomSpec, Talker, render_binaural,  # noqa: E402
                                  speech_like_signal)
@@ -114,26 +114,29 @@ def lateral(az_deg: float) -> float:
 
 # ------------------------------------------------------------------------------------------------ methods
 def run_ours(method: str, left: np.ndarray, right: np.ndarray, n_src: int):
-    """Peaks per 1 s window and the CPU seconds, the localizer fed BLOCK_S blocks."""
+    """Peaks per 1 s window and the CPU seconds, the localizer fed BLOCK_S blocks.
+
+    A window's peaks are the localizer's own (``AzimuthFrames.peaks``, at most ``max(3, n_src)``) at the last
+    frame ending in the window: its window curve's peaks (``find_peaks``), for seed 000 with their positions
+    refined on the high channels' curve (``binaural_bob``'s module docstring).
+    """
     cfg = BinauralConfig(method=method, integration_s=WINDOW_S, max_peaks=max(3, n_src))
     loc = make_localizer(cfg)
     block = int(BLOCK_S * FS)
-    curves, times = [], []
+    frame_peaks, times = [], []
     t0 = time.process_time()
     for i in range(0, len(left), block):
         out = loc.process(left[i:i + block], right[i:i + block])
-        curves.append(out.curve)
+        frame_peaks += out.peaks
         times.append(out.times_s)
     cpu = time.process_time() - t0
-    curve = np.concatenate(curves)
     t = np.concatenate(times)
     frame = cfg.frame_s
     peaks = []
     for w in range(int(len(left) / FS / WINDOW_S)):
         t_end = (w + 1) * WINDOW_S
         j = int(np.searchsorted(t, t_end - frame / 2 + 1e-9)) - 1   # last frame ending in the window
-        peaks.append(find_peaks(curve[j], max(3, n_src), cfg.peak_min_rel,
-                                min_separation_deg=cfg.peak_min_separation_deg) if j >= 0 else [])
+        peaks.append(list(frame_peaks[j]) if j >= 0 else [])
     return peaks, cpu
 
 

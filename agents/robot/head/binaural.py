@@ -45,6 +45,16 @@ class BinauralConfig(BaseModel):
                                                        "(001 joins events within 10 deg into one stream; at RT60 "
                                                        "0.6 s shoulders 10-15 deg from a talker's peak took the "
                                                        "second talker's place)")
+    refine_min_hz: float = Field(2000.0, ge=0.0, description="000 Eq. 4-5, several talkers: a peak of the window's "
+                                                             "curve is moved to the maximum, within "
+                                                             "refine_range_deg, of the curve of the channels at or "
+                                                             "above this alone (Hz; 0: no refinement), whose "
+                                                             "correlation lobes are narrower than the talkers' "
+                                                             "separation (seed 000 only)")
+    refine_range_deg: float = Field(7.5, ge=0.0, le=30.0,
+                                    description="how far a peak may move in the refinement (deg; 7.5: half of "
+                                                "peak_min_separation_deg, so that it stays nearer its own peak "
+                                                "than any other peak is)")
     # seed 000
     n_channels: int = Field(128, ge=8, le=256, description="gammatone channels (000: 128)")
     f_low_hz: float = Field(80.0, gt=20.0, description="lowest gammatone centre frequency (Hz)")
@@ -166,6 +176,35 @@ def find_peaks(curve: np.ndarray, max_peaks: int, min_rel: float,
             if den < 0:
                 az += step * float(np.clip(0.5 * (c[i - 1] - c[i + 1]) / den, -0.5, 0.5))
         out.append((az, float(c[i])))
+    return out
+
+
+def refine_peaks(peaks: list[tuple[float, float]], curve: np.ndarray, range_deg: float,
+                 azimuth_deg: np.ndarray = AZIMUTH_GRID_DEG) -> list[tuple[float, float]]:
+    """Each peak ``(azimuth_deg, strength)`` moved to the maximum of ``curve`` (181,) within ``range_deg`` of it.
+
+    ``curve`` is a second, sharper view of the same evidence (seed 000: the window's curve of the high channels
+    alone); the strength is kept. A peak stays where it is when ``curve`` is zero, not finite, or has no value
+    above zero within the range. The new azimuth is refined by a parabola as in :func:`find_peaks` (not at the
+    range's ends, where the maximum lies beyond).
+    """
+    c = np.asarray(curve, dtype=float)
+    if range_deg <= 0 or not np.isfinite(c).all():
+        return list(peaks)
+    step = float(azimuth_deg[1] - azimuth_deg[0])
+    out = []
+    for az0, strength in peaks:
+        idx = np.flatnonzero(np.abs(azimuth_deg - az0) <= range_deg)
+        if idx.size == 0 or c[idx].max() <= 0:
+            out.append((az0, strength))
+            continue
+        i = int(idx[np.argmax(c[idx])])
+        az = float(azimuth_deg[i])
+        if idx[0] < i < idx[-1]:
+            den = c[i - 1] - 2 * c[i] + c[i + 1]
+            if den < 0:
+                az += step * float(np.clip(0.5 * (c[i - 1] - c[i + 1]) / den, -0.5, 0.5))
+        out.append((az, strength))
     return out
 
 

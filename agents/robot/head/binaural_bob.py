@@ -39,6 +39,18 @@ talker's peak is pulled 5-10 degrees toward the louder one; those units still ca
 The frame's curve is ``A_j`` (``frame_curve``); ``curve`` integrates the frames over ``integration_s``, each scaled
 so that its maximum becomes ``max^frame_compress`` (0.3; 1 is 000's plain sum, in which a talker 5 dB louder hides
 the other one); peaks are picked on ``curve``.
+
+Peak refinement (our addition, for several talkers in a room): a peak found on ``curve`` is moved to the maximum,
+within ``refine_range_deg`` (7.5 deg), of ``curve_refine``: the same window sum over the channels at or above
+``refine_min_hz`` (2 kHz) alone (``extra["curve_refine"]``). The peak is *found* with all the voting channels
+(their sum is what tells a quieter talker from the reverberation), but its *position* is taken where the
+correlation lobes are narrow: at 2-5 kHz a lobe of C (Eq. 1) spans 0.2-0.5 ms, less than the ITD difference of
+two talkers 25 deg apart, and the ILD picks one spine (Eq. 3), while at 0.6-2 kHz a unit that two talkers, or a
+talker and its early reflections from the floor and ceiling (arriving within the 10 ms frame from a smaller
+lateral angle), share has a single lobe between them - which pulled a talker's peak 5-9 deg toward the other
+talker or the front in the windows that bench_binaural's tuning seeds (5, 7) missed at RT60 0.4-0.6 s. On those
+seeds, both talkers found in 0.792 / 0.792 -> 0.833 / 0.896 of the windows at RT60 0.4 / 0.6 s; the one-talker
+error stays ~1 deg.
 """
 
 from __future__ import annotations
@@ -51,7 +63,8 @@ from scipy import fft as sfft
 from scipy.signal import lfilter
 
 from agents.robot.head import sphere
-from agents.robot.head.binaural import AZIMUTH_GRID_DEG, AzimuthFrames, BinauralConfig, RunningSum, find_peaks
+from agents.robot.head.binaural import (AZIMUTH_GRID_DEG, AzimuthFrames, BinauralConfig, RunningSum, find_peaks,
+                                        refine_peaks)
 from agents.robot.head.gammatone import GammatoneFilterbank, hair_cell
 
 MAX_LAG_S = 1e-3
@@ -151,11 +164,17 @@ class BobLocalizer:
         #: first channel that votes in A_j (centre frequencies increase)
         self._locate_from = int(np.searchsorted(self.fb.centre_hz, cfg.locate_min_hz))
         self._integrate = RunningSum(int(round(cfg.integration_s / cfg.frame_s)), len(AZIMUTH_GRID_DEG))
+        #: first channel of the peak refinement's curve (at least the first voting channel); None: no refinement
+        rf = max(self._locate_from, int(np.searchsorted(self.fb.centre_hz, cfg.refine_min_hz)))
+        self._refine_from = rf if cfg.refine_min_hz > 0 and cfg.refine_range_deg > 0 and rf < cfg.n_channels \
+            else None
+        self._integrate_refine = RunningSum(int(round(cfg.integration_s / cfg.frame_s)), len(AZIMUTH_GRID_DEG))
         self.reset()
 
     def reset(self) -> None:
         self.fb.reset()
         self._integrate.reset()
+        self._integrate_refine.reset()
         c = self.cfg.n_channels
         self._rates = np.zeros((2, c, self.L), dtype=np.float32)   # rates not yet framed (history L first)
         self._raw = np.zeros((2, c, self.L), dtype=np.float32)
@@ -302,14 +321,19 @@ class BobLocalizer:
         weight = np.where(kept, np.minimum(w, cfg.pe_max_weight), 0.0).astype(np.float32)
         # A_j = sum_i w_ij S_ij = sum_i (w_ij Q_ij) @ G_i, over the channels at or above locate_min_hz
         qw = Q * weight[lo:, :, None]
-        frame_curve = np.einsum("cfk,ckm->fm", qw, self._gauss[lo:], optimize=True).astype(float)
+        rf = self._refine_from
+        if rf is None:
+            frame_curve = np.einsum("cfk,ckm->fm", qw, self._gauss[lo:], optimize=True).astype(float)
+        else:   # the same sum in two parts: the channels below refine_min_hz and those at or above (refinement)
+            high = np.einsum("cfk,ckm->fm", qw[rf - lo:], self._gauss[rf:], optimize=True).astype(float)
+            frame_curve = np.einsum("cfk,ckm->fm", qw[:rf - lo], self._gauss[lo:rf], optimize=True) + high
         # several talkers: each frame's A_j enters the window's sum with its maximum compressed to
         # max^frame_compress, so that the frames of a quieter talker are not drowned by the louder one's
-        pooled = frame_curve
+        scale = 1.0
         if cfg.frame_compress < 1.0:
             top = frame_curve.max(axis=1, keepdims=True)
-            pooled = frame_curve * np.where(top > 0, np.maximum(top, 1e-300) ** (cfg.frame_compress - 1.0), 0.0)
-        curve = self._integrate(pooled)
+            scale = np.where(top > 0, np.maximum(top, 1e-300) ** (cfg.frame_compress - 1.0), 0.0)
+        curve = self._integrate(frame_curve * scale)
         times = (self._frames_done + np.arange(n_frames)) * T / cfg.fs_hz + 0.5 * T / cfg.fs_hz
         self._frames_done += n_frames
         self._prev_energy = energy[:, -1:]
@@ -318,7 +342,13 @@ class BobLocalizer:
         self._raw = self._raw[..., used:]
         sep = cfg.peak_min_separation_deg
         pk = [find_peaks(c, cfg.max_peaks, cfg.peak_min_rel, min_separation_deg=sep) for c in curve]
-        extra = {"unit_loc_deg": unit_loc, "unit_energy": energy, "unit_kept": kept, "unit_weight": weight,
+        extra = {}
+        if rf is not None:
+            # the peaks' positions from the high channels' window curve (module docstring: peak refinement)
+            curve_refine = self._integrate_refine(high * scale)
+            pk = [refine_peaks(p, c, cfg.refine_range_deg) for p, c in zip(pk, curve_refine)]
+            extra["curve_refine"] = curve_refine
+        extra |= {"unit_loc_deg": unit_loc, "unit_energy": energy, "unit_kept": kept, "unit_weight": weight,
                  "unit_signal": unit_signal, "pe_threshold": thr, "ild_db": ild,
                  "centre_hz": self.fb.centre_hz}
         return AzimuthFrames(grid, times, curve, frame_curve, pk, extra)
