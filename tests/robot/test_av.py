@@ -15,7 +15,7 @@ import pytest
 from scipy.signal import stft
 
 from agents.robot.head.av import (AZIMUTH_GRID_DEG, ActivityConfig, FaceInView, audio_only, curve_levels_db, fuse,
-                                  max_xcorr, speaker_activity, video_curve)
+                                  max_xcorr, partial_xcorr, speaker_activity, video_curve)
 from agents.robot.head.camera import HeadCameraModel
 from agents.robot.head.faces import FaceDetector, track_faces
 from agents.robot.head.sphere import ear_transfer
@@ -362,3 +362,41 @@ def test_algorithm_1_the_long_context_does_not_hold_a_talker_who_stopped(seeds):
     assert not act["a"].active[4:].any(), act["a"].score
     assert act["a"].active[:2].all(), act["a"].score
     assert act["b"].active.all(), act["b"].score
+
+
+def test_algorithm_1_own_voice_partial_correlation():
+    """The partial correlation: with no controls it is the correlation; two series that share only a control's
+    part do not correlate once it is regressed out, one with a part of its own does."""
+    rng = np.random.default_rng(7)
+    c, x, y = (np.convolve(rng.standard_normal(400), np.ones(5) / 5, mode="same") for _ in range(3))
+    assert partial_xcorr(c + x, c + y, [], 0) == pytest.approx(max_xcorr(c + x, c + y, 0), abs=1e-9)
+    assert max_xcorr(c + 0.5 * x, c + 0.5 * y, 0) > 0.7 and abs(partial_xcorr(c + 0.5 * x, c + 0.5 * y, [c], 0)) < 0.2
+    assert partial_xcorr(c + x, c + x + 0.3 * y, [c], 0) > 0.9
+    assert partial_xcorr(x[3:], x[:-3], [], 4) > 0.99  # the lag as in max_xcorr
+
+
+def test_algorithm_1_own_voice_after_the_louder_face_is_regressed_out():
+    """A false lip movement whose direction carries talker a's leakage (3 dB down, a few dB of its own level
+    wobble) and whose mouth moves much like a's speech: its audio follows its mouth (0.8-0.9) about as well as
+    a's audio does, so neither the exclusive nor the louder-face test rejects it. With a's audio regressed out
+    (``own_voice_min``) little of that is left in most segments; the quiet talker b (its own speech, a's leakage
+    on top) keeps its own voice, and a is untouched."""
+    t_s, t_m, pw, mouths = _speech_pair()
+    faces = {"a": -12.0, "m": 0.0, "b": 14.0}
+    old_m = new_m = 0
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        wobble = mouths[0] + 0.03 * rng.standard_normal(len(t_m))
+        level_db = np.convolve(rng.standard_normal(len(t_s)), np.ones(15) / 15, mode="same") * 4.0
+        power_a = pw[0] + 0.1 * pw[1]
+        power = {"a": power_a, "m": 0.5 * power_a * 10.0 ** (level_db / 10.0), "b": 0.3 * pw[1] + 0.05 * pw[0]}
+        mouth = {"a": mouths[0], "m": wobble, "b": mouths[1]}
+        old = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(own_voice_min=None), faces)
+        new = speaker_activity(t_s, power, t_m, mouth, ActivityConfig(), faces)
+        assert ActivityConfig().own_voice_min == 0.4
+        assert np.array_equal(old["a"].active, new["a"].active) and new["a"].active.all()
+        assert np.array_equal(old["b"].active, new["b"].active) and new["b"].active.all()
+        old_m += int(old["m"].active.sum())
+        new_m += int(new["m"].active.sum())
+    assert old_m >= 38, old_m  # of 40 segments: the old tests let it through
+    assert new_m <= 10, new_m

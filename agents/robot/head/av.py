@@ -33,15 +33,30 @@ an audio peak of the recording more than ``source_sep_deg`` from every face, its
 its direction only carries that louder direction's reverberant copy. A face judged silent by these tests leaks
 nothing, so it no longer vetoes its neighbours in the ``exclusive`` test (``exclusive_active_only``).
 
-Which direction is "louder" (the ``source_*`` and ``louder_*`` tests): with the localizer's curve given
-(``audio_curve``, 000 Eq. 5 per frame), the curve summed over the segment at the direction (its maximum within
-``curve_half_deg``), not the Eq. 6 power. Eq. 6 sums the kept units within Range_A (8 deg) of a face; in a
+Which face is "louder" (the ``louder_*`` test): with the localizer's curve given (``audio_curve``, 000 Eq. 5
+per frame), the curve summed over the segment at the face's direction (its maximum within ``curve_half_deg``),
+not the Eq. 6 power. Eq. 6 sums the kept units within Range_A (8 deg) of a face; in a
 reverberant room many kept units are diffuse and spread over all directions, so a false lip movement between
 two talkers 12-18 deg away gathers both talkers' reverberant units: on issue 23's benchmark (seed 11, RT60
-0.6 s) its Eq. 6 power was 1.5-2.9 dB above both talkers' in two segments while the Eq. 5 curve there was
+0.6 s) its Eq. 6 power was 1.5 and 2.9 dB above the louder talker's in two segments while the Eq. 5 curve there was
 9-10 dB below the louder talker's; the power-ordered ``louder`` test then took the false lip as the louder face
 and judged the real talkers beside it to be its leakage. The curve's precedence-weighted skeleton peaks at
-the sources, which is what "louder direction" means for leakage.
+the sources, which is what "louder direction" means for leakage. The unseen-source test (``source_*``) still
+compares Eq. 6 powers: with the curve there, one false-lip segment of the tuning seeds (seed 5, RT60 0.6 s,
+beside an occluded talker, a segment whose reverberant curve peaked 3 deg from the false lip) turned from
+silent to active and none was fixed; with the power it stays silent, by a 0.1 dB margin (a coin flip, not a
+reason: the Eq. 6 power is simply what that test was tuned with).
+
+Own voice (``own_voice_min``, the physically direct form of the leakage tests): a face's audio is its own
+voice only if it still follows its mouth once the audio of the louder active faces (by the curve when given)
+is regressed out: the partial correlation (:func:`partial_xcorr`) of the face's power with its mouth given the
+louder faces' powers must reach ``own_voice_min`` (0.4). A quiet talker's extraction is its own speech plus the
+louder talker's leakage, and its own part survives the regression; a false lip movement's is only that
+leakage, which the regression removes however well it happened to follow the silent mouth. On the tuning
+seeds (context 1.5 s) it changed one segment: seed 13, RT60 0.2 s, a false lip beside one talker whose mouth
+had moved like the talker's at the scene's start (0.63 correlation with its leaked audio, 0.58 for the
+talker's audio, so neither the louder nor the exclusive test caught it) - judged silent; 0.3 left it active,
+0.5 silenced quiet talkers at RT60 0.6 s (seeds 7 and 11).
 
 The context (``context_s``, 1.5 s on each side, so 3.5 s of audio and video for a 0.5 s decision): a window of
 1.5 s holds only 5-8 syllables, and two unrelated mouths (a false lip movement and a talker's) then correlated
@@ -98,7 +113,9 @@ class ActivityConfig:
     docstring). The leakage tests (module docstring; None for ``louder_margin`` turns that one off):
     ``source_sep_deg`` (deg), ``source_db``, ``louder_db`` (dB a direction must be louder than the face),
     ``source_margin``, ``louder_margin`` (added to the face's score), ``exclusive_active_only``; with an audio curve
-    given, ``curve_half_deg`` (deg): a direction's level is the curve's maximum within that many degrees of it."""
+    given, ``curve_half_deg`` (deg): a direction's level is the curve's maximum within that many degrees of it;
+    ``own_voice_min``: the partial correlation a face's audio must keep with its mouth once the louder active
+    faces' audio is regressed out (None: that test off; module docstring)."""
 
     segment_s: float = 0.5
     max_lag_s: float = 0.08
@@ -117,6 +134,7 @@ class ActivityConfig:
     source_db: float = 0.0
     exclusive_active_only: bool = True
     curve_half_deg: int = 2
+    own_voice_min: float | None = 0.4
 
     def __post_init__(self):
         if not 0.1 <= self.segment_s <= 5.0:
@@ -166,6 +184,27 @@ def max_xcorr(a: np.ndarray, v: np.ndarray, max_lag: int) -> float:
     return best
 
 
+def partial_xcorr(a: np.ndarray, v: np.ndarray, controls: list[np.ndarray], max_lag: int) -> float:
+    """Maximum over lags ``|l| <= max_lag`` of the partial correlation of ``a`` and ``v`` given ``controls`` (each
+    aligned with ``a``): both residuals of the least-squares fit on a constant and the controls,
+    ``rho(a, v | c) = <r_a, r_v> / (|r_a| |r_v|)`` (with one control ``(r_av - r_ac r_vc) / sqrt((1 - r_ac^2)
+    (1 - r_vc^2))``); the lag as in :func:`max_xcorr` (000 Algorithm I step 3's ``xcorr`` with the controls'
+    part taken out). 0 when a residual vanishes."""
+    a = np.asarray(a, dtype=float)
+    v = np.asarray(v, dtype=float)
+    n = len(a)
+    best = -1.0
+    for lag in range(-max_lag, max_lag + 1):
+        sa, sv = (slice(lag, n), slice(0, n - lag)) if lag >= 0 else (slice(0, n + lag), slice(-lag, n))
+        x = np.column_stack([np.ones(n - abs(lag))] + [np.asarray(c, dtype=float)[sa] for c in controls])
+        q = np.linalg.qr(x)[0]
+        ra = a[sa] - q @ (q.T @ a[sa])
+        rv = v[sv] - q @ (q.T @ v[sv])
+        na, nv = np.linalg.norm(ra), np.linalg.norm(rv)
+        best = max(best, float(np.dot(ra, rv) / (na * nv)) if na > 1e-12 and nv > 1e-12 else 0.0)
+    return best
+
+
 def curve_levels_db(audio_curve: np.ndarray, azimuth_deg: float, per_seg: int, n_seg: int, half_deg: int,
                     grid_deg: np.ndarray = AZIMUTH_GRID_DEG) -> np.ndarray:
     """The level (dB, arbitrary reference) of the direction ``azimuth_deg`` per segment of ``per_seg`` frames: the
@@ -186,8 +225,8 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
     video frame at ``video_times_s`` (N,) s, NaN where the face was not seen. Returns ``{face: Activity}``.
     With ``face_azimuth_deg`` ``{face: deg}`` and ``source_power`` ``{azimuth_deg: (F,)}`` (Eq. 6 power toward
     the audio curve's peaks) the unseen-source leakage test runs (module docstring). With ``audio_curve`` (F, 181)
-    (000 Eq. 5 per audio frame, on :data:`AZIMUTH_GRID_DEG`) and ``face_azimuth_deg``, the leakage tests judge
-    which direction is louder on that curve (:func:`curve_levels_db`, module docstring), not on the Eq. 6 power.
+    (000 Eq. 5 per audio frame, on :data:`AZIMUTH_GRID_DEG`) and ``face_azimuth_deg``, the louder-face leakage test
+    judges which face is louder on that curve (:func:`curve_levels_db`, module docstring), not on the Eq. 6 power.
 
     Segments follow the audio frames from the first one; a face's segment is invalid when it was seen in less
     than half of its video frames."""
@@ -257,6 +296,18 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
             active[s] = score[s] > cfg.threshold  # Eq. 7
         out[k] = Activity(starts, score, active, valid, levels[k])
         prepared[k] = (p, v_on_audio)
+    if cfg.own_voice_min is not None:
+        speaking = {k: a.active.copy() for k, a in out.items()}
+        for k, act in out.items():
+            for s in np.flatnonzero(act.active):
+                louder = [j for j in out if j != k and speaking[j][s] and louder_lv[j][s] > louder_lv[k][s]]
+                if not louder:
+                    continue
+                cw = window(s)
+                own = partial_xcorr(prepared[k][0][cw], prepared[k][1][cw], [prepared[j][0][cw] for j in louder],
+                                    max_lag)
+                if own < cfg.own_voice_min:
+                    act.active[s] = False
     if source_power and face_azimuth_deg:
         src = {}
         for az, sp in source_power.items():
@@ -264,18 +315,16 @@ def speaker_activity(audio_times_s, audio_power: dict, video_times_s, mouth_dark
             if sp.shape != ta.shape or not np.all(np.isfinite(sp)) or np.any(sp < 0):
                 raise ValueError(f"source_power[{az}]: {ta.shape} finite powers >= 0 expected, got {sp.shape}")
             sp = np.convolve(sp, np.ones(width) / width, mode="same")
-            lev = (curve_levels_db(audio_curve, float(az), per_seg, n_seg, cfg.curve_half_deg)
-                   if louder_lv is not levels else
-                   10 * np.log10(np.asarray(source_power[az], float)[: n_seg * per_seg]
-                                 .reshape(n_seg, per_seg).mean(axis=1) + 1e-30))
-            src[float(az)] = (10.0 * np.log10(np.maximum(sp, ref * 10.0 ** (-cfg.range_db / 10.0))), lev)
+            src[float(az)] = (10.0 * np.log10(np.maximum(sp, ref * 10.0 ** (-cfg.range_db / 10.0))),
+                              10 * np.log10(np.asarray(source_power[az], float)[: n_seg * per_seg]
+                                            .reshape(n_seg, per_seg).mean(axis=1) + 1e-30))
         for k, act in out.items():
             far = [q for az, q in src.items()
                    if all(abs(az - float(fa)) > cfg.source_sep_deg for fa in face_azimuth_deg.values())]
             for s in np.flatnonzero(act.active):
                 cw = window(s)
                 v_k = prepared[k][1][cw]
-                if any(lev[s] > louder_lv[k][s] + cfg.source_db and
+                if any(lev[s] > levels[k][s] + cfg.source_db and
                        max_xcorr(q[cw], v_k, max_lag) > act.score[s] + cfg.source_margin for q, lev in far):
                     act.active[s] = False
     if cfg.exclusive:

@@ -8,7 +8,7 @@ simulator (an agent never imports it): the truth comes in as :class:`TalkerTruth
 Per case and per Algorithm I segment (0.5 s): the audio curve summed over the segment's frames is fused with the
 faces (active or not in that segment) by Algorithm II (Algorithm I gets the Eq. 6 power toward the audio-only
 peaks of the whole case's curve too, for its unseen-source leakage test, and the per-frame curve, on which its
-leakage tests judge which direction is louder); each audible talker's error is the distance from its true
+louder-face leakage test judges which face is louder); each audible talker's error is the distance from its true
 azimuth to the nearest reported speaker, audio-only and audio-visual. Activity accuracy: every (face matched to a
 talker, valid segment) scored against the talker's truth (audible and speaking in that segment).
 """
