@@ -186,23 +186,41 @@ def max_xcorr(a: np.ndarray, v: np.ndarray, max_lag: int) -> float:
 
 def partial_xcorr(a: np.ndarray, v: np.ndarray, controls: list[np.ndarray], max_lag: int) -> float:
     """Maximum over lags ``|l| <= max_lag`` of the partial correlation of ``a`` and ``v`` given ``controls`` (each
-    aligned with ``a``): both residuals of the least-squares fit on a constant and the controls,
-    ``rho(a, v | c) = <r_a, r_v> / (|r_a| |r_v|)`` (with one control ``(r_av - r_ac r_vc) / sqrt((1 - r_ac^2)
-    (1 - r_vc^2))``); the lag as in :func:`max_xcorr` (000 Algorithm I step 3's ``xcorr`` with the controls'
-    part taken out). 0 when a residual vanishes."""
+    aligned with ``a``): with the covariance matrix of (a, v, controls) over the lag's overlap split into the
+    (a, v) block ``S_av``, the cross block ``S_ac`` and the controls' ``S_cc``, ``S = S_av - S_ac S_cc^-1 S_ca``
+    (the covariance of both least-squares residuals on the controls) and ``rho = S_01 / sqrt(S_00 S_11)``; with
+    one control that is ``(r_av - r_ac r_vc) / sqrt((1 - r_ac^2) (1 - r_vc^2))``. The lag as in
+    :func:`max_xcorr` (000 Algorithm I step 3's ``xcorr`` with the controls' part taken out); a lag whose
+    residual vanishes counts 0. All lags at once from running sums."""
     a = np.asarray(a, dtype=float)
     v = np.asarray(v, dtype=float)
     n = len(a)
-    best = -1.0
-    for lag in range(-max_lag, max_lag + 1):
-        sa, sv = (slice(lag, n), slice(0, n - lag)) if lag >= 0 else (slice(0, n + lag), slice(-lag, n))
-        x = np.column_stack([np.ones(n - abs(lag))] + [np.asarray(c, dtype=float)[sa] for c in controls])
-        q = np.linalg.qr(x)[0]
-        ra = a[sa] - q @ (q.T @ a[sa])
-        rv = v[sv] - q @ (q.T @ v[sv])
-        na, nv = np.linalg.norm(ra), np.linalg.norm(rv)
-        best = max(best, float(np.dot(ra, rv) / (na * nv)) if na > 1e-12 and nv > 1e-12 else 0.0)
-    return best
+    x = np.vstack([a] + [np.asarray(c, dtype=float) for c in controls])  # (1 + m, n), on a's time
+    k = x.shape[0]
+    cx = np.concatenate([np.zeros((k, 1)), np.cumsum(x, axis=1)], axis=1)
+    cxx = np.concatenate([np.zeros((k, k, 1)), np.cumsum(x[:, None, :] * x[None, :, :], axis=2)], axis=2)
+    cv = np.concatenate([[0.0], np.cumsum(v)])
+    cvv = np.concatenate([[0.0], np.cumsum(v * v)])
+    lags = np.arange(-max_lag, max_lag + 1)
+    lo, hi = np.maximum(0, lags), np.minimum(n, n + lags)  # a[i] pairs v[i - lag], i in [lo, hi)
+    cnt = (hi - lo).astype(float)
+    sx = (cx[:, hi] - cx[:, lo]).T / cnt[:, None]  # means (L, k)
+    sxx = np.moveaxis(cxx[:, :, hi] - cxx[:, :, lo], 2, 0) / cnt[:, None, None]
+    sv = (cv[hi - lags] - cv[lo - lags]) / cnt
+    svv = (cvv[hi - lags] - cvv[lo - lags]) / cnt
+    sxv = np.array([x[:, i0:i1] @ v[i0 - g:i1 - g] for g, i0, i1 in zip(lags, lo, hi)]) / cnt[:, None]
+    cov_xx = sxx - sx[:, :, None] * sx[:, None, :]
+    cov_xv = sxv - sx * sv[:, None]
+    var_v = svv - sv ** 2
+    s = np.empty((len(lags), 2, 2))
+    s[:, 0, 0], s[:, 1, 1] = cov_xx[:, 0, 0], var_v
+    s[:, 0, 1] = s[:, 1, 0] = cov_xv[:, 0]
+    if k > 1:
+        b = np.stack([cov_xx[:, 0, 1:], cov_xv[:, 1:]], axis=1)  # (L, 2, m)
+        s = s - b @ np.linalg.solve(cov_xx[:, 1:, 1:] + 1e-12 * np.eye(k - 1), np.swapaxes(b, 1, 2))
+    den = np.sqrt(np.maximum(s[:, 0, 0], 0.0) * np.maximum(s[:, 1, 1], 0.0))
+    ok = den > 1e-9 * np.sqrt(np.abs(cov_xx[:, 0, 0] * var_v)) + 1e-300
+    return float(np.max(np.where(ok, s[:, 0, 1] / np.where(ok, den, 1.0), 0.0)))
 
 
 def curve_levels_db(audio_curve: np.ndarray, azimuth_deg: float, per_seg: int, n_seg: int, half_deg: int,
