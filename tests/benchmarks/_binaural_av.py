@@ -23,7 +23,8 @@ def av_rows(args) -> list[tuple]:
     ``--head-z``, 1.6 m, as in the audio rows: a camera at the old 1.2 m cut the top of near faces off, and the
     detector missed them) with their head camera (``agents.sim.face_camera``, 25 fps, 50 deg), the seed 000
     localizer on the whole scene, faces by the Haar detector on every 5th frame, Algorithm I (activity per 0.5 s segment from the
-    Eq. 6 extraction toward each face) and Algorithm II (fusion per segment). Per RT60 and case: audio-only error,
+    Eq. 6 extraction toward each face; the localizer's per-frame curve says which face is louder) and Algorithm II
+    (fusion per segment). Per RT60 and case: audio-only error,
     audio-visual error of talkers in view (floor <= 1 deg), of talkers not in view, and activity accuracy
     (floor >= 97 %, judged where the false lip movement is present; not judged when no face was matched), and
     the spurious speakers per segment (reported > 5 deg from every speaking talker), audio-only and
