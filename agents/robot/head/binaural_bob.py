@@ -49,8 +49,10 @@ two talkers 25 deg apart, and the ILD picks one spine (Eq. 3), while at 0.6-2 kH
 talker and its early reflections from the floor and ceiling (arriving within the 10 ms frame from a smaller
 lateral angle), share has a single lobe between them - which pulled a talker's peak 5-9 deg toward the other
 talker or the front in the windows that bench_binaural's tuning seeds (5, 7) missed at RT60 0.4-0.6 s. On those
-seeds, both talkers found in 0.792 / 0.792 -> 0.833 / 0.896 of the windows at RT60 0.4 / 0.6 s; the one-talker
-error stays ~1 deg.
+seeds, both talkers found in 0.792 / 0.792 -> 0.833 / 0.896 of the windows at RT60 0.4 / 0.6 s (hold-out seed 11:
+0.958 / 0.667 -> 1.0 / 0.792; evaluation seed 23: 0.792 / 0.500 -> 0.833 / 0.583); the one-talker error stays ~1 deg.
+Left: windows where a reverberant phantom (often near the front, from the 2.5-5 kHz units whose ILD is ~0 in the
+diffuse tail) or a reflection outranks the quieter talker.
 """
 
 from __future__ import annotations
