@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from agents.robot.head.av import ActivityConfig, FaceInView, audio_only, fuse, speaker_activity
-from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig
+from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig, refine_peaks
 from agents.robot.head.camera import HeadCameraModel
 from agents.robot.head.drive import PanConfig
 from agents.robot.head.streams import AuditoryEvent, StreamConfig, StreamTracker, VisualEvent, wrap_deg
@@ -403,16 +403,20 @@ class HeadPipeline:
                 in_view = [FaceInView(str(f.stream_id), f.azimuth_deg, f.active) for f in faces]
                 fusion = fuse(curve, in_view, sigma_deg=cfg.fusion_sigma_deg, min_rel=cfg.speaker_min_rel,
                               max_speakers=cfg.max_speakers)
+                sharp = self._refine_curve(fr)
                 for sp in fusion.speakers:
-                    if sp.face_id is None and any(f.active is False and abs(f.azimuth_deg - sp.azimuth_deg)
+                    az_head = sp.azimuth_deg
+                    if sp.face_id is None and sharp is not None:  # an audio-only peak: on the high channels
+                        az_head = refine_peaks([(az_head, 0.0)], sharp, cfg.binaural.refine_range_deg)[0][0]
+                    if sp.face_id is None and any(f.active is False and abs(f.azimuth_deg - az_head)
                                                   <= 2 * cfg.fusion_sigma_deg for f in faces):
                         continue  # the audio peak at a face Algorithm I found silent: leakage or a false lip
-                    az_site = wrap_deg(sp.azimuth_deg + head_deg)
+                    az_site = wrap_deg(az_head + head_deg)
                     sid = self.tracker.add_auditory(AuditoryEvent(t_end_s, az_site, None, 1.0))
                     if sid is None:
                         continue
                     self.strength[sid] = float(sp.strength)
-                    if not self.camera.in_view(sp.azimuth_deg):
+                    if not self.camera.in_view(az_head):
                         voices_out.append((sid, az_site, float(sp.strength)))
         self.tracker.update(t_end_s)
         self.strength = {k: v for k, v in self.strength.items() if k in self.tracker.streams}
@@ -461,6 +465,17 @@ class HeadPipeline:
         while len(self._window) > keep:
             self._window.popleft()
         return np.sum(self._window, axis=0) if self._window else None
+
+    def _refine_curve(self, fr) -> np.ndarray | None:
+        """The window curve of the high channels (seed 000 localizer, ``extra["curve_refine"]``) that an audio-only
+        speaker's peak is moved to the maximum of within ``refine_range_deg`` (binaural.refine_peaks: the low
+        channels' shared lobes pull a talker toward another or the front); None when the localizer has none."""
+        if self.cfg.audio_curve != "window" or not fr.n_frames:
+            return None
+        c = fr.extra.get("curve_refine")
+        if c is None or len(c) == 0:
+            return None
+        return np.clip(np.nan_to_num(np.asarray(c[-1], float)), 0.0, None)
 
     def _detect_boxes(self, img: np.ndarray) -> list[tuple[int, int, int, int]]:
         """The cascade at ``detect_scale`` of the size, its boxes at full size, kept only where the box's centre
