@@ -24,12 +24,14 @@ def read_audio(path: str):
 
 def _db(args):
     """The database at ``--db``: an existing one keeps its method (GMM-UBM or HMM); a new one is made with
-    ``--method`` (default ``ubm``, the one that holds in a room)."""
+    ``--method`` (default ``ubm``, the one that holds in a room; ``dvector``: the GMM-UBM fused with d-vectors)."""
     from agents.acoustic.speaker.database import SpeakerDB, default_db_dir
-    from agents.acoustic.speaker.room_db import RoomSpeakerDB, is_room_db
+    from agents.acoustic.speaker.room_db import RoomSpeakerDB, UBMSpeakerConfig, is_room_db
     root = Path(args.db) if args.db else default_db_dir()
-    if is_room_db(root) or (not (root / "meta.json").exists() and getattr(args, "method", None) == "ubm"):
-        return RoomSpeakerDB(root, cohort=getattr(args, "cohort", None), progress=_progress)
+    method = getattr(args, "method", None)
+    if is_room_db(root) or (not (root / "meta.json").exists() and method in ("ubm", "dvector")):
+        cfg = UBMSpeakerConfig.for_backend("dvector") if method == "dvector" else None
+        return RoomSpeakerDB(root, cohort=getattr(args, "cohort", None), cfg=cfg, progress=_progress)
     return SpeakerDB(root, workers=getattr(args, "jobs", None), progress=_progress)
 
 
@@ -49,6 +51,11 @@ def _progress(done: int, total: int, what: str) -> None:
 def _db_error():
     from agents.acoustic.speaker.database import SpeakerDBError
     return SpeakerDBError
+
+
+def _dvector_error():
+    from agents.acoustic.speaker.dvector import DvectorUnavailable
+    return DvectorUnavailable
 
 
 def _fail(msg: str) -> int:
@@ -90,7 +97,7 @@ def cmd_enroll(args) -> int:
             _progress(k + 1, len(groups), f"reading audio ({n_files} files)")
         t0 = time.perf_counter()
         metas = _db(args).enroll_many(speakers)
-    except (ValueError, _db_error()) as e:
+    except (ValueError, _db_error(), _dvector_error()) as e:
         return _fail(str(e))
     dt = time.perf_counter() - t0
     db = _db(args).load()
@@ -110,13 +117,13 @@ def _ident_json(path: str, r) -> dict:
 def cmd_identify(args) -> int:
     try:
         db = _db(args).load()
-    except (ValueError, _db_error()) as e:
+    except (ValueError, _db_error(), _dvector_error()) as e:
         return _fail(str(e))
     if len(args.files) == 1:
         try:
             x, fs = read_audio(args.files[0])
             r = db.identify(x, fs, threshold=args.threshold)
-        except (ValueError, _db_error()) as e:
+        except (ValueError, _db_error(), _dvector_error()) as e:
             return _fail(str(e))
         if args.json:
             print(json.dumps(_ident_json(args.files[0], r)))
@@ -160,8 +167,10 @@ def cmd_list(args) -> int:
         return 0
     cal = db.meta.get("calibration", {})
     if db.meta.get("method") == "gmm-ubm":
+        fused = (f", fused with Resemblyzer d-vectors (S-norm, weight {db.cfg.dvector_weight:g})"
+                 if db.cfg.backend == "dvector" else "")
         print(f"{db.root}: GMM-UBM speaker models (cohort of {db.meta['cohort']['voices']} voices), "
-              f"threshold {db.threshold:.3f} ({db.cfg.score_norm.upper()}-norm)")
+              f"threshold {db.threshold:.3f} ({db.cfg.score_norm.upper()}-norm{fused})")
         if cal.get("eer") is not None:
             fr = cal.get("false_reject")
             print(f"  calibration on room copies: equal error rate {100 * cal['eer']:.1f} % over "
@@ -216,10 +225,11 @@ def add_commands(subparsers) -> None:
     e.add_argument("files", nargs="*", metavar="FILE", help="audio files (wav/flac), one acquisition each")
     e.add_argument("--batch", metavar="DIR", default=None,
                    help="enroll every speaker of DIR (one folder per speaker, named after it) and calibrate once")
-    e.add_argument("--method", choices=("ubm", "hmm"), default="ubm",
+    e.add_argument("--method", choices=("ubm", "dvector", "hmm"), default="ubm",
                    help="models of a NEW database: 'ubm' (GMM-UBM with room-simulated enrollment copies and "
-                        "cohort normalisation, default) or 'hmm' (the GMM-HMMs of paper 002); an existing "
-                        "database keeps its method")
+                        "cohort normalisation, default), 'dvector' (the same fused with Resemblyzer d-vectors; "
+                        "needs the 'voice' extra: pip install -e '.[voice]') or 'hmm' (the GMM-HMMs of paper "
+                        "002); an existing database keeps its method")
     e.add_argument("--cohort", metavar="FILE", default=None,
                    help="cohort file of a NEW ubm database (default: the shipped one, "
                         "agents/acoustic/speaker/cohort/README.md)")

@@ -1,5 +1,5 @@
-"""Speaker id on real read speech through simulated rooms (issue 21, item 4): DPS GMM-UBM vs the previous DPS
-HMMs vs a plain MFCC + GMM baseline.
+"""Speaker id on real read speech through simulated rooms (issue 21, item 4): DPS GMM-UBM alone and fused with
+d-vectors vs the previous DPS HMMs vs a plain MFCC + GMM baseline.
 
 Data: ``../shared/realdata/librispeech/`` (or ``--data DIR`` holding ``librispeech/``): 5 enrolled LibriSpeech
 speakers (about 10 utterances of one chapter each) and 60 strangers (one utterance each, never enrolled).
@@ -13,9 +13,13 @@ speakers (about 10 utterances of one chapter each) and 60 strangers (one utteran
   cohort (it is made from these 60 strangers). It builds two half cohorts with the same code
   (``agents.acoustic.speaker.cohort.build``): A from the strangers of even index, B from the odd ones; a
   database enrolled with cohort A is tested on the odd strangers and one with cohort B on the even ones
-  (cross-fitting), and genuine trials are scored by both.
+  (cross-fitting), and genuine trials are scored by both. The d-vector cohorts of the halves are built the same
+  way (``agents.acoustic.speaker.dvector.build_cohort``, the same signals).
 
-Systems: ``dps-ubm`` (``RoomSpeakerDB``, the default of ``dps speaker enroll``), ``dps-hmm`` (``SpeakerDB``, the
+Systems: ``dps-ubm`` (``RoomSpeakerDB``, the default of ``dps speaker enroll``), ``dps-dvector`` (``RoomSpeakerDB``
+with ``backend: dvector``, ``dps speaker enroll --method dvector``: the GMM-UBM score fused with the S-normalised
+cosine of Resemblyzer d-vectors; its encoder was trained on LibriSpeech train-other-500 and VoxCeleb 1/2, disjoint
+from the speakers here: test-other and train-clean-100), ``dps-hmm`` (``SpeakerDB``, the
 previous DPS settings; slow, so only on the ``--hmm-conditions``), ``mfcc-gmm`` (scikit-learn
 ``GaussianMixture`` per speaker, 32 diagonal components on 20 MFCC + deltas of the energy-gated frames; open-set
 score: the best speaker's log-likelihood per frame minus that of a GMM of all enrolled speakers pooled;
@@ -23,12 +27,14 @@ threshold at the equal-error point of leave-one-utterance-out clean trials).
 
 Prints per condition and system: closed-set accuracy, enrolled rejected, strangers accepted, EER; the floors
 (RT60 <= 0.6 s and SNR >= 10 dB: closed set >= 95 %, enrolled rejected <= 10 %, strangers accepted <= 5 %)
-with ok/FAIL for dps-ubm; and the enrollment time of 5 speakers on one core (floor 3 min) beside the HMMs'.
+with ok/FAIL for dps-ubm and dps-dvector; and the enrollment time of 5 speakers on one core (floor 3 min) of each
+(and of the HMMs').
 
 The room draws are seeded by ``--seed`` (default 21, the reported run) and the condition. The settings of the
 GMM-UBM method (Z-norm, 8 enrollment copies, the threshold at the balance of ``false_reject_target`` 0.10 and
 ``false_accept_target`` 0.05 on the calibration trials) were chosen on the draws of seeds 1 and 2
-(agents/acoustic/speaker/room_db.py), not on 21.
+(agents/acoustic/speaker/room_db.py), not on 21; so was the choice of S-norm for the d-vector score (Z-norm
+alone and raw cosines separated worse); its fusion weight 0.5 was not tuned.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python tests/benchmarks/bench_real_speech.py [--quick] [--seed N]``
 """
@@ -123,7 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=2, help="room draws per genuine test utterance and condition")
     ap.add_argument("--hmm-conditions", default="0.3/20,0.6/10",
                     help="conditions (RT60/SNR) on which the previous DPS HMMs are run ('' = none; they are slow)")
-    ap.add_argument("--systems", default="dps-ubm,dps-hmm,mfcc-gmm", help="comma-separated subset to run")
+    ap.add_argument("--systems", default="dps-ubm,dps-dvector,dps-hmm,mfcc-gmm", help="comma-separated subset to run")
     ap.add_argument("--conditions", default="", help="RT60/SNR list, e.g. 0.3/20,0.6/10 (default: all)")
     ap.add_argument("--quick", action="store_true", help="three conditions, one draw")
     ap.add_argument("--seed", type=int, default=21, help="seed of the test rooms, distances and noise (with the "
@@ -147,24 +153,35 @@ def main(argv=None) -> int:
     print(f"data: {lib}: {len(enroll)} enrolled speakers ({a.n_enroll} clean utterances each to enroll, "
           f"{sum(map(len, tests.values()))} to test x {draws} room draws), {len(strange)} strangers")
 
-    # --- the GMM-UBM method, cross-fitted cohorts
-    from agents.acoustic.speaker.room_db import RoomSpeakerDB
+    # --- the GMM-UBM method (alone, and fused with d-vectors), cross-fitted cohorts
+    from agents.acoustic.speaker.room_db import RoomSpeakerDB, UBMSpeakerConfig
     tmp = Path(tempfile.mkdtemp(prefix="bench_real_speech_"))
     halves = {"A": [i for i in range(len(strange)) if i % 2 == 0], "B": [i for i in range(len(strange)) if i % 2 == 1]}
-    dbs, t_cohort, t_enroll, cpu_enroll = {}, {}, {}, {}
-    for h, idx in (halves.items() if "dps-ubm" in systems else ()):
+    room_systems = {k: v for k, v in (("dps-ubm", UBMSpeakerConfig()),
+                                      ("dps-dvector", UBMSpeakerConfig.for_backend("dvector"))) if k in systems}
+    dbs, t_cohort, t_enroll, cpu_enroll = {k: {} for k in room_systems}, {}, {}, {}
+    for h, idx in (halves.items() if room_systems else ()):
         t0 = time.perf_counter()
-        c = cohort_mod.build({strangers[i].stem: [(strange[i], 16000)] for i in idx}, seed=0)
+        voices = {strangers[i].stem: [(strange[i], 16000)] for i in idx}
+        c = cohort_mod.build(voices, seed=0)
         c.save(tmp / f"cohort_{h}.npz")
+        if "dps-dvector" in room_systems:
+            from agents.acoustic.speaker import dvector
+            dv = dvector.build_cohort(voices, seed=0)
+            dv.check_aligned(c)
+            dv.save(tmp / f"dvectors_{h}.npz")
         t_cohort[h] = time.perf_counter() - t0
-        t0, c0 = time.perf_counter(), time.process_time()
-        db = RoomSpeakerDB(tmp / f"db_{h}", cohort=tmp / f"cohort_{h}.npz")
-        db.enroll_many({n: ([(x, 16000) for x in xs], None) for n, xs in enroll.items()})
-        t_enroll[h], cpu_enroll[h] = time.perf_counter() - t0, time.process_time() - c0
-        dbs[h] = db.load()
-        cal = db.meta["calibration"]
-        print(f"cohort {h}: {len(idx)} strangers, built in {t_cohort[h]:.1f} s; enrollment of {len(enroll)} "
-              f"speakers {t_enroll[h]:.1f} s ({cpu_enroll[h]:.1f} s CPU); threshold {db.threshold:.3f}, calibration EER {100 * cal['eer']:.1f} %")
+        for sysname, cfg in room_systems.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            db = RoomSpeakerDB(tmp / f"db_{sysname}_{h}", cohort=tmp / f"cohort_{h}.npz", cfg=cfg,
+                               dvector_cohort=tmp / f"dvectors_{h}.npz" if cfg.backend == "dvector" else None)
+            db.enroll_many({n: ([(x, 16000) for x in xs], None) for n, xs in enroll.items()})
+            t_enroll[sysname, h], cpu_enroll[sysname, h] = time.perf_counter() - t0, time.process_time() - c0
+            dbs[sysname][h] = db.load()
+            cal = db.meta["calibration"]
+            print(f"{sysname}, cohort {h}: {len(idx)} strangers, built in {t_cohort[h]:.1f} s; enrollment of "
+                  f"{len(enroll)} speakers {t_enroll[sysname, h]:.1f} s ({cpu_enroll[sysname, h]:.1f} s CPU); "
+                  f"threshold {db.threshold:.3f}, calibration EER {100 * cal['eer']:.1f} %")
     test_half = {i: ("B" if i % 2 == 0 else "A") for i in range(len(strange))}   # never the stranger's own half
 
     baselines = {}
@@ -190,21 +207,21 @@ def main(argv=None) -> int:
                for _ in range(draws)]
         imp = [(i, room_copy(x, rt60, rng.uniform(1.0, 4.0), snr, rng)) for i, x in enumerate(strange)]
         res = {}
-        t0 = time.perf_counter()
-        g_s, g_ok, g_rej, i_s, i_acc = [], 0, 0, [], 0
-        for n, y in (gen if dbs else ()):
-            for h in ("A", "B"):
-                r = dbs[h].identify(y, 16000)
-                g_ok += r.best == n and r.status == "ok"
-                g_rej += r.name in REJECT
-                g_s.append(r.scores.get(n, -np.inf))
-        for i, y in (imp if dbs else ()):
-            r = dbs[test_half[i]].identify(y, 16000)
-            i_acc += r.name not in REJECT
-            i_s.append(r.score if r.status == "ok" else -np.inf)
-        if dbs:
-            res["dps-ubm"] = (g_ok / (2 * len(gen)), g_rej / (2 * len(gen)), i_acc / len(imp),
-                              eer(np.array(g_s), np.array(i_s))[0], time.perf_counter() - t0)
+        for sysname, sdbs in dbs.items():
+            t0 = time.perf_counter()
+            g_s, g_ok, g_rej, i_s, i_acc = [], 0, 0, [], 0
+            for n, y in gen:
+                for h in ("A", "B"):
+                    r = sdbs[h].identify(y, 16000)
+                    g_ok += r.best == n and r.status == "ok"
+                    g_rej += r.name in REJECT
+                    g_s.append(r.scores.get(n, -np.inf))
+            for i, y in imp:
+                r = sdbs[test_half[i]].identify(y, 16000)
+                i_acc += r.name not in REJECT
+                i_s.append(r.score if r.status == "ok" else -np.inf)
+            res[sysname] = (g_ok / (2 * len(gen)), g_rej / (2 * len(gen)), i_acc / len(imp),
+                            eer(np.array(g_s), np.array(i_s))[0], time.perf_counter() - t0)
         for bname, sys_ in baselines.items():
             if bname == "dps-hmm" and (rt60, snr) not in hmm_conds:
                 continue
@@ -243,35 +260,34 @@ def main(argv=None) -> int:
     print()
     print("Speaker id on LibriSpeech speakers through simulated rooms (genuine: 5 enrolled speakers' held-out "
           "utterances; unknown: 60 strangers)")
-    print(f"{'RT60 s':>6s} {'SNR dB':>6s}  {'system':<9s} {'closed set':>10s} {'enrolled rej.':>13s} "
-          f"{'strangers acc.':>14s} {'EER':>6s} {'trials g/s':>10s} {'s':>6s}  floors (dps-ubm, RT60<=0.6, SNR>=10)")
-    all_ok = True
+    print(f"{'RT60 s':>6s} {'SNR dB':>6s}  {'system':<11s} {'closed set':>8s} {'enrolled rej.':>13s} "
+          f"{'strangers acc.':>14s} {'EER':>6s} {'trials g/s':>10s} {'s':>6s}  floors (dps-*, RT60<=0.6, SNR>=10)")
+    sys_ok = {k: True for k in dbs}
     for rt60, snr, sysname, acc, rej, accd, e, dt, ng, ni in rows:
         verdict = ""
-        if sysname == "dps-ubm" and in_floor(rt60, snr):
+        if sysname in dbs and in_floor(rt60, snr):
             ok = acc >= FLOOR_CLOSED and rej <= FLOOR_REJECTED and accd <= FLOOR_ACCEPTED
-            all_ok &= ok
+            sys_ok[sysname] &= ok
             verdict = ("ok" if ok else "FAIL") + (f"  (>= {100 * FLOOR_CLOSED:g} %, <= {100 * FLOOR_REJECTED:g} %, "
                                                   f"<= {100 * FLOOR_ACCEPTED:g} %)")
-        print(f"{rt60:6.2f} {snr:6.0f}  {sysname:<9s} {100 * acc:9.1f}% {100 * rej:12.1f}% {100 * accd:13.1f}% "
+        print(f"{rt60:6.2f} {snr:6.0f}  {sysname:<11s} {100 * acc:7.1f}% {100 * rej:12.1f}% {100 * accd:13.1f}% "
               f"{100 * e:5.1f}% {ng:>4d}/{ni:<5d} {dt:6.1f}  {verdict}")
     print()
-    if not dbs:
-        for k in ("hmm",):
-            if k in t_enroll:
-                print(f"enrollment of {len(enroll)} speakers, previous DPS HMMs: {t_enroll[k]:.1f} s wall, "
-                      f"{cpu_enroll[k]:.1f} s CPU (one process)")
-        return 0 if all_ok else 1
-    te, ce = max(t_enroll["A"], t_enroll["B"]), max(cpu_enroll["A"], cpu_enroll["B"])
-    ok = ce <= FLOOR_ENROLL_S
-    all_ok &= ok
-    hmm = (f"; previous DPS HMMs {t_enroll['hmm']:.1f} s wall, {cpu_enroll['hmm']:.1f} s CPU, ratio hmm/ubm "
-           f"{cpu_enroll['hmm'] / ce:.1f} (CPU)" if "hmm" in t_enroll else "")
-    print(f"enrollment of {len(enroll)} speakers, one process, one thread (dps-ubm, with room copies and "
-          f"calibration): {ce:.1f} s CPU ({te:.1f} s wall on this machine; floor {FLOOR_ENROLL_S:.0f} s) "
-          f"{'ok' if ok else 'FAIL'}{hmm}")
-    print("all floors:", "ok" if all_ok else "FAIL")
-    return 0 if all_ok else 1
+    for k in ("hmm",):
+        if k in t_enroll:
+            print(f"enrollment of {len(enroll)} speakers, previous DPS HMMs: {t_enroll[k]:.1f} s wall, "
+                  f"{cpu_enroll[k]:.1f} s CPU (one process)")
+    for sysname in dbs:
+        te = max(t_enroll[sysname, "A"], t_enroll[sysname, "B"])
+        ce = max(cpu_enroll[sysname, "A"], cpu_enroll[sysname, "B"])
+        ok = ce <= FLOOR_ENROLL_S
+        sys_ok[sysname] &= ok
+        print(f"enrollment of {len(enroll)} speakers, one process, one thread ({sysname}, with room copies and "
+              f"calibration): {ce:.1f} s CPU ({te:.1f} s wall on this machine; floor {FLOOR_ENROLL_S:.0f} s) "
+              f"{'ok' if ok else 'FAIL'}")
+    for sysname, ok in sys_ok.items():
+        print(f"all floors, {sysname}:", "ok" if ok else "FAIL")
+    return 0 if all(sys_ok.values()) else 1
 
 
 if __name__ == "__main__":

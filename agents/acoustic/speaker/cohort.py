@@ -171,22 +171,34 @@ def build(voices: dict[str, list[tuple[np.ndarray, int]]], n_components: int = 1
     acfg = acfg or augment.AugmentConfig(n_copies=3, seed=seed + 1000)
     feats, spk, clean = [], [], []
     names = sorted(voices)
-    for j, name in enumerate(names):
-        for i, (x, fs) in enumerate(voices[name]):
-            from agents.acoustic.speaker.features import resample
-            x = resample(np.asarray(x, dtype=float).reshape(len(x), -1).mean(axis=1), fs, fcfg.fs_hz)
-            for k, y in enumerate(augment.copies(x, acfg, f"cohort/{name}/{i}", fcfg.fs_hz)):
-                X = room_features(y, fcfg.fs_hz, fcfg)
-                if X.shape[0] >= 50:
-                    feats.append(X)
-                    spk.append(j)
-                    clean.append(k == 0)
-        if progress:
-            progress(j + 1, len(names), "cohort voices")
+    for j, k, _y, X in signals(voices, seed, acfg, fcfg, progress):
+        feats.append(X)
+        spk.append(j)
+        clean.append(k == 0)
     c = from_features(feats, np.array(spk), np.array(clean), names, n_components, seed)
     c.settings = {"features": fcfg.model_dump(), "augment": acfg.model_dump(), "relevance": relevance,
                   "n_components": n_components, "seed": seed, "voices": names}
     return c
+
+
+def signals(voices: dict[str, list[tuple[np.ndarray, int]]], seed: int = 0, acfg: augment.AugmentConfig | None = None,
+            fcfg: FeatureConfig | None = None, progress=None):
+    """The cohort signals of :func:`build`, in its order: ``(voice index j (names sorted), copy index k (0: the
+    clean original), signal y at fcfg.fs_hz, features X)`` for each signal and room + noise copy that has at least
+    50 speech frames (the d-vector cohort, :mod:`agents.acoustic.speaker.dvector`, embeds the same signals)."""
+    from agents.acoustic.speaker.features import resample
+    fcfg = fcfg or FeatureConfig()
+    acfg = acfg or augment.AugmentConfig(n_copies=3, seed=seed + 1000)
+    names = sorted(voices)
+    for j, name in enumerate(names):
+        for i, (x, fs) in enumerate(voices[name]):
+            x = resample(np.asarray(x, dtype=float).reshape(len(x), -1).mean(axis=1), fs, fcfg.fs_hz)
+            for k, y in enumerate(augment.copies(x, acfg, f"cohort/{name}/{i}", fcfg.fs_hz)):
+                X = room_features(y, fcfg.fs_hz, fcfg)
+                if X.shape[0] >= 50:
+                    yield j, k, y, X
+        if progress:
+            progress(j + 1, len(names), "cohort voices")
 
 
 def from_features(feats: list[np.ndarray], speaker: np.ndarray, clean: np.ndarray, names: list[str],

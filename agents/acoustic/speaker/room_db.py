@@ -52,12 +52,26 @@ on its own test trials misses one of the floors (enrolled rejected <= 10 %, stra
 and 2 without gain in separation: NAP on the mean supervectors (10 and 30 room directions), feature
 warping (3 s), spectral subtraction (mel domain, over-subtraction 2), relevance 4-8, adaptive T-norm (top 5-20).
 
+Backend ``dvector`` (``UBMSpeakerConfig.backend``, ``dps speaker enroll --method dvector``; the ``voice`` extra):
+every score above, genuine, impostor and test alike, is fused (:func:`fuse`) with the S-normalised cosine of
+Resemblyzer d-vectors (:mod:`agents.acoustic.speaker.dvector`) of the same signal: ``w d + (1 - w) g`` with
+``dvector_weight`` w = 0.5 (not tuned: both scores are in units of the cohort's spread). Enrollment embeds each
+room copy too (stored beside its statistics); the d-vector models are the mean embeddings; their S-norm uses the
+shipped cohort's d-vectors (``cohort/librispeech57_dvectors.npz``, the same signals as the cohort, so each
+calibration half is a d-vector scoring system too). Why both: on the room draws of seeds 1 and 2 of
+bench_real_speech.py (RT60 0.3-0.6 s, 10-20 dB) the EER of the GMM-UBM alone was 1.8-11.8 %, of the d-vector
+alone 1.8-13.2 % (S-norm; Z-norm 11.8-23.7 % on seed 1, raw cosines 8.2-21.8 %), of the fusion 0-5 %: the two err on
+different trials. The d-vector alone at its own calibrated threshold rejected 19-25 % of the enrolled voices at
+10 dB (floor 10 %; scratch runs, leave-one-voice-out impostors). A clip in which Resemblyzer's preprocessing
+finds nothing to embed is ``too little speech``.
+
 Layout of ``DIR``::
 
     meta.json           format, version, method "gmm-ubm", settings, cohort (file, sha256), threshold,
                         calibration, speakers: {name: {enrolled_utc, n_utterances, n_frames, sources}}
     stats/<name>.npz    N (utterances, copies, C) and F (utterances, copies, C, D), float32, against the full
-                        UBM; N_half0, F_half0, N_half1, F_half1 the same against each calibration half's UBM
+                        UBM; N_half0, F_half0, N_half1, F_half1 the same against each calibration half's UBM;
+                        E (utterances, copies, 256) float32 the d-vectors of the same signals (backend dvector)
 """
 
 from __future__ import annotations
@@ -75,6 +89,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from agents.acoustic.speaker import cohort as cohort_mod
+from agents.acoustic.speaker import dvector as DV
 from agents.acoustic.speaker import ubm as U
 from agents.acoustic.speaker.augment import AugmentConfig, copies
 from agents.acoustic.speaker.decision import UNKNOWN, Identification
@@ -113,6 +128,25 @@ class UBMSpeakerConfig(BaseModel):
     score_norm: Literal["z", "s"] = Field(
         "z", description="score normalisation against the cohort: 'z' (each model against the cohort's room "
         "copies) or 's' (S-norm: the mean of that and the utterance against the cohort's voices)")
+    backend: Literal["gmm-ubm", "dvector"] = Field(
+        "gmm-ubm", description="'gmm-ubm': the GMM-UBM score alone; 'dvector': fused with the S-normalised cosine "
+        "of Resemblyzer d-vectors (agents/acoustic/speaker/dvector.py, the 'voice' extra), "
+        "dvector_weight * d-vector + (1 - dvector_weight) * GMM-UBM")
+    dvector_weight: float = Field(
+        0.5, ge=0.0, le=1.0, description="weight of the d-vector score in the fused score (backend 'dvector'); both "
+        "scores are cohort-normalised (in units of the cohort's spread), 0.5 weighs them equally (not tuned)")
+
+    @classmethod
+    def for_backend(cls, backend: str = "gmm-ubm") -> UBMSpeakerConfig:
+        """The default settings of ``backend``. 'dvector' sets the threshold's targets to (false_reject_target
+        0.05, false_accept_target 0.10): its calibration impostors, scored by a half system, score higher than
+        a stranger to the full system, more so than the GMM-UBM's, so the (0.10, 0.05) of the GMM-UBM ran
+        conservative. On the room draws of seed 1 of bench_real_speech.py (RT60 0.3-0.6 s, 10-20 dB), enrolled
+        rejected / strangers accepted, worst condition: (0.10, 0.05) 20 / 3.3 %, (0.05, 0.05) 14 / 5 %,
+        (0.05, 0.10) 9 / 5 %; seed 2: 17 / 1.7 %, 10 / 1.7 %, 8 / 1.7 %."""
+        if backend == "dvector":
+            return cls(backend="dvector", false_reject_target=0.05, false_accept_target=0.10)
+        return cls(backend=backend)
 
 
 def _sha256(path: Path) -> str:
@@ -125,12 +159,17 @@ def _sha256(path: Path) -> str:
 
 def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndarray]],
               half_stats: dict[str, list[tuple[np.ndarray, np.ndarray]]], false_accept_target: float,
-              norm: str = "z", false_reject_target: float | None = None) -> dict:
+              norm: str = "z", false_reject_target: float | None = None, dvec=None,
+              embeddings: dict[str, np.ndarray] | None = None, dvector_weight: float = 0.5) -> dict:
     """Genuine and impostor trials on room copies and the threshold (module docstring).
 
     stats: ``{name: (N (U, K, C), F (U, K, C, D))}`` against the full UBM, copy 0 of each acquisition the clean
     one; half_stats: ``{name: [(N, F) against the UBM of calibration half 0, (N, F) of half 1]}``; norm: the
-    score normalisation (:func:`agents.acoustic.speaker.ubm.normalise`). Returns
+    score normalisation (:func:`agents.acoustic.speaker.ubm.normalise`); dvec: the cohort's d-vectors
+    (:class:`agents.acoustic.speaker.dvector.CohortEmbeddings`) and embeddings ``{name: E (U, K, D)}`` (the same
+    copies as ``stats``): the trials are scored with the fused score (:func:`fuse`), the d-vector half of each
+    trial scored like its GMM-UBM half (leave one acquisition out; each calibration half's voices as the S-norm
+    cohort of the other half's impostor trials). Returns
     ``{"threshold", "genuine", "impostor", "eer", "false_reject", "false_accept_target"}``.
     """
     r = coh.relevance
@@ -147,9 +186,13 @@ def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndar
             others = np.arange(N.shape[0]) != i
             off = U.map_offsets(N[others].sum(axis=(0, 1)), F[others].sum(axis=(0, 1)), r)[None]
             Nt, Ft = N[i, 1:], F[i, 1:]
-            genuine.append(U.normalise(norm, U.linear_scores(coh.ubm, off, Nt, Ft),
-                                       U.linear_scores(coh.ubm, off, Nz, Fz),
-                                       U.linear_scores(coh.ubm, coh_off, Nt, Ft).T)[0])
+            g = U.normalise(norm, U.linear_scores(coh.ubm, off, Nt, Ft), U.linear_scores(coh.ubm, off, Nz, Fz),
+                            U.linear_scores(coh.ubm, coh_off, Nt, Ft).T)[0]
+            if dvec is not None:
+                E = embeddings[n]
+                m = DV.speaker_model(E[others])[None]
+                g = fuse(g, dvector_scores(m, E[i, 1:], dvec, rev)[0], dvector_weight)
+            genuine.append(g)
     genuine = np.concatenate(genuine) if genuine else np.zeros(0)
     impostor = []
     for k, h in enumerate(coh.halves):
@@ -161,6 +204,9 @@ def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndar
         s = U.normalise(norm, U.linear_scores(h.ubm, models, h.N[test], h.F[test]),
                         U.linear_scores(h.ubm, models, h.N[own & rev], h.F[own & rev]),
                         U.linear_scores(h.ubm, t_models, h.N[test], h.F[test]).T)
+        if dvec is not None:
+            dm = np.stack([DV.speaker_model(embeddings[n]) for n in names])
+            s = fuse(s, dvector_scores(dm, dvec.E[test], dvec, own & rev, own), dvector_weight)
         impostor.append(s.max(axis=0))
     impostor = np.concatenate(impostor) if impostor else np.zeros(0)
     from agents.acoustic.speaker.decision import balanced_threshold, eer
@@ -174,14 +220,33 @@ def calibrate(coh: cohort_mod.Cohort, stats: dict[str, tuple[np.ndarray, np.ndar
             "false_accept_target": false_accept_target, "false_reject_target": false_reject_target}
 
 
+def dvector_scores(models: np.ndarray, tests: np.ndarray, dvec, z_mask: np.ndarray,
+                   t_voices: np.ndarray | None = None) -> np.ndarray:
+    """S-normalised cosines ``(M, T)`` of d-vector models ``(M, D)`` with test embeddings ``(T, D)`` against the
+    cohort ``dvec``: Z-norm over its signals ``z_mask`` (room copies), T-norm over the models of the voices with a
+    signal in ``t_voices`` (a signal mask; default all) (:func:`agents.acoustic.speaker.ubm.snorm`)."""
+    t_models = dvec.voice_models(t_voices)
+    return U.snorm(DV.cosine_scores(models, tests), DV.cosine_scores(models, dvec.E[z_mask]),
+                   DV.cosine_scores(tests, t_models))
+
+
+def fuse(ubm_scores: np.ndarray, dvector_scores_: np.ndarray, weight: float) -> np.ndarray:
+    """The fused score ``w * d-vector + (1 - w) * GMM-UBM`` of two cohort-normalised scores of the same trials."""
+    return weight * np.asarray(dvector_scores_) + (1.0 - weight) * np.asarray(ubm_scores)
+
+
 class RoomSpeakerDB:
     """A GMM-UBM speaker database directory. State: metadata, the cohort, the speakers' statistics and models."""
 
     def __init__(self, root: str | Path | None = None, cohort: str | Path | None = None,
-                 cfg: UBMSpeakerConfig | None = None, progress=None):
+                 cfg: UBMSpeakerConfig | None = None, progress=None, dvector_cohort: str | Path | None = None):
         """root: the directory (default ``$DPS_SPEAKER_DB`` or ``~/.local/share/dps/speakers``); cohort: the cohort
         file of a NEW database (default: the shipped one); cfg: settings of a NEW database; progress:
-        ``f(done, total, what)``."""
+        ``f(done, total, what)``; dvector_cohort: the d-vector cohort file of a NEW database of backend
+        'dvector' (default: the shipped one, aligned with the shipped cohort)."""
+        self._new_dvec = str(dvector_cohort) if dvector_cohort else None
+        self.dvec: DV.CohortEmbeddings | None = None
+        self.embeddings: dict[str, np.ndarray] = {}
         from agents.acoustic.speaker.database import default_db_dir
         self.root = Path(root) if root is not None else default_db_dir()
         self.meta_path = self.root / "meta.json"
@@ -238,11 +303,14 @@ class RoomSpeakerDB:
         except Exception as e:  # noqa: BLE001
             raise self._error(f"{self.meta_path}: invalid settings ({e})") from None
         self._load_cohort()
+        if self.cfg.backend == "dvector":
+            self._load_dvec()
         if require_speakers and not self.names():
             raise self._error(f"{self.root}: the speaker database is empty (run 'dps speaker enroll')")
         loaded = {n: self._load_stats(n) for n in self.names()}
         self.stats = {n: v[0] for n, v in loaded.items()}
         self.half_stats = {n: v[1] for n, v in loaded.items()}
+        self.embeddings = {n: v[2] for n, v in loaded.items() if v[2] is not None}
         self._prepare()
         return self
 
@@ -255,7 +323,31 @@ class RoomSpeakerDB:
                      "cohort": {"file": "default" if self._new_cohort is None else str(path.resolve()),
                                 "sha256": _sha256(path), "voices": len(self.cohort.names)},
                      "threshold": float("inf"), "calibration": {}, "speakers": {}}
-        self.stats, self.half_stats = {}, {}
+        self.stats, self.half_stats, self.embeddings = {}, {}, {}
+        if self._new_cfg.backend == "dvector":
+            dpath = Path(self._new_dvec) if self._new_dvec else DV.DEFAULT_COHORT_EMBEDDINGS
+            self.meta["dvector_cohort"] = {"file": "default" if self._new_dvec is None else str(dpath.resolve()),
+                                           "sha256": _sha256(dpath) if dpath.exists() else None}
+            self._load_dvec()
+
+    def _load_dvec(self) -> None:
+        """The d-vector cohort named in meta.json, checked against its sha256 and aligned with the cohort."""
+        try:
+            DV.encoder()                         # the packages are there (DvectorUnavailable says what to install)
+        except DV.DvectorUnavailable as e:
+            raise self._error(f"{self.root}: backend 'dvector': {e}") from None
+        m = self.meta.get("dvector_cohort") or {}
+        path = DV.DEFAULT_COHORT_EMBEDDINGS if m.get("file") in (None, "default") else Path(m["file"])
+        if not path.exists():
+            raise self._error(f"{self.meta_path}: field 'dvector_cohort.file': {path} missing")
+        if m.get("sha256") and _sha256(path) != m["sha256"]:
+            raise self._error(f"{self.meta_path}: field 'dvector_cohort.sha256': {path} is not the d-vector cohort "
+                              "this database was enrolled with (re-enroll the speakers)")
+        try:
+            self.dvec = DV.load_cohort(path)
+            self.dvec.check_aligned(self.cohort)
+        except ValueError as e:
+            raise self._error(str(e)) from None
 
     def _read_cohort(self, path: Path) -> cohort_mod.Cohort:
         try:
@@ -272,12 +364,13 @@ class RoomSpeakerDB:
                               "was enrolled with (re-enroll the speakers)")
         self.cohort = self._read_cohort(path)
 
-    def _load_stats(self, name: str) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
-        """``((N, F) against the full UBM, [(N, F) against each calibration half's UBM])``."""
+    def _load_stats(self, name: str):
+        """``((N, F) against the full UBM, [(N, F) against each calibration half's UBM], E (U, K, D) or None)``."""
         path = self.root / "stats" / f"{name}.npz"
         try:
             with np.load(path, allow_pickle=False) as z:
                 out = [(z[f"N{p}"].astype(float), z[f"F{p}"].astype(float)) for p in ("", "_half0", "_half1")]
+                E = z["E"].astype(float) if "E" in z.files else None
         except FileNotFoundError:
             raise self._error(f"{path}: statistics file missing") from None
         except Exception as e:  # noqa: BLE001
@@ -287,7 +380,10 @@ class RoomSpeakerDB:
             if (N.ndim != 3 or N.shape[2] != C or N.shape != out[0][0].shape[:2] + (C,) or F.shape != (*N.shape, D)
                     or not np.all(np.isfinite(F))):
                 raise self._error(f"{path}: statistics have inconsistent shapes or invalid values")
-        return out[0], out[1:]
+        if self.cfg.backend == "dvector" and (E is None or E.shape != (*out[0][0].shape[:2], DV.EMBEDDING_DIM)
+                                              or not np.all(np.isfinite(E))):
+            raise self._error(f"{path}: d-vectors missing or of the wrong shape (re-enroll {name!r})")
+        return out[0], out[1:], E
 
     def _prepare(self) -> None:
         """Models, their Z-norm moments and the cohort models from the loaded statistics."""
@@ -302,6 +398,8 @@ class RoomSpeakerDB:
         else:
             self.offsets = np.zeros((0, *c.ubm.means.shape))
             self.z_scores = np.zeros((0, 1))
+        if self.dvec is not None and names:
+            self.dvec_models = np.stack([DV.speaker_model(self.embeddings[n]) for n in names])
 
     # ------------------------------------------------------------------ actions
     def enroll(self, name: str, signals: list[tuple[np.ndarray, int]], sources: list[str] | None = None) -> dict:
@@ -318,6 +416,7 @@ class RoomSpeakerDB:
         self.root.mkdir(parents=True, exist_ok=True)
         self.load(require_speakers=False)
         cfg, fcfg = self.cfg, self.feature_cfg
+        use_dvec = cfg.backend == "dvector"
         total = sum(len(s) for s, _ in speakers.values())
         done = 0
         new = {}
@@ -325,19 +424,25 @@ class RoomSpeakerDB:
             if len(signals) < cfg.min_utterances:
                 raise ValueError(f"enrollment of {name!r} needs at least {cfg.min_utterances} utterances, "
                                  f"got {len(signals)}")
-            Ns, Fs, n_frames = [], [], 0
+            Ns, Fs, Es, n_frames = [], [], [], 0
             for k, (x, fs) in enumerate(signals):
                 src = sources[k] if sources else f"#{k}"
                 x = np.asarray(x, dtype=float)
                 x = resample(x.mean(axis=1) if x.ndim == 2 else x, fs, fcfg.fs_hz)
-                feats = [room_features(y, fcfg.fs_hz, fcfg, cfg.vad_mode)
-                         for y in copies(x, cfg.augment, f"{name}/{k}", fcfg.fs_hz)]
+                ys = copies(x, cfg.augment, f"{name}/{k}", fcfg.fs_hz)
+                feats = [room_features(y, fcfg.fs_hz, fcfg, cfg.vad_mode) for y in ys]
                 if speech_seconds(feats[0].shape[0], fcfg.hop_s) < cfg.min_speech_s:
                     raise ValueError(f"enrollment utterance {src} of {name!r}: {TOO_LITTLE_SPEECH} "
                                      f"({feats[0].shape[0]} speech frames, need {cfg.min_speech_s:g} s)")
                 # against the full UBM (the models) and each calibration half's (the threshold, calibrate())
                 ubms = [self.cohort.ubm] + [h.ubm for h in self.cohort.halves]
                 st = [[U.bw_stats(ubm, X) for X in feats] for ubm in ubms]
+                if use_dvec:
+                    es = [DV.embed(y, fcfg.fs_hz) for y in ys]
+                    if any(e is None for e in es):
+                        raise ValueError(f"enrollment utterance {src} of {name!r}: {TOO_LITTLE_SPEECH} for the "
+                                         "d-vector encoder")
+                    Es.append(np.stack(es))
                 Ns.append([np.stack([s[0] for s in sys_]) for sys_ in st])
                 Fs.append([np.stack([s[1] for s in sys_]) for sys_ in st])
                 n_frames += feats[0].shape[0]
@@ -345,9 +450,11 @@ class RoomSpeakerDB:
                 if self.progress:
                     self.progress(done, total, "enrollment utterances (with room copies)")
             per = [(np.stack([a[p] for a in Ns]), np.stack([b[p] for b in Fs])) for p in range(len(Ns[0]))]
-            new[name] = (per, n_frames, list(sources or []))
-        for name, (per, n_frames, sources) in new.items():
+            new[name] = (per, n_frames, list(sources or []), np.stack(Es) if use_dvec else None)
+        for name, (per, n_frames, sources, E) in new.items():
             self.stats[name], self.half_stats[name] = per[0], per[1:]
+            if E is not None:
+                self.embeddings[name] = E
             N = per[0][0]
             self.meta["speakers"][name] = {"enrolled_utc": datetime.now(UTC).isoformat(timespec="seconds"),
                                            "n_utterances": int(N.shape[0]), "n_frames": int(n_frames),
@@ -362,7 +469,9 @@ class RoomSpeakerDB:
         if self.names():
             c = calibrate(self.cohort, {n: self.stats[n] for n in self.names()},
                           {n: self.half_stats[n] for n in self.names()}, self.cfg.false_accept_target,
-                          self.cfg.score_norm, self.cfg.false_reject_target)
+                          self.cfg.score_norm, self.cfg.false_reject_target, self.dvec,
+                          {n: self.embeddings[n] for n in self.names()} if self.dvec is not None else None,
+                          self.cfg.dvector_weight)
             self.meta["threshold"] = c["threshold"]
             self.meta["calibration"] = {
                 "genuine": [round(float(v), 3) for v in c["genuine"]],
@@ -374,7 +483,9 @@ class RoomSpeakerDB:
                           "UBM and normalisation), the room copies of the other half's voices against every "
                           "enrolled model; threshold: decision.balanced_threshold of false_reject_target and "
                           "false_accept_target (the impostor quantile 1 - false_accept_target without a "
-                          "false_reject_target)"}
+                          "false_reject_target)" + ("; each score fused with the S-normalised d-vector cosine "
+                                                    f"(weight {self.cfg.dvector_weight:g})"
+                                                    if self.cfg.backend == "dvector" else "")}
         else:
             self.meta["threshold"], self.meta["calibration"] = float("inf"), {}
         if self.progress:
@@ -384,6 +495,8 @@ class RoomSpeakerDB:
             arrays = {}
             for p, (N, F) in zip(("", "_half0", "_half1"), [self.stats[n], *self.half_stats[n]], strict=True):
                 arrays |= {f"N{p}": N.astype(np.float32), f"F{p}": F.astype(np.float32)}
+            if n in self.embeddings:
+                arrays["E"] = self.embeddings[n].astype(np.float32)
             tmp = self.root / "stats" / f"{n}.tmp.npz"
             np.savez(tmp, **arrays)
             tmp.replace(self.root / "stats" / f"{n}.npz")
@@ -407,6 +520,7 @@ class RoomSpeakerDB:
         del self.meta["speakers"][name]
         self.stats.pop(name, None)
         self.half_stats.pop(name, None)
+        self.embeddings.pop(name, None)
         self._write([], [name])
 
     def identify(self, x: np.ndarray, fs_hz: int, threshold: float | None = None) -> Identification:
@@ -431,6 +545,13 @@ class RoomSpeakerDB:
         s = U.normalise(cfg.score_norm, raw, self.z_scores,
                         U.linear_scores(c.ubm, self.coh_offsets, N[None], F[None]).T)[:, 0]
         names = self.names()
+        if self.dvec is not None:
+            e = DV.embed(x, fs_hz)
+            if e is None:
+                return Identification(TOO_LITTLE_SPEECH, None, float("nan"), thr, {}, int(X.shape[0]), {}, snr,
+                                      status=TOO_LITTLE_SPEECH)
+            s = fuse(s, dvector_scores(self.dvec_models, e[None], self.dvec, ~self.dvec.clean)[:, 0],
+                     cfg.dvector_weight)
         k = int(np.argmax(s))
         return Identification(names[k] if s[k] >= thr else UNKNOWN, names[k], float(s[k]), thr,
                               {n: float(v) for n, v in zip(names, s)}, int(X.shape[0]),

@@ -27,7 +27,13 @@ def webrtc_speech(x: np.ndarray, fs_hz: int = VAD_FS_HZ, mode: int = 2) -> np.nd
     aggressive in rejecting non-speech). The signal is peak-normalised to -6 dBFS first (the detector
     works on 16-bit integers and its decision depends on the level).
     """
-    import webrtcvad
+    import warnings
+    with warnings.catch_warnings():
+        # with the 'voice' extra, Resemblyzer's dependency 'webrtcvad' (same module as webrtcvad-wheels) may be the
+        # one installed, and it imports the deprecated pkg_resources
+        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import webrtcvad
     if fs_hz not in (8000, 16000, 32000, 48000):
         raise ValueError(f"fs_hz={fs_hz}: the WebRTC VAD needs 8, 16, 32 or 48 kHz")
     x = np.asarray(x, dtype=float)
