@@ -116,7 +116,9 @@ class HeadConfig(BaseModel):
                                                   "or the plain sum of the frame curves of the last window_s")
     window_s: float = Field(0.5, ge=0.05, le=5.0, description="audio_curve sum: the frames of this past (s), "
                             "seed 000's segment; also the span of the level gate min_level_db")
-    history_s: float = Field(1.5, ge=0.5, le=10.0, description="Algorithm I looks at this much past (s)")
+    history_s: float = Field(2.0, ge=0.5, le=10.0, description="Algorithm I looks at this much past (s): its "
+                             "newest segment gets the 1.5 s of context each side that av.ActivityConfig "
+                             "correlates over on its past side")
     min_level_db: float = Field(40.0, ge=0.0, le=120.0, description="ears quieter than this over window_s "
                                 "(dB SPL) have no sound to localize")
     extract_range_deg: float = Field(8.0, gt=0.0, le=45.0, description="000 Eq. 6 Range_A (deg)")
@@ -612,9 +614,11 @@ class HeadPipeline:
         ta = ta[cut:]
         powers = {k: p[cut:] for k, p in powers.items()}
         sources = self._sources(cut)
+        curve = np.concatenate([c for _, (_, _, c) in self._extract])[cut:]  # Eq. 5 per frame: which face is louder
         try:
             act = speaker_activity(ta, powers, tv, mouths, self.activity_cfg,
-                                   {f.stream_id: f.azimuth_deg for f in faces}, sources)
+                                   {f.stream_id: f.azimuth_deg for f in faces}, sources,
+                                   audio_curve=curve if len(curve) == len(ta) else None)
         except ValueError:
             return {}
         out = {}
