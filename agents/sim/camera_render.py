@@ -95,7 +95,6 @@ class CameraRenderer:
         self.model: OmniCameraModel = placement.model
         self.fps = placement.fps
         self.noise_sigma = placement.noise_sigma
-        self._noise_bank: np.ndarray | None = None
         H, W = self.model.height_px, self.model.width_px
         ring = valid_pixel_mask(self.model)
         self.ring_idx = np.flatnonzero(ring.ravel())
@@ -270,24 +269,6 @@ class CameraRenderer:
         a = L.gradient_amplitude * np.sin(2 * np.pi * t_s / (1.7 * L.drift_period_s) + 1.0) * g
         return float(g), float(a)
 
-    def _sensor_noise(self, frame_index: int, shape: tuple[int, ...]) -> np.ndarray:
-        """The sensor noise of frame ``frame_index``: i.i.d. N(0, noise_sigma^2) grey levels, shape ``shape``.
-
-        A window of a seeded bank of two frames' worth of normal draws, at an offset seeded by the frame index
-        (deterministic per frame, as before). Within a frame every pixel's noise is an independent draw; a pixel's
-        noise in two frames comes from different draws unless the two frames get the same offset (probability
-        about 1 / n_pixels). Drawing a frame's normals afresh took 30 % of the vision agent's CPU in the demo
-        (py-spy): the rendering is the simulator's cost, not the agent's, and it starved the agents on 2 cores.
-        """
-        n = int(np.prod(shape))
-        bank = self._noise_bank
-        if bank is None or len(bank) < 2 * n:
-            rng = stable_rng(self.world.seed, "camnoise-bank", self.camera_id)
-            bank = self._noise_bank = rng.standard_normal(2 * n, dtype=np.float32) * np.float32(self.noise_sigma)
-        rng = stable_rng(self.world.seed, "camnoise", self.camera_id, str(int(frame_index)))
-        off = int(rng.integers(0, len(bank) - n + 1))
-        return bank[off:off + n].reshape(shape)
-
     def render(self, t_s: float, robot_pose: RobotPose | None = None, frame_index: int | None = None,
                noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Image (H, W, 3) uint8 BGR and person mask (H, W) uint8 at scenario time ``t_s``.
@@ -334,7 +315,8 @@ class CameraRenderer:
         img = albedo * (g + a * bg.gradient)[:, None]
         if noise and self.noise_sigma > 0:
             fi = int(round(t_s * self.fps)) if frame_index is None else int(frame_index)
-            img += self._sensor_noise(fi, img.shape)
+            rng = stable_rng(self.world.seed, "camnoise", self.camera_id, str(fi))
+            img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self.noise_sigma)
         out = np.zeros((H * W, 3), dtype=np.uint8)
         out[self.ring_idx] = np.clip(img + 0.5, 0, 255).astype(np.uint8)
         mask = np.zeros(H * W, dtype=np.uint8)

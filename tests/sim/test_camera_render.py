@@ -93,19 +93,6 @@ def test_same_seed_identical_frames_noise_differs_by_frame_and_seed():
     assert d.std() == pytest.approx(a.noise_sigma * np.sqrt(2), rel=0.1)
 
 
-def test_sensor_noise_is_independent_from_frame_to_frame_per_pixel():
-    """The noise bank's windows: per pixel, 40 frames' noise has std sigma and no frame-to-frame correlation."""
-    r = CameraRenderer(World("one_intruder", 3), "cam1")
-    shape = (len(r.ring_idx), 3)
-    seq = np.stack([r._sensor_noise(k, shape) for k in range(40)])  # (frames, pixels, 3)
-    assert np.array_equal(seq[7], r._sensor_noise(7, shape))  # deterministic per frame index
-    per_pixel_std = seq.std(axis=0)
-    assert float(np.median(per_pixel_std)) == pytest.approx(r.noise_sigma, rel=0.05)
-    lag1 = float(np.mean(seq[1:] * seq[:-1])) / r.noise_sigma**2
-    assert abs(lag1) < 0.01
-    assert abs(float(seq.mean())) < 0.01 * r.noise_sigma
-
-
 def test_robot_is_drawn_in_static_camera_and_unlit_person_is_dark():
     w = World("robot_pursuit", 0)
     _, mask = CameraRenderer(w, "cam1").render(1.0)
