@@ -7,9 +7,7 @@ the shipped d-vector cohort loads and is aligned with the GMM-UBM cohort; a miss
 Full numbers: tests/benchmarks/bench_real_speech.py (system dps-dvector).
 """
 
-import argparse
 import json
-import shutil
 import sys
 
 import numpy as np
@@ -19,10 +17,13 @@ import soundfile as sf
 from agents.acoustic.speaker import cohort as cohort_mod
 from agents.acoustic.speaker import dvector as D
 from agents.acoustic.speaker import vad
-from agents.acoustic.speaker.augment import room_copy
 from agents.acoustic.speaker.decision import UNKNOWN
 from agents.acoustic.speaker.room_db import RoomSpeakerDB, UBMSpeakerConfig
-from tests.speaker.test_real_speech import DATA, ENROLL, FS, HELD_OUT, STRANGERS, clip
+from tests.speaker.test_real_speech import DATA, ENROLL, FS, HELD_OUT, STRANGERS, batch_dir, clip, run_cli
+# the GMM-UBM's room cases, collected here again: pytest runs them with this module's ``db`` (the d-vector backend)
+from tests.speaker.test_real_speech import (test_no_speech_is_too_little_speech,  # noqa: F401
+                                            test_reverberant_held_out_utterance_accepted,
+                                            test_stranger_at_10_db_rejected)
 
 
 @pytest.fixture(scope="module")
@@ -64,32 +65,6 @@ def test_dvector_db_stores_the_backend_and_the_embeddings(db):
         assert db.embeddings[n].shape == (*N.shape[:2], D.EMBEDDING_DIM)
 
 
-@pytest.mark.parametrize("name", sorted(HELD_OUT))
-def test_reverberant_held_out_utterance_accepted(db, name):
-    rng = np.random.default_rng(7)
-    y = room_copy(clip(HELD_OUT[name]), 0.5, 2.0, 20.0, rng)       # RT60 0.5 s, 2 m, 20 dB
-    r = db.identify(y, FS)
-    assert r.status == "ok"
-    assert r.name == name, (r.best, r.score, r.threshold, r.scores)
-
-
-@pytest.mark.parametrize("stem", STRANGERS)
-def test_stranger_at_10_db_rejected(db, stem):
-    rng = np.random.default_rng(11)
-    for rt60 in (None, 0.4):
-        y = room_copy(clip(stem), rt60, 2.0, 10.0, rng)
-        r = db.identify(y, FS)
-        assert r.status == "ok"
-        assert r.name == UNKNOWN, (rt60, r.best, r.score, r.threshold)
-
-
-def test_no_speech_is_too_little_speech(db):
-    rng = np.random.default_rng(3)
-    for x in (np.zeros(3 * FS), 0.1 * rng.standard_normal(3 * FS), np.zeros(100)):
-        r = db.identify(x, FS)
-        assert r.name == vad.TOO_LITTLE_SPEECH and r.status == vad.TOO_LITTLE_SPEECH and r.best is None
-
-
 def test_missing_package_is_named_with_the_extra(monkeypatch, tmp_path):
     D.encoder.cache_clear()
     monkeypatch.setitem(sys.modules, "resemblyzer", None)        # import resemblyzer -> ImportError
@@ -106,17 +81,8 @@ def test_missing_package_is_named_with_the_extra(monkeypatch, tmp_path):
 
 
 def test_cli_batch_enroll_dvector_and_identify(tmp_path, capsys):
-    from agents.acoustic import speaker_cli
-    for name, stems in ENROLL.items():
-        (tmp_path / "batch" / name).mkdir(parents=True)
-        for s in stems:
-            shutil.copy(DATA / f"{s}.flac", tmp_path / "batch" / name)
-
-    def run(argv):
-        p = argparse.ArgumentParser(prog="dps")
-        speaker_cli.add_commands(p.add_subparsers(dest="cmd", required=True))
-        args = p.parse_args(argv)
-        return args.func(args)
+    batch_dir(tmp_path)
+    run = run_cli
     db = str(tmp_path / "db")
     assert run(["speaker", "enroll", "--batch", str(tmp_path / "batch"), "--db", db, "--method", "dvector"]) == 0
     assert "calibrated once" in capsys.readouterr().out

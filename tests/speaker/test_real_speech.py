@@ -84,24 +84,35 @@ def test_webrtc_vad_finds_speech_in_speech_not_in_silence():
         vad.webrtc_speech(x, 22050)
 
 
-def test_cli_batch_enroll_and_identify_many(tmp_path, capsys):
-    """``dps speaker enroll --batch DIR`` (one folder per speaker, one calibration) and ``identify`` of many files
-    (table, JSON lines), progress on stderr."""
-    import argparse
-    import json
+def batch_dir(tmp_path: Path) -> Path:
+    """``tmp_path/batch/<speaker>/`` with the enrolment clips of ENROLL (the layout ``--batch`` takes)."""
     import shutil
 
-    from agents.acoustic import speaker_cli
     for name, stems in ENROLL.items():
         (tmp_path / "batch" / name).mkdir(parents=True)
         for s in stems:
             shutil.copy(DATA / f"{s}.flac", tmp_path / "batch" / name)
+    return tmp_path / "batch"
 
-    def run(argv):
-        p = argparse.ArgumentParser(prog="dps")
-        speaker_cli.add_commands(p.add_subparsers(dest="cmd", required=True))
-        args = p.parse_args(argv)
-        return args.func(args)
+
+def run_cli(argv: list[str]) -> int:
+    """``dps speaker ...`` in this process (the CLI's parser and handler)."""
+    import argparse
+
+    from agents.acoustic import speaker_cli
+    p = argparse.ArgumentParser(prog="dps")
+    speaker_cli.add_commands(p.add_subparsers(dest="cmd", required=True))
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_batch_enroll_and_identify_many(tmp_path, capsys):
+    """``dps speaker enroll --batch DIR`` (one folder per speaker, one calibration) and ``identify`` of many files
+    (table, JSON lines), progress on stderr."""
+    import json
+
+    batch_dir(tmp_path)
+    run = run_cli
     db = str(tmp_path / "db")
     assert run(["speaker", "enroll", "--batch", str(tmp_path / "batch"), "--db", db]) == 0
     cap = capsys.readouterr()
