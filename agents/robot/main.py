@@ -781,22 +781,18 @@ class RobotAgent:
             return
         if self.head.pan.moving:
             return  # the frame's boxes lag a turning head
+        from agents.robot.head.pipeline import face_closeup, skin_fraction
+        from agents.robot.head.streams import wrap_deg
+        crop = face_closeup(res.frame, face.box, self.cfg.head.attention.closeup_margin)
+        if crop is None:
+            return  # a held box moved to the frame's edge by the head's turn: part of the face is out of view
         last = self._head_closeup_t.get(face.stream_id, -math.inf)
         if t_cap - last < self.cfg.head.attention.closeup_period_s:
             return
         self._head_closeup_t[face.stream_id] = t_cap
-        from agents.robot.head.pipeline import skin_fraction
-        from agents.robot.head.streams import wrap_deg
         if skin_fraction(res.frame, face.box) < self.cfg.head.camera.min_skin_fraction:
             return  # a box held from an earlier frame while the head turns: not on the face any more
-        x, y, w, h = face.box
-        m = self.cfg.head.attention.closeup_margin
-        H, W = res.frame.shape[:2]
-        x0, y0 = max(0, int(x - m * w)), max(0, int(y - m * h))
-        x1, y1 = min(W, int(x + w + m * w)), min(H, int(y + h + m * h))
-        if x1 - x0 < 4 or y1 - y0 < 4:
-            return
-        jpeg, jw, jh = encode_jpeg(res.frame[y0:y1, x0:x1], self.cfg.recognition)
+        jpeg, jw, jh = encode_jpeg(crop, self.cfg.recognition)
         target = self.beh.target_track_id if self.beh.status.mode == "goto_track" else None
         attrs = {"source": "head", "speaking": True, "stream": int(goal.stream_id), "visual_stream": int(vid),
                  "azimuth_site_deg": round(float(wrap_deg(face.azimuth_deg + res.head_site_deg)), 2),

@@ -278,40 +278,20 @@ def test_held_face_boxes_follow_the_head_turn():
     pipe.close()
 
 
-def test_audio_only_voices_take_the_high_channel_peak():
-    """An audio-only speaker's azimuth is refined on the seed 000 localizer's high-channel window curve
-    (binaural.refine_peaks, ``extra["curve_refine"]``), as the benchmark scores it: with the head turned 40 deg
-    right of the robot's heading in head_talkers (the three talkers out of view, at 27-92 deg left of the head),
-    the published audio bearings' mean error falls by a fifth or more against the same hops with the
-    refinement off (measured 17.5 -> 11.3 deg: reverberant voices near the ears' axis)."""
-    from agents.robot.main import _frame_times
-    from agents.sim.head_io import open_head
-    from agents.sim.world import World
+def test_face_closeup_is_centred_and_refuses_a_face_cut_by_the_frame_edge():
+    """The close-up puts the face box in its middle (black beyond the frame's edge); a box that reaches past the
+    frame (a held box the head's turn moved to the edge) gives no close-up."""
+    from agents.robot.head.pipeline import face_closeup
 
-    def errors(refine_range_deg):
-        world = World("head_talkers", 0)
-        pose = np.array([4.0, 1.5, math.pi / 2])
-        cfg = HeadConfig(camera={"detect_background": False}, binaural={"refine_range_deg": refine_range_deg})
-        hio = open_head(world, lambda: pose, cfg)
-        hio.pan.command_pan(-40.0)
-        for _ in range(80):
-            hio.pan.step(0.05)
-        truth = hio.senses.truth_azimuths(9.0)
-        pipe = HeadPipeline(cfg)
-        errs = []
-        for k in range(30):
-            t = 7.5 + 0.1 * (k + 1)
-            left, right = hio.senses.ears(t, 0.1)
-            ft = _frame_times(t - 0.1, t, cfg.camera.fps)
-            res = pipe.process(t, left, right, [hio.senses.frame(float(x)) for x in ft], ft,
-                               HeadPose(*pose, hio.pan.pan_deg()))
-            for d in res.detections:
-                if t >= 8.1 and d.attrs["kind"] == "audio":
-                    az = math.degrees(d.z[0]) + 90.0 + hio.pan.pan_deg()
-                    errs.append(min(abs((az - v + 180.0) % 360.0 - 180.0) for v in truth.values()))
-        pipe.close()
-        return np.array(errs)
-
-    plain, refined = errors(0.0), errors(7.5)
-    assert len(plain) >= 10 and len(refined) >= 10
-    assert refined.mean() <= 0.8 * plain.mean(), (plain.mean(), refined.mean())
+    img = np.full((480, 640, 3), 90, np.uint8)
+    img[200:280, 600:640] = 200  # a bright 40 x 80 "face" against the right edge
+    c = face_closeup(img, (600, 200, 40, 80), 0.6)
+    assert c.shape == (int(80 + 2 * 0.6 * 80), int(40 + 2 * 0.6 * 40), 3)
+    h, w = c.shape[:2]
+    assert (c[h // 2 - 30:h // 2 + 30, w // 2 - 15:w // 2 + 15] == 200).all()  # the face in the middle
+    assert (c[:, -10:] == 0).all()  # beyond the frame: black, not stretched
+    inner = face_closeup(img, (300, 200, 40, 80), 0.6)
+    assert inner.shape == c.shape and (inner != 0).all()  # inside the frame: no padding
+    assert face_closeup(img, (610, 200, 40, 80), 0.6) is None  # 10 px of the box beyond the right edge
+    assert face_closeup(img, (-1, 200, 40, 80), 0.6) is None
+    assert face_closeup(img, (300, 200, 3, 80), 0.6) is None

@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from agents.robot.head.av import ActivityConfig, FaceInView, audio_only, fuse, speaker_activity
-from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig, refine_peaks
+from agents.robot.head.binaural import AZIMUTH_GRID_DEG, BinauralConfig
 from agents.robot.head.camera import HeadCameraModel
 from agents.robot.head.drive import PanConfig
 from agents.robot.head.streams import AuditoryEvent, StreamConfig, StreamTracker, VisualEvent, wrap_deg
@@ -213,6 +213,24 @@ def skin_fraction(img: np.ndarray, box: tuple[int, int, int, int]) -> float:
     ycc = cv2.cvtColor(np.ascontiguousarray(img[y0:y1, x0:x1]), cv2.COLOR_BGR2YCrCb)
     cr, cb = ycc[..., 1], ycc[..., 2]
     return float(np.mean((cr >= 133) & (cr <= 173) & (cb >= 77) & (cb <= 127)))
+
+
+def face_closeup(img: np.ndarray, box: tuple[int, int, int, int], margin: float) -> np.ndarray | None:
+    """The close-up of a face: its box with ``margin`` box sizes around it, the face in the middle (black beyond
+    the frame's edge). None when the box itself is not wholly inside the frame (a held box that the head's turn
+    moved to the edge: part of the face is out of view) or is smaller than 4 px."""
+    import cv2
+
+    x, y, w, h = (int(v) for v in box)
+    H, W = img.shape[:2]
+    if x < 0 or y < 0 or x + w > W or y + h > H or w < 4 or h < 4:
+        return None
+    x0, y0, x1, y1 = int(x - margin * w), int(y - margin * h), int(x + w + margin * w), int(y + h + margin * h)
+    pad = max(0, -x0, -y0, x1 - W, y1 - H)
+    if pad:
+        img = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=(0,) * (img.shape[2] if
+                                                                                              img.ndim == 3 else 1))
+    return img[y0 + pad:y1 + pad, x0 + pad:x1 + pad]
 
 
 def _iou(a, b) -> float:
@@ -405,11 +423,8 @@ class HeadPipeline:
                 in_view = [FaceInView(str(f.stream_id), f.azimuth_deg, f.active) for f in faces]
                 fusion = fuse(curve, in_view, sigma_deg=cfg.fusion_sigma_deg, min_rel=cfg.speaker_min_rel,
                               max_speakers=cfg.max_speakers)
-                sharp = self._refine_curve(fr)
                 for sp in fusion.speakers:
                     az_head = sp.azimuth_deg
-                    if sp.face_id is None and sharp is not None:  # an audio-only peak: on the high channels
-                        az_head = refine_peaks([(az_head, 0.0)], sharp, cfg.binaural.refine_range_deg)[0][0]
                     if sp.face_id is None and any(f.active is False and abs(f.azimuth_deg - az_head)
                                                   <= 2 * cfg.fusion_sigma_deg for f in faces):
                         continue  # the audio peak at a face Algorithm I found silent: leakage or a false lip
@@ -467,17 +482,6 @@ class HeadPipeline:
         while len(self._window) > keep:
             self._window.popleft()
         return np.sum(self._window, axis=0) if self._window else None
-
-    def _refine_curve(self, fr) -> np.ndarray | None:
-        """The window curve of the high channels (seed 000 localizer, ``extra["curve_refine"]``) that an audio-only
-        speaker's peak is moved to the maximum of within ``refine_range_deg`` (binaural.refine_peaks: the low
-        channels' shared lobes pull a talker toward another or the front); None when the localizer has none."""
-        if self.cfg.audio_curve != "window" or not fr.n_frames:
-            return None
-        c = fr.extra.get("curve_refine")
-        if c is None or len(c) == 0:
-            return None
-        return np.clip(np.nan_to_num(np.asarray(c[-1], float)), 0.0, None)
 
     def _detect_boxes(self, img: np.ndarray) -> list[tuple[int, int, int, int]]:
         """The cascade at ``detect_scale`` of the size, its boxes at full size, kept only where the box's centre
